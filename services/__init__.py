@@ -1,0 +1,1 @@
+"""The cf-uavs-mtst services: each subpackage is one kind of process."""

@@ -1,0 +1,1 @@
+"""World server: MuJoCo physics, the simulation clock and the time barrier."""

@@ -1,0 +1,1 @@
+"""Shared contracts of cf-uavs-mtst: message schemas, key names, scenario, bus, geometry."""

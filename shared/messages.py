@@ -1,0 +1,200 @@
+"""Every payload that crosses Zenoh, one frozen pydantic model each.
+
+Frames (one for the whole project):
+- world: local ENU (x east, y north, z up), metres, origin at the scenario's
+  geodetic home at ground level.
+- body: FLU (x forward, y left, z up), attached to the vehicle.
+- Quaternions are (w, x, y, z) and rotate body vectors into the world frame
+  (``world_from_body``).
+
+Time is the world's simulation clock: integer nanoseconds (``sim_time_ns``).
+Motor order everywhere is ArduCopter quad-X: 1 front-right, 2 back-left,
+3 front-left, 4 back-right.
+
+The wire encoding lives in :mod:`shared.codec`; each model has a small integer
+``SCHEMA_ID`` so a payload of the wrong type on a key is rejected.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+class Message(BaseModel):
+    """Base of all Zenoh payloads: frozen, no unknown fields."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    SCHEMA_ID: ClassVar[int] = 0
+
+
+SimTime = Field(ge=0, description="Simulation time of this message [ns], world clock")
+
+
+class Tick(Message):
+    """Published by the world at the start of each sync period (the clock)."""
+
+    SCHEMA_ID: ClassVar[int] = 1
+    tick: int = Field(ge=0, description="Sync period index k [count]")
+    sim_time_ns: int = SimTime
+    period_ns: int = Field(gt=0, description="Length of one sync period [ns]")
+    rx_nodes: tuple[str, ...] = Field(
+        default=(),
+        description="Nodes that have a network delivery bundle for this tick on net/rx/<node>",
+    )
+
+
+class UavState(Message):
+    """True vehicle state from the world's physics at the start of a tick (the sensors)."""
+
+    SCHEMA_ID: ClassVar[int] = 2
+    uav_id: int = Field(ge=1, description="UAV number (1-based) [count]")
+    tick: int = Field(ge=0, description="Sync period index this state opens [count]")
+    sim_time_ns: int = SimTime
+    position_m: Vec3 = Field(description="Body origin position, world ENU [m]")
+    velocity_m_s: Vec3 = Field(description="Linear velocity, world ENU [m/s]")
+    quaternion_wxyz: Quat = Field(description="Attitude world_from_body (body FLU), unit quaternion")
+    angular_velocity_rad_s: Vec3 = Field(description="Gyro: angular rate, body FLU [rad/s]")
+    specific_force_m_s2: Vec3 = Field(
+        description="Accelerometer: specific force, body FLU [m/s^2] (level at rest reads (0, 0, +9.81))"
+    )
+    battery_voltage_v: float = Field(ge=0, description="Battery terminal voltage [V]")
+    battery_current_a: float = Field(description="Battery current draw [A]")
+    battery_remaining: float = Field(ge=0, le=1, description="State of charge [fraction 0..1]")
+    gimbal_pitch_rad: float = Field(description="Gimbal pitch from nadir [rad] (0 = straight down)")
+    on_ground: bool = Field(description="True when the airframe touches the ground")
+
+
+class ActuatorCommand(Message):
+    """Motor commands from a UAV's autopilot, held by the world for one sync period."""
+
+    SCHEMA_ID: ClassVar[int] = 3
+    uav_id: int = Field(ge=1, description="UAV number (1-based) [count]")
+    tick: int = Field(ge=0, description="Sync period these commands apply to [count]")
+    sim_time_ns: int = SimTime
+    motors: tuple[float, float, float, float] = Field(
+        description="Normalised thrust command per motor, ArduCopter quad-X order [0..1]"
+    )
+    gimbal_pitch_rad: float = Field(default=0.0, description="Commanded gimbal pitch from nadir [rad]")
+
+
+class Phase(str, Enum):
+    UAV = "uav"
+    NETWORK = "network"
+
+
+class PhaseDone(Message):
+    """A participant reports that it finished its phase of a tick."""
+
+    SCHEMA_ID: ClassVar[int] = 4
+    participant: str = Field(description="Participant name, as in its liveliness token")
+    phase: Phase = Field(description="Which phase of the sync period was finished")
+    tick: int = Field(ge=0, description="Sync period index [count]")
+    sim_time_ns: int = SimTime
+    published: int = Field(
+        default=0, ge=0,
+        description="Messages this participant published for this tick before this report [count]",
+    )
+    finished: bool = Field(
+        default=False, description="True when the participant has completed its whole task"
+    )
+
+
+class NetPacket(Message):
+    """A message handed to the network on net/tx/<src>."""
+
+    SCHEMA_ID: ClassVar[int] = 5
+    src: str = Field(description="Sending node id (e.g. 'uav3', 'gcs')")
+    dst: str = Field(description="Receiving node id, or '*' for broadcast")
+    seq: int = Field(ge=0, description="Per-sender sequence number [count]")
+    channel: str = Field(description="Application channel (e.g. 'mavlink', 'coop')")
+    sim_time_ns: int = SimTime
+    payload: bytes = Field(description="Opaque application bytes")
+
+
+class NetDelivery(Message):
+    SCHEMA_ID: ClassVar[int] = 6
+    src: str = Field(description="Sending node id")
+    seq: int = Field(ge=0, description="Sender's sequence number [count]")
+    channel: str = Field(description="Application channel")
+    sent_ns: int = Field(ge=0, description="Simulation time the packet was sent [ns]")
+    delivered_ns: int = Field(ge=0, description="Simulated arrival time [ns]")
+    payload: bytes = Field(description="Opaque application bytes")
+
+
+class NetBundle(Message):
+    """Everything the network delivers to one node during one network phase."""
+
+    SCHEMA_ID: ClassVar[int] = 7
+    dst: str = Field(description="Receiving node id")
+    tick: int = Field(ge=0, description="Tick whose network phase delivered these [count]")
+    sim_time_ns: int = SimTime
+    packets: tuple[NetDelivery, ...] = Field(description="Deliveries in arrival order")
+
+
+class TargetTruth(Message):
+    """Ground truth of a ground target; agents must never subscribe to this."""
+
+    SCHEMA_ID: ClassVar[int] = 8
+    target_id: int = Field(ge=1, description="Target number (1-based)")
+    tick: int = Field(ge=0, description="Sync period index [count]")
+    sim_time_ns: int = SimTime
+    position_m: Vec3 = Field(description="Target reference point, world ENU [m]")
+    velocity_m_s: Vec3 = Field(description="Target velocity, world ENU [m/s]")
+    heading_rad: float = Field(description="Heading, counter-clockwise from east [rad]")
+
+
+class AgentStatus(Message):
+    """A UAV agent's mode and mission-layer phase, published when either changes."""
+
+    SCHEMA_ID: ClassVar[int] = 9
+    uav_id: int = Field(ge=1, description="UAV number (1-based)")
+    sim_time_ns: int = SimTime
+    mode: str = Field(description="Autopilot flight mode name (ArduCopter naming)")
+    armed: bool = Field(description="Motors armed")
+    mission_phase: str = Field(description="Mission-layer phase name")
+    detail: str = Field(default="", description="Free text for humans")
+
+
+class EndReason(str, Enum):
+    COMPLETED = "completed"
+    TIME_LIMIT = "time_limit"
+    PARTICIPANT_LOST = "participant_lost"
+    PARTICIPANT_TIMEOUT = "participant_timeout"
+    STARTUP_TIMEOUT = "startup_timeout"
+    INTERRUPTED = "interrupted"
+    ERROR = "error"
+
+
+class RunEnd(Message):
+    """Published once by the world when the run ends; every participant then exits."""
+
+    SCHEMA_ID: ClassVar[int] = 10
+    tick: int = Field(ge=0, description="Last tick started [count]")
+    sim_time_ns: int = SimTime
+    reason: EndReason = Field(description="Why the run ended")
+    detail: str = Field(default="", description="Human-readable cause (names participants)")
+
+
+class Progress(Message):
+    """World progress for the launcher's display (wall-clock figures are for humans only)."""
+
+    SCHEMA_ID: ClassVar[int] = 11
+    tick: int = Field(ge=0, description="Current tick [count]")
+    sim_time_ns: int = SimTime
+    rtf: float = Field(description="Real-time factor so far (sim seconds per wall second)")
+    phase: str = Field(description="Phase the barrier is waiting on, or 'starting'")
+    participants: tuple[str, ...] = Field(description="Registered participants")
+
+
+class StopRequest(Message):
+    """Ask the world to end the run (e.g. the launcher on Ctrl-C)."""
+
+    SCHEMA_ID: ClassVar[int] = 12
+    reason: EndReason = Field(default=EndReason.INTERRUPTED, description="Reason to record")
+    detail: str = Field(default="", description="Who asked and why")

@@ -1,0 +1,253 @@
+"""The scenario: one YAML file -> one validated, frozen model.
+
+Every section forbids unknown keys, so a typo is an error naming the key.
+``mtst schema`` prints the JSON schema of :class:`Scenario`.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names the field or the cause."""
+
+
+class Home(_Section):
+    lat_deg: float = Field(47.397742, ge=-90, le=90, description="Geodetic latitude of the world origin [deg]")
+    lon_deg: float = Field(8.545594, ge=-180, le=180, description="Geodetic longitude of the world origin [deg]")
+    alt_m: float = Field(488.0, description="Altitude of the world origin above mean sea level [m]")
+
+
+class Layout(_Section):
+    kind: Literal["grid", "line"] = Field("grid", description="How start positions are laid out")
+    spacing_m: float = Field(5.0, gt=0, description="Distance between neighbouring start positions [m]")
+    origin_m: tuple[float, float] = Field((0.0, 0.0), description="First start position, world ENU x, y [m]")
+
+
+class Airframe(_Section):
+    """Iris-class quadrotor (values after the PX4/ArduPilot Iris models)."""
+
+    mass_kg: float = Field(1.5, gt=0.1, le=25, description="Take-off mass [kg]")
+    arm_length_m: float = Field(0.25, gt=0.05, le=2, description="Centre to rotor axis [m]")
+    inertia_kg_m2: tuple[float, float, float] = Field(
+        (0.029125, 0.029125, 0.055225), description="Principal inertia about body x, y, z [kg m^2]"
+    )
+    max_thrust_per_rotor_n: float = Field(7.07, gt=0, description="Thrust of one rotor at full command [N]")
+    torque_per_thrust_m: float = Field(0.06, gt=0, description="Rotor drag torque / thrust ratio [N m / N]")
+    motor_time_constant_s: float = Field(0.025, gt=0, le=0.5, description="First-order motor lag [s]")
+    drag_coefficient: float = Field(0.35, ge=0, description="Body drag force per squared airspeed [N s^2/m^2]")
+    battery_capacity_wh: float = Field(36.6, gt=0, description="Usable battery energy when full (3S 3300 mAh) [Wh]")
+    battery_cells: int = Field(3, ge=1, le=14, description="Series cells of the LiPo battery [count]")
+
+
+class Uavs(_Section):
+    count: int = Field(9, ge=1, le=200, description="Number of UAVs [count]")
+    layout: Layout = Field(default_factory=Layout)
+    airframe: Airframe = Field(default_factory=Airframe)
+    mavlink_base_port: int = Field(
+        14560, ge=1024, le=65000,
+        description="UAV i listens for MAVLink (UDP) on base + i; the mission layer uses base + 1000 + i",
+    )
+
+
+class Timing(_Section):
+    sync_period_ms: int = Field(
+        20, ge=1, le=200,
+        description="Length of one barrier tick (UAV phase + network phase) [ms]; the autopilot runs once per tick",
+    )
+    physics_rate_hz: int = Field(1000, ge=500, le=10000, description="MuJoCo integration rate [Hz]")
+    mission_rate_hz: float = Field(
+        10.0, gt=0, le=1000,
+        description="Rate of the mission layer's MAVLink exchange with its autopilot [Hz]",
+    )
+    duration_s: float = Field(600.0, gt=0, description="Simulated time limit of the run [s]")
+    realtime_factor_max: float | None = Field(
+        None, gt=0,
+        description="Pace the run to at most this many simulated seconds per wall second (None = as fast as possible)",
+    )
+
+    @model_validator(mode="after")
+    def _commensurate(self) -> "Timing":
+        period_ns = self.sync_period_ms * 1_000_000
+        step_ns = 1_000_000_000 // self.physics_rate_hz
+        if 1_000_000_000 % self.physics_rate_hz or period_ns % step_ns:
+            raise ValueError(
+                f"sync_period_ms={self.sync_period_ms} is not a whole number of physics steps at "
+                f"physics_rate_hz={self.physics_rate_hz}"
+            )
+        if self.mission_rate_hz > 1000 / self.sync_period_ms:
+            raise ValueError(
+                f"mission_rate_hz={self.mission_rate_hz} is faster than the tick rate "
+                f"({1000 / self.sync_period_ms:g} Hz)"
+            )
+        return self
+
+
+class LossPolicy(str, Enum):
+    END = "end"
+    DROP = "drop"
+
+
+class Barrier(_Section):
+    startup_timeout_s: float = Field(120.0, gt=0, description="Wall time to wait for all participants to register [s]")
+    deadline_s: float = Field(10.0, gt=0, description="Wall time a participant may take for one phase [s]")
+    on_participant_loss: LossPolicy = Field(
+        LossPolicy.END,
+        description="'end': the run ends naming the participant; 'drop': it is removed and its UAV marked lost",
+    )
+
+
+class MissionKind(str, Enum):
+    SQUARE = "square"
+    IDLE = "idle"
+
+
+class Mission(_Section):
+    kind: MissionKind = Field(MissionKind.SQUARE, description="What each UAV's mission layer does")
+    altitude_m: float = Field(10.0, gt=0, le=500, description="Flight altitude above home [m]")
+    speed_m_s: float = Field(5.0, gt=0, le=30, description="Horizontal cruise speed [m/s]")
+    square_side_m: float = Field(40.0, gt=0, description="Side of the square flown by 'square' [m]")
+    hover_s: float = Field(5.0, ge=0, le=600, description="Hold time after take-off and at each corner [s]")
+    idle_uavs: tuple[int, ...] = Field(
+        (), description="UAVs whose mission layer stays idle (left to external MAVLink tools)"
+    )
+
+
+class Geofence(_Section):
+    enabled: bool = Field(True, description="Breach triggers RTL")
+    radius_m: float = Field(1500.0, gt=0, description="Horizontal distance from home [m]")
+    alt_max_m: float = Field(120.0, gt=0, description="Altitude above home [m]")
+
+
+class Wind(_Section):
+    mean_m_s: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="Mean wind, world ENU [m/s]")
+    gust_std_m_s: float = Field(0.3, ge=0, le=20, description="Std. dev. of the seeded gust process [m/s]")
+    gust_time_constant_s: float = Field(2.0, gt=0, description="Correlation time of the gusts [s]")
+
+
+class TargetMotion(str, Enum):
+    RANDOM_WAYPOINTS = "random_waypoints"
+    STILL = "still"
+
+
+class Target(_Section):
+    motion: TargetMotion = Field(TargetMotion.RANDOM_WAYPOINTS, description="Scripted motion model")
+    start_m: tuple[float, float] = Field((30.0, 30.0), description="Start position, world ENU x, y [m]")
+    speed_m_s: float = Field(1.4, ge=0, le=40, description="Walking speed [m/s]")
+    area_m: tuple[tuple[float, float], tuple[float, float]] = Field(
+        ((-100.0, -100.0), (100.0, 100.0)),
+        description="Box the random waypoints are drawn in: ((x_min, y_min), (x_max, y_max)) [m]",
+    )
+
+
+class Rerun(_Section):
+    rate_hz: float = Field(10.0, gt=0, le=1000, description="Simulated-time rate of visual logging [Hz]")
+
+
+class Scenario(_Section):
+    name: str = Field("unnamed", pattern=r"^[A-Za-z0-9_\-]+$", description="Scenario name")
+    seed: int = Field(0, ge=0, description="Seed of every random process in the run")
+    home: Home = Field(default_factory=Home)
+    uavs: Uavs = Field(default_factory=Uavs)
+    timing: Timing = Field(default_factory=Timing)
+    barrier: Barrier = Field(default_factory=Barrier)
+    mission: Mission = Field(default_factory=Mission)
+    geofence: Geofence = Field(default_factory=Geofence)
+    wind: Wind = Field(default_factory=Wind)
+    targets: tuple[Target, ...] = Field(default=(Target(),), description="Ground targets")
+    rerun: Rerun = Field(default_factory=Rerun)
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> "Scenario":
+        for uid in self.mission.idle_uavs:
+            if not 1 <= uid <= self.uavs.count:
+                raise ValueError(f"mission.idle_uavs names UAV {uid}, but uavs.count is {self.uavs.count}")
+        if self.mission.altitude_m > self.geofence.alt_max_m:
+            raise ValueError(
+                f"mission.altitude_m={self.mission.altitude_m} is above geofence.alt_max_m={self.geofence.alt_max_m}"
+            )
+        last = self.uavs.mavlink_base_port + 1000 + self.uavs.count
+        if last > 65535:
+            raise ValueError(f"uavs.mavlink_base_port too high for {self.uavs.count} UAVs (needs up to {last})")
+        return self
+
+    # Derived timing, in integer nanoseconds.
+    @property
+    def period_ns(self) -> int:
+        return self.timing.sync_period_ms * 1_000_000
+
+    @property
+    def physics_dt_ns(self) -> int:
+        return 1_000_000_000 // self.timing.physics_rate_hz
+
+    @property
+    def substeps(self) -> int:
+        return self.period_ns // self.physics_dt_ns
+
+    def start_positions(self) -> list[tuple[float, float]]:
+        """Start (and home) position of each UAV, world ENU x, y [m]; index 0 is UAV 1."""
+        lay = self.uavs.layout
+        n = self.uavs.count
+        ox, oy = lay.origin_m
+        if lay.kind == "line":
+            return [(ox + i * lay.spacing_m, oy) for i in range(n)]
+        cols = max(1, int(round(n ** 0.5)))
+        while cols * cols < n:
+            cols += 1
+        return [(ox + (i % cols) * lay.spacing_m, oy + (i // cols) * lay.spacing_m) for i in range(n)]
+
+    def mavlink_port(self, uav_id: int) -> int:
+        return self.uavs.mavlink_base_port + uav_id
+
+    def mission_link_port(self, uav_id: int) -> int:
+        return self.uavs.mavlink_base_port + 1000 + uav_id
+
+
+def _format_error(exc: ValidationError, source: str) -> str:
+    lines = [f"scenario {source} is invalid:"]
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: object, source: str = "<data>") -> Scenario:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario {source} is invalid: the top level must be a mapping, got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format_error(exc, source)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; ScenarioError names the file and the field."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"scenario {p}: cannot read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"scenario {p}: not valid YAML ({exc})") from None
+    return parse_scenario(data, str(p))
+
+
+def scenario_json_schema() -> dict:
+    return Scenario.model_json_schema()
