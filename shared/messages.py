@@ -36,16 +36,31 @@ class Message(BaseModel):
 SimTime = Field(ge=0, description="Simulation time of this message [ns], world clock")
 
 
+class Phase(str, Enum):
+    UAV = "uav"
+    NETWORK = "network"
+
+
 class Tick(Message):
-    """Published by the world at the start of each sync period (the clock)."""
+    """The clock: published by the world when a phase of a sync period starts.
+
+    ``Tick(k, uav)`` opens the UAV phase of period k (states for k are already
+    published); ``Tick(k, network)`` opens its network phase and says how many
+    packets each node sent, so the network participant knows when it has them all.
+    """
 
     SCHEMA_ID: ClassVar[int] = 1
     tick: int = Field(ge=0, description="Sync period index k [count]")
+    phase: Phase = Field(default=Phase.UAV, description="Phase of the period that starts now")
     sim_time_ns: int = SimTime
     period_ns: int = Field(gt=0, description="Length of one sync period [ns]")
     rx_nodes: tuple[str, ...] = Field(
         default=(),
-        description="Nodes that have a network delivery bundle for this tick on net/rx/<node>",
+        description="UAV phase: nodes that were sent a NetBundle by the previous network phase (net/rx/<node>)",
+    )
+    tx_counts: tuple[tuple[str, int], ...] = Field(
+        default=(),
+        description="Network phase: (node, packets it put on net/tx during the UAV phase) [count]",
     )
 
 
@@ -83,11 +98,6 @@ class ActuatorCommand(Message):
     gimbal_pitch_rad: float = Field(default=0.0, description="Commanded gimbal pitch from nadir [rad]")
 
 
-class Phase(str, Enum):
-    UAV = "uav"
-    NETWORK = "network"
-
-
 class PhaseDone(Message):
     """A participant reports that it finished its phase of a tick."""
 
@@ -96,9 +106,13 @@ class PhaseDone(Message):
     phase: Phase = Field(description="Which phase of the sync period was finished")
     tick: int = Field(ge=0, description="Sync period index [count]")
     sim_time_ns: int = SimTime
-    published: int = Field(
+    net_tx: int = Field(
         default=0, ge=0,
-        description="Messages this participant published for this tick before this report [count]",
+        description="Packets this participant put on net/tx for this tick before this report [count]",
+    )
+    delivered_to: tuple[str, ...] = Field(
+        default=(),
+        description="Network phase only: nodes that were sent a NetBundle for this tick",
     )
     finished: bool = Field(
         default=False, description="True when the participant has completed its whole task"
@@ -198,3 +212,15 @@ class StopRequest(Message):
     SCHEMA_ID: ClassVar[int] = 12
     reason: EndReason = Field(default=EndReason.INTERRUPTED, description="Reason to record")
     detail: str = Field(default="", description="Who asked and why")
+
+
+class Beacon(Message):
+    """Cooperative-awareness broadcast a UAV sends its neighbours (channel 'coop')."""
+
+    SCHEMA_ID: ClassVar[int] = 13
+    uav_id: int = Field(ge=1, description="Sender UAV number")
+    sim_time_ns: int = SimTime
+    position_m: Vec3 = Field(description="Sender position, world ENU [m]")
+    velocity_m_s: Vec3 = Field(description="Sender velocity, world ENU [m/s]")
+    mode: str = Field(description="Sender flight mode name")
+    battery_remaining: float = Field(ge=0, le=1, description="Sender state of charge [fraction]")

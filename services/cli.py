@@ -1,0 +1,148 @@
+"""``mtst``: one command for every service and the launcher.
+
+    mtst run [SCENARIO.yaml] --out DIR       start a whole run (router, world, agents)
+    mtst router --listen tcp/0.0.0.0:7447    a Zenoh router (no zenohd needed)
+    mtst world SCENARIO --run-id R ...       the world server
+    mtst agent SCENARIO --uav-id 3 ...       one UAV agent
+    mtst schema                              JSON schema of the scenario file
+    mtst check SCENARIO                      validate a scenario and exit
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from shared.bus import add_bus_arguments, run_id_from_args, settings_from_args
+from shared.scenario import ScenarioError, load_scenario, scenario_json_schema
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
+
+
+def _logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper()),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+
+
+def _parse_host_port(text: str) -> tuple[str, int]:
+    proto, _, rest = text.partition(":")
+    if proto != "udp" or ":" not in rest:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected udp:HOST:PORT")
+    host, _, port = rest.rpartition(":")
+    return host, int(port)
+
+
+def _parse_ids(text: str) -> list[int]:
+    ids: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.partition("-")
+        try:
+            ids.extend(range(int(a), int(b) + 1) if sep else [int(a)])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected ids like 1,3,5-9") from None
+    return ids
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mtst", description="cf-uavs-mtst co-simulation")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="start a whole run")
+    r.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))
+    r.add_argument("--out", default=None, help="results folder (default runs/<scenario>-<seed>)")
+    r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    r.add_argument("--rerun", default="none", metavar="spawn|connect[=URL]|none",
+                   help="live view: spawn a viewer, connect to one, or none (run.rrd is always written)")
+    r.add_argument("--router-port", type=int, default=0, help="TCP port of the run's Zenoh router (0 = any free)")
+    r.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="use an existing router instead of starting one")
+    r.add_argument("--only", default=None, help="start only these services: router,world,agents")
+    r.add_argument("--uav-ids", type=_parse_ids, default=None, help="agents to start, e.g. 5-9")
+    r.add_argument("--run-id", default=None)
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+
+    ro = sub.add_parser("router", help="a Zenoh router")
+    ro.add_argument("--listen", action="append", metavar="ENDPOINT", default=None)
+    ro.add_argument("--connect", action="append", metavar="ENDPOINT", default=None)
+
+    w = sub.add_parser("world", help="the world server")
+    w.add_argument("scenario")
+    w.add_argument("--out", default=None)
+    w.add_argument("--seed", type=int, default=None)
+    w.add_argument("--rerun", default="none")
+    add_bus_arguments(w)
+
+    a = sub.add_parser("agent", help="one UAV agent")
+    a.add_argument("scenario")
+    a.add_argument("--uav-id", type=int, required=True)
+    a.add_argument("--seed", type=int, default=None)
+    a.add_argument("--mavlink-port", type=int, default=None, help="public MAVLink UDP port (default from scenario)")
+    a.add_argument("--mavlink-out", action="append", type=_parse_host_port, default=[],
+                   metavar="udp:HOST:PORT", help="also stream telemetry to this address (e.g. QGC on 14550)")
+    add_bus_arguments(a)
+
+    sub.add_parser("schema", help="print the scenario JSON schema")
+    c = sub.add_parser("check", help="validate a scenario")
+    c.add_argument("scenario")
+    return p
+
+
+def load(path: str, seed: int | None):
+    sc = load_scenario(path)
+    if seed is not None:
+        sc = sc.model_copy(update={"seed": seed})
+    return sc
+
+
+def _rerun_args(text: str) -> tuple[str, str | None]:
+    mode, _, url = text.partition("=")
+    if mode not in ("spawn", "connect", "none"):
+        raise ScenarioError(f"--rerun {text!r}: expected spawn, connect[=URL] or none")
+    return mode, url or None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _logging(args.log_level)
+    try:
+        if args.cmd == "schema":
+            print(json.dumps(scenario_json_schema(), indent=2))
+            return 0
+        if args.cmd == "check":
+            sc = load_scenario(args.scenario)
+            print(f"{args.scenario}: ok ({sc.uavs.count} UAVs, seed {sc.seed})")
+            return 0
+        if args.cmd == "router":
+            from services.launcher.router import serve_router
+
+            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.connect or [])
+        if args.cmd == "world":
+            from services.world.server import serve
+
+            sc = load(args.scenario, args.seed)
+            mode, url = _rerun_args(args.rerun)
+            return serve(sc, run_id_from_args(args), settings_from_args(args),
+                         Path(args.out) if args.out else None, mode, url, args.scenario)
+        if args.cmd == "agent":
+            from services.uav_agent.agent import serve
+
+            sc = load(args.scenario, args.seed)
+            return serve(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
+                         tuple(args.mavlink_out), args.mavlink_port)
+        if args.cmd == "run":
+            from services.launcher.launcher import launch
+
+            _rerun_args(args.rerun)
+            return launch(args)
+    except ScenarioError as exc:
+        print(f"mtst: {exc}", file=sys.stderr)
+        return 2
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

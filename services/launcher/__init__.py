@@ -1,0 +1,1 @@
+"""The local process launcher (``mtst run``) and the router command."""

@@ -1,0 +1,296 @@
+"""``mtst run``: start the router, the world and the agents of a scenario, and stop them all.
+
+Everything that can be checked before a process starts is checked first (the
+scenario, the output folder, every port the run will bind), so a broken setup
+fails with a message naming the cause and nothing to clean up. Children run
+in their own sessions and die with the launcher (PR_SET_PDEATHSIG); on the
+world's end, on Ctrl-C or on SIGTERM every child is stopped and waited for.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys
+from shared.scenario import Scenario, ScenarioError, load_scenario
+
+log = logging.getLogger("mtst.launcher")
+
+ROUTER_READY_TIMEOUT_S = 20.0
+WORLD_STOP_GRACE_S = 30.0
+CHILD_STOP_GRACE_S = 10.0
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_setup() -> None:  # runs in the child between fork and exec
+    os.setsid()
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass  # not Linux: children still stop through the world's run/end
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _check_udp(port: int, what: str) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError as exc:
+            raise ScenarioError(f"port {port} ({what}) is in use: {exc.strerror}") from None
+
+
+def _check_tcp(port: int, what: str) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError as exc:
+            raise ScenarioError(f"port {port} ({what}) is in use: {exc.strerror}") from None
+
+
+def preflight(sc: Scenario, uav_ids: list[int], router_port: int | None) -> None:
+    """Every port the run binds, before any process starts."""
+    for i in uav_ids:
+        _check_udp(sc.mavlink_port(i), f"UAV {i} MAVLink, uavs.mavlink_base_port + {i}")
+        _check_udp(sc.mission_link_port(i), f"UAV {i} mission link, uavs.mavlink_base_port + 1000 + {i}")
+    if router_port:
+        _check_tcp(router_port, "Zenoh router, --router-port")
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+
+class Launcher:
+    def __init__(self, sc: Scenario, scenario_path: str, out: Path, run_id: str, services: set[str],
+                 uav_ids: list[int], connect: list[str], router_port: int, rerun: str, quiet: bool,
+                 seed_override: int | None):
+        self.sc = sc
+        self.scenario_path = scenario_path
+        self.out = out
+        self.run_id = run_id
+        self.services = services
+        self.uav_ids = uav_ids
+        self.connect = list(connect)
+        self.router_port = router_port
+        self.rerun = rerun
+        self.quiet = quiet
+        self.seed_override = seed_override
+        self.children: list[Child] = []
+        self.stop = threading.Event()
+        self.progress: m.Progress | None = None
+        self.end: m.RunEnd | None = None
+
+    def _spawn(self, name: str, args: list[str]) -> Child:
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        path = logs / f"{name}.log"
+        fh = open(path, "wb")
+        env = dict(os.environ)
+        env.setdefault("MUJOCO_GL", "egl")
+        proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args], stdout=fh, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, preexec_fn=_child_setup, env=env,
+                                cwd=str(Path(__file__).resolve().parents[2]))
+        fh.close()
+        child = Child(name, proc, path)
+        self.children.append(child)
+        return child
+
+    def _bus_args(self) -> list[str]:
+        out = ["--run-id", self.run_id]
+        for ep in self.connect:
+            out += ["--connect", ep]
+        return out
+
+    def _seed_args(self) -> list[str]:
+        return ["--seed", str(self.seed_override)] if self.seed_override is not None else []
+
+    def _wait_router(self, port: int, child: Child) -> None:
+        deadline = time.monotonic() + ROUTER_READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if child.proc.poll() is not None:
+                raise RuntimeError(f"router exited with code {child.proc.returncode}; see {child.log_path}")
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    return
+            time.sleep(0.05)
+        raise RuntimeError(f"router did not listen on port {port} within {ROUTER_READY_TIMEOUT_S:g} s")
+
+    def start(self) -> None:
+        if "router" in self.services:
+            port = self.router_port or _free_tcp_port()
+            r = self._spawn("router", ["router", "--listen", f"tcp/0.0.0.0:{port}"])
+            self._wait_router(port, r)
+            self.connect = [f"tcp/127.0.0.1:{port}"] + self.connect
+        if not self.connect:
+            raise ScenarioError("no router: start one (default) or give --connect ENDPOINT")
+        if "world" in self.services:
+            self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
+                                  *self._seed_args(), *self._bus_args()])
+        if "agents" in self.services:
+            for i in self.uav_ids:
+                self._spawn(f"uav{i}", ["agent", self.scenario_path, "--uav-id", str(i),
+                                        *self._seed_args(), *self._bus_args()])
+                if not self.quiet:
+                    print(f"UAV {i}: MAVLink udp:127.0.0.1:{self.sc.mavlink_port(i)}", flush=True)
+
+    def _watch(self, session) -> None:
+        keys = Keys(self.run_id)
+
+        def on_progress(sample):
+            try:
+                self.progress = codec.decode(m.Progress, sample.payload.to_bytes())
+            except codec.DecodeError as exc:
+                log.error("bad progress message: %s", exc)
+
+        def on_end(sample):
+            try:
+                self.end = codec.decode(m.RunEnd, sample.payload.to_bytes())
+            except codec.DecodeError as exc:
+                log.error("bad run/end message: %s", exc)
+
+        self._subs = [session.declare_subscriber(keys.run_progress(), on_progress),
+                      session.declare_subscriber(keys.run_end(), on_end)]
+
+    def request_stop(self, session, detail: str) -> None:
+        session.put(Keys(self.run_id).run_stop(),
+                    codec.encode(m.StopRequest(reason=m.EndReason.INTERRUPTED, detail=detail)))
+
+    def supervise(self) -> int:
+        bus = BusSettings(mode="client", connect=tuple(self.connect))
+        world = next((c for c in self.children if c.name == "world"), None)
+        with open_session(bus) as session:
+            self._watch(session)
+            stop_sent_at: float | None = None
+            last_line = 0.0
+            while True:
+                if self.stop.is_set() and stop_sent_at is None:
+                    stop_sent_at = time.monotonic()
+                    self.request_stop(session, "launcher interrupted (Ctrl-C or SIGTERM)")
+                    if world is None:
+                        break
+                    if not self.quiet:
+                        print("\nstopping: asked the world to end the run", flush=True)
+                if world is not None and world.proc.poll() is not None:
+                    break
+                if world is None and self.end is not None:
+                    break
+                if world is None and all(c.proc.poll() is not None for c in self.children if c.name != "router"):
+                    break
+                if stop_sent_at is not None and time.monotonic() - stop_sent_at > WORLD_STOP_GRACE_S:
+                    log.error("world did not end within %g s of the stop request", WORLD_STOP_GRACE_S)
+                    break
+                now = time.monotonic()
+                if not self.quiet and self.progress is not None and now - last_line > 1.0:
+                    last_line = now
+                    p = self.progress
+                    print(f"\r[sim {p.sim_time_ns / 1e9:8.2f} s | RTF {p.rtf:6.2f} | {p.phase} | "
+                          f"{len(p.participants)} participants]", end="", flush=True)
+                time.sleep(0.1)
+        if not self.quiet:
+            print(flush=True)
+        self.shutdown()
+        return self.finish(world)
+
+    def shutdown(self) -> None:
+        """Agents end on the world's run/end; whatever is still running is terminated, then killed."""
+        deadline = time.monotonic() + CHILD_STOP_GRACE_S
+        order = [c for c in self.children if c.name != "router"] + [c for c in self.children if c.name == "router"]
+        for c in order:
+            if c.name == "router":
+                if c.proc.poll() is None:
+                    c.proc.terminate()
+                continue
+            while c.proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if c.proc.poll() is None:
+                c.proc.terminate()
+        for c in order:
+            try:
+                c.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                log.error("%s did not stop on SIGTERM; killing it", c.name)
+                c.proc.kill()
+                c.proc.wait()
+
+    def finish(self, world: Child | None) -> int:
+        metrics_path = self.out / "metrics.json"
+        if world is None:
+            return 0
+        codes = {c.name: c.proc.returncode for c in self.children}
+        if not metrics_path.exists():
+            reason = self.end.reason.value if self.end else m.EndReason.ERROR.value
+            detail = f"world exited with code {world.proc.returncode} without writing results; see {world.log_path}"
+            metrics_path.write_text(json.dumps({
+                "scenario": self.sc.name, "seed": self.sc.seed, "uavs": self.sc.uavs.count,
+                "end_reason": reason, "end_detail": detail, "exit_codes": codes}, indent=2))
+            print(f"mtst: {detail}", file=sys.stderr)
+            return 1
+        met = json.loads(metrics_path.read_text())
+        met["exit_codes"] = codes
+        metrics_path.write_text(json.dumps(met, indent=2))
+        if not self.quiet:
+            print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
+                  f"  sim {met.get('sim_time_s', 0):.2f} s in {met.get('wall_time_s', 0):.2f} s "
+                  f"(RTF {met.get('rtf', 0):.2f}); results in {self.out}", flush=True)
+        return 0 if met.get("end_reason") in ("completed", "time_limit") else 1
+
+
+def launch(args) -> int:
+    sc = load_scenario(args.scenario)
+    if args.seed is not None:
+        sc = sc.model_copy(update={"seed": args.seed})
+    services = {"router", "world", "agents"} if not args.only else set(args.only.split(","))
+    unknown = services - {"router", "world", "agents"}
+    if unknown:
+        raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, agents)")
+    if args.connect and "router" in services and not args.only:
+        services.discard("router")
+    uav_ids = args.uav_ids or list(range(1, sc.uavs.count + 1))
+    bad = [i for i in uav_ids if not 1 <= i <= sc.uavs.count]
+    if bad:
+        raise ScenarioError(f"--uav-ids {bad} outside 1..{sc.uavs.count} (uavs.count)")
+    out = Path(args.out or f"runs/{sc.name}-{sc.seed}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").unlink(missing_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out {out}: {exc.strerror}") from None
+    preflight(sc, uav_ids if "agents" in services else [], args.router_port if "router" in services else None)
+    run_id = args.run_id or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
+    launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
+                        args.connect or [], args.router_port, args.rerun, args.quiet, args.seed)
+
+    def on_signal(signum, _frame):
+        launcher.stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        launcher.start()
+        return launcher.supervise()
+    except BaseException:
+        launcher.shutdown()
+        raise

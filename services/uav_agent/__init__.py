@@ -1,0 +1,1 @@
+"""UAV agent: autopilot, MAVLink endpoint and mission layer of one vehicle."""

@@ -1,0 +1,265 @@
+"""The UAV agent process: one vehicle's autopilot, MAVLink endpoint and mission layer on the bus.
+
+Per tick k, once it holds ``Tick(k, uav)``, its own ``UavState(k)`` and every
+network bundle the tick announces for it:
+  1. hand the delivered packets to their consumers (neighbour beacons);
+  2. MAVLink: stream due telemetry; on mission ticks run the deterministic
+     exchange with the mission layer (autopilot batch + marker, mission layer
+     batch + marker); then drain external tools (MAVProxy, QGC);
+  3. step the autopilot: sensors in, motor commands out;
+  4. publish the actuators, any outgoing packets, status changes, and last
+     ``PhaseDone(k, uav)`` with the count of packets sent.
+The order is fixed, so a run is reproducible; only an external MAVLink tool
+can change its course.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys, uav_node
+from shared.scenario import MissionKind, Scenario
+from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
+from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
+from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan
+
+log = logging.getLogger("mtst.agent")
+
+BEACON_PERIOD_NS = 1_000_000_000
+
+
+def autopilot_config(sc: Scenario, uav_id: int) -> AutopilotConfig:
+    af = sc.uavs.airframe
+    return AutopilotConfig(
+        uav_id=uav_id, home_lat_deg=sc.home.lat_deg, home_lon_deg=sc.home.lon_deg, home_alt_m=sc.home.alt_m,
+        period_s=sc.period_ns / 1e9, mass_kg=af.mass_kg, max_thrust_per_rotor_n=af.max_thrust_per_rotor_n,
+        arm_length_m=af.arm_length_m, torque_per_thrust_m=af.torque_per_thrust_m,
+        inertia_kg_m2=af.inertia_kg_m2, motor_time_constant_s=af.motor_time_constant_s,
+    )
+
+
+def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
+    """Scenario values that map onto autopilot parameters."""
+    p = ap.params
+    p["SYSID_THISMAV"] = float(uav_id)
+    p["FENCE_ENABLE"] = 1.0 if sc.geofence.enabled else 0.0
+    p["FENCE_RADIUS"] = float(sc.geofence.radius_m)
+    p["FENCE_ALT_MAX"] = float(sc.geofence.alt_max_m)
+    p["WPNAV_SPEED"] = float(sc.mission.speed_m_s * 100.0)
+
+
+def mission_plan(sc: Scenario, uav_id: int):
+    if sc.mission.kind == MissionKind.IDLE or uav_id in sc.mission.idle_uavs:
+        return IdlePlan()
+    mi = sc.mission
+    return SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s, hover_s=mi.hover_s)
+
+
+def sensors_from_state(s: m.UavState) -> Sensors:
+    return Sensors(
+        sim_time_ns=s.sim_time_ns,
+        position_m=np.array(s.position_m),
+        velocity_m_s=np.array(s.velocity_m_s),
+        quaternion_wxyz=np.array(s.quaternion_wxyz),
+        angular_velocity_rad_s=np.array(s.angular_velocity_rad_s),
+        specific_force_m_s2=np.array(s.specific_force_m_s2),
+        battery_voltage_v=s.battery_voltage_v,
+        battery_current_a=s.battery_current_a,
+        battery_remaining=s.battery_remaining,
+        gimbal_pitch_rad=s.gimbal_pitch_rad,
+        on_ground=s.on_ground,
+    )
+
+
+class Agent:
+    def __init__(self, sc: Scenario, uav_id: int, run_id: str, bus: BusSettings,
+                 mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None):
+        if not 1 <= uav_id <= sc.uavs.count:
+            raise ValueError(f"--uav-id {uav_id} is outside 1..{sc.uavs.count} (uavs.count)")
+        self.sc = sc
+        self.uav_id = uav_id
+        self.node = uav_node(uav_id)
+        self.keys = Keys(run_id)
+        self.bus = bus
+        self.autopilot = Autopilot(autopilot_config(sc, uav_id))
+        configure_autopilot(self.autopilot, sc, uav_id)
+        self.public_port = mavlink_port or sc.mavlink_port(uav_id)
+        self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
+                                        mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs)
+        self.plan = mission_plan(sc, uav_id)
+        self.mission: MissionLayer | None = None
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.ticks: dict[int, m.Tick] = {}
+        self.states: dict[int, m.UavState] = {}
+        self.bundles: dict[int, m.NetBundle] = {}
+        self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
+        self.seq = 0
+        self.next_beacon_ns = 0
+        self.neighbours: dict[int, m.Beacon] = {}
+        self.beacons_heard = 0
+        self.malformed = 0
+        self.last_status: tuple | None = None
+        self.end: m.RunEnd | None = None
+
+    def _on(self, model, tag):
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                self.events.put((tag, codec.decode(model, sample.payload.to_bytes())))
+            except codec.DecodeError as exc:
+                self.events.put(("bad", str(sample.key_expr), exc))
+        return cb
+
+    def _on_world(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.events.put(("world_gone",))
+
+    def run(self) -> int:
+        self.endpoint.open()
+        print(f"UAV {self.uav_id}: MAVLink on udp:0.0.0.0:{self.public_port} "
+              f"(e.g. mavproxy.py --master=udpout:127.0.0.1:{self.public_port})", flush=True)
+        self.mission = MissionLayer(self.uav_id, self.sc.mission_link_port(self.uav_id), self.plan)
+        k = self.keys
+        try:
+            with open_session(self.bus) as session:
+                subs = [
+                    session.declare_subscriber(k.clock(), self._on(m.Tick, "tick")),
+                    session.declare_subscriber(k.uav_state(self.uav_id), self._on(m.UavState, "state")),
+                    session.declare_subscriber(k.net_rx(self.node), self._on(m.NetBundle, "rx")),
+                    session.declare_subscriber(k.run_end(), self._on(m.RunEnd, "end")),
+                    session.liveliness().declare_subscriber(f"{k.prefix}/world/alive", self._on_world),
+                ]
+                self.pub_act = session.declare_publisher(k.uav_actuators(self.uav_id))
+                self.pub_status = session.declare_publisher(k.uav_status(self.uav_id))
+                self.pub_tx = session.declare_publisher(k.net_tx(self.node))
+                self.pub_done = session.declare_publisher(k.phase_done(self.node))
+                token = session.liveliness().declare_token(k.participant_token(m.Phase.UAV, self.node))
+                try:
+                    return self._loop()
+                finally:
+                    token.undeclare()
+                    for s in subs:
+                        s.undeclare()
+        finally:
+            self.endpoint.close()
+            self.mission.close()
+
+    def _loop(self) -> int:
+        while True:
+            ev = self.events.get()
+            tag = ev[0]
+            if tag == "tick":
+                t: m.Tick = ev[1]
+                if t.phase == m.Phase.UAV:
+                    self.ticks[t.tick] = t
+            elif tag == "state":
+                self.states[ev[1].tick] = ev[1]
+            elif tag == "rx":
+                self.bundles[ev[1].tick] = ev[1]
+            elif tag == "end":
+                self.end = ev[1]
+                log.info("UAV %d: run ended (%s)", self.uav_id, self.end.reason.value)
+                return 0
+            elif tag == "world_gone":
+                log.error("UAV %d: the world server went away; exiting", self.uav_id)
+                return 1
+            elif tag == "stop":
+                return 0
+            elif tag == "bad":
+                self.malformed += 1
+                log.error("UAV %d: malformed message on %s: %s", self.uav_id, ev[1], ev[2])
+            self._try_steps()
+
+    def _ready(self, tick: int) -> bool:
+        t = self.ticks.get(tick)
+        if t is None or tick not in self.states:
+            return False
+        return self.node not in t.rx_nodes or (tick - 1) in self.bundles
+
+    def _try_steps(self) -> None:
+        for tick in sorted(self.ticks):
+            if not self._ready(tick):
+                return
+            self.step(tick)
+            self.ticks.pop(tick)
+            self.states.pop(tick)
+            self.bundles.pop(tick - 1, None)
+
+    def step(self, tick: int) -> None:
+        state = self.states[tick]
+        now = state.sim_time_ns
+        bundle = self.bundles.get(tick - 1)
+        if bundle is not None:
+            self._deliver(bundle)
+        ep = self.endpoint
+        ep.publish_telemetry(now)
+        if tick % self.mission_every == 0:
+            ep.send_marker(now)
+            self.mission.step(now)
+            ep.read_mission_link()
+        ep.poll_external()
+        motors, gimbal = self.autopilot.step(sensors_from_state(state))
+        self.pub_act.put(codec.encode(m.ActuatorCommand(
+            uav_id=self.uav_id, tick=tick, sim_time_ns=now, motors=tuple(motors), gimbal_pitch_rad=gimbal)))
+        sent = 0
+        if now >= self.next_beacon_ns:
+            self.next_beacon_ns = now + BEACON_PERIOD_NS
+            ap = self.autopilot
+            beacon = m.Beacon(uav_id=self.uav_id, sim_time_ns=now, position_m=state.position_m,
+                              velocity_m_s=state.velocity_m_s, mode=Mode(ap.mode).name,
+                              battery_remaining=state.battery_remaining)
+            self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="*", seq=self.seq, channel="coop",
+                                                     sim_time_ns=now, payload=codec.encode(beacon))))
+            self.seq += 1
+            sent += 1
+        self._publish_status(now)
+        self.pub_done.put(codec.encode(m.PhaseDone(
+            participant=self.node, phase=m.Phase.UAV, tick=tick, sim_time_ns=now, net_tx=sent,
+            finished=self.mission.finished)))
+
+    def _deliver(self, bundle: m.NetBundle) -> None:
+        for d in bundle.packets:
+            if d.channel == "coop":
+                try:
+                    b = codec.decode(m.Beacon, d.payload)
+                except codec.DecodeError as exc:
+                    self.malformed += 1
+                    log.error("UAV %d: malformed beacon from %s: %s", self.uav_id, d.src, exc)
+                    continue
+                self.neighbours[b.uav_id] = b
+                self.beacons_heard += 1
+            else:
+                self.malformed += 1
+                log.error("UAV %d: packet on unknown channel %r from %s", self.uav_id, d.channel, d.src)
+
+    def _publish_status(self, now: int) -> None:
+        ap = self.autopilot
+        mission = self.mission
+        cur = (int(ap.mode), bool(ap.armed), mission.phase, mission.error or "")
+        if cur == self.last_status:
+            return
+        self.last_status = cur
+        self.pub_status.put(codec.encode(m.AgentStatus(
+            uav_id=self.uav_id, sim_time_ns=now, mode=Mode(ap.mode).name, armed=bool(ap.armed),
+            mission_phase=mission.phase, detail=mission.error or "")))
+
+
+def serve(sc: Scenario, uav_id: int, run_id: str, bus: BusSettings,
+          mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None) -> int:
+    agent = Agent(sc, uav_id, run_id, bus, mavlink_outputs, mavlink_port)
+
+    def on_signal(signum, _frame):
+        agent.events.put(("stop",))
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    return agent.run()

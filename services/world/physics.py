@@ -1,0 +1,236 @@
+"""The world's physics core: MuJoCo stepping, drag and wind, battery, targets.
+
+Pure of any bus or renderer: :class:`Physics` takes actuator commands and
+returns vehicle states, so it is used by the world server and, unchanged, by
+tests and tools that fly a UAV without the bus. Everything random draws from
+one seeded generator per process (wind gusts, target waypoints), so a run is a
+function of its scenario and seed.
+
+Tick structure (one sync period of ``sc.period_ns``):
+  1. the commands received for tick k are written into ``data.ctrl``;
+  2. drag and wind forces are set from the state at the start of the tick;
+  3. ``mj_step`` runs ``sc.substeps`` physics steps in C (motor lag included);
+  4. battery, gimbal and targets advance by one period.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import mujoco
+import numpy as np
+
+from shared import messages as m
+from shared.scenario import Scenario, TargetMotion
+from services.world.model import build_mjcf, target_body, uav_body
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+AIR_DENSITY = 1.225  # kg/m^3
+PROP_DIAMETER_M = 0.254  # 10 inch
+FIGURE_OF_MERIT = 0.7  # rotor aerodynamic efficiency in hover (momentum theory)
+MOTOR_ESC_EFFICIENCY = 0.8
+AVIONICS_POWER_W = 6.0
+CELL_INTERNAL_RESISTANCE_OHM = 0.008
+ANGULAR_DAMPING_NMS = 0.003  # rotational aerodynamic damping of the airframe
+GIMBAL_RATE_RAD_S = 1.5
+GIMBAL_MAX_RAD = 1.5
+
+
+def cell_open_circuit_v(soc: float) -> float:
+    """LiPo open-circuit cell voltage against state of charge (piecewise linear)."""
+    pts = ((0.0, 3.3), (0.1, 3.6), (0.2, 3.7), (0.8, 3.95), (1.0, 4.2))
+    soc = min(1.0, max(0.0, soc))
+    for (s0, v0), (s1, v1) in zip(pts, pts[1:]):
+        if soc <= s1:
+            return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
+    return pts[-1][1]
+
+
+class Physics:
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(sc))
+        self.data = mujoco.MjData(self.model)
+        self.n = sc.uavs.count
+        self.period_s = sc.period_ns / 1e9
+        self.rng = np.random.Generator(np.random.PCG64(sc.seed))
+        mdl = self.model
+        self.body_ids = np.array([mdl.body(uav_body(i)).id for i in range(1, self.n + 1)])
+        jids = [mdl.joint(f"{uav_body(i)}_free").id for i in range(1, self.n + 1)]
+        self.qadr = np.array([mdl.jnt_qposadr[j] for j in jids])
+        self.vadr = np.array([mdl.jnt_dofadr[j] for j in jids])
+        self.act_ids = np.array(
+            [[mdl.actuator(f"{uav_body(i)}_m{k}").id for k in range(1, 5)] for i in range(1, self.n + 1)]
+        )
+        self.ground_geom = mdl.geom("ground").id
+        geom_uav = np.full(mdl.ngeom, -1, dtype=np.int64)
+        for idx, bid in enumerate(self.body_ids):
+            geom_uav[mdl.geom_bodyid == bid] = idx
+        self.geom_uav = geom_uav
+        self.target_mocap = [
+            mdl.body_mocapid[mdl.body(target_body(j)).id] for j in range(1, len(sc.targets) + 1)
+        ]
+        af = sc.uavs.airframe
+        self.tmax = af.max_thrust_per_rotor_n
+        self.drag_c = af.drag_coefficient
+        self.capacity_j = af.battery_capacity_wh * 3600.0
+        self.cells = af.battery_cells
+        self.energy_j = np.full(self.n, self.capacity_j)
+        self.current_a = np.zeros(self.n)
+        self.voltage_v = np.array([self.cells * cell_open_circuit_v(1.0)] * self.n)
+        self.gimbal = np.zeros(self.n)
+        self.gimbal_cmd = np.zeros(self.n)
+        self.lost = np.zeros(self.n, dtype=bool)
+        self.on_ground = np.ones(self.n, dtype=bool)
+        # Wind: mean + first-order Gauss-Markov gust per UAV.
+        self.wind_mean = np.array(sc.wind.mean_m_s)
+        self.gust = np.zeros((self.n, 3))
+        # Targets: kinematic, scripted.
+        self.target_pos = np.array([[t.start_m[0], t.start_m[1], 0.0] for t in sc.targets]).reshape(-1, 3)
+        self.target_vel = np.zeros_like(self.target_pos)
+        self.target_goal = [self._draw_goal(j) for j in range(len(sc.targets))]
+        self.target_heading = np.zeros(len(sc.targets))
+        self.v_start = np.zeros((self.n, 3))
+        self.accel_world = np.zeros((self.n, 3))
+        mujoco.mj_forward(self.model, self.data)
+        self._update_contacts()
+
+    # ----- inputs -----
+    def apply(self, uav_id: int, motors, gimbal_pitch_rad: float) -> None:
+        i = uav_id - 1
+        if self.lost[i]:
+            return
+        self.data.ctrl[self.act_ids[i]] = np.clip(np.asarray(motors, dtype=float), 0.0, 1.0)
+        self.gimbal_cmd[i] = min(GIMBAL_MAX_RAD, max(0.0, float(gimbal_pitch_rad)))
+
+    def mark_lost(self, uav_id: int) -> None:
+        """A dropped participant's UAV: motors stop and it stays down."""
+        i = uav_id - 1
+        self.lost[i] = True
+        self.data.ctrl[self.act_ids[i]] = 0.0
+
+    # ----- stepping -----
+    def step_tick(self) -> None:
+        d = self.data
+        dt = self.period_s
+        vel = d.qvel[self.vadr[:, None] + np.arange(3)]
+        # Gusts: exact discretisation of a first-order Gauss-Markov process.
+        tau = self.sc.wind.gust_time_constant_s
+        phi = math.exp(-dt / tau)
+        sigma = self.sc.wind.gust_std_m_s
+        self.gust = phi * self.gust + sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal((self.n, 3))
+        air = vel - (self.wind_mean + self.gust)
+        speed = np.linalg.norm(air, axis=1, keepdims=True)
+        d.xfrc_applied[self.body_ids, 0:3] = -self.drag_c * speed * air
+        omega_body = d.qvel[self.vadr[:, None] + np.arange(3, 6)]
+        rot = d.xmat[self.body_ids].reshape(-1, 3, 3)
+        d.xfrc_applied[self.body_ids, 3:6] = -ANGULAR_DAMPING_NMS * np.einsum("nij,nj->ni", rot, omega_body)
+        self.v_start = vel.copy()
+        mujoco.mj_step(self.model, d, nstep=self.sc.substeps)
+        vel_end = d.qvel[self.vadr[:, None] + np.arange(3)]
+        self.accel_world = (vel_end - self.v_start) / dt
+        self._update_battery(dt)
+        step = GIMBAL_RATE_RAD_S * dt
+        self.gimbal += np.clip(self.gimbal_cmd - self.gimbal, -step, step)
+        self._update_targets(dt)
+        self._update_contacts()
+
+    def _update_battery(self, dt: float) -> None:
+        thrust = self.data.act[self.act_ids] * self.tmax  # (n, 4) N
+        area = math.pi * (PROP_DIAMETER_M / 2) ** 2
+        p_ideal = np.sum(np.power(np.maximum(thrust, 0.0), 1.5), axis=1) / math.sqrt(2 * AIR_DENSITY * area)
+        p_elec = p_ideal / (FIGURE_OF_MERIT * MOTOR_ESC_EFFICIENCY) + AVIONICS_POWER_W
+        p_elec[self.lost] = 0.0
+        soc = np.clip(self.energy_j / self.capacity_j, 0.0, 1.0)
+        ocv = np.array([self.cells * cell_open_circuit_v(s) for s in soc])
+        r = self.cells * CELL_INTERNAL_RESISTANCE_OHM
+        # P = V I with V = OCV - I R  ->  I = (OCV - sqrt(OCV^2 - 4 R P)) / (2 R)
+        disc = np.maximum(ocv * ocv - 4 * r * p_elec, 0.0)
+        self.current_a = (ocv - np.sqrt(disc)) / (2 * r)
+        self.voltage_v = ocv - self.current_a * r
+        self.energy_j = np.maximum(self.energy_j - p_elec * dt, 0.0)
+
+    def _draw_goal(self, j: int) -> np.ndarray:
+        (x0, y0), (x1, y1) = self.sc.targets[j].area_m
+        return np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1), 0.0])
+
+    def _update_targets(self, dt: float) -> None:
+        for j, t in enumerate(self.sc.targets):
+            if t.motion == TargetMotion.STILL or t.speed_m_s == 0:
+                self.target_vel[j] = 0.0
+            else:
+                delta = self.target_goal[j] - self.target_pos[j]
+                dist = float(np.linalg.norm(delta))
+                if dist < 0.5:
+                    self.target_goal[j] = self._draw_goal(j)
+                    delta = self.target_goal[j] - self.target_pos[j]
+                    dist = float(np.linalg.norm(delta))
+                v = delta / max(dist, 1e-9) * min(t.speed_m_s, dist / dt)
+                self.target_vel[j] = v
+                self.target_pos[j] = self.target_pos[j] + v * dt
+                if dist > 1e-9:
+                    self.target_heading[j] = math.atan2(v[1], v[0])
+            self.data.mocap_pos[self.target_mocap[j]] = self.target_pos[j]
+            h = self.target_heading[j]
+            self.data.mocap_quat[self.target_mocap[j]] = (math.cos(h / 2), 0.0, 0.0, math.sin(h / 2))
+
+    def _update_contacts(self) -> None:
+        d = self.data
+        on = np.zeros(self.n, dtype=bool)
+        if d.ncon:
+            g = d.contact.geom[: d.ncon]
+            for g1, g2 in g:
+                if g1 == self.ground_geom and self.geom_uav[g2] >= 0:
+                    on[self.geom_uav[g2]] = True
+                elif g2 == self.ground_geom and self.geom_uav[g1] >= 0:
+                    on[self.geom_uav[g1]] = True
+        self.on_ground = on
+
+    # ----- outputs -----
+    def position(self, uav_id: int) -> np.ndarray:
+        a = self.qadr[uav_id - 1]
+        return self.data.qpos[a:a + 3].copy()
+
+    def uav_state(self, uav_id: int, tick: int, sim_time_ns: int) -> m.UavState:
+        i = uav_id - 1
+        d = self.data
+        a, v = self.qadr[i], self.vadr[i]
+        q = d.qpos[a + 3:a + 7]
+        rot = d.xmat[self.body_ids[i]].reshape(3, 3)
+        f_body = rot.T @ (self.accel_world[i] - GRAVITY)
+        return m.UavState(
+            uav_id=uav_id,
+            tick=tick,
+            sim_time_ns=sim_time_ns,
+            position_m=tuple(d.qpos[a:a + 3].tolist()),
+            velocity_m_s=tuple(d.qvel[v:v + 3].tolist()),
+            quaternion_wxyz=tuple(q.tolist()),
+            angular_velocity_rad_s=tuple(d.qvel[v + 3:v + 6].tolist()),
+            specific_force_m_s2=tuple(f_body.tolist()),
+            battery_voltage_v=float(self.voltage_v[i]),
+            battery_current_a=float(self.current_a[i]),
+            battery_remaining=float(min(1.0, max(0.0, self.energy_j[i] / self.capacity_j))),
+            gimbal_pitch_rad=float(self.gimbal[i]),
+            on_ground=bool(self.on_ground[i]),
+        )
+
+    def target_truth(self, j: int, tick: int, sim_time_ns: int) -> m.TargetTruth:
+        return m.TargetTruth(
+            target_id=j + 1,
+            tick=tick,
+            sim_time_ns=sim_time_ns,
+            position_m=tuple(self.target_pos[j].tolist()),
+            velocity_m_s=tuple(self.target_vel[j].tolist()),
+            heading_rad=float(self.target_heading[j]),
+        )
+
+    def digest_update(self, h: "hashlib._Hash") -> None:
+        """Feed the full dynamic state into a running hash (the run's state_digest)."""
+        d = self.data
+        h.update(d.qpos.tobytes())
+        h.update(d.qvel.tobytes())
+        h.update(d.act.tobytes())
+        h.update(self.energy_j.tobytes())
+        h.update(self.gimbal.tobytes())
+        h.update(self.target_pos.tobytes())

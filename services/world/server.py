@@ -1,0 +1,442 @@
+"""The world server: owns simulation time, runs the barrier, steps the physics.
+
+One sync period k:
+  1. publish every UAV's state for k, the targets' truth, then ``Tick(k, uav)``;
+  2. UAV phase: wait until every registered UAV-phase participant has reported
+     ``PhaseDone(k, uav)`` (agents: with their actuator command and every
+     packet they put on net/tx);
+  3. publish ``Tick(k, network)`` with each node's packet count, and while the
+     network participant works, step the physics through the period;
+  4. network phase: wait for every registered network participant's report;
+     with none registered the world itself hands each packet over unchanged at
+     the start of tick k+1 (the pass-through used until netem exists).
+
+Participants register with liveliness tokens. A token that disappears, or a
+report later than ``barrier.deadline_s`` of wall time, names the participant;
+the scenario decides whether the run ends or goes on without it (its UAV is
+then marked lost and falls).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys, uav_node
+from shared.scenario import LossPolicy, Scenario
+from shared.viz import Viz
+from services.world.barrier import Barrier
+from services.world.physics import Physics
+
+log = logging.getLogger("mtst.world")
+
+
+class RunEnded(Exception):
+    def __init__(self, reason: m.EndReason, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class Counters:
+    malformed: dict[str, int] = field(default_factory=dict)
+    _logged: set[str] = field(default_factory=set)
+
+    def bad(self, key: str, err: Exception) -> None:
+        kind = str(key)
+        self.malformed[kind] = self.malformed.get(kind, 0) + 1
+        if kind not in self._logged:
+            self._logged.add(kind)
+            log.error("malformed message on %s (further ones on this key are only counted): %s", kind, err)
+
+
+class WorldServer:
+    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None,
+                 rerun_mode: str = "none", rerun_url: str | None = None, scenario_path: str = ""):
+        self.sc = sc
+        self.keys = Keys(run_id)
+        self.bus = bus
+        self.out_dir = out_dir
+        self.scenario_path = scenario_path
+        self.physics = Physics(sc)
+        self.barrier = Barrier()
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.counters = Counters()
+        self.uav_of = {uav_node(i): i for i in range(1, sc.uavs.count + 1)}
+        self.expected = set(self.uav_of)
+        self.lost: dict[str, str] = {}
+        self.status: dict[int, m.AgentStatus] = {}
+        self.status_log: list[dict] = []
+        self.digest = hashlib.sha256()
+        self.tick_wall_s: list[float] = []
+        self.viz = Viz(run_id, rerun_mode, rerun_url, (out_dir / "run.rrd") if out_dir else None)
+        self.traj_t: list[int] = []
+        self.traj_pos: list[np.ndarray] = []
+        self.traj_quat: list[np.ndarray] = []
+        self.traj_target: list[np.ndarray] = []
+        self.net_passthrough = {"sent": 0, "delivered": 0}
+        self.stop_requested: m.StopRequest | None = None
+        self.tick = 0
+        self.end: m.RunEnd | None = None
+        self.wall_start = 0.0
+        self.wall_end = 0.0
+
+    # ----- bus callbacks (zenoh threads): decode and enqueue, nothing else -----
+    def _on(self, model: type[m.Message], tag: str):
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = codec.decode(model, sample.payload.to_bytes())
+            except codec.DecodeError as exc:
+                self.events.put(("bad", str(sample.key_expr), exc))
+                return
+            self.events.put((tag, msg))
+        return cb
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        try:
+            phase, name = self.keys.parse_participant_token(str(sample.key_expr))
+        except ValueError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+            return
+        kind = "join" if sample.kind == zenoh.SampleKind.PUT else "leave"
+        self.events.put((kind, phase, name))
+
+    # ----- event handling (main thread) -----
+    def _handle(self, ev: tuple) -> None:
+        tag = ev[0]
+        if tag == "done":
+            self.barrier.report(ev[1])
+        elif tag == "act":
+            self.barrier.add_actuators(ev[1])
+        elif tag == "tx":
+            pkt: m.NetPacket = ev[1]
+            self.barrier.add_tx(pkt, pkt.sim_time_ns // self.sc.period_ns)
+        elif tag == "join":
+            _, phase, name = ev
+            if name in self.lost:
+                log.warning("participant %s came back after being dropped; ignored", name)
+                return
+            self.barrier.register(phase, name)
+            log.info("participant %s registered for the %s phase", name, phase.value)
+        elif tag == "leave":
+            _, _phase, name = ev
+            if self.barrier.is_registered(name):
+                self._lose(name, m.EndReason.PARTICIPANT_LOST,
+                           f"participant {name} left (liveliness token dropped) during tick {self.tick}")
+        elif tag == "status":
+            st: m.AgentStatus = ev[1]
+            self.status[st.uav_id] = st
+            self.status_log.append(st.model_dump(mode="json"))
+        elif tag == "stop":
+            self.stop_requested = ev[1]
+        elif tag == "bad":
+            self.counters.bad(ev[1], ev[2])
+
+    def _lose(self, name: str, reason: m.EndReason, detail: str) -> None:
+        log.error("%s", detail)
+        if self.sc.barrier.on_participant_loss == LossPolicy.END or name not in self.uav_of:
+            raise RunEnded(reason, detail)
+        self.barrier.unregister(name)
+        self.lost[name] = detail
+        self.physics.mark_lost(self.uav_of[name])
+        self.expected.discard(name)
+        if not any(n in self.uav_of for n in self.barrier.registered[m.Phase.UAV]):
+            raise RunEnded(reason, detail + "; no UAV left")
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                ev = self.events.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(ev)
+
+    def _wait_phase(self, phase: m.Phase) -> None:
+        deadline = time.monotonic() + self.sc.barrier.deadline_s
+        while True:
+            self._drain()
+            if self.stop_requested is not None:
+                return
+            missing = self.barrier.missing(phase, self.uav_of)
+            if not missing:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                for name in missing:
+                    self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
+                               f"participant {name} missed the {phase.value}-phase deadline of tick {self.tick} "
+                               f"({self.sc.barrier.deadline_s:g} s of wall time)")
+                deadline = time.monotonic() + self.sc.barrier.deadline_s
+                continue
+            try:
+                ev = self.events.get(timeout=left)
+            except queue.Empty:
+                continue
+            self._handle(ev)
+
+    def _wait_startup(self) -> None:
+        deadline = time.monotonic() + self.sc.barrier.startup_timeout_s
+        while True:
+            self._drain()
+            missing = sorted(self.expected - set(self.barrier.participants()))
+            if not missing:
+                return
+            if self.stop_requested is not None:
+                raise RunEnded(self.stop_requested.reason, self.stop_requested.detail or "stopped during startup")
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RunEnded(m.EndReason.STARTUP_TIMEOUT,
+                               f"participants never registered within {self.sc.barrier.startup_timeout_s:g} s: "
+                               + ", ".join(missing))
+            try:
+                self._handle(self.events.get(timeout=min(left, 0.5)))
+            except queue.Empty:
+                pass
+
+    # ----- network pass-through -----
+    def _passthrough(self, tick: int) -> dict[str, list[m.NetDelivery]]:
+        """Hand every packet of this tick to its destination at the start of the next tick."""
+        nodes = sorted(self.barrier.registered[m.Phase.UAV])
+        deliver_ns = (tick + 1) * self.sc.period_ns
+        out: dict[str, list[m.NetDelivery]] = {}
+        for src in sorted(self.barrier.tx):
+            for pkt in self.barrier.tx[src]:
+                self.net_passthrough["sent"] += 1
+                dsts = [n for n in nodes if n != pkt.src] if pkt.dst == "*" else [pkt.dst]
+                for dst in dsts:
+                    if dst not in nodes:
+                        continue
+                    out.setdefault(dst, []).append(m.NetDelivery(
+                        src=pkt.src, seq=pkt.seq, channel=pkt.channel, sent_ns=pkt.sim_time_ns,
+                        delivered_ns=deliver_ns, payload=pkt.payload))
+                    self.net_passthrough["delivered"] += 1
+        return out
+
+    # ----- the run -----
+    def run(self) -> m.RunEnd:
+        sc = self.sc
+        k = self.keys
+        with open_session(self.bus) as session:
+            alive = session.liveliness().declare_token(f"{k.prefix}/world/alive")
+            subs = [
+                session.declare_subscriber(k.phase_done(), self._on(m.PhaseDone, "done")),
+                session.declare_subscriber(k.uav_actuators(), self._on(m.ActuatorCommand, "act")),
+                session.declare_subscriber(k.net_tx(), self._on(m.NetPacket, "tx")),
+                session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
+                session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
+                session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
+            ]
+            pub_clock = session.declare_publisher(k.clock())
+            pub_state = {i: session.declare_publisher(k.uav_state(i)) for i in range(1, sc.uavs.count + 1)}
+            pub_truth = {j: session.declare_publisher(k.target_truth(j)) for j in range(1, len(sc.targets) + 1)}
+            pub_progress = session.declare_publisher(k.run_progress())
+            pub_rx: dict[str, zenoh.Publisher] = {}
+            try:
+                self._publish_progress(pub_progress, "starting", force=True)
+                self._wait_startup()
+                self._setup_viz()
+                self._loop(pub_clock, pub_state, pub_truth, pub_progress, pub_rx, session)
+                reason, detail = self._end_reason()
+            except RunEnded as e:
+                reason, detail = e.reason, e.detail
+            except Exception as e:  # the run must still end with a reason and its results
+                log.exception("world failed")
+                reason, detail = m.EndReason.ERROR, f"world error: {type(e).__name__}: {e}"
+            self.wall_end = time.monotonic()
+            self.end = m.RunEnd(tick=self.tick, sim_time_ns=self.tick * sc.period_ns, reason=reason, detail=detail)
+            session.put(k.run_end(), codec.encode(self.end))
+            log.info("run ended at tick %d (%.2f s): %s %s", self.tick, self.tick * sc.period_ns / 1e9,
+                     reason.value, detail)
+            self.write_results()
+            for s in subs:
+                s.undeclare()
+            alive.undeclare()
+        self.viz.close()
+        return self.end
+
+    def _end_reason(self) -> tuple[m.EndReason, str]:
+        if self.stop_requested is not None:
+            return self.stop_requested.reason, self.stop_requested.detail or "stop requested"
+        if self._all_finished():
+            return m.EndReason.COMPLETED, "every UAV's mission layer finished"
+        return m.EndReason.TIME_LIMIT, f"reached the time limit of {self.sc.timing.duration_s:g} s"
+
+    def _all_finished(self) -> bool:
+        uavs = {n for n in self.barrier.registered[m.Phase.UAV] if n in self.uav_of}
+        return self.barrier.all_finished(uavs)
+
+    def _loop(self, pub_clock, pub_state, pub_truth, pub_progress, pub_rx, session) -> None:
+        sc = self.sc
+        period = sc.period_ns
+        last_tick = int(round(sc.timing.duration_s * 1e9)) // period
+        rx_nodes: tuple[str, ...] = ()
+        self.wall_start = time.monotonic()
+        pace = sc.timing.realtime_factor_max
+        viz_every = max(1, int(round(1e9 / sc.rerun.rate_hz / period)))
+        t_prev = time.perf_counter()
+        for tick in range(0, last_tick + 1):
+            self.tick = tick
+            now_ns = tick * period
+            if pace:
+                lag = self.wall_start + now_ns / 1e9 / pace - time.monotonic()
+                if lag > 0:
+                    time.sleep(lag)  # pacing for humans only; the result does not depend on it
+            self.barrier.start_tick(tick)
+            self._record(tick, now_ns, viz_every)
+            for i, pub in pub_state.items():
+                if uav_node(i) not in self.lost:
+                    pub.put(codec.encode(self.physics.uav_state(i, tick, now_ns)))
+            for j, pub in pub_truth.items():
+                pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
+            pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
+                                              period_ns=period, rx_nodes=rx_nodes)))
+            self._wait_phase(m.Phase.UAV)
+            if self.stop_requested is not None or tick == last_tick or (tick > 0 and self._all_finished()):
+                return
+            for uid, cmd in self.barrier.actuators.items():
+                self.physics.apply(uid, cmd.motors, cmd.gimbal_pitch_rad)
+            counts = tuple(sorted((src, len(p)) for src, p in self.barrier.tx.items()))
+            pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
+                                              period_ns=period, tx_counts=counts)))
+            self.physics.step_tick()
+            if self.barrier.registered[m.Phase.NETWORK]:
+                self._wait_phase(m.Phase.NETWORK)
+                rx = sorted({n for d in self.barrier.network_reports() for n in d.delivered_to})
+            else:
+                bundles = self._passthrough(tick)
+                for dst, packets in bundles.items():
+                    pub = pub_rx.get(dst)
+                    if pub is None:
+                        pub = pub_rx[dst] = session.declare_publisher(self.keys.net_rx(dst))
+                    pub.put(codec.encode(m.NetBundle(dst=dst, tick=tick, sim_time_ns=now_ns + period,
+                                                     packets=tuple(packets))))
+                rx = sorted(bundles)
+            rx_nodes = tuple(rx)
+            t_now = time.perf_counter()
+            self.tick_wall_s.append(t_now - t_prev)
+            t_prev = t_now
+            self._publish_progress(pub_progress, "running")
+
+    _last_progress = 0.0
+
+    def _publish_progress(self, pub, phase: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_progress < 0.5:
+            return
+        self._last_progress = now
+        wall = now - self.wall_start if self.wall_start else 0.0
+        sim = self.tick * self.sc.period_ns / 1e9
+        pub.put(codec.encode(m.Progress(tick=self.tick, sim_time_ns=self.tick * self.sc.period_ns,
+                                        rtf=sim / wall if wall > 0 else 0.0, phase=phase,
+                                        participants=self.barrier.participants())))
+
+    def _setup_viz(self) -> None:
+        v = self.viz
+        v.ground(max(200.0, self.sc.geofence.radius_m / 4))
+        for i in range(1, self.sc.uavs.count + 1):
+            v.uav_body(i, self.sc.uavs.airframe.arm_length_m)
+
+    def _record(self, tick: int, now_ns: int, viz_every: int) -> None:
+        """Digest, trajectory and visual log of the state at the start of ``tick``."""
+        ph = self.physics
+        self.digest.update(tick.to_bytes(8, "little"))
+        ph.digest_update(self.digest)
+        d = ph.data
+        pos = d.qpos[ph.qadr[:, None] + np.arange(3)].copy()
+        quat = d.qpos[ph.qadr[:, None] + np.arange(3, 7)].copy()
+        self.traj_t.append(now_ns)
+        self.traj_pos.append(pos)
+        self.traj_quat.append(quat)
+        self.traj_target.append(ph.target_pos.copy())
+        if self.viz.enabled and tick % viz_every == 0:
+            self.viz.at(now_ns)
+            for i in range(ph.n):
+                self.viz.uav_pose(i + 1, pos[i].tolist(), quat[i].tolist())
+            for j in range(len(self.sc.targets)):
+                self.viz.target(j + 1, ph.target_pos[j])
+            chunk_ticks = viz_every * 50
+            if tick and tick % chunk_ticks == 0:
+                seg = np.array(self.traj_pos[max(0, tick - chunk_ticks):tick + 1:viz_every])
+                for i in range(ph.n):
+                    self.viz.uav_path_chunk(i + 1, tick // chunk_ticks, seg[:, i, :])
+
+    # ----- results -----
+    def metrics(self) -> dict:
+        sc = self.sc
+        ticks = np.array(self.tick_wall_s) * 1e3 if self.tick_wall_s else np.zeros(1)
+        sim_s = self.tick * sc.period_ns / 1e9
+        wall_s = (self.wall_end or time.monotonic()) - (self.wall_start or time.monotonic())
+        return {
+            "scenario": sc.name,
+            "scenario_path": self.scenario_path,
+            "seed": sc.seed,
+            "run_id": self.keys.run_id,
+            "uavs": sc.uavs.count,
+            "end_reason": self.end.reason.value if self.end else None,
+            "end_detail": self.end.detail if self.end else "",
+            "sim_time_s": sim_s,
+            "wall_time_s": wall_s,
+            "rtf": sim_s / wall_s if wall_s > 0 else 0.0,
+            "barrier": {
+                "ticks": self.tick,
+                "sync_period_ms": sc.timing.sync_period_ms,
+                "physics_rate_hz": sc.timing.physics_rate_hz,
+                "tick_wall_ms_p50": float(np.percentile(ticks, 50)),
+                "tick_wall_ms_p99": float(np.percentile(ticks, 99)),
+                "participants": list(self.barrier.participants()),
+                "stale_reports": self.barrier.stale_reports,
+            },
+            "lost": self.lost,
+            "malformed_messages": dict(self.counters.malformed),
+            "network": {"backend": "passthrough", **self.net_passthrough},
+            "state_digest": self.digest.hexdigest(),
+        }
+
+    def write_results(self) -> None:
+        if self.out_dir is None:
+            return
+        out = self.out_dir
+        out.mkdir(parents=True, exist_ok=True)
+        met = self.metrics()
+        # Write what is certain first, so that a failure below loses nothing.
+        (out / "metrics.json").write_text(json.dumps(met, indent=2))
+        (out / "status_log.json").write_text(json.dumps(self.status_log, indent=1))
+        if self.traj_t:
+            np.savez_compressed(out / "trajectory.npz", t_ns=np.array(self.traj_t, dtype=np.int64),
+                                uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
+                                target_pos=np.array(self.traj_target))
+        try:
+            from services.world.evaluate import flight_metrics
+            met["flight"] = flight_metrics(self.sc, out)
+        except Exception as exc:  # evaluation must not lose the run's results
+            log.exception("flight evaluation failed")
+            met["flight"] = {"error": f"{type(exc).__name__}: {exc}"}
+        (out / "metrics.json").write_text(json.dumps(met, indent=2))
+
+
+def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str,
+          rerun_url: str | None, scenario_path: str) -> int:
+    server = WorldServer(sc, run_id, bus, out_dir, rerun_mode, rerun_url, scenario_path)
+
+    def on_signal(signum, _frame):
+        server.events.put(("stop", m.StopRequest(reason=m.EndReason.INTERRUPTED,
+                                                  detail=f"world received signal {signal.Signals(signum).name}")))
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    end = server.run()
+    return 0 if end.reason in (m.EndReason.COMPLETED, m.EndReason.TIME_LIMIT) else 1

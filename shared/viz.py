@@ -1,0 +1,103 @@
+"""The one place that talks to Rerun.
+
+Every process that logs calls :func:`init` with the run id as recording id, so
+all of them land in one recording, on the ``sim_time`` timeline, with entity
+paths that mirror the Zenoh keys (``world/uav/3``...).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+APP_ID = "cf-uavs-mtst"
+TIMELINE = "sim_time"
+
+
+class Viz:
+    """A Rerun recording stream, or a no-op when visualisation is off."""
+
+    def __init__(self, run_id: str, mode: str = "none", url: str | None = None, save: Path | None = None,
+                 process: str = "world"):
+        self.enabled = mode != "none" or save is not None
+        self.rr = None
+        if not self.enabled:
+            return
+        import rerun as rr
+
+        self.rr = rr
+        self.stream = rr.RecordingStream(APP_ID, recording_id=run_id)
+        sinks = []
+        if save is not None:
+            sinks.append(rr.FileSink(str(save)))
+        if mode == "spawn":
+            rr.spawn(connect=False)
+            sinks.append(rr.GrpcSink())
+        elif mode == "connect":
+            sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
+        self.stream.set_sinks(*sinks)
+        log.info("rerun: recording %s from %s (%s%s)", run_id, process, mode, f", saving {save}" if save else "")
+
+    def at(self, sim_time_ns: int) -> None:
+        if self.rr:
+            self.stream.set_time(TIMELINE, duration=sim_time_ns * 1e-9)
+
+    # ----- world scene -----
+    def ground(self, half_size_m: float) -> None:
+        if not self.rr:
+            return
+        rr = self.rr
+        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.stream.log(
+            "world/ground",
+            rr.Boxes3D(centers=[[0, 0, -0.05]], half_sizes=[[half_size_m, half_size_m, 0.05]],
+                       colors=[[90, 120, 70]], fill_mode="solid"),
+            static=True,
+        )
+
+    def uav_pose(self, uav_id: int, position, quat_wxyz) -> None:
+        if not self.rr:
+            return
+        rr = self.rr
+        w, x, y, z = quat_wxyz
+        self.stream.log(f"world/uav/{uav_id}",
+                        rr.Transform3D(translation=position, quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
+
+    def uav_body(self, uav_id: int, arm_m: float) -> None:
+        if not self.rr:
+            return
+        rr = self.rr
+        self.stream.log(f"world/uav/{uav_id}/body",
+                        rr.Boxes3D(half_sizes=[[arm_m, arm_m, 0.05]], colors=[[230, 180, 40]],
+                                   labels=[f"UAV {uav_id}"]), static=True)
+        self.stream.log(f"world/uav/{uav_id}/heading",
+                        rr.Arrows3D(vectors=[[arm_m * 2, 0, 0]], colors=[[255, 80, 80]]), static=True)
+
+    def uav_path_chunk(self, uav_id: int, chunk: int, points: np.ndarray) -> None:
+        """A piece of the flown path; pieces stay visible once logged."""
+        if not self.rr or len(points) < 2:
+            return
+        self.stream.log(f"world/paths/uav{uav_id}/{chunk}",
+                        self.rr.LineStrips3D([points], colors=[[240, 200, 60]], radii=[0.15]))
+
+    def target(self, target_id: int, position) -> None:
+        if not self.rr:
+            return
+        rr = self.rr
+        p = list(position)
+        self.stream.log(f"world/truth/target/{target_id}",
+                        rr.Boxes3D(centers=[[p[0], p[1], 0.875]], half_sizes=[[0.25, 0.25, 0.875]],
+                                   colors=[[220, 40, 40]], labels=[f"target {target_id}"]))
+
+    def scalar(self, path: str, value: float) -> None:
+        if self.rr:
+            self.stream.log(path, self.rr.Scalars(value))
+
+    def close(self) -> None:
+        if self.rr:
+            self.stream.flush()
+            self.stream.disconnect()

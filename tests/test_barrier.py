@@ -1,0 +1,73 @@
+"""The barrier's bookkeeping as plain functions."""
+
+from shared import messages as m
+from services.world.barrier import Barrier
+
+UAV_OF = {"uav1": 1, "uav2": 2}
+
+
+def done(name, tick, phase=m.Phase.UAV, net_tx=0, finished=False):
+    return m.PhaseDone(participant=name, phase=phase, tick=tick, sim_time_ns=tick * 20, net_tx=net_tx,
+                       finished=finished)
+
+
+def act(uid, tick):
+    return m.ActuatorCommand(uav_id=uid, tick=tick, sim_time_ns=tick * 20, motors=(0.5, 0.5, 0.5, 0.5))
+
+
+def pkt(src, seq, tick):
+    return m.NetPacket(src=src, dst="*", seq=seq, channel="coop", sim_time_ns=tick * 20, payload=b"")
+
+
+def test_tick_waits_for_every_registered_participant_and_its_actuators():
+    b = Barrier()
+    b.register(m.Phase.UAV, "uav1")
+    b.register(m.Phase.UAV, "uav2")
+    b.start_tick(0)
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]
+    b.report(done("uav1", 0))
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]  # no actuators yet
+    b.add_actuators(act(1, 0))
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav2"]
+    b.add_actuators(act(2, 0))
+    b.report(done("uav2", 0, net_tx=2))
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav2"]  # two packets announced, none arrived
+    b.add_tx(pkt("uav2", 0, 0), 0)
+    b.add_tx(pkt("uav2", 1, 0), 0)
+    assert b.missing(m.Phase.UAV, UAV_OF) == []
+
+
+def test_early_reports_carry_over_and_stale_ones_are_counted():
+    b = Barrier()
+    b.register(m.Phase.UAV, "uav1")
+    b.start_tick(0)
+    b.report(done("uav1", 1))
+    b.add_actuators(act(1, 1))
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1"]
+    b.start_tick(1)
+    assert b.missing(m.Phase.UAV, UAV_OF) == []
+    b.report(done("uav1", 0))
+    assert b.stale_reports == 1
+
+
+def test_network_phase_and_unregister():
+    b = Barrier()
+    b.register(m.Phase.UAV, "uav1")
+    b.register(m.Phase.NETWORK, "netem")
+    b.start_tick(5)
+    assert b.missing(m.Phase.NETWORK, UAV_OF) == ["netem"]
+    b.report(done("netem", 5, phase=m.Phase.NETWORK))
+    assert b.missing(m.Phase.NETWORK, UAV_OF) == []
+    assert b.unregister("uav1") and not b.unregister("uav1")
+    assert b.participants() == ("netem",)
+
+
+def test_finished_needs_everyone():
+    b = Barrier()
+    b.register(m.Phase.UAV, "uav1")
+    b.register(m.Phase.UAV, "uav2")
+    b.start_tick(0)
+    b.report(done("uav1", 0, finished=True))
+    assert not b.all_finished({"uav1", "uav2"})
+    b.report(done("uav2", 0, finished=True))
+    assert b.all_finished({"uav1", "uav2"})

@@ -1,0 +1,122 @@
+"""Pure tests of the shared contracts: schemas, codec, keys, scenario validation."""
+
+import json
+import subprocess
+import sys
+
+import msgpack
+import pytest
+
+from shared import codec, messages as m
+from shared.keys import KEY_SCHEMAS, Keys, schema_for
+from shared.scenario import ScenarioError, load_scenario, parse_scenario
+
+STATE = m.UavState(uav_id=3, tick=7, sim_time_ns=140_000_000, position_m=(1.0, 2.0, 3.0), velocity_m_s=(0.1, 0, 0),
+                   quaternion_wxyz=(1, 0, 0, 0), angular_velocity_rad_s=(0, 0, 0.1),
+                   specific_force_m_s2=(0, 0, 9.81), battery_voltage_v=12.4, battery_current_a=11.0,
+                   battery_remaining=0.9, gimbal_pitch_rad=0.0, on_ground=False)
+
+
+def all_models():
+    return [c for c in vars(m).values() if isinstance(c, type) and issubclass(c, m.Message) and c is not m.Message]
+
+
+def test_every_model_is_frozen_strict_and_documented():
+    ids = set()
+    for cls in all_models():
+        assert cls.model_config["frozen"] and cls.model_config["extra"] == "forbid", cls
+        assert cls.SCHEMA_ID not in ids, f"duplicate SCHEMA_ID {cls.SCHEMA_ID}"
+        ids.add(cls.SCHEMA_ID)
+        for name, f in cls.model_fields.items():
+            assert f.description, f"{cls.__name__}.{name} has no description (unit and frame)"
+        if "sim_time_ns" in cls.model_fields:
+            assert cls.model_fields["sim_time_ns"].annotation is int
+
+
+def test_codec_round_trip_nested_and_flat():
+    assert codec.decode(m.UavState, codec.encode(STATE)) == STATE
+    bundle = m.NetBundle(dst="uav2", tick=3, sim_time_ns=60, packets=(
+        m.NetDelivery(src="uav1", seq=0, channel="coop", sent_ns=40, delivered_ns=60, payload=b"\x00\xff"),))
+    assert codec.decode(m.NetBundle, codec.encode(bundle)) == bundle
+    done = m.PhaseDone(participant="netem", phase=m.Phase.NETWORK, tick=3, sim_time_ns=60, delivered_to=("uav1",))
+    assert codec.decode(m.PhaseDone, codec.encode(done)) == done
+
+
+def test_codec_is_compact():
+    assert len(codec.encode(STATE)) < 0.7 * len(STATE.model_dump_json())
+
+
+@pytest.mark.parametrize("payload, needle", [
+    (b"\xc1garbage", "not MessagePack"),
+    (msgpack.packb({"a": 1}), "non-empty array"),
+    (msgpack.packb([4, "x"]), "schema id 4, expected 2"),
+    (msgpack.packb([2, 1, 2]), "expected an array of"),
+])
+def test_codec_rejects_malformed(payload, needle):
+    with pytest.raises(codec.DecodeError, match=needle):
+        codec.decode(m.UavState, payload)
+
+
+def test_codec_validation_error_names_field():
+    arr = msgpack.unpackb(codec.encode(STATE))
+    arr[1] = -5  # uav_id must be >= 1
+    with pytest.raises(codec.DecodeError, match=r"UavState\.uav_id"):
+        codec.decode(m.UavState, msgpack.packb(arr))
+
+
+def test_keys_have_schemas_and_wildcards_match():
+    k = Keys("run-1")
+    assert schema_for(k, k.uav_state(4)) is m.UavState
+    assert schema_for(k, k.clock()) is m.Tick
+    assert schema_for(k, k.net_rx("uav9")) is m.NetBundle
+    assert schema_for(k, k.phase_done("uav1")) is m.PhaseDone
+    with pytest.raises(KeyError):
+        schema_for(k, "mtst/run-1/nothing/here")
+    import zenoh
+    assert zenoh.KeyExpr(k.uav_actuators()).intersects(zenoh.KeyExpr(k.uav_actuators(3)))
+    assert not zenoh.KeyExpr(k.uav_actuators()).intersects(zenoh.KeyExpr(k.uav_state(3)))
+    assert zenoh.KeyExpr(k.target_truth()).intersects(zenoh.KeyExpr(k.target_truth(1)))
+    assert not zenoh.KeyExpr(f"{k.prefix}/world/uav/*/state").intersects(zenoh.KeyExpr(k.target_truth(1)))
+    assert set(KEY_SCHEMAS.values()) >= {m.Tick, m.UavState, m.ActuatorCommand, m.PhaseDone, m.NetBundle}
+    assert k.parse_participant_token(k.participant_token(m.Phase.UAV, "uav3")) == (m.Phase.UAV, "uav3")
+    with pytest.raises(ValueError):
+        Keys("bad/run")
+
+
+def test_scenarios_in_repo_are_valid():
+    for name in ("hover", "paper"):
+        sc = load_scenario(f"scenarios/{name}.yaml")
+        assert sc.uavs.count == 9
+        assert sc.substeps * sc.physics_dt_ns == sc.period_ns
+        assert sc.timing.physics_rate_hz >= 500
+    paper = load_scenario("scenarios/paper.yaml")
+    assert paper.mission.altitude_m == 10 and paper.mission.speed_m_s == 8
+
+
+@pytest.mark.parametrize("data, needle", [
+    ({"uavs": {"count": 0}}, "uavs.count"),
+    ({"uavs": {"cuont": 3}}, "uavs.cuont: unknown key"),
+    ({"mission": {"altitude_m": -10}}, "mission.altitude_m"),
+    ({"timing": {"sync_period_ms": 3, "physics_rate_hz": 500}}, "whole number of physics steps"),
+    ({"mission": {"idle_uavs": [12]}, "uavs": {"count": 9}}, "idle_uavs names UAV 12"),
+    ({"bogus": 1}, "bogus: unknown key"),
+    ([1, 2], "top level must be a mapping"),
+])
+def test_broken_scenarios_name_the_field(data, needle):
+    with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace("(", r"\(")):
+        parse_scenario(data, "test.yaml")
+
+
+def test_schema_command_prints_json_schema():
+    out = subprocess.run([sys.executable, "-m", "services.cli", "schema"], capture_output=True, text=True, check=True)
+    schema = json.loads(out.stdout)
+    assert "uavs" in schema["properties"] and "timing" in schema["properties"]
+
+
+def test_yaml_errors_name_the_file(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("uavs: [unclosed\n")
+    with pytest.raises(ScenarioError, match="broken.yaml: not valid YAML"):
+        load_scenario(p)
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "missing.yaml")
