@@ -11,7 +11,8 @@ naming the model and the cause.
 from __future__ import annotations
 
 from enum import Enum
-from typing import Any, TypeVar, get_args, get_origin
+import types
+from typing import Any, TypeVar, Union, get_args, get_origin
 
 import msgpack
 from pydantic import BaseModel, ValidationError
@@ -30,6 +31,10 @@ def _nested_model(annotation: Any) -> tuple[str, type[BaseModel]] | None:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return "one", annotation
     origin = get_origin(annotation)
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(annotation) if a is not type(None)]
+        if len(args) == 1 and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+            return "opt", args[0]
     if origin in (tuple, list):
         args = [a for a in get_args(annotation) if a is not Ellipsis]
         if len(args) == 1 and isinstance(args[0], type) and issubclass(args[0], BaseModel):
@@ -75,8 +80,10 @@ def _to_list(msg: BaseModel) -> list[Any]:
         if nested is None:
             if isinstance(v, Enum):
                 v = v.value
-        elif nested[0] == "one":
+        elif nested[0] == "one" or (nested[0] == "opt" and v is not None):
             v = _to_list(v)
+        elif nested[0] == "opt":
+            pass
         else:
             v = [_to_list(x) for x in v]
         out.append(v)
@@ -96,8 +103,10 @@ def _to_dict(cls: type[BaseModel], values: list[Any]) -> dict[str, Any]:
     d: dict[str, Any] = {}
     for (name, nested), v in zip(plan, values):
         if nested is not None:
-            if nested[0] == "one":
+            if nested[0] == "one" or (nested[0] == "opt" and v is not None):
                 v = _to_dict(nested[1], v)
+            elif nested[0] == "opt":
+                pass
             else:
                 if not isinstance(v, list):
                     raise DecodeError(f"{cls.__name__}.{name}: expected an array")

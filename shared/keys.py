@@ -34,8 +34,8 @@ class Keys:
         self.prefix = f"{ROOT}/{self.run_id}"
 
     # --- world ---
-    def clock(self) -> str:
-        return f"{self.prefix}/clock"
+    def clock(self, phase: "m.Phase | str" = m.Phase.UAV) -> str:
+        return f"{self.prefix}/clock/{m.Phase(phase).value}"
 
     def uav_state(self, uav_id: int) -> str:
         return f"{self.prefix}/world/uav/{int(uav_id)}/state"
@@ -53,9 +53,6 @@ class Keys:
         return f"{self.prefix}/run/stop"
 
     # --- agents ---
-    def uav_actuators(self, uav_id: int | str = "*") -> str:
-        return f"{self.prefix}/uav/{uav_id}/actuators"
-
     def uav_status(self, uav_id: int | str = "*") -> str:
         return f"{self.prefix}/uav/{uav_id}/status"
 
@@ -90,13 +87,12 @@ class Keys:
 
 # Key pattern (relative to mtst/<run_id>/) -> payload model.
 KEY_SCHEMAS: dict[str, type[m.Message]] = {
-    "clock": m.Tick,
+    "clock/*": m.Tick,
     "world/uav/*/state": m.UavState,
     "world/truth/target/*": m.TargetTruth,
     "run/end": m.RunEnd,
     "run/progress": m.Progress,
     "run/stop": m.StopRequest,
-    "uav/*/actuators": m.ActuatorCommand,
     "uav/*/status": m.AgentStatus,
     "barrier/done/*": m.PhaseDone,
     "net/tx/*": m.NetPacket,

@@ -44,9 +44,10 @@ class Phase(str, Enum):
 class Tick(Message):
     """The clock: published by the world when a phase of a sync period starts.
 
-    ``Tick(k, uav)`` opens the UAV phase of period k (states for k are already
-    published); ``Tick(k, network)`` opens its network phase and says how many
-    packets each node sent, so the network participant knows when it has them all.
+    ``Tick(k, uav)`` on clock/uav opens the UAV phase of period k (states for k
+    are already published; agents start on their own UavState instead);
+    ``Tick(k, network)`` on clock/network opens its network phase and says how
+    many packets each node sent, so the network participant knows when it has them all.
     """
 
     SCHEMA_ID: ClassVar[int] = 1
@@ -83,6 +84,11 @@ class UavState(Message):
     battery_remaining: float = Field(ge=0, le=1, description="State of charge [fraction 0..1]")
     gimbal_pitch_rad: float = Field(description="Gimbal pitch from nadir [rad] (0 = straight down)")
     on_ground: bool = Field(description="True when the airframe touches the ground")
+    rx_pending: bool = Field(
+        default=False,
+        description="The previous network phase sent this UAV a NetBundle (net/rx/uav<id>); "
+        "the agent starts its UAV phase only once it has it",
+    )
 
 
 class ActuatorCommand(Message):
@@ -116,6 +122,10 @@ class PhaseDone(Message):
     )
     finished: bool = Field(
         default=False, description="True when the participant has completed its whole task"
+    )
+    actuators: ActuatorCommand | None = Field(
+        default=None,
+        description="UAV agents: the motor commands for this tick (one message closes the agent's phase)",
     )
 
 

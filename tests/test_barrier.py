@@ -6,9 +6,10 @@ from services.world.barrier import Barrier
 UAV_OF = {"uav1": 1, "uav2": 2}
 
 
-def done(name, tick, phase=m.Phase.UAV, net_tx=0, finished=False):
+def done(name, tick, phase=m.Phase.UAV, net_tx=0, finished=False, with_act=True):
+    uid = UAV_OF.get(name)
     return m.PhaseDone(participant=name, phase=phase, tick=tick, sim_time_ns=tick * 20, net_tx=net_tx,
-                       finished=finished)
+                       finished=finished, actuators=act(uid, tick) if (uid and with_act) else None)
 
 
 def act(uid, tick):
@@ -25,11 +26,10 @@ def test_tick_waits_for_every_registered_participant_and_its_actuators():
     b.register(m.Phase.UAV, "uav2")
     b.start_tick(0)
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]
+    b.report(done("uav1", 0, with_act=False))
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]  # a UAV's report needs its actuators
     b.report(done("uav1", 0))
-    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]  # no actuators yet
-    b.add_actuators(act(1, 0))
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav2"]
-    b.add_actuators(act(2, 0))
     b.report(done("uav2", 0, net_tx=2))
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav2"]  # two packets announced, none arrived
     b.add_tx(pkt("uav2", 0, 0), 0)
@@ -42,7 +42,6 @@ def test_early_reports_carry_over_and_stale_ones_are_counted():
     b.register(m.Phase.UAV, "uav1")
     b.start_tick(0)
     b.report(done("uav1", 1))
-    b.add_actuators(act(1, 1))
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1"]
     b.start_tick(1)
     assert b.missing(m.Phase.UAV, UAV_OF) == []

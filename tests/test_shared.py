@@ -38,6 +38,11 @@ def test_codec_round_trip_nested_and_flat():
     bundle = m.NetBundle(dst="uav2", tick=3, sim_time_ns=60, packets=(
         m.NetDelivery(src="uav1", seq=0, channel="coop", sent_ns=40, delivered_ns=60, payload=b"\x00\xff"),))
     assert codec.decode(m.NetBundle, codec.encode(bundle)) == bundle
+    cmd = m.ActuatorCommand(uav_id=1, tick=3, sim_time_ns=60, motors=(0.1, 0.2, 0.3, 0.4))
+    d2 = m.PhaseDone(participant="uav1", phase=m.Phase.UAV, tick=3, sim_time_ns=60, actuators=cmd)
+    assert codec.decode(m.PhaseDone, codec.encode(d2)) == d2
+    d3 = m.PhaseDone(participant="uav1", phase=m.Phase.UAV, tick=3, sim_time_ns=60)
+    assert codec.decode(m.PhaseDone, codec.encode(d3)).actuators is None
     done = m.PhaseDone(participant="netem", phase=m.Phase.NETWORK, tick=3, sim_time_ns=60, delivered_to=("uav1",))
     assert codec.decode(m.PhaseDone, codec.encode(done)) == done
 
@@ -73,11 +78,12 @@ def test_keys_have_schemas_and_wildcards_match():
     with pytest.raises(KeyError):
         schema_for(k, "mtst/run-1/nothing/here")
     import zenoh
-    assert zenoh.KeyExpr(k.uav_actuators()).intersects(zenoh.KeyExpr(k.uav_actuators(3)))
-    assert not zenoh.KeyExpr(k.uav_actuators()).intersects(zenoh.KeyExpr(k.uav_state(3)))
+    assert zenoh.KeyExpr(k.phase_done()).intersects(zenoh.KeyExpr(k.phase_done("uav3")))
+    assert not zenoh.KeyExpr(k.phase_done()).intersects(zenoh.KeyExpr(k.uav_state(3)))
+    assert not zenoh.KeyExpr(k.clock(m.Phase.UAV)).intersects(zenoh.KeyExpr(k.clock(m.Phase.NETWORK)))
     assert zenoh.KeyExpr(k.target_truth()).intersects(zenoh.KeyExpr(k.target_truth(1)))
     assert not zenoh.KeyExpr(f"{k.prefix}/world/uav/*/state").intersects(zenoh.KeyExpr(k.target_truth(1)))
-    assert set(KEY_SCHEMAS.values()) >= {m.Tick, m.UavState, m.ActuatorCommand, m.PhaseDone, m.NetBundle}
+    assert set(KEY_SCHEMAS.values()) >= {m.Tick, m.UavState, m.PhaseDone, m.NetBundle}
     assert k.parse_participant_token(k.participant_token(m.Phase.UAV, "uav3")) == (m.Phase.UAV, "uav3")
     with pytest.raises(ValueError):
         Keys("bad/run")

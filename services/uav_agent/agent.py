@@ -1,14 +1,16 @@
 """The UAV agent process: one vehicle's autopilot, MAVLink endpoint and mission layer on the bus.
 
-Per tick k, once it holds ``Tick(k, uav)``, its own ``UavState(k)`` and every
-network bundle the tick announces for it:
+Per tick k, once it holds its own ``UavState(k)`` (the world's signal that the
+UAV phase of k has begun) and, if the state says one is pending, the network
+bundle the previous network phase sent it:
   1. hand the delivered packets to their consumers (neighbour beacons);
   2. MAVLink: stream due telemetry; on mission ticks run the deterministic
      exchange with the mission layer (autopilot batch + marker, mission layer
      batch + marker); then drain external tools (MAVProxy, QGC);
   3. step the autopilot: sensors in, motor commands out;
-  4. publish the actuators, any outgoing packets, status changes, and last
-     ``PhaseDone(k, uav)`` with the count of packets sent.
+  4. publish any outgoing packets and status changes, and last
+     ``PhaseDone(k, uav)`` carrying the actuator command and the count of
+     packets sent.
 The order is fixed, so a run is reproducible; only an external MAVLink tool
 can change its course.
 """
@@ -98,7 +100,6 @@ class Agent:
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
-        self.ticks: dict[int, m.Tick] = {}
         self.states: dict[int, m.UavState] = {}
         self.bundles: dict[int, m.NetBundle] = {}
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
@@ -131,13 +132,11 @@ class Agent:
         try:
             with open_session(self.bus) as session:
                 subs = [
-                    session.declare_subscriber(k.clock(), self._on(m.Tick, "tick")),
                     session.declare_subscriber(k.uav_state(self.uav_id), self._on(m.UavState, "state")),
                     session.declare_subscriber(k.net_rx(self.node), self._on(m.NetBundle, "rx")),
                     session.declare_subscriber(k.run_end(), self._on(m.RunEnd, "end")),
                     session.liveliness().declare_subscriber(f"{k.prefix}/world/alive", self._on_world),
                 ]
-                self.pub_act = session.declare_publisher(k.uav_actuators(self.uav_id))
                 self.pub_status = session.declare_publisher(k.uav_status(self.uav_id))
                 self.pub_tx = session.declare_publisher(k.net_tx(self.node))
                 self.pub_done = session.declare_publisher(k.phase_done(self.node))
@@ -156,11 +155,7 @@ class Agent:
         while True:
             ev = self.events.get()
             tag = ev[0]
-            if tag == "tick":
-                t: m.Tick = ev[1]
-                if t.phase == m.Phase.UAV:
-                    self.ticks[t.tick] = t
-            elif tag == "state":
+            if tag == "state":
                 self.states[ev[1].tick] = ev[1]
             elif tag == "rx":
                 self.bundles[ev[1].tick] = ev[1]
@@ -178,18 +173,11 @@ class Agent:
                 log.error("UAV %d: malformed message on %s: %s", self.uav_id, ev[1], ev[2])
             self._try_steps()
 
-    def _ready(self, tick: int) -> bool:
-        t = self.ticks.get(tick)
-        if t is None or tick not in self.states:
-            return False
-        return self.node not in t.rx_nodes or (tick - 1) in self.bundles
-
     def _try_steps(self) -> None:
-        for tick in sorted(self.ticks):
-            if not self._ready(tick):
+        for tick in sorted(self.states):
+            if self.states[tick].rx_pending and (tick - 1) not in self.bundles:
                 return
             self.step(tick)
-            self.ticks.pop(tick)
             self.states.pop(tick)
             self.bundles.pop(tick - 1, None)
 
@@ -207,8 +195,8 @@ class Agent:
             ep.read_mission_link()
         ep.poll_external()
         motors, gimbal = self.autopilot.step(sensors_from_state(state))
-        self.pub_act.put(codec.encode(m.ActuatorCommand(
-            uav_id=self.uav_id, tick=tick, sim_time_ns=now, motors=tuple(motors), gimbal_pitch_rad=gimbal)))
+        cmd = m.ActuatorCommand(uav_id=self.uav_id, tick=tick, sim_time_ns=now, motors=tuple(motors),
+                                gimbal_pitch_rad=gimbal)
         sent = 0
         if now >= self.next_beacon_ns:
             self.next_beacon_ns = now + BEACON_PERIOD_NS
@@ -223,7 +211,7 @@ class Agent:
         self._publish_status(now)
         self.pub_done.put(codec.encode(m.PhaseDone(
             participant=self.node, phase=m.Phase.UAV, tick=tick, sim_time_ns=now, net_tx=sent,
-            finished=self.mission.finished)))
+            finished=self.mission.finished, actuators=cmd)))
 
     def _deliver(self, bundle: m.NetBundle) -> None:
         for d in bundle.packets:

@@ -6,10 +6,11 @@ every participant registered for the network phase (netem, or the world's own
 pass-through when none is) reports ``PhaseDone(k, network)``. The world's
 server feeds registrations and reports in and asks what is still missing.
 
-A UAV agent's report only counts once its actuator command for the same tick
-has arrived too, and a report announcing ``net_tx`` packets only once that many
-packets from it have arrived, so nothing sent during a phase can be overtaken
-by the report that closes it, whatever order the bus delivers them in.
+A UAV agent's report carries its actuator command for the tick (a report
+without one does not count), and a report announcing ``net_tx`` packets only
+counts once that many packets from it have arrived, so nothing sent during a
+phase can be overtaken by the report that closes it, whatever order the bus
+delivers them in.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ class Barrier:
         self._early: list[m.PhaseDone] = []
         self.actuators: dict[int, m.ActuatorCommand] = {}
         self.tx: dict[str, list[m.NetPacket]] = {}
-        self._early_act: list[m.ActuatorCommand] = []
         self._early_tx: list[m.NetPacket] = []
         self.finished: set[str] = set()
         self.stale_reports = 0
@@ -67,22 +67,11 @@ class Barrier:
         self.actuators = {}
         self.tx = {}
         early, self._early = self._early, []
-        early_act, self._early_act = self._early_act, []
         early_tx, self._early_tx = self._early_tx, []
-        for a in early_act:
-            self.add_actuators(a)
         for p in early_tx:
             self.add_tx(p, tick)
         for d in early:
             self.report(d)
-
-    def add_actuators(self, cmd: m.ActuatorCommand) -> None:
-        if cmd.tick == self.tick:
-            self.actuators[cmd.uav_id] = cmd
-        elif cmd.tick > self.tick:
-            self._early_act.append(cmd)
-        else:
-            self.stale_reports += 1
 
     def add_tx(self, pkt: m.NetPacket, tick_of_packet: int) -> None:
         if tick_of_packet == self.tick:
@@ -100,6 +89,8 @@ class Barrier:
             self.stale_reports += 1
             return
         self._phase[done.phase].done[done.participant] = done
+        if done.actuators is not None and done.actuators.tick == done.tick:
+            self.actuators[done.actuators.uav_id] = done.actuators
         if done.finished:
             self.finished.add(done.participant)
         else:

@@ -192,7 +192,7 @@ class Physics:
         a = self.qadr[uav_id - 1]
         return self.data.qpos[a:a + 3].copy()
 
-    def uav_state(self, uav_id: int, tick: int, sim_time_ns: int) -> m.UavState:
+    def uav_state(self, uav_id: int, tick: int, sim_time_ns: int, rx_pending: bool = False) -> m.UavState:
         i = uav_id - 1
         d = self.data
         a, v = self.qadr[i], self.vadr[i]
@@ -213,6 +213,7 @@ class Physics:
             battery_remaining=float(min(1.0, max(0.0, self.energy_j[i] / self.capacity_j))),
             gimbal_pitch_rad=float(self.gimbal[i]),
             on_ground=bool(self.on_ground[i]),
+            rx_pending=rx_pending,
         )
 
     def target_truth(self, j: int, tick: int, sim_time_ns: int) -> m.TargetTruth:

@@ -82,6 +82,10 @@ class WorldServer:
         self.status_log: list[dict] = []
         self.digest = hashlib.sha256()
         self.tick_wall_s: list[float] = []
+        # Wall-time split of each tick (for the benchmark): publish, UAV phase, physics, network phase.
+        self.split_s: list[tuple[float, float, float, float]] = []
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
         self.viz = Viz(run_id, rerun_mode, rerun_url, (out_dir / "run.rrd") if out_dir else None)
         self.traj_t: list[int] = []
         self.traj_pos: list[np.ndarray] = []
@@ -119,8 +123,6 @@ class WorldServer:
         tag = ev[0]
         if tag == "done":
             self.barrier.report(ev[1])
-        elif tag == "act":
-            self.barrier.add_actuators(ev[1])
         elif tag == "tx":
             pkt: m.NetPacket = ev[1]
             self.barrier.add_tx(pkt, pkt.sim_time_ns // self.sc.period_ns)
@@ -233,13 +235,13 @@ class WorldServer:
             alive = session.liveliness().declare_token(f"{k.prefix}/world/alive")
             subs = [
                 session.declare_subscriber(k.phase_done(), self._on(m.PhaseDone, "done")),
-                session.declare_subscriber(k.uav_actuators(), self._on(m.ActuatorCommand, "act")),
                 session.declare_subscriber(k.net_tx(), self._on(m.NetPacket, "tx")),
                 session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
                 session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
                 session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
             ]
-            pub_clock = session.declare_publisher(k.clock())
+            pub_clock = session.declare_publisher(k.clock(m.Phase.UAV))
+            self.pub_net_clock = session.declare_publisher(k.clock(m.Phase.NETWORK))
             pub_state = {i: session.declare_publisher(k.uav_state(i)) for i in range(1, sc.uavs.count + 1)}
             pub_truth = {j: session.declare_publisher(k.target_truth(j)) for j in range(1, len(sc.targets) + 1)}
             pub_progress = session.declare_publisher(k.run_progress())
@@ -295,23 +297,28 @@ class WorldServer:
                 if lag > 0:
                     time.sleep(lag)  # pacing for humans only; the result does not depend on it
             self.barrier.start_tick(tick)
+            t0 = time.perf_counter()
             self._record(tick, now_ns, viz_every)
             for i, pub in pub_state.items():
-                if uav_node(i) not in self.lost:
-                    pub.put(codec.encode(self.physics.uav_state(i, tick, now_ns)))
+                node = uav_node(i)
+                if node not in self.lost:
+                    pub.put(codec.encode(self.physics.uav_state(i, tick, now_ns, rx_pending=node in rx_nodes)))
             for j, pub in pub_truth.items():
                 pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
                                               period_ns=period, rx_nodes=rx_nodes)))
+            t1 = time.perf_counter()
             self._wait_phase(m.Phase.UAV)
+            t2 = time.perf_counter()
             if self.stop_requested is not None or tick == last_tick or (tick > 0 and self._all_finished()):
                 return
             for uid, cmd in self.barrier.actuators.items():
                 self.physics.apply(uid, cmd.motors, cmd.gimbal_pitch_rad)
             counts = tuple(sorted((src, len(p)) for src, p in self.barrier.tx.items()))
-            pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
+            self.pub_net_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
                                               period_ns=period, tx_counts=counts)))
             self.physics.step_tick()
+            t3 = time.perf_counter()
             if self.barrier.registered[m.Phase.NETWORK]:
                 self._wait_phase(m.Phase.NETWORK)
                 rx = sorted({n for d in self.barrier.network_reports() for n in d.delivered_to})
@@ -326,6 +333,7 @@ class WorldServer:
                 rx = sorted(bundles)
             rx_nodes = tuple(rx)
             t_now = time.perf_counter()
+            self.split_s.append((t1 - t0, t2 - t1, t3 - t2, t_now - t3))
             self.tick_wall_s.append(t_now - t_prev)
             t_prev = t_now
             self._publish_progress(pub_progress, "running")
@@ -396,6 +404,7 @@ class WorldServer:
                 "physics_rate_hz": sc.timing.physics_rate_hz,
                 "tick_wall_ms_p50": float(np.percentile(ticks, 50)),
                 "tick_wall_ms_p99": float(np.percentile(ticks, 99)),
+                "split_ms_p50": self._split_p50(),
                 "participants": list(self.barrier.participants()),
                 "stale_reports": self.barrier.stale_reports,
             },
@@ -404,6 +413,14 @@ class WorldServer:
             "network": {"backend": "passthrough", **self.net_passthrough},
             "state_digest": self.digest.hexdigest(),
         }
+
+    def _split_p50(self) -> dict[str, float]:
+        if not self.split_s:
+            return {}
+        a = np.array(self.split_s) * 1e3
+        med = np.percentile(a, 50, axis=0)
+        return {"publish": float(med[0]), "uav_phase": float(med[1]), "physics": float(med[2]),
+                "network_phase": float(med[3])}
 
     def write_results(self) -> None:
         if self.out_dir is None:

@@ -1,0 +1,37 @@
+# Two commands on a fresh machine:
+#   make run    install, then run the default scenario (scenarios/paper.yaml)
+#   make test   install with the test extras, then run the test suite
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+SCENARIO ?= scenarios/paper.yaml
+OUT ?= runs/default
+
+.PHONY: run test install install-test bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip
+
+install: $(PY)
+	$(PY) -m pip install -e .
+
+# MAVProxy is a real external MAVLink peer in the tests. Its wheel asks for
+# opencv-python (which would shadow opencv-python-headless) and GUI
+# libraries it does not need for a console session, so it is installed
+# without them, with the few it imports at start.
+install-test: install
+	$(PY) -m pip install -e ".[test]"
+	$(PY) -m pip install --no-deps "mavproxy>=1.8.70,<2"
+
+run: install
+	MUJOCO_GL=egl $(VENV)/bin/mtst run $(SCENARIO) --out $(OUT)
+
+test: install-test
+	MUJOCO_GL=egl $(PY) -m pytest -q
+
+bench: install
+	$(PY) benchmarks/bench_lockstep.py
+
+clean:
+	rm -rf $(VENV) runs *.egg-info

@@ -1,0 +1,475 @@
+"""The companion-computer mission layer: flies one UAV through MAVLink only (the paper's DroneKit layer).
+
+It owns a pymavlink connection (``udpin:127.0.0.1:<mission_port>``, system =
+UAV number, component 191 = MAV_COMP_ID_ONBOARD_COMPUTER) and never touches
+the autopilot object. One :meth:`MissionLayer.step` is one deterministic
+exchange with the autopilot's MAVLink endpoint (see
+:mod:`services.uav_agent.mavlink_endpoint`):
+
+1. read, blocking, every message up to the autopilot's marker
+   TIMESYNC(tc1=0, ts1=sim_time_ns) and update the vehicle view (mode and
+   armed state from HEARTBEAT only, as every real GCS does; position from
+   GLOBAL_POSITION_INT; home from HOME_POSITION; mission progress; ACKs);
+2. advance the plan by at most one protocol step (send a command, answer a
+   mission request...);
+3. end its own batch with the same marker.
+
+Plans are the swappable part: :class:`IdlePlan` (only the exchange) and
+:class:`SquarePlan` (take off, fly a square as an AUTO mission, land). Their
+timeouts and hold times count simulation time (``sim_time_ns`` of the step).
+
+Also: :func:`load_qgc_wpl` / :func:`write_qgc_wpl` for QGC WPL 110 mission files.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from shared import geometry
+from services.uav_agent.autopilot import MissionItem
+from services.uav_agent.mavlink_endpoint import (
+    GLOBAL_FRAMES, RCVBUF_BYTES, has_location, mission_item_float_fields, mission_item_int_fields,
+)
+
+# pymavlink picks MAVLink 2 from this variable (and sets it itself when it first hears MAVLink 2).
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1
+COMMAND_RETRY_NS = 1_000_000_000  # resend a command that got no COMMAND_ACK
+RETRY_AFTER_DENIAL_NS = 1_000_000_000  # wait this long after a refusal (e.g. PreArm) before trying again
+STATE_TIMEOUT_NS = 3_000_000_000  # an accepted command whose effect the heartbeat does not show: resend
+UPLOAD_TIMEOUT_NS = 3_000_000_000
+UPLOAD_MAX_TRIES = 3
+ALTITUDE_TOLERANCE_M = 0.3
+
+MODE_GUIDED = 4
+MODE_AUTO = 3
+
+
+class MissionLayerError(RuntimeError):
+    """The exchange with the autopilot broke down (no marker in time, out of step)."""
+
+
+# ---------------------------------------------------------------------- QGC WPL 110 files
+def load_qgc_wpl(path: str | Path) -> list[MissionItem]:
+    """Read a QGC WPL 110 file (as written by QGroundControl, MAVProxy, Mission Planner).
+
+    Lines: ``seq current frame command p1 p2 p3 p4 x/lat y/lon z/alt autocontinue``
+    (tab or space separated, ``#`` comments allowed). Latitude/longitude of
+    commands with a location in a global frame become degE7 integers.
+    """
+    p = Path(path)
+    try:
+        lines = p.read_text().splitlines()
+    except OSError as exc:
+        raise ValueError(f"mission file {p}: cannot read ({exc.strerror})") from None
+    if not lines or lines[0].strip() != "QGC WPL 110":
+        raise ValueError(f"mission file {p}: first line must be 'QGC WPL 110'")
+    items: list[MissionItem] = []
+    for n, line in enumerate(lines[1:], start=2):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        a = line.split()
+        if len(a) != 12:
+            raise ValueError(f"mission file {p}, line {n}: expected 12 values, got {len(a)}")
+        try:
+            seq, current, frame, command = int(a[0]), int(a[1]), int(a[2]), int(a[3])
+            p1, p2, p3, p4, x, y, z = (float(v) for v in a[4:11])
+            autocontinue = int(a[11])
+        except ValueError as exc:
+            raise ValueError(f"mission file {p}, line {n}: {exc}") from None
+        if seq != len(items):
+            raise ValueError(f"mission file {p}, line {n}: item {seq} out of sequence (expected {len(items)})")
+        if frame in GLOBAL_FRAMES and has_location(command):
+            xv: int | float = int(round(x * 1e7))
+            yv: int | float = int(round(y * 1e7))
+        else:
+            xv, yv = x, y
+        items.append(MissionItem(seq=seq, frame=frame, command=command, current=current,
+                                 autocontinue=autocontinue, param1=p1, param2=p2, param3=p3, param4=p4,
+                                 x=xv, y=yv, z=z))
+    return items
+
+
+def write_qgc_wpl(path: str | Path, items: list[MissionItem]) -> None:
+    """Write mission items as a QGC WPL 110 file (item 0 should be home)."""
+    out = ["QGC WPL 110"]
+    for it in items:
+        x, y = mission_item_float_fields(it)
+        out.append("\t".join([
+            str(it.seq), str(it.current), str(it.frame), str(it.command),
+            *(f"{v:.8f}" for v in (it.param1, it.param2, it.param3, it.param4)),
+            f"{x:.8f}", f"{y:.8f}", f"{it.z:.6f}", str(it.autocontinue),
+        ]))
+    Path(path).write_text("\n".join(out) + "\n")
+
+
+# ---------------------------------------------------------------------- the vehicle as MAVLink shows it
+@dataclass
+class VehicleView:
+    """What the mission layer knows, only from MAVLink messages."""
+
+    heartbeat: bool = False
+    mode: int | None = None  # ArduCopter custom_mode from HEARTBEAT
+    armed: bool = False
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_amsl_m: float | None = None
+    rel_alt_m: float | None = None
+    home: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL (HOME_POSITION)
+    landed_state: int = mav.MAV_LANDED_STATE_UNDEFINED
+    mission_seq: int = 0
+    reached: list[int] = field(default_factory=list)
+    acks: dict[int, int] = field(default_factory=dict)  # command -> result, from COMMAND_ACKs of this batch
+    texts: list[str] = field(default_factory=list)  # STATUSTEXTs of this batch
+
+    @property
+    def has_position(self) -> bool:
+        return self.lat_deg is not None
+
+
+class _Uploader:
+    """The sending side of the MAVLink mission protocol (MISSION_COUNT, then one item per request)."""
+
+    def __init__(self, items: list[MissionItem]):
+        self.items = items
+        self.state = "start"  # start | sending | accepted | failed
+        self.detail = ""
+        self.requests: list[tuple[int, bool]] = []  # (seq, as MISSION_ITEM_INT) received this batch
+        self.last_activity_ns = 0
+        self.tries = 0
+
+
+# ---------------------------------------------------------------------- plans
+class Plan(ABC):
+    """What a mission layer does with its vehicle; one protocol step per :meth:`advance` at most."""
+
+    phase: str = "idle"
+    finished: bool = False
+    error: str | None = None
+
+    @abstractmethod
+    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
+        """Called once per exchange, after the vehicle view is up to date."""
+
+
+class IdlePlan(Plan):
+    """Does nothing but the exchange (the vehicle is left to external MAVLink tools)."""
+
+    phase = "idle"
+
+    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
+        return
+
+
+class SquarePlan(Plan):
+    """GUIDED, arm, take off, hover, then an AUTO mission around a square, land, done when disarmed.
+
+    The square's corners are (+side, 0), (+side, +side), (0, +side), (0, 0) in
+    ENU metres from the take-off point (home), each with a hold of ``hover_s``;
+    a DO_CHANGE_SPEED sets the cruise speed and the last item lands.
+    """
+
+    def __init__(self, altitude_m: float, side_m: float, speed_m_s: float, hover_s: float):
+        self.altitude_m = float(altitude_m)
+        self.side_m = float(side_m)
+        self.speed_m_s = float(speed_m_s)
+        self.hover_s = float(hover_s)
+        self.phase = "wait_vehicle"
+        self.finished = False
+        self.error = None
+        self._sent_ns: int | None = None  # when the command of this phase was last sent
+        self._retry_at_ns = 0
+        self._accepted = False
+        self._hover_start_ns: int | None = None
+
+    def mission_items(self, home: tuple[float, float, float]) -> list[MissionItem]:
+        lat0, lon0, alt0 = home
+        items = [MissionItem(seq=0, frame=mav.MAV_FRAME_GLOBAL, command=mav.MAV_CMD_NAV_WAYPOINT,
+                             x=int(round(lat0 * 1e7)), y=int(round(lon0 * 1e7)), z=alt0),
+                 MissionItem(seq=1, frame=mav.MAV_FRAME_MISSION, command=mav.MAV_CMD_DO_CHANGE_SPEED,
+                             param1=1.0, param2=self.speed_m_s, param3=-1.0)]
+        s = self.side_m
+        for east, north in ((s, 0.0), (s, s), (0.0, s), (0.0, 0.0)):
+            lat, lon, _ = geometry.enu_to_geodetic(east, north, 0.0, lat0, lon0, alt0)
+            items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                     command=mav.MAV_CMD_NAV_WAYPOINT, param1=self.hover_s,
+                                     x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=self.altitude_m))
+        items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                 command=mav.MAV_CMD_NAV_LAND, x=int(round(lat0 * 1e7)),
+                                 y=int(round(lon0 * 1e7)), z=0.0))
+        return items
+
+    def _goto(self, phase: str) -> None:
+        log.debug("square plan: %s -> %s", self.phase, phase)
+        self.phase = phase
+        self._sent_ns = None
+        self._accepted = False
+
+    def _command_step(self, layer: "MissionLayer", now_ns: int, command: int, params: tuple, done) -> bool:
+        """Send ``command`` until it is ACCEPTED and ``done()`` (what the telemetry shows) holds.
+
+        A refusal (e.g. PreArm) waits RETRY_AFTER_DENIAL_NS and tries again; an
+        ACCEPTED command whose effect does not show within STATE_TIMEOUT_NS is
+        sent again; no ACK at all within COMMAND_RETRY_NS: sent again.
+        Returns True when done.
+        """
+        v = layer.vehicle
+        if self._sent_ns is not None and command in v.acks:
+            result = v.acks[command]
+            if result == mav.MAV_RESULT_ACCEPTED:
+                self._accepted = True
+            else:
+                log.info("UAV %d: command %d refused (result %d)%s; retrying", layer.uav_id, command, result,
+                         ": " + "; ".join(v.texts) if v.texts else "")
+                self._sent_ns = None
+                self._retry_at_ns = now_ns + RETRY_AFTER_DENIAL_NS
+                return False
+        if done():
+            return True
+        if now_ns < self._retry_at_ns:
+            return False
+        timeout = STATE_TIMEOUT_NS if self._accepted else COMMAND_RETRY_NS
+        if self._sent_ns is None or now_ns - self._sent_ns >= timeout:
+            layer.command_long(command, *params)
+            self._sent_ns = now_ns
+            self._accepted = False
+        return False
+
+    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
+        v = layer.vehicle
+        if self.phase == "wait_vehicle":
+            if v.heartbeat and v.has_position and v.home is not None:
+                self._goto("guided")
+        elif self.phase == "guided":
+            if self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
+                                  lambda: v.mode == MODE_GUIDED):
+                self._goto("arm")
+        elif self.phase == "arm":
+            if v.mode != MODE_GUIDED:
+                self._goto("guided")
+            elif self._command_step(layer, now_ns, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: v.armed):
+                self._goto("takeoff")
+        elif self.phase == "takeoff":
+            if not v.armed:
+                self._goto("arm")  # e.g. disarmed again before the take-off command arrived
+            elif v.mode != MODE_GUIDED:
+                self._goto("guided")
+            elif self._command_step(layer, now_ns, mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.altitude_m),
+                                    lambda: self._accepted):
+                self._goto("climb")
+        elif self.phase == "climb":
+            if not v.armed:
+                self._goto("arm")
+            elif v.rel_alt_m is not None and abs(v.rel_alt_m - self.altitude_m) < ALTITUDE_TOLERANCE_M:
+                self._hover_start_ns = now_ns
+                self._goto("hover")
+        elif self.phase == "hover":
+            if now_ns - self._hover_start_ns >= int(self.hover_s * 1e9):
+                layer.start_upload(self.mission_items(v.home))
+                self._goto("upload")
+        elif self.phase == "upload":
+            up = layer.upload
+            if up is not None and up.state == "accepted":
+                self._goto("auto")
+            elif up is not None and up.state == "failed":
+                self.error = f"mission upload failed: {up.detail}"
+                self._goto("failed")
+        elif self.phase == "auto":
+            if self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO), lambda: v.mode == MODE_AUTO):
+                self._goto("mission")
+        elif self.phase == "mission":
+            if not v.armed:
+                self.finished = True
+                self._goto("done")
+
+
+# ---------------------------------------------------------------------- the layer
+class MissionLayer:
+    """One UAV's mission layer; see the module docstring. Bind happens here: create it before the first marker."""
+
+    def __init__(self, uav_id: int, mission_port: int, plan: Plan, timeout_s: float = 10.0):
+        self.uav_id = int(uav_id)
+        self.mission_port = int(mission_port)
+        self.plan = plan
+        self.timeout_s = float(timeout_s)
+        self.vehicle = VehicleView()
+        self.upload: _Uploader | None = None
+        self.errors: dict[str, int] = {}
+        self.target_system = self.uav_id
+        try:
+            self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.mission_port}",
+                                                   source_system=self.uav_id, source_component=COMPONENT_ID,
+                                                   dialect="ardupilotmega")
+        except OSError as exc:
+            raise OSError(exc.errno, f"UAV {self.uav_id}: mission layer cannot bind 127.0.0.1:"
+                                     f"{self.mission_port}: {exc.strerror}") from None
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        self._now_ns = 0
+
+    # ----- public state -----
+    @property
+    def phase(self) -> str:
+        return self.plan.phase
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.plan.finished)
+
+    @property
+    def error(self) -> str | None:
+        return self.plan.error
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> "MissionLayer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ----- the exchange -----
+    def step(self, sim_time_ns: int) -> None:
+        self._now_ns = int(sim_time_ns)
+        v = self.vehicle
+        v.acks.clear()
+        v.texts.clear()
+        if self.upload is not None:
+            self.upload.requests.clear()
+        self._read_until_marker(self._now_ns)
+        if not self.plan.finished and self.plan.error is None:
+            self.plan.advance(self, self._now_ns)
+        self._service_upload()
+        self.conn.mav.timesync_send(0, self._now_ns)
+
+    def _read_until_marker(self, marker_ns: int) -> None:
+        deadline = time.monotonic() + self.timeout_s  # liveness timeout only
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise MissionLayerError(
+                        f"UAV {self.uav_id}: mission layer got no autopilot marker (TIMESYNC ts1={marker_ns}) "
+                        f"on 127.0.0.1:{self.mission_port} within {self.timeout_s:g} s")
+                self.conn.select(remaining)
+                continue
+            mtype = msg.get_type()
+            if mtype == "TIMESYNC" and msg.tc1 == 0:
+                if msg.ts1 == marker_ns:
+                    return
+                if msg.ts1 > marker_ns:
+                    raise MissionLayerError(f"UAV {self.uav_id}: autopilot marker ts1={msg.ts1} is ahead of "
+                                            f"this step ({marker_ns}): the exchange is out of step")
+                continue  # a marker of an exchange this layer skipped
+            self._on_message(msg)
+
+    def _count(self, key: str) -> None:
+        if key not in self.errors:
+            log.warning("UAV %d: mission layer: %s (further ones are only counted)", self.uav_id, key)
+        self.errors[key] = self.errors.get(key, 0) + 1
+
+    def _on_message(self, msg) -> None:
+        mtype = msg.get_type()
+        v = self.vehicle
+        if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+            self._count("bad message from the autopilot: %s" % mtype)
+            return
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+            return
+        target_system = getattr(msg, "target_system", None)
+        if target_system not in (None, 0, self.uav_id):
+            return
+        if mtype == "HEARTBEAT":
+            v.heartbeat = True
+            v.mode = int(msg.custom_mode)
+            v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.target_system = msg.get_srcSystem()
+        elif mtype == "GLOBAL_POSITION_INT":
+            v.lat_deg, v.lon_deg = msg.lat / 1e7, msg.lon / 1e7
+            v.alt_amsl_m, v.rel_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
+        elif mtype == "HOME_POSITION":
+            v.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif mtype == "EXTENDED_SYS_STATE":
+            v.landed_state = msg.landed_state
+        elif mtype == "MISSION_CURRENT":
+            v.mission_seq = msg.seq
+        elif mtype == "MISSION_ITEM_REACHED":
+            v.reached.append(msg.seq)
+        elif mtype == "COMMAND_ACK":
+            v.acks[msg.command] = msg.result
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", errors="replace")
+            v.texts.append(text)
+            log.info("UAV %d autopilot: %s", self.uav_id, text)
+        elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if self.upload is not None and msg.target_component in (0, COMPONENT_ID):
+                self.upload.requests.append((msg.seq, mtype == "MISSION_REQUEST_INT"))
+        elif mtype == "MISSION_ACK":
+            up = self.upload
+            if up is not None and up.state == "sending" and msg.mission_type == mav.MAV_MISSION_TYPE_MISSION:
+                if msg.type == mav.MAV_MISSION_ACCEPTED:
+                    up.state = "accepted"
+                else:
+                    up.state = "failed"
+                    up.detail = "MISSION_ACK %d%s" % (msg.type, ": " + "; ".join(v.texts) if v.texts else "")
+
+    # ----- what plans may send -----
+    def command_long(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(self.target_system, AUTOPILOT_COMPONENT, command, 0, *p)
+
+    def start_upload(self, items: list[MissionItem]) -> None:
+        """Upload a mission (item 0 = home); progress in ``self.upload.state``."""
+        self.upload = _Uploader(list(items))
+
+    def _service_upload(self) -> None:
+        up = self.upload
+        if up is None or up.state in ("accepted", "failed"):
+            return
+        now = self._now_ns
+        if up.state == "start" or (not up.requests and now - up.last_activity_ns >= UPLOAD_TIMEOUT_NS):
+            if up.tries >= UPLOAD_MAX_TRIES:
+                up.state, up.detail = "failed", "no answer from the autopilot"
+                return
+            up.tries += 1
+            up.state = "sending"
+            up.last_activity_ns = now
+            self.conn.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items),
+                                             mav.MAV_MISSION_TYPE_MISSION)
+            return
+        for seq, as_int in up.requests:
+            if not 0 <= seq < len(up.items):
+                self._count("request for mission item %d of %d" % (seq, len(up.items)))
+                continue
+            up.last_activity_ns = now
+            it = up.items[seq]
+            if as_int:
+                x, y = mission_item_int_fields(it)
+                self.conn.mav.mission_item_int_send(
+                    self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
+                    mav.MAV_MISSION_TYPE_MISSION)
+            else:
+                x, y = mission_item_float_fields(it)
+                self.conn.mav.mission_item_send(
+                    self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
+                    mav.MAV_MISSION_TYPE_MISSION)
+
+

@@ -1,0 +1,190 @@
+"""The mission layer: QGC WPL files, and plans flown through MAVLink against the real autopilot and physics."""
+
+from __future__ import annotations
+
+import math
+import socket
+
+import pytest
+
+from services.uav_agent.mission_layer import (
+    IdlePlan, MissionLayer, MissionLayerError, SquarePlan, load_qgc_wpl, write_qgc_wpl,
+)
+from pymavlink import mavwp
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from services.uav_agent.autopilot import MissionItem, Mode
+from services.uav_agent.sitl import Sitl, run_sitl
+from shared import geometry
+from shared.scenario import parse_scenario
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def scenario(count: int = 1, **mission):
+    mission = {"kind": "square", "altitude_m": 8.0, "square_side_m": 15.0, "speed_m_s": 4.0, "hover_s": 1.0,
+               **mission}
+    return parse_scenario({"uavs": {"count": count}, "mission": mission, "seed": 3})
+
+
+def ports(count: int = 1) -> dict[int, tuple[int, int]]:
+    return {i: (free_udp_port(), free_udp_port()) for i in range(1, count + 1)}
+
+
+# ---------------------------------------------------------------------- QGC WPL 110
+ITEMS = [
+    MissionItem(seq=0, frame=0, command=16, x=473977420, y=85455940, z=488.0),
+    MissionItem(seq=1, frame=3, command=22, z=10.0),
+    MissionItem(seq=2, frame=2, command=178, param1=1.0, param2=4.5, param3=-1.0),
+    MissionItem(seq=3, frame=3, command=16, param1=2.0, x=473979219, y=85458589, z=10.0),
+    MissionItem(seq=4, frame=1, command=16, x=12.5, y=-3.25, z=-10.0),
+    MissionItem(seq=5, frame=3, command=21, autocontinue=1),
+]
+
+
+def test_qgc_wpl_round_trip_and_pymavlink_reads_it(tmp_path):
+    path = tmp_path / "m.waypoints"
+    write_qgc_wpl(path, ITEMS)
+    assert path.read_text().splitlines()[0] == "QGC WPL 110"
+    assert load_qgc_wpl(path) == ITEMS
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(path)) == len(ITEMS)
+    wp = loader.wp(3)
+    assert (wp.command, wp.frame, wp.param1) == (16, 3, 2.0)
+    assert wp.x == pytest.approx(47.3979219, abs=1e-9) and wp.y == pytest.approx(8.5458589, abs=1e-9)
+    assert loader.wp(4).x == 12.5  # local frames stay metres
+
+
+def test_load_qgc_wpl_reads_what_pymavlink_writes(tmp_path):
+    src, out = tmp_path / "a.waypoints", tmp_path / "b.waypoints"
+    write_qgc_wpl(src, ITEMS)
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(src))
+    loader.save(str(out))  # MAVProxy's writer: %f, six decimals
+    got = load_qgc_wpl(out)
+    def key(i):
+        return i.seq, i.frame, i.command, i.param2
+
+    assert [key(g) for g in got] == [key(i) for i in ITEMS]
+    assert abs(got[3].x - ITEMS[3].x) <= 10  # 1e-6 degree resolution of '%f'
+
+
+@pytest.mark.parametrize("text, match", [
+    ("QGC WPL 100\n", "first line"),
+    ("QGC WPL 110\n0\t0\t0\t16\t0\t0\t0\t0\t47.3\t8.5\t488\n", "line 2: expected 12 values"),
+    ("QGC WPL 110\n0\t0\t0\t16\t0\t0\t0\t0\tnorth\t8.5\t488\t1\n", "line 2"),
+    ("QGC WPL 110\n1\t0\t0\t16\t0\t0\t0\t0\t47.3\t8.5\t488\t1\n", "out of sequence"),
+])
+def test_load_qgc_wpl_errors_name_the_file_and_line(tmp_path, text, match):
+    path = tmp_path / "bad.waypoints"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match) as exc:
+        load_qgc_wpl(path)
+    assert str(path) in str(exc.value)
+
+
+# ---------------------------------------------------------------------- plans in the loop
+def test_square_plan_flies_the_square_and_lands():
+    sc = scenario()
+    track = []
+
+    def until(s: Sitl) -> bool:
+        track.append((s.sim_time_ns, s.missions[1].phase, tuple(s.autopilots[1].sensors.position_m)))
+        return s.finished() or s.missions[1].error is not None
+
+    s = run_sitl(sc, until=until, max_sim_s=150, ports=ports(), bind_host="127.0.0.1")
+    ml, ap = s.missions[1], s.autopilots[1]
+    assert ml.error is None and ml.finished and ml.phase == "done"
+    assert not ap.armed and ap.mode == Mode.AUTO
+    phases = [p for _, p, _ in track]
+    order = ["wait_vehicle", "guided", "arm", "takeoff", "climb", "hover", "upload", "auto", "mission", "done"]
+    assert [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p] == order
+    # The uploaded mission: home, speed, the four corners relative to the take-off point, land.
+    lat, lon, alt = ap.home_geodetic
+    expected = SquarePlan(8.0, 15.0, 4.0, 1.0).mission_items(  # from HOME_POSITION, as the plan saw it
+        (round(lat * 1e7) / 1e7, round(lon * 1e7) / 1e7, round(alt * 1000) / 1000))
+    assert [(i.seq, i.command, i.frame, i.x, i.y, i.param1, i.param2) for i in ap.mission] == \
+        [(i.seq, i.command, i.frame, i.x, i.y, i.param1, i.param2) for i in expected]
+    assert [i.z for i in ap.mission] == pytest.approx([i.z for i in expected], abs=1e-3)  # float32 on the wire
+    assert [i.command for i in expected] == [16, 178, 16, 16, 16, 16, 21]
+    h = ap.home_enu
+    positions = [p for _, ph, p in track if ph == "mission"]
+    for east, north in ((15, 0), (15, 15), (0, 15), (0, 0)):
+        corner = (h[0] + east, h[1] + north, h[2] + 8.0)
+        assert min(math.dist(p, corner) for p in positions) < 1.0, (east, north)
+    assert max(p[2] for p in positions) < h[2] + 8.0 + 1.0
+    assert math.dist(ap.sensors.position_m[:2], h[:2]) < 1.0 and ap.sensors.on_ground
+    # Hover at altitude before the mission lasted hover_s.
+    hover = [t for t, ph, _ in track if ph == "hover"]
+    assert (hover[-1] - hover[0]) / 1e9 == pytest.approx(1.0, abs=0.15)
+
+
+def test_square_plan_retries_arming_after_a_prearm_refusal():
+    s = Sitl(scenario(), ports=ports(), bind_host="127.0.0.1")
+    ap = s.autopilots[1]
+    ap.params["BATT_LOW"] = 101.0  # every arming check fails: "PreArm: Battery below 101%"
+    with s:
+        ml = s.missions[1]
+        assert s.run(lambda s: ml.phase == "arm", max_sim_s=10)
+        s.run(max_sim_s=5)
+        assert ml.phase == "arm" and not ap.armed and ml.error is None
+        assert s.endpoints[1].received["COMMAND_LONG"] >= 4  # retried (DO_SET_MODE once, arm again and again)
+        ap.params["BATT_LOW"] = 20.0
+        assert s.run(lambda s: ml.phase == "climb", max_sim_s=5)
+        assert ap.armed
+
+
+def test_the_exchange_is_deterministic():
+    """Two runs of the same scenario give bit-identical trajectories and phase timelines."""
+    def run():
+        rows = []
+
+        def until(s: Sitl) -> bool:
+            for uid in s.ids:
+                rows.append((s.sim_time_ns, uid, s.missions[uid].phase, s.autopilots[uid].sensors.position_m.tobytes()))
+            return s.sim_time_ns >= 25_000_000_000
+
+        run_sitl(scenario(count=2), until=until, ports=ports(2), bind_host="127.0.0.1")
+        return rows
+
+    a, b = run(), run()
+    assert a == b
+    assert {r[2] for r in a} >= {"climb", "hover", "upload", "mission"}
+
+
+def test_idle_plan_only_does_the_exchange():
+    s = run_sitl(scenario(kind="idle"), until=lambda s: s.sim_time_ns >= 3_000_000_000, ports=ports(),
+                 bind_host="127.0.0.1")
+    ml, ep = s.missions[1], s.endpoints[1]
+    assert isinstance(ml.plan, IdlePlan) and ml.phase == "idle" and not ml.finished and ml.error is None
+    assert ep.received == {} and ep.errors == {}
+    assert ml.vehicle.heartbeat and ml.vehicle.home is not None and ml.vehicle.mode == 0
+
+
+def test_vehicle_view_comes_from_mavlink():
+    s = Sitl(scenario(kind="idle"), ports=ports(), bind_host="127.0.0.1")
+    with s:
+        s.run(max_sim_s=2.5)
+        v = s.missions[1].vehicle
+        assert v.heartbeat and v.mode == 0 and not v.armed
+        lat, lon, _ = geometry.enu_to_geodetic(*s.autopilots[1].sensors.position_m, 47.397742, 8.545594, 488.0)
+        assert v.lat_deg == pytest.approx(lat, abs=1e-7) and v.lon_deg == pytest.approx(lon, abs=1e-7)
+        assert v.rel_alt_m == pytest.approx(0.0, abs=0.01)
+        assert v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        # A mode change shows in the view only once a heartbeat carries it.
+        s.autopilots[1].set_mode(Mode.GUIDED)
+        s.run(max_sim_s=0.1)
+        assert v.mode == 0
+        s.run(max_sim_s=1.0)
+        assert v.mode == Mode.GUIDED
+
+
+def test_mission_layer_step_without_an_autopilot_times_out():
+    port = free_udp_port()
+    with MissionLayer(1, port, IdlePlan(), timeout_s=0.2) as ml:
+        with pytest.raises(MissionLayerError, match=f"127.0.0.1:{port}"):
+            ml.step(0)
