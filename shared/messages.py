@@ -20,8 +20,11 @@ from __future__ import annotations
 from enum import Enum
 from typing import ClassVar
 
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field
 
+Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -98,10 +101,11 @@ class ActuatorCommand(Message):
     uav_id: int = Field(ge=1, description="UAV number (1-based) [count]")
     tick: int = Field(ge=0, description="Sync period these commands apply to [count]")
     sim_time_ns: int = SimTime
-    motors: tuple[float, float, float, float] = Field(
+    motors: tuple[Unit, Unit, Unit, Unit] = Field(
         description="Normalised thrust command per motor, ArduCopter quad-X order [0..1]"
     )
-    gimbal_pitch_rad: float = Field(default=0.0, description="Commanded gimbal pitch from nadir [rad]")
+    gimbal_pitch_rad: float = Field(default=0.0, allow_inf_nan=False,
+                                    description="Commanded gimbal pitch from nadir [rad]")
 
 
 class PhaseDone(Message):

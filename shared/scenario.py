@@ -45,7 +45,10 @@ class Airframe(_Section):
     max_thrust_per_rotor_n: float = Field(7.07, gt=0, description="Thrust of one rotor at full command [N]")
     torque_per_thrust_m: float = Field(0.06, gt=0, description="Rotor drag torque / thrust ratio [N m / N]")
     motor_time_constant_s: float = Field(0.025, gt=0, le=0.5, description="First-order motor lag [s]")
-    drag_coefficient: float = Field(0.35, ge=0, description="Body drag force per squared airspeed [N s^2/m^2]")
+    drag_coefficient: float = Field(
+        0.05, ge=0,
+        description="Body drag force per squared airspeed [N s^2/m^2] (0.05: about 11 degrees of lean at 8 m/s)",
+    )
     battery_capacity_wh: float = Field(36.6, gt=0, description="Usable battery energy when full (3S 3300 mAh) [Wh]")
     battery_cells: int = Field(3, ge=1, le=14, description="Series cells of the LiPo battery [count]")
 
@@ -65,7 +68,7 @@ class Timing(_Section):
         20, ge=1, le=200,
         description="Length of one barrier tick (UAV phase + network phase) [ms]; the autopilot runs once per tick",
     )
-    physics_rate_hz: int = Field(1000, ge=500, le=10000, description="MuJoCo integration rate [Hz]")
+    physics_rate_hz: int = Field(500, ge=500, le=10000, description="MuJoCo integration rate [Hz]")
     mission_rate_hz: float = Field(
         10.0, gt=0, le=1000,
         description="Rate of the mission layer's MAVLink exchange with its autopilot [Hz]",

@@ -537,6 +537,25 @@ def test_malformed_and_unknown_input_is_counted_and_the_endpoint_carries_on(sitl
     assert [p for p in sitl.endpoints[1].peers if p[1] == 200] == []
 
 
+def test_peers_beyond_the_limit_evict_the_stalest(sitl):
+    from services.uav_agent.mavlink_endpoint import MAX_PEERS
+    gcs = Gcs(sitl)
+    gcs.run(0.1)
+    others = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_PEERS)]
+    enc = mav.MAVLink(None, srcSystem=250, srcComponent=190)
+    try:
+        for s in others:
+            s.bind(("127.0.0.1", 0))
+            s.sendto(enc.heartbeat_encode(6, 8, 0, 0, 0).pack(enc), ("127.0.0.1", sitl.ports[1][0]))
+            gcs.run(0.02)
+        ports = {p[0][1] for p in sitl.endpoints[1].peers}
+        assert len(ports) == MAX_PEERS and gcs.conn.port.getsockname()[1] not in ports  # the stalest went
+        assert others[0].getsockname()[1] in ports and others[-1].getsockname()[1] in ports
+    finally:
+        for s in others:
+            s.close()
+
+
 def test_open_names_the_port_in_use():
     ap = Autopilot(autopilot_config(scenario(), 1))
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

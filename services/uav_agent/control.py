@@ -319,7 +319,7 @@ class CascadedController:
         ay = afy + gn.vel_xy_p * evy + self.i_y - self.d_y
         az0 = afz + gn.vel_z_p * evz + self.i_z - self.d_z
         az = az0
-        # Vertical first: keep at least 20 % g of downward margin and the thrust limit.
+        # Vertical first: thrust between 0.2 g (at most 0.8 g downwards) and 95 % of the maximum.
         fmax = self.thrust_max_total / self.m
         if az < -0.8 * G:
             az = -0.8 * G

@@ -29,6 +29,16 @@ GPS_GLOBAL_ORIGIN). All times in messages (time_boot_ms, time_usec) are
 simulation time; nothing here reads the wall clock except the liveness timeout
 of :meth:`read_mission_link`.
 
+Mission protocol per peer: uploads are driven by MISSION_REQUEST_INT addressed
+to the uploader's system/component (MISSION_REQUEST once a peer answers with
+MISSION_ITEM), re-requested after MISSION_RETRY_NS of *simulated* time on both
+links, and end with MISSION_ACK; downloads answer MISSION_REQUEST_LIST from a
+snapshot whose item 0 is the current home. Parameters stream PARAM_BURST per
+peer and tick; MAVFTP requests get a NAK (no FTP server) so that MAVProxy falls
+back to PARAM_REQUEST_LIST at once. Malformed or unknown input is counted in
+``errors`` (by reason) and logged once per sender; refused requests in
+``rejected``; valid messages in ``received`` (by type).
+
 Mission items travel as :class:`MissionItem`: for commands with a location in
 a global frame x/y are degE7 integers, in a local frame metres; for commands
 without a location x/y are param5/param6 as given.
@@ -229,6 +239,8 @@ class _Peer:
     channel: _Channel
     parser: mav.MAVLink
     valid: bool = False  # has sent at least one valid MAVLink message
+    permanent: bool = False  # the mission layer and configured outputs are never evicted
+    last_heard: int = 0  # datagram counter value when last heard from (no clock needed)
     sysid: int = 0
     compid: int = 0
     upload: _Upload | None = None
@@ -321,6 +333,7 @@ class MavlinkEndpoint:
         self._mission_peer: _Peer | None = None
         self._peers: dict[tuple[str, int], _Peer] = {}
         self._now_ns = 0
+        self._datagrams = 0
         self._marker_ns: int | None = None
         self._param_names: list[str] = []
         self._handlers: dict[str, Callable] = {
@@ -402,11 +415,11 @@ class MavlinkEndpoint:
         self._public, self._mission = pub, ms
         self._mission_peer = self._new_peer("mission-layer", (MISSION_LINK_HOST, self.mission_port),
                                             self._mission_channel)
-        self._mission_peer.valid = True
+        self._mission_peer.valid = self._mission_peer.permanent = True
         for host, port in self.outputs:
             addr = (socket.gethostbyname(host), port)
             peer = self._new_peer(f"output {host}:{port}", addr, self._ext_channel)
-            peer.valid = True
+            peer.valid = peer.permanent = True
             self._peers[addr] = peer
         self._param_names = sorted(self.ap.params)
         log.info("UAV %d: MAVLink on udp %s:%d, mission link to 127.0.0.1:%d", self.sysid, self.bind_host,
@@ -497,13 +510,11 @@ class MavlinkEndpoint:
                 data, addr = self._public.recvfrom(UDP_MAX)
             except BlockingIOError:
                 break
-            except ConnectionResetError:
+            except (ConnectionResetError, ConnectionRefusedError):
                 continue
-            peer = self._peers.get(addr)
-            if peer is None:
-                peer = self._admit(addr)
-                if peer is None:
-                    continue
+            peer = self._peers.get(addr) or self._admit(addr)
+            self._datagrams += 1
+            peer.last_heard = self._datagrams
             for msg in self._parse(peer, data):
                 self._handle(peer, msg)
         self._drain_events()
@@ -514,10 +525,13 @@ class MavlinkEndpoint:
         parser.robust_parsing = True
         return _Peer(name=name, addr=addr, channel=channel, parser=parser)
 
-    def _admit(self, addr: tuple[str, int]) -> _Peer | None:
-        if len(self._peers) >= MAX_PEERS + len(self.outputs):
-            self._error("too_many_peers", f"{addr[0]}:{addr[1]}", "peer limit (%d) reached" % MAX_PEERS)
-            return None
+    def _admit(self, addr: tuple[str, int]) -> _Peer:
+        """A new external address; beyond MAX_PEERS one is forgotten (junk senders first, then the stalest)."""
+        transient = [p for p in self._peers.values() if not p.permanent]
+        if len(transient) >= MAX_PEERS:
+            old = min(transient, key=lambda p: (p.valid, p.last_heard))
+            del self._peers[old.addr]
+            log.info("UAV %d: forgetting MAVLink peer %s (more than %d peers)", self.sysid, old.name, MAX_PEERS)
         peer = self._new_peer(f"{addr[0]}:{addr[1]}", addr, self._ext_channel)
         self._peers[addr] = peer
         return peer

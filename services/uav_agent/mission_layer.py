@@ -193,6 +193,7 @@ class SquarePlan(Plan):
         self._sent_ns: int | None = None  # when the command of this phase was last sent
         self._retry_at_ns = 0
         self._accepted = False
+        self._refusals = 0  # of the current phase's command
         self._hover_start_ns: int | None = None
 
     def mission_items(self, home: tuple[float, float, float]) -> list[MissionItem]:
@@ -217,6 +218,8 @@ class SquarePlan(Plan):
         self.phase = phase
         self._sent_ns = None
         self._accepted = False
+        self._retry_at_ns = 0
+        self._refusals = 0
 
     def _command_step(self, layer: "MissionLayer", now_ns: int, command: int, params: tuple, done) -> bool:
         """Send ``command`` until it is ACCEPTED and ``done()`` (what the telemetry shows) holds.
@@ -232,8 +235,10 @@ class SquarePlan(Plan):
             if result == mav.MAV_RESULT_ACCEPTED:
                 self._accepted = True
             else:
-                log.info("UAV %d: command %d refused (result %d)%s; retrying", layer.uav_id, command, result,
-                         ": " + "; ".join(v.texts) if v.texts else "")
+                self._refusals += 1
+                log.log(logging.INFO if self._refusals == 1 else logging.DEBUG,
+                        "UAV %d: command %d refused (result %d)%s; retrying every %.1f s", layer.uav_id, command,
+                        result, ": " + "; ".join(v.texts) if v.texts else "", RETRY_AFTER_DENIAL_NS / 1e9)
                 self._sent_ns = None
                 self._retry_at_ns = now_ns + RETRY_AFTER_DENIAL_NS
                 return False

@@ -101,7 +101,11 @@ class Physics:
         i = uav_id - 1
         if self.lost[i]:
             return
-        self.data.ctrl[self.act_ids[i]] = np.clip(np.asarray(motors, dtype=float), 0.0, 1.0)
+        cmd = np.asarray(motors, dtype=float)
+        if cmd.shape != (4,) or not np.all(np.isfinite(cmd)) or not np.isfinite(gimbal_pitch_rad):
+            # A non-finite control would make MuJoCo reset every actuator of every UAV.
+            raise ValueError(f"UAV {uav_id}: actuator command must be 4 finite values, got {motors!r}")
+        self.data.ctrl[self.act_ids[i]] = np.clip(cmd, 0.0, 1.0)
         self.gimbal_cmd[i] = min(GIMBAL_MAX_RAD, max(0.0, float(gimbal_pitch_rad)))
 
     def mark_lost(self, uav_id: int) -> None:
@@ -122,7 +126,10 @@ class Physics:
         self.gust = phi * self.gust + sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal((self.n, 3))
         air = vel - (self.wind_mean + self.gust)
         speed = np.linalg.norm(air, axis=1, keepdims=True)
-        d.xfrc_applied[self.body_ids, 0:3] = -self.drag_c * speed * air
+        # A vehicle standing on the ground is held by it: no aerodynamic drag then
+        # (otherwise a strong mean wind would push parked UAVs over).
+        airborne = (~self.on_ground)[:, None]
+        d.xfrc_applied[self.body_ids, 0:3] = -self.drag_c * speed * air * airborne
         omega_body = d.qvel[self.vadr[:, None] + np.arange(3, 6)]
         rot = d.xmat[self.body_ids].reshape(-1, 3, 3)
         d.xfrc_applied[self.body_ids, 3:6] = -ANGULAR_DAMPING_NMS * np.einsum("nij,nj->ni", rot, omega_body)
@@ -197,7 +204,9 @@ class Physics:
         d = self.data
         a, v = self.qadr[i], self.vadr[i]
         q = d.qpos[a + 3:a + 7]
-        rot = d.xmat[self.body_ids[i]].reshape(3, 3)
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, q)  # from qpos: xmat lags one substep behind after mj_step
+        rot = rot.reshape(3, 3)
         f_body = rot.T @ (self.accel_world[i] - GRAVITY)
         return m.UavState(
             uav_id=uav_id,

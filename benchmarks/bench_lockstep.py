@@ -1,0 +1,117 @@
+"""Lockstep benchmark: real-time factor and barrier tick time for 1, 9 and 27 UAVs.
+
+For each fleet size it runs the hover scenario with the real agents through
+``mtst run`` (RTF, tick p50/p99, and the world's split of a tick), then the
+same world with null agents (benchmarks/null_agent.py: the barrier alone),
+and measures the raw Zenoh round trip through a router of the same kind in the
+same process, so the barrier's overhead is printed as a ratio of it.
+
+    python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.zenoh_rtt import measure  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def scenario(tmp: Path, n: int, duration: float, base_port: int) -> Path:
+    data = yaml.safe_load((ROOT / "scenarios" / "hover.yaml").read_text())
+    data["uavs"]["count"] = n
+    data["uavs"]["mavlink_base_port"] = base_port
+    data["timing"]["duration_s"] = duration
+    data["name"] = f"bench{n}"
+    p = tmp / f"bench{n}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def real_run(sc: Path, out: Path) -> dict:
+    subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet"],
+                   cwd=ROOT, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+    return json.loads((out / "metrics.json").read_text())
+
+
+def null_run(sc: Path, out: Path, n: int) -> dict:
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run_id = f"null{n}"
+    procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep], cwd=ROOT)]
+    try:
+        time.sleep(1.0)
+        procs += [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", str(i),
+                                    "--run-id", run_id, "--connect", ep], cwd=ROOT) for i in range(1, n + 1)]
+        subprocess.run([sys.executable, "-m", "services.cli", "--log-level", "warning", "world", str(sc),
+                        "--run-id", run_id, "--connect", ep, "--out", str(out)], cwd=ROOT, check=False)
+    finally:
+        for p in procs[1:]:
+            p.wait(timeout=20)
+        procs[0].terminate()
+        procs[0].wait()
+    return json.loads((out / "metrics.json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="1,9,27")
+    ap.add_argument("--duration", type=float, default=30.0)
+    a = ap.parse_args()
+    sizes = [int(x) for x in a.sizes.split(",")]
+    port = free_port()
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
+                               f"tcp/127.0.0.1:{port}"], cwd=ROOT)
+    time.sleep(1.0)
+    try:
+        rtt = measure(f"tcp/127.0.0.1:{port}", "peer", 2000)
+        rtt_client = measure(f"tcp/127.0.0.1:{port}", "client", 1000)
+    finally:
+        router.terminate()
+        router.wait()
+    rtt50 = float(np.percentile(rtt, 50))
+    print(f"raw zenoh round trip, peer-to-peer via router gossip: p50 {rtt50:.3f} ms, "
+          f"p99 {np.percentile(rtt, 99):.3f} ms; through the router (client mode): "
+          f"p50 {np.percentile(rtt_client, 50):.3f} ms")
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        for n in sizes:
+            sc = scenario(tmp, n, a.duration, 20000 + 100 * n)
+            real = real_run(sc, tmp / f"real{n}")
+            null = null_run(sc, tmp / f"null{n}", n)
+            rows.append((n, real, null))
+    print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
+          f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
+    for n, real, null in rows:
+        b, nb = real["barrier"], null["barrier"]
+        sp, nsp = b.get("split_ms_p50", {}), nb.get("split_ms_p50", {})
+        overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
+        print(f"{n:>4} {real['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms "
+              f"{sp.get('uav_phase', float('nan')):>8.2f}ms {sp.get('physics', float('nan')):>7.2f}ms "
+              f"| {null['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
+              f"{overhead / rtt50:>10.2f}x  {real['end_reason']}")
+    print("\nbarrier/RTT: (state publish + UAV-phase wait) per tick with null agents, over the raw round trip p50")
+
+
+if __name__ == "__main__":
+    main()
