@@ -26,7 +26,7 @@ def main() -> None:
         s.declare_subscriber(k.uav_state(a.uav_id), lambda smp: q.put(smp.payload.to_bytes()))
         s.declare_subscriber(k.run_end(), lambda smp: q.put(None))
         pub = s.declare_publisher(k.phase_done(node))
-        s.liveliness().declare_token(k.participant_token(m.Phase.UAV, node))
+        token = s.liveliness().declare_token(k.participant_token(m.Phase.UAV, node))  # noqa: F841 (held)
         while (b := q.get()) is not None:
             st = codec.decode(m.UavState, b)
             cmd = m.ActuatorCommand(uav_id=a.uav_id, tick=st.tick, sim_time_ns=st.sim_time_ns,

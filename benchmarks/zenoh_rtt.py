@@ -23,7 +23,7 @@ def echo(connect: str, mode: str) -> None:
         done = threading.Event()
         s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
         s.declare_subscriber("bench/stop", lambda smp: done.set())
-        s.liveliness().declare_token("bench/echo")
+        token = s.liveliness().declare_token("bench/echo")  # noqa: F841 (held)
         done.wait()
 
 

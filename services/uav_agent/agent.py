@@ -21,7 +21,7 @@ import logging
 import queue
 import signal
 import threading
-from pathlib import Path
+import time
 
 import numpy as np
 import zenoh
@@ -104,6 +104,8 @@ class Agent:
         self.bundles: dict[int, m.NetBundle] = {}
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
+        self.steps = 0
+        self.cpu0 = 0.0
         self.next_beacon_ns = 0
         self.neighbours: dict[int, m.Beacon] = {}
         self.beacons_heard = 0
@@ -161,7 +163,9 @@ class Agent:
                 self.bundles[ev[1].tick] = ev[1]
             elif tag == "end":
                 self.end = ev[1]
-                log.info("UAV %d: run ended (%s)", self.uav_id, self.end.reason.value)
+                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick",
+                         self.uav_id, self.end.reason.value, self.steps,
+                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps))
                 return 0
             elif tag == "world_gone":
                 log.error("UAV %d: the world server went away; exiting", self.uav_id)
@@ -182,6 +186,9 @@ class Agent:
             self.bundles.pop(tick - 1, None)
 
     def step(self, tick: int) -> None:
+        if not self.steps:
+            self.cpu0 = time.process_time()
+        self.steps += 1
         state = self.states[tick]
         now = state.sim_time_ns
         bundle = self.bundles.get(tick - 1)

@@ -4,7 +4,9 @@ For the square mission each UAV's reference points are its take-off point at
 mission altitude and the four corners (relative to its start position). Per
 point: the closest the UAV came (``pass_distance_m``); and, while it holds
 there (inside ``HOLD_RADIUS_M``, after ``SETTLE_S`` of settling), the RMS
-distance to the point (``hover_rms_m``).
+distance to the point (``hover_rms_m``). Holding means inside HOLD_RADIUS_M and
+slower than HOLD_SPEED_M_S, so the climb, the approach and the landing that
+pass through a point do not count as hovering there.
 """
 
 from __future__ import annotations
@@ -15,20 +17,24 @@ from pathlib import Path
 import numpy as np
 
 from shared.scenario import MissionKind, Scenario
+from services.world.model import LEG_DROP_M
 
 HOLD_RADIUS_M = 1.0
+HOLD_SPEED_M_S = 0.2
 SETTLE_S = 1.0
 
 
 def square_points(sc: Scenario, uav_id: int) -> np.ndarray:
+    """Mission reference points in world ENU. Altitudes are relative to home, and
+    home is where the vehicle's reference point stood when it armed (ArduCopter)."""
     x0, y0 = sc.start_positions()[uav_id - 1]
-    s, h = sc.mission.square_side_m, sc.mission.altitude_m
+    s, h = sc.mission.square_side_m, sc.mission.altitude_m + LEG_DROP_M
     return np.array([[x0, y0, h], [x0 + s, y0, h], [x0 + s, y0 + s, h], [x0, y0 + s, h], [x0, y0, h]])
 
 
-def _holds(t_s: np.ndarray, dist: np.ndarray) -> list[np.ndarray]:
-    """Index arrays of each contiguous stay inside HOLD_RADIUS_M, minus the settling time."""
-    inside = dist < HOLD_RADIUS_M
+def _holds(t_s: np.ndarray, dist: np.ndarray, speed: np.ndarray) -> list[np.ndarray]:
+    """Index arrays of each contiguous hold at a point, minus the settling time."""
+    inside = (dist < HOLD_RADIUS_M) & (speed < HOLD_SPEED_M_S)
     out = []
     i, n = 0, len(inside)
     while i < n:
@@ -63,11 +69,14 @@ def flight_metrics(sc: Scenario, out_dir: Path) -> dict:
             continue
         pts = square_points(sc, i)
         p = pos[:, i - 1, :]
+        speed = np.zeros(len(p))
+        if len(p) > 1:
+            speed[1:] = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t_s)
         passes, hover_err = [], []
         for q in pts:
             d = np.linalg.norm(p - q, axis=1)
             passes.append(float(d.min()))
-            for idx in _holds(t_s, d):
+            for idx in _holds(t_s, d, speed):
                 hover_err.append(d[idx])
         err = np.concatenate(hover_err) if hover_err else np.array([np.nan])
         rms = float(np.sqrt(np.mean(err ** 2)))

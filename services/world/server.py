@@ -96,6 +96,7 @@ class WorldServer:
         self.tick = 0
         self.end: m.RunEnd | None = None
         self.wall_start = 0.0
+        self.cpu0 = 0.0
         self.wall_end = 0.0
 
     # ----- bus callbacks (zenoh threads): decode and enqueue, nothing else -----
@@ -260,8 +261,9 @@ class WorldServer:
             self.wall_end = time.monotonic()
             self.end = m.RunEnd(tick=self.tick, sim_time_ns=self.tick * sc.period_ns, reason=reason, detail=detail)
             session.put(k.run_end(), codec.encode(self.end))
-            log.info("run ended at tick %d (%.2f s): %s %s", self.tick, self.tick * sc.period_ns / 1e9,
-                     reason.value, detail)
+            log.info("run ended at tick %d (%.2f s): %s %s; process CPU %.1f us per tick", self.tick,
+                     self.tick * sc.period_ns / 1e9, reason.value, detail,
+                     (time.process_time() - self.cpu0) * 1e6 / max(1, self.tick))
             self.write_results()
             for s in subs:
                 s.undeclare()
@@ -286,6 +288,7 @@ class WorldServer:
         last_tick = int(round(sc.timing.duration_s * 1e9)) // period
         rx_nodes: tuple[str, ...] = ()
         self.wall_start = time.monotonic()
+        self.cpu0 = time.process_time()
         pace = sc.timing.realtime_factor_max
         viz_every = max(1, int(round(1e9 / sc.rerun.rate_hz / period)))
         t_prev = time.perf_counter()
