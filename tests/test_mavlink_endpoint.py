@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import MavProxy
+
 from services.uav_agent.mission_layer import IdlePlan, load_qgc_wpl  # sets MAVLINK20 before mavutil is imported
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -31,7 +33,6 @@ from services.uav_agent.sitl import Sitl
 from shared import geometry
 from shared.scenario import parse_scenario
 
-MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 WPL_MISSION = """QGC WPL 110
 0\t0\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488.0\t1
@@ -577,49 +578,6 @@ def test_read_mission_link_times_out_with_a_clear_error():
 
 
 # ---------------------------------------------------------------------- a real MAVProxy
-class MavProxy:
-    """MAVProxy as a user runs it, fed commands on stdin; its output is collected by a thread."""
-
-    def __init__(self, port: int, home: Path):
-        env = dict(os.environ, HOME=str(home), TERM="dumb", PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(
-            [sys.executable, str(MAVPROXY), f"--master=udpout:127.0.0.1:{port}", "--no-state",
-             "--default-modules=log,signing,wp,rally,fence,ftp,param,arm,mode,misc,cmdlong,battery,output"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=home, env=env)
-        self.lines: "queue.SimpleQueue[str]" = queue.SimpleQueue()
-        self.output: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.put(line.rstrip())
-
-    def collect(self) -> list[str]:
-        while True:
-            try:
-                self.output.append(self.lines.get_nowait())
-            except queue.Empty:
-                return self.output
-
-    def send(self, line: str) -> None:
-        self.proc.stdin.write(line + "\n")
-        self.proc.stdin.flush()
-
-    def saw(self, text: str) -> bool:
-        return any(text in line for line in self.collect())
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.stdin.close()  # EOF on stdin ends MAVProxy
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._reader.join(5)
-
-
 @pytest.mark.slow
 def test_real_mavproxy_guided_takeoff_and_mission_load(tmp_path):
     """Real MAVProxy against the SITL paced at real time: params, wp load, mode GUIDED, arm, takeoff 15, wp list."""

@@ -1,0 +1,308 @@
+"""Whole runs, started as a user starts them: `mtst run`, real processes, real Zenoh, real MAVLink."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+import zenoh
+from pymavlink import mavutil
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys
+from services.uav_agent.mission_layer import load_qgc_wpl
+from tests.helpers import MavProxy, alive, children_of, free_port_block, free_tcp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+
+def write_scenario(tmp: Path, name: str, base: str = "hover", **overrides) -> Path:
+    data = yaml.safe_load((ROOT / "scenarios" / f"{base}.yaml").read_text())
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split("__")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    data.setdefault("uavs", {})["mavlink_base_port"] = free_port_block(data["uavs"].get("count", 9))
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class Run:
+    """`mtst run` in a subprocess."""
+
+    def __init__(self, scenario: Path, out: Path, *extra: str, router_port: int | None = None,
+                 run_id: str | None = None):
+        self.out = out
+        self.router_port = router_port or free_tcp_port()
+        self.run_id = run_id or f"t{os.getpid()}-{time.monotonic_ns() % 10**9}"
+        self.cmd = [sys.executable, "-m", "services.cli", "run", str(scenario), "--out", str(out), "--quiet",
+                    "--router-port", str(self.router_port), "--run-id", self.run_id, *extra]
+        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+        self.output = ""
+
+    def wait(self, timeout: float = 600) -> int:
+        out, _ = self.proc.communicate(timeout=timeout)
+        self.output += out
+        return self.proc.returncode
+
+    def metrics(self) -> dict:
+        return json.loads((self.out / "metrics.json").read_text())
+
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.router_port}"
+
+
+def run_to_end(scenario: Path, out: Path, *extra: str, timeout: float = 600) -> dict:
+    r = Run(scenario, out, *extra)
+    code = r.wait(timeout)
+    assert (out / "metrics.json").exists(), r.output
+    met = r.metrics()
+    met["_exit"] = code
+    met["_output"] = r.output
+    return met
+
+
+# --------------------------------------------------------------------------- hover: the full default fleet
+def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
+    sc = write_scenario(tmp_path, "hover")
+    met = run_to_end(sc, tmp_path / "out")
+    assert met["end_reason"] == "completed", met["_output"]
+    assert met["_exit"] == 0
+    assert set(met["exit_codes"].values()) == {0}, met["exit_codes"]
+    for key in ("scenario", "seed", "uavs", "end_reason", "sim_time_s", "wall_time_s", "rtf", "barrier",
+                "state_digest"):
+        assert key in met
+    assert met["uavs"] == 9 and met["barrier"]["ticks"] > 0
+    assert met["barrier"]["tick_wall_ms_p99"] >= met["barrier"]["tick_wall_ms_p50"] > 0
+    flight = met["flight"]
+    assert len(flight["per_uav"]) == 9
+    for uid, f in flight["per_uav"].items():
+        assert max(f["pass_distance_m"]) < 0.5, (uid, f)
+        assert f["hover_rms_m"] < 0.2, (uid, f)
+        assert f["hover_samples"] > 500, (uid, f)  # held at the points for seconds, not an instant
+        assert f["final_altitude_m"] < 0.3, (uid, f)  # landed
+        assert f["landing_offset_m"] < 0.5, (uid, f)
+        assert f["final_phase"] == "done", (uid, f)
+    # Every UAV heard its neighbours' beacons through the network phase.
+    assert met["network"]["delivered"] == met["network"]["sent"] * 8
+    assert (tmp_path / "out" / "run.rrd").stat().st_size > 10_000
+    traj = np.load(tmp_path / "out" / "trajectory.npz")
+    assert traj["uav_pos"].shape[1:] == (9, 3)
+    assert traj["uav_pos"][:, :, 2].max() == pytest.approx(10.12, abs=0.3)
+
+
+# --------------------------------------------------------------------------- determinism
+def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path):
+    small = dict(uavs__count=3, timing__duration_s=25.0, mission__square_side_m=10.0, mission__hover_s=1.0)
+    a = run_to_end(write_scenario(tmp_path, "a", **small), tmp_path / "a")
+    b = run_to_end(write_scenario(tmp_path, "b", **small), tmp_path / "b")
+    c = run_to_end(write_scenario(tmp_path, "c", **small), tmp_path / "c", "--seed", "2")
+    d = run_to_end(write_scenario(tmp_path, "d", **{**small, "mission__speed_m_s": 4.0}), tmp_path / "d")
+    for r in (a, b, c, d):
+        assert r["end_reason"] in ("completed", "time_limit"), r["_output"]
+    assert a["state_digest"] == b["state_digest"]
+    assert a["barrier"]["ticks"] == b["barrier"]["ticks"]
+    assert c["seed"] == 2 and c["state_digest"] != a["state_digest"]
+    assert d["state_digest"] != a["state_digest"]
+
+
+# --------------------------------------------------------------------------- broken input
+@pytest.mark.parametrize("overrides, needle", [
+    ({"uavs__cuont": 3}, "uavs.cuont: unknown key"),
+    ({"mission__altitude_m": -10}, "mission.altitude_m"),
+    ({"uavs__count": 0}, "uavs.count"),
+])
+def test_broken_scenario_fails_before_any_process(tmp_path, overrides, needle):
+    sc = write_scenario(tmp_path, "broken", **overrides)
+    r = Run(sc, tmp_path / "out")
+    assert r.wait(60) == 2
+    assert needle in r.output, r.output
+    assert not (tmp_path / "out" / "logs").exists()  # nothing was started
+
+
+def test_port_in_use_fails_before_any_process(tmp_path):
+    import socket
+
+    sc = write_scenario(tmp_path, "ports", uavs__count=3)
+    base = yaml.safe_load(sc.read_text())["uavs"]["mavlink_base_port"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("0.0.0.0", base + 2))
+        r = Run(sc, tmp_path / "out")
+        assert r.wait(60) == 2
+    assert f"port {base + 2} (UAV 2 MAVLink" in r.output, r.output
+    assert not (tmp_path / "out" / "logs").exists()
+
+
+# --------------------------------------------------------------------------- process loss
+@pytest.mark.parametrize("policy", ["end", "drop"])
+def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy):
+    sc = write_scenario(tmp_path, "kill", uavs__count=3, timing__duration_s=40.0, timing__realtime_factor_max=4.0,
+                        barrier__on_participant_loss=policy, barrier__deadline_s=5.0)
+    r = Run(sc, tmp_path / "out")
+    deadline = time.monotonic() + 60
+    victim = None
+    while victim is None and time.monotonic() < deadline:
+        for pid in children_of(r.proc.pid):
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in cmdline and b"--uav-id" in cmdline and cmdline[cmdline.index(b"--uav-id") + 1] == b"2":
+                victim = pid
+        time.sleep(0.2)
+    assert victim is not None, "agent 2 never started"
+    # Let the run get going, then kill the agent the hard way.
+    log = tmp_path / "out" / "logs" / "world.log"
+    while time.monotonic() < deadline and "registered" not in (log.read_text() if log.exists() else ""):
+        time.sleep(0.2)
+    time.sleep(3.0)
+    children = children_of(r.proc.pid)
+    os.kill(victim, signal.SIGKILL)
+    r.wait(120)
+    met = r.metrics()
+    if policy == "end":
+        assert met["end_reason"] == "participant_lost", met
+        assert "uav2" in met["end_detail"]
+    else:
+        assert met["end_reason"] in ("completed", "time_limit"), met
+        assert "uav2" in met["lost"] and "uav2" in met["lost"]["uav2"]
+        assert met["sim_time_s"] > 10
+    assert "state_digest" in met and met["barrier"]["ticks"] > 0
+    assert not [p for p in children if alive(p)], "children left behind"
+
+
+# --------------------------------------------------------------------------- external MAVLink tools during a run
+class StateWatch:
+    """Subscribes to the world's published UAV states, as any other bus client could."""
+
+    def __init__(self, endpoint: str, run_id: str, uav_ids: list[int]):
+        self.latest: dict[int, m.UavState] = {}
+        self.max_z: dict[int, float] = {i: -1.0 for i in uav_ids}
+        self.session = open_session(BusSettings(mode="client", connect=(endpoint,)))
+        k = Keys(run_id)
+        self.subs = [self.session.declare_subscriber(k.uav_state(i), self._on) for i in uav_ids]
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        st = codec.decode(m.UavState, sample.payload.to_bytes())
+        self.latest[st.uav_id] = st
+        self.max_z[st.uav_id] = max(self.max_z[st.uav_id], st.position_m[2])
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+def wait_for(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
+    sc_path = write_scenario(tmp_path, "external", uavs__count=3, mission__kind="idle",
+                             timing__duration_s=600.0, timing__realtime_factor_max=1.0)
+    base = yaml.safe_load(sc_path.read_text())["uavs"]["mavlink_base_port"]
+    r = Run(sc_path, tmp_path / "out")
+    watch = None
+    mp = None
+    try:
+        wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists(), 60, "the world to start")
+        time.sleep(1.0)
+        watch = StateWatch(r.endpoint(), r.run_id, [2, 3])
+        wait_for(lambda: 3 in watch.latest, 60, "UAV 3 state on the bus")
+        # Real MAVProxy on UAV 3: GUIDED, arm, take off to 15 m.
+        home = tmp_path / "mavproxy"
+        home.mkdir()
+        mp = MavProxy(base + 3, home)
+        wait_for(lambda: mp.saw("parameters"), 60, "MAVProxy to fetch parameters")
+        mp.send("mode GUIDED")
+        wait_for(lambda: mp.saw("GUIDED"), 30, "GUIDED in MAVProxy")
+        mp.send("arm throttle")
+        wait_for(lambda: mp.saw("COMPONENT_ARM_DISARM: ACCEPTED"), 30, "arming ACK")
+        mp.send("takeoff 15")
+        wait_for(lambda: watch.latest[3].position_m[2] > 14.5, 60, "UAV 3 at 15 m in the world state")
+        time.sleep(3.0)
+        assert abs(watch.latest[3].position_m[2] - 15.12) < 0.5
+        # pymavlink uploads a QGC WPL 110 mission to UAV 2 and flies it in AUTO.
+        wpl = tmp_path / "square.waypoints"
+        st2 = watch.latest[2]
+        lat0, lon0 = 47.397742, 8.545594
+        from shared.geometry import enu_to_geodetic
+        pts = [(st2.position_m[0] + dx, st2.position_m[1] + dy) for dx, dy in ((8, 0), (8, 8))]
+        lines = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.7f}\t{lon0:.7f}\t488.0\t1",
+                 "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t6.0\t1"]
+        for n, (x, y) in enumerate(pts, start=2):
+            lat, lon, _ = enu_to_geodetic(x, y, 0, lat0, lon0, 488.0)
+            lines.append(f"{n}\t0\t3\t16\t2\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t6.0\t1")
+        lines.append(f"{len(pts) + 2}\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1")
+        wpl.write_text("\n".join(lines) + "\n")
+        items = load_qgc_wpl(wpl)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{base + 2}", source_system=250, source_component=190)
+        gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert gcs.wait_heartbeat(timeout=20)
+        gcs.mav.mission_count_send(gcs.target_system, 1, len(items), 0)
+        sent = 0
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                                 timeout=2)
+            if msg is None:
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                assert msg.type == mavutil.mavlink.MAV_MISSION_ACCEPTED
+                break
+            it = items[msg.seq]
+            gcs.mav.mission_item_int_send(gcs.target_system, 1, it.seq, it.frame, it.command, 0, it.autocontinue,
+                                          it.param1, it.param2, it.param3, it.param4, int(it.x), int(it.y), it.z)
+            sent += 1
+        assert sent == len(items)
+
+        def cmd(c, *p):
+            gcs.mav.command_long_send(gcs.target_system, 1, c, 0, *(list(p) + [0] * (7 - len(p))))
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+            assert ack is not None and ack.command == c and ack.result == 0, ack
+
+        cmd(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 4)   # GUIDED
+        cmd(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        cmd(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 3)   # AUTO: take-off item first
+        target = np.array([pts[1][0], pts[1][1], 6.12])
+
+        def reached():
+            p = np.array(watch.latest[2].position_m)
+            return np.linalg.norm(p - target) < 0.5
+
+        wait_for(reached, 120, "UAV 2 to fly its uploaded mission to the last waypoint")
+        wait_for(lambda: watch.latest[2].on_ground and watch.max_z[2] > 5.5, 120, "UAV 2 to land (last item)")
+        gcs.close()
+    finally:
+        if mp is not None:
+            mp.close()
+        if watch is not None:
+            watch.close()
+    # Ctrl-C: the launcher stops the run, writes results and leaves no process behind.
+    children = children_of(r.proc.pid)
+    assert len(children) >= 5  # router, world, 3 agents
+    r.proc.send_signal(signal.SIGINT)
+    r.wait(60)
+    met = r.metrics()
+    assert met["end_reason"] == "interrupted", met
+    assert not [p for p in children if alive(p)], "children left behind after Ctrl-C"
