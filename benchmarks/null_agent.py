@@ -23,12 +23,13 @@ def main() -> None:
     node = uav_node(a.uav_id)
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(bus_settings(mode=a.mode, connect=[a.connect])) as s:
-        s.declare_subscriber(k.uav_state(a.uav_id), lambda smp: q.put(smp.payload.to_bytes()))
+        s.declare_subscriber(k.uav_states(), lambda smp: q.put(smp.payload.to_bytes()))
         s.declare_subscriber(k.run_end(), lambda smp: q.put(None))
         pub = s.declare_publisher(k.phase_done(node))
         token = s.liveliness().declare_token(k.participant_token(m.Phase.UAV, node))  # noqa: F841 (held)
         while (b := q.get()) is not None:
-            st = codec.decode(m.UavState, b)
+            _tick, _t, states = codec.unpack(m.UavStates, b)
+            st = codec.from_fields(m.UavState, states[a.uav_id - 1])
             cmd = m.ActuatorCommand(uav_id=a.uav_id, tick=st.tick, sim_time_ns=st.sim_time_ns,
                                     motors=(0.0, 0.0, 0.0, 0.0))
             pub.put(codec.encode(m.PhaseDone(participant=node, phase=m.Phase.UAV, tick=st.tick,

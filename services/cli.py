@@ -16,7 +16,7 @@ import logging
 import sys
 from pathlib import Path
 
-from shared.bus import add_bus_arguments, run_id_from_args, settings_from_args
+from shared.bus import add_bus_arguments, add_security_arguments, run_id_from_args, settings_from_args
 from shared.scenario import ScenarioError, load_scenario, scenario_json_schema
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro = sub.add_parser("router", help="a Zenoh router")
     ro.add_argument("--listen", action="append", metavar="ENDPOINT", default=None)
     ro.add_argument("--connect", action="append", metavar="ENDPOINT", default=None)
+    add_security_arguments(ro, router=True)
 
     w = sub.add_parser("world", help="the world server")
     w.add_argument("scenario")
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "router":
             from services.launcher.router import serve_router
 
-            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.connect or [])
+            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.connect or [], settings_from_args(args))
         if args.cmd == "world":
             from services.world.server import serve
 

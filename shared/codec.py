@@ -136,3 +136,33 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
         first = exc.errors()[0]
         loc = ".".join(str(p) for p in first["loc"])
         raise DecodeError(f"{cls.__name__}.{loc}: {first['msg']}") from None
+
+
+def unpack(cls: type[M], data: bytes | bytearray | memoryview) -> list[Any]:
+    """The positional field list of a payload, schema id checked, fields not yet validated.
+
+    For a consumer that needs one part of a large message (an agent's own entry
+    of UavStates): validate that part with :func:`from_fields`.
+    """
+    try:
+        arr = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise DecodeError(f"{cls.__name__}: not MessagePack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(arr, list) or not arr:
+        raise DecodeError(f"{cls.__name__}: payload is not a non-empty array")
+    if arr[0] != cls.SCHEMA_ID:
+        raise DecodeError(f"{cls.__name__}: schema id {arr[0]!r}, expected {cls.SCHEMA_ID}")
+    fields = arr[1:]
+    if len(fields) != len(cls.model_fields):
+        raise DecodeError(f"{cls.__name__}: expected an array of {len(cls.model_fields)} fields, got {len(fields)}")
+    return fields
+
+
+def from_fields(cls: type[M], fields: Any) -> M:
+    """Validated model from its positional field list."""
+    try:
+        return cls.model_validate(_to_dict(cls, fields))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        raise DecodeError(f"{cls.__name__}.{loc}: {first['msg']}") from None

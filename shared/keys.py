@@ -37,8 +37,8 @@ class Keys:
     def clock(self, phase: "m.Phase | str" = m.Phase.UAV) -> str:
         return f"{self.prefix}/clock/{m.Phase(phase).value}"
 
-    def uav_state(self, uav_id: int) -> str:
-        return f"{self.prefix}/world/uav/{int(uav_id)}/state"
+    def uav_states(self) -> str:
+        return f"{self.prefix}/world/uavs"
 
     def target_truth(self, target_id: int | str = "*") -> str:
         return f"{self.prefix}/world/truth/target/{target_id}"
@@ -88,7 +88,7 @@ class Keys:
 # Key pattern (relative to mtst/<run_id>/) -> payload model.
 KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "clock/*": m.Tick,
-    "world/uav/*/state": m.UavState,
+    "world/uavs": m.UavStates,
     "world/truth/target/*": m.TargetTruth,
     "run/end": m.RunEnd,
     "run/progress": m.Progress,

@@ -94,6 +94,20 @@ class UavState(Message):
     )
 
 
+class UavStates(Message):
+    """Every UAV's state at the start of a tick, in one message (the agents' start signal).
+
+    One message instead of one per UAV: on the 2-core reference machine a Zenoh
+    delivery costs about 90 us of CPU, so per-UAV keys would cost the world
+    N deliveries per tick (see benchmarks/bench_lockstep.py). Entry i is UAV i+1.
+    """
+
+    SCHEMA_ID: ClassVar[int] = 14
+    tick: int = Field(ge=0, description="Sync period index these states open [count]")
+    sim_time_ns: int = SimTime
+    states: tuple[UavState, ...] = Field(description="UAV states ordered by uav_id, UAV 1 first")
+
+
 class ActuatorCommand(Message):
     """Motor commands from a UAV's autopilot, held by the world for one sync period."""
 

@@ -59,13 +59,31 @@ class Viz:
             static=True,
         )
 
-    def uav_pose(self, uav_id: int, position, quat_wxyz) -> None:
-        if not self.rr:
+    def uav_poses(self, sim_time_ns: np.ndarray, positions: np.ndarray, quats_wxyz: np.ndarray) -> None:
+        """Poses of all UAVs at several instants, sent as columns (one call per UAV, not per sample).
+
+        ``positions`` is (T, n, 3), ``quats_wxyz`` (T, n, 4), ``sim_time_ns`` (T,).
+        """
+        if not self.rr or len(sim_time_ns) == 0:
             return
         rr = self.rr
-        w, x, y, z = quat_wxyz
-        self.stream.log(f"world/uav/{uav_id}",
-                        rr.Transform3D(translation=position, quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
+        times = rr.TimeColumn(TIMELINE, duration=np.asarray(sim_time_ns) * 1e-9)
+        xyzw = np.asarray(quats_wxyz)[..., [1, 2, 3, 0]]
+        for i in range(positions.shape[1]):
+            self.stream.send_columns(
+                f"world/uav/{i + 1}", indexes=[times],
+                columns=rr.Transform3D.columns(translation=positions[:, i, :], quaternion=xyzw[:, i, :]))
+
+    def targets(self, sim_time_ns: np.ndarray, positions: np.ndarray) -> None:
+        """Target markers at several instants; ``positions`` is (T, m, 3)."""
+        if not self.rr or len(sim_time_ns) == 0:
+            return
+        rr = self.rr
+        times = rr.TimeColumn(TIMELINE, duration=np.asarray(sim_time_ns) * 1e-9)
+        for j in range(positions.shape[1]):
+            centers = positions[:, j, :] + np.array([0.0, 0.0, 0.875])
+            self.stream.send_columns(f"world/truth/target/{j + 1}", indexes=[times],
+                                     columns=rr.Boxes3D.columns(centers=centers))
 
     def uav_body(self, uav_id: int, arm_m: float) -> None:
         if not self.rr:
@@ -84,14 +102,13 @@ class Viz:
         self.stream.log(f"world/paths/uav{uav_id}/{chunk}",
                         self.rr.LineStrips3D([points], colors=[[240, 200, 60]], radii=[0.15]))
 
-    def target(self, target_id: int, position) -> None:
+    def target_body(self, target_id: int) -> None:
         if not self.rr:
             return
         rr = self.rr
-        p = list(position)
         self.stream.log(f"world/truth/target/{target_id}",
-                        rr.Boxes3D(centers=[[p[0], p[1], 0.875]], half_sizes=[[0.25, 0.25, 0.875]],
-                                   colors=[[220, 40, 40]], labels=[f"target {target_id}"]))
+                        rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.875]], colors=[[220, 40, 40]],
+                                   labels=[f"target {target_id}"]), static=True)
 
     def scalar(self, path: str, value: float) -> None:
         if self.rr:

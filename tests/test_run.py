@@ -195,12 +195,15 @@ class StateWatch:
         self.max_z: dict[int, float] = {i: -1.0 for i in uav_ids}
         self.session = open_session(BusSettings(mode="client", connect=(endpoint,)))
         k = Keys(run_id)
-        self.subs = [self.session.declare_subscriber(k.uav_state(i), self._on) for i in uav_ids]
+        self.ids = uav_ids
+        self.subs = [self.session.declare_subscriber(k.uav_states(), self._on)]
 
     def _on(self, sample: zenoh.Sample) -> None:
-        st = codec.decode(m.UavState, sample.payload.to_bytes())
-        self.latest[st.uav_id] = st
-        self.max_z[st.uav_id] = max(self.max_z[st.uav_id], st.position_m[2])
+        msg = codec.decode(m.UavStates, sample.payload.to_bytes())
+        for st in msg.states:
+            if st.uav_id in self.ids:
+                self.latest[st.uav_id] = st
+                self.max_z[st.uav_id] = max(self.max_z[st.uav_id], st.position_m[2])
 
     def close(self) -> None:
         for s in self.subs:

@@ -47,6 +47,17 @@ def test_codec_round_trip_nested_and_flat():
     assert codec.decode(m.PhaseDone, codec.encode(done)) == done
 
 
+def test_partial_decode_validates_the_part():
+    bundle = m.UavStates(tick=7, sim_time_ns=140_000_000, states=(STATE, STATE))
+    tick, t, states = codec.unpack(m.UavStates, codec.encode(bundle))
+    assert tick == 7 and codec.from_fields(m.UavState, states[1]) == STATE
+    states[1][0] = 0
+    with pytest.raises(codec.DecodeError, match=r"UavState\.uav_id"):
+        codec.from_fields(m.UavState, states[1])
+    with pytest.raises(codec.DecodeError, match="schema id"):
+        codec.unpack(m.UavStates, codec.encode(STATE))
+
+
 def test_codec_is_compact():
     assert len(codec.encode(STATE)) < 0.7 * len(STATE.model_dump_json())
 
@@ -71,7 +82,7 @@ def test_codec_validation_error_names_field():
 
 def test_keys_have_schemas_and_wildcards_match():
     k = Keys("run-1")
-    assert schema_for(k, k.uav_state(4)) is m.UavState
+    assert schema_for(k, k.uav_states()) is m.UavStates
     assert schema_for(k, k.clock()) is m.Tick
     assert schema_for(k, k.net_rx("uav9")) is m.NetBundle
     assert schema_for(k, k.phase_done("uav1")) is m.PhaseDone
@@ -79,11 +90,11 @@ def test_keys_have_schemas_and_wildcards_match():
         schema_for(k, "mtst/run-1/nothing/here")
     import zenoh
     assert zenoh.KeyExpr(k.phase_done()).intersects(zenoh.KeyExpr(k.phase_done("uav3")))
-    assert not zenoh.KeyExpr(k.phase_done()).intersects(zenoh.KeyExpr(k.uav_state(3)))
+    assert not zenoh.KeyExpr(k.phase_done()).intersects(zenoh.KeyExpr(k.uav_states()))
     assert not zenoh.KeyExpr(k.clock(m.Phase.UAV)).intersects(zenoh.KeyExpr(k.clock(m.Phase.NETWORK)))
     assert zenoh.KeyExpr(k.target_truth()).intersects(zenoh.KeyExpr(k.target_truth(1)))
-    assert not zenoh.KeyExpr(f"{k.prefix}/world/uav/*/state").intersects(zenoh.KeyExpr(k.target_truth(1)))
-    assert set(KEY_SCHEMAS.values()) >= {m.Tick, m.UavState, m.PhaseDone, m.NetBundle}
+    assert not zenoh.KeyExpr(k.uav_states()).intersects(zenoh.KeyExpr(k.target_truth()))
+    assert set(KEY_SCHEMAS.values()) >= {m.Tick, m.UavStates, m.PhaseDone, m.NetBundle}
     assert k.parse_participant_token(k.participant_token(m.Phase.UAV, "uav3")) == (m.Phase.UAV, "uav3")
     with pytest.raises(ValueError):
         Keys("bad/run")

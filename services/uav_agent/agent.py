@@ -106,6 +106,7 @@ class Agent:
         self.seq = 0
         self.steps = 0
         self.cpu0 = 0.0
+        self.step_cpu = 0.0
         self.next_beacon_ns = 0
         self.neighbours: dict[int, m.Beacon] = {}
         self.beacons_heard = 0
@@ -121,6 +122,20 @@ class Agent:
                 self.events.put(("bad", str(sample.key_expr), exc))
         return cb
 
+    def _on_states(self, sample: zenoh.Sample) -> None:
+        """Validate the envelope and this UAV's own entry only (the others are not ours to read)."""
+        try:
+            tick, sim_time_ns, states = codec.unpack(m.UavStates, sample.payload.to_bytes())
+            if not isinstance(states, list) or len(states) < self.uav_id:
+                raise codec.DecodeError(f"UavStates: no entry for UAV {self.uav_id}")
+            st = codec.from_fields(m.UavState, states[self.uav_id - 1])
+            if st.uav_id != self.uav_id or st.tick != tick:
+                raise codec.DecodeError(f"UavStates: entry {self.uav_id} is UAV {st.uav_id} at tick {st.tick}")
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+            return
+        self.events.put(("state", st))
+
     def _on_world(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             self.events.put(("world_gone",))
@@ -134,7 +149,7 @@ class Agent:
         try:
             with open_session(self.bus) as session:
                 subs = [
-                    session.declare_subscriber(k.uav_state(self.uav_id), self._on(m.UavState, "state")),
+                    session.declare_subscriber(k.uav_states(), self._on_states),
                     session.declare_subscriber(k.net_rx(self.node), self._on(m.NetBundle, "rx")),
                     session.declare_subscriber(k.run_end(), self._on(m.RunEnd, "end")),
                     session.liveliness().declare_subscriber(f"{k.prefix}/world/alive", self._on_world),
@@ -163,9 +178,10 @@ class Agent:
                 self.bundles[ev[1].tick] = ev[1]
             elif tag == "end":
                 self.end = ev[1]
-                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick",
-                         self.uav_id, self.end.reason.value, self.steps,
-                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps))
+                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick, "
+                         "%.1f us of it in the tick's own work", self.uav_id, self.end.reason.value, self.steps,
+                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps),
+                         self.step_cpu * 1e6 / max(1, self.steps))
                 return 0
             elif tag == "world_gone":
                 log.error("UAV %d: the world server went away; exiting", self.uav_id)
@@ -181,7 +197,9 @@ class Agent:
         for tick in sorted(self.states):
             if self.states[tick].rx_pending and (tick - 1) not in self.bundles:
                 return
+            c0 = time.process_time()
             self.step(tick)
+            self.step_cpu += time.process_time() - c0
             self.states.pop(tick)
             self.bundles.pop(tick - 1, None)
 

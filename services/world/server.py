@@ -1,7 +1,8 @@
 """The world server: owns simulation time, runs the barrier, steps the physics.
 
 One sync period k:
-  1. publish every UAV's state for k, the targets' truth, then ``Tick(k, uav)``;
+  1. publish every UAV's state for k (one UavStates message), the targets'
+     truth, then ``Tick(k, uav)``;
   2. UAV phase: wait until every registered UAV-phase participant has reported
      ``PhaseDone(k, uav)`` (agents: with their actuator command and every
      packet they put on net/tx);
@@ -243,7 +244,7 @@ class WorldServer:
             ]
             pub_clock = session.declare_publisher(k.clock(m.Phase.UAV))
             self.pub_net_clock = session.declare_publisher(k.clock(m.Phase.NETWORK))
-            pub_state = {i: session.declare_publisher(k.uav_state(i)) for i in range(1, sc.uavs.count + 1)}
+            pub_state = session.declare_publisher(k.uav_states())
             pub_truth = {j: session.declare_publisher(k.target_truth(j)) for j in range(1, len(sc.targets) + 1)}
             pub_progress = session.declare_publisher(k.run_progress())
             pub_rx: dict[str, zenoh.Publisher] = {}
@@ -302,10 +303,9 @@ class WorldServer:
             self.barrier.start_tick(tick)
             t0 = time.perf_counter()
             self._record(tick, now_ns, viz_every)
-            for i, pub in pub_state.items():
-                node = uav_node(i)
-                if node not in self.lost:
-                    pub.put(codec.encode(self.physics.uav_state(i, tick, now_ns, rx_pending=node in rx_nodes)))
+            states = tuple(self.physics.uav_state(i, tick, now_ns, rx_pending=uav_node(i) in rx_nodes)
+                           for i in range(1, sc.uavs.count + 1))
+            pub_state.put(codec.encode(m.UavStates(tick=tick, sim_time_ns=now_ns, states=states)))
             for j, pub in pub_truth.items():
                 pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
@@ -359,6 +359,8 @@ class WorldServer:
         v.ground(max(200.0, self.sc.geofence.radius_m / 4))
         for i in range(1, self.sc.uavs.count + 1):
             v.uav_body(i, self.sc.uavs.airframe.arm_length_m)
+        for j in range(1, len(self.sc.targets) + 1):
+            v.target_body(j)
 
     def _record(self, tick: int, now_ns: int, viz_every: int) -> None:
         """Digest, trajectory and visual log of the state at the start of ``tick``."""
@@ -372,17 +374,19 @@ class WorldServer:
         self.traj_pos.append(pos)
         self.traj_quat.append(quat)
         self.traj_target.append(ph.target_pos.copy())
-        if self.viz.enabled and tick % viz_every == 0:
+        chunk_ticks = viz_every * 20
+        if self.viz.enabled and tick and tick % chunk_ticks == 0:
+            # Visual log in chunks of 20 samples: columns cost one Rerun call per
+            # UAV per chunk instead of one per UAV per sample.
+            sl = slice(tick - chunk_ticks + viz_every, tick + 1, viz_every)
+            t = np.array(self.traj_t[sl])
+            p = np.array(self.traj_pos[sl])
+            self.viz.uav_poses(t, p, np.array(self.traj_quat[sl]))
+            self.viz.targets(t, np.array(self.traj_target[sl]))
             self.viz.at(now_ns)
+            seg = np.array(self.traj_pos[tick - chunk_ticks:tick + 1:viz_every])
             for i in range(ph.n):
-                self.viz.uav_pose(i + 1, pos[i].tolist(), quat[i].tolist())
-            for j in range(len(self.sc.targets)):
-                self.viz.target(j + 1, ph.target_pos[j])
-            chunk_ticks = viz_every * 50
-            if tick and tick % chunk_ticks == 0:
-                seg = np.array(self.traj_pos[max(0, tick - chunk_ticks):tick + 1:viz_every])
-                for i in range(ph.n):
-                    self.viz.uav_path_chunk(i + 1, tick // chunk_ticks, seg[:, i, :])
+                self.viz.uav_path_chunk(i + 1, tick // chunk_ticks, seg[:, i, :])
 
     # ----- results -----
     def metrics(self) -> dict:

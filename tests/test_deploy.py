@@ -1,0 +1,237 @@
+"""The container deployment: deploy/Dockerfile, deploy/compose.yaml and its generator, the health probe.
+
+No Docker engine is needed: Compose itself validates the file (``docker-compose
+config``), and every service's command is parsed by the real ``mtst`` parser.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from services.cli import build_parser
+from services.launcher import health
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "deploy" / "compose.yaml"
+DOCKERFILE = ROOT / "deploy" / "Dockerfile"
+MAKE_COMPOSE = ROOT / "deploy" / "make_compose.py"
+APT_HINT = "apt-get update && apt-get install -y docker-compose"
+
+
+def compose_cli() -> list[str]:
+    """Docker Compose v2 (`docker compose`) or Debian's v1 (`docker-compose`)."""
+    if shutil.which("docker"):
+        r = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True)
+        if r.returncode == 0:
+            return ["docker", "compose"]
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    pytest.fail(f"neither `docker compose` nor `docker-compose` is installed; on Debian: {APT_HINT}")
+
+
+_VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
+
+
+def interpolate(value, env: dict[str, str]):
+    """Compose's ${VAR:-default} interpolation, enough for our file."""
+    if isinstance(value, str):
+        return _VAR.sub(lambda mt: env.get(mt.group(1)) or (mt.group(2) or ""), value)
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    return value
+
+
+def services(env: dict[str, str] | None = None) -> dict[str, dict]:
+    doc = yaml.safe_load(COMPOSE.read_text())  # PyYAML resolves the anchors and << merge keys
+    return interpolate(doc["services"], env or {})
+
+
+def agent_services(svcs: dict[str, dict]) -> dict[str, dict]:
+    return {n: s for n, s in svcs.items() if "agent" in s.get("command", [])}
+
+
+# --------------------------------------------------------------------------- compose accepts the file
+
+
+def test_compose_config_accepts_the_file():
+    cli = compose_cli()
+    r = subprocess.run([*cli, "-f", str(COMPOSE), "config"], capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, "MTST_RUN_ID": "ci-check"})
+    assert r.returncode == 0, f"{' '.join(cli)} config rejected deploy/compose.yaml:\n{r.stderr}"
+    resolved = yaml.safe_load(r.stdout)
+    assert {"router", "world", "rerun"} <= set(resolved["services"])
+    assert "results" in resolved["volumes"]
+    # Compose's own interpolation reached every service.
+    world = resolved["services"]["world"]
+    assert "/results/ci-check" in world["command"]
+    assert world["environment"]["MTST_RUN_ID"] == "ci-check"
+
+
+def test_compose_file_is_the_generated_default():
+    r = subprocess.run([sys.executable, str(MAKE_COMPOSE), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+# --------------------------------------------------------------------------- every command is a real one
+
+
+def test_every_mtst_service_command_parses():
+    parser = build_parser()
+    subcommands = set(parser._subparsers._group_actions[0].choices)
+    seen = set()
+    for name, svc in services().items():
+        entry = svc.get("entrypoint")
+        if entry not in (None, ["mtst"]):
+            continue
+        cmd = [str(c) for c in svc["command"]]
+        sub = next(c for c in cmd if not c.startswith("-") and c not in ("debug", "info", "warning", "error"))
+        assert sub in subcommands, f"service {name}: {sub!r} is not an mtst subcommand ({sorted(subcommands)})"
+        try:
+            args = parser.parse_args(cmd)
+        except SystemExit:
+            pytest.fail(f"service {name}: `mtst {' '.join(cmd)}` does not parse")
+        if getattr(args, "scenario", None):
+            assert (ROOT / args.scenario).is_file(), f"service {name}: no scenario {args.scenario}"
+        seen.add(args.cmd)
+    assert {"router", "world", "agent"} <= seen
+
+
+def test_agents_match_the_scenario_and_are_distinct():
+    from shared.scenario import load_scenario
+
+    svcs = services()
+    agents = agent_services(svcs)
+    parser = build_parser()
+    parsed = {n: parser.parse_args([str(c) for c in s["command"]]) for n, s in agents.items()}
+    ids = sorted(a.uav_id for a in parsed.values())
+    scenario = {a.scenario for a in parsed.values()}
+    assert len(scenario) == 1
+    sc = load_scenario(ROOT / scenario.pop())
+    assert ids == list(range(1, sc.uavs.count + 1))
+    for n, s in agents.items():
+        uav = parsed[n].uav_id
+        port = sc.mavlink_port(uav)
+        assert s["ports"] == [f"{port}:{port}/udp"], n
+        assert s["environment"]["MTST_ZENOH_CONNECT"] == "tcp/router:7447"
+
+
+def test_healthchecks_are_health_probes():
+    hp = health.build_parser()
+    for name, svc in services().items():
+        test = svc.get("healthcheck", {}).get("test")
+        assert test, f"service {name} has no healthcheck"
+        assert test[0] == "CMD"
+        if test[1:4] == ["python", "-m", "services.launcher.health"]:
+            try:
+                args = hp.parse_args([str(x) for x in test[4:]])
+            except SystemExit:
+                pytest.fail(f"service {name}: healthcheck {test} does not parse")
+            if name.startswith("uav"):
+                assert args.uav == int(name[3:])
+            if name == "world":
+                assert args.world
+        else:
+            assert name == "rerun", f"service {name}: healthcheck is not the Zenoh health probe"
+
+
+def test_rerun_viewer_service_uses_real_rerun_options():
+    svc = services()["rerun"]
+    assert svc["entrypoint"] == ["rerun"]
+    exe = Path(sys.executable).with_name("rerun")
+    assert exe.exists(), "rerun-sdk's `rerun` executable is missing"
+    text = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60).stdout
+    for opt in (c for c in svc["command"] if str(c).startswith("--")):
+        assert opt in text, f"`rerun {opt}` is not an option of this rerun ({exe})"
+    published = {p.split(":")[-1] for p in svc["ports"]}
+    assert {"9090", "9876"} <= published
+    world = services()["world"]["command"]
+    assert "connect=rerun+http://rerun:9876/proxy" in world
+
+
+def test_compose_is_configured_by_environment():
+    svcs = services({"MTST_SCENARIO": "scenarios/paper.yaml", "MTST_RUN_ID": "r42", "MTST_ZENOH_MODE": "client"})
+    assert "scenarios/paper.yaml" in svcs["world"]["command"]
+    assert "/results/r42" in svcs["world"]["command"]
+    assert svcs["uav1"]["environment"] == {"MTST_RUN_ID": "r42", "MTST_ZENOH_CONNECT": "tcp/router:7447",
+                                           "MTST_ZENOH_MODE": "client", "MUJOCO_GL": "egl"}
+
+
+def test_make_compose_for_another_fleet(tmp_path):
+    sc = yaml.safe_load((ROOT / "scenarios" / "hover.yaml").read_text())
+    sc["uavs"]["count"] = 3
+    sc["uavs"]["mavlink_base_port"] = 24000
+    path = tmp_path / "three.yaml"
+    path.write_text(yaml.safe_dump(sc))
+    out = tmp_path / "compose.yaml"
+    r = subprocess.run([sys.executable, str(MAKE_COMPOSE), "3", "--scenario", str(path), "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    doc = yaml.safe_load(out.read_text())
+    agents = sorted(n for n in doc["services"] if n.startswith("uav"))
+    assert agents == ["uav1", "uav2", "uav3"]
+    assert doc["services"]["uav3"]["ports"] == ["24003:24003/udp"]
+    bad = subprocess.run([sys.executable, str(MAKE_COMPOSE), "5", "--scenario", str(path), "-o", str(out)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "uavs.count 3" in bad.stderr
+
+
+def test_placeholders_are_comments_not_services():
+    text = COMPOSE.read_text()
+    for name in ("netem", "gcs", "tracker"):
+        assert re.search(rf"^  # {name}:", text, re.M), f"no commented placeholder for {name}"
+        assert name not in services()
+
+
+def test_dockerfile():
+    text = DOCKERFILE.read_text()
+    assert re.search(r"^FROM python:3\.11-slim\b", text, re.M)
+    assert re.search(r"MUJOCO_GL=egl", text)
+    for lib in ("libegl1", "libgl1"):
+        assert lib in text
+    assert 'ENTRYPOINT ["mtst"]' in text
+    assert re.search(r"pip install .*\.", text)
+    # Everything the image COPYs exists in the build context (the repository root).
+    for src in re.findall(r"^COPY\s+(.+)\s+\S+$", text, re.M):
+        for item in src.split():
+            if "*" not in item:
+                assert (ROOT / item).exists(), f"Dockerfile copies {item}, which does not exist"
+    ignore = (ROOT / ".dockerignore").read_text().split()
+    assert ".venv" in ignore and ".git" in ignore
+
+
+# --------------------------------------------------------------------------- health probe
+
+
+def test_health_probe_keys():
+    p = health.build_parser()
+    assert health.key_from_args(p.parse_args(["--world", "--run-id", "r1"])) == "mtst/r1/world/alive"
+    assert health.key_from_args(p.parse_args(["--uav", "3", "--run-id", "r1"])) == \
+        "mtst/r1/barrier/participant/uav/uav3"
+    assert health.key_from_args(p.parse_args(["--key", "mtst/*/world/alive"])) == "mtst/*/world/alive"
+    assert health.key_from_args(p.parse_args([])) is None
+
+
+def test_health_probe_against_a_router():
+    """0 with the token alive, 1 without it, 2 with no router."""
+    from shared.bus import BusSettings, open_session
+    from tests.helpers import free_tcp_port
+
+    port = free_tcp_port()
+    with open_session(BusSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as router:
+        token = router.liveliness().declare_token("mtst/hp/world/alive")
+        ep = ["--connect", f"tcp/127.0.0.1:{port}", "--run-id", "hp", "--quiet", "--timeout", "2"]
+        assert health.main([*ep]) == 0
+        assert health.main(["--world", *ep]) == 0
+        assert health.main(["--uav", "1", *ep]) == 1
+        token.undeclare()
+    assert health.main(["--connect", f"tcp/127.0.0.1:{port}", "--quiet"]) == 2

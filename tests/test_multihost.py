@@ -1,0 +1,492 @@
+"""Runs spread over several hosts, and the bus security that guards them.
+
+* Security settings (shared/bus.py): flags, environment, the Zenoh config they make.
+* A real router (``mtst router``) with TLS, user/password authentication and
+  the access-control file deploy/security/acl.json5: a client that does not
+  trust the router's CA or has the wrong password is refused; a user other
+  than ``world`` cannot publish the clock (a subscriber never receives it).
+* Hosts as Linux network namespaces joined by veth links to a bridge
+  (10.77.0.0/24; root only): router and world in namespace A, agents in B
+  and C, over TCP between the namespaces' own addresses; the shortened hover
+  scenario ends with the same ``state_digest`` as a single-host run. The same
+  over TLS + authentication + ACL with every service a Zenoh client.
+
+Certificates are made at test time with ``openssl``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from services.cli import build_parser
+from shared.bus import SECURITY_ENV, BusSettings, bus_settings, open_session, settings_from_args, zenoh_config
+from shared.scenario import ScenarioError
+from tests.helpers import free_tcp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+ACL = ROOT / "deploy" / "security" / "acl.json5"
+SUBNET = "10.77.0"  # namespace hosts: A=.1, B=.2, C=.3
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    """This process's environment without any MTST_* setting, plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MTST_")}
+    env["MUJOCO_GL"] = "egl"
+    env.update(extra)
+    return env
+
+
+# --------------------------------------------------------------------------- certificates and users
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    r = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True)
+    assert r.returncode == 0, f"openssl {' '.join(args)}:\n{r.stderr}"
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory) -> dict[str, str]:
+    """A test CA, a router certificate it signed (localhost, 127.0.0.1, host A) and an unrelated CA."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed (apt-get install -y openssl)")
+    d = tmp_path_factory.mktemp("pki")
+    for ca in ("ca", "other-ca"):
+        _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN=mtst test {ca}",
+                 "-keyout", f"{ca}.key", "-out", f"{ca}.pem", cwd=d)
+    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=router", "-keyout", "router.key",
+             "-out", "router.csr", cwd=d)
+    (d / "san.cnf").write_text(f"subjectAltName=DNS:localhost,IP:127.0.0.1,IP:{SUBNET}.1\n")
+    _openssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+             "-days", "2", "-extfile", "san.cnf", "-out", "router.pem", cwd=d)
+    return {k: str(d / f) for k, f in (("ca", "ca.pem"), ("other_ca", "other-ca.pem"), ("cert", "router.pem"),
+                                       ("key", "router.key"))}
+
+
+@pytest.fixture(scope="module")
+def users(tmp_path_factory) -> dict[str, str]:
+    """Password files of the users world, uav and observer; 'dictionary' is the router's list."""
+    d = tmp_path_factory.mktemp("users")
+    pw = {"world": "w0rld-secret", "uav": "uav-secret", "observer": "obs-secret"}
+    (d / "dictionary.txt").write_text("".join(f"{u}:{p}\n" for u, p in pw.items()))
+    out = {"dictionary": str(d / "dictionary.txt")}
+    for u, p in pw.items():
+        (d / f"{u}.pw").write_text(p + "\n")
+        out[u] = str(d / f"{u}.pw")
+    (d / "wrong.pw").write_text("not-the-password\n")
+    out["wrong"] = str(d / "wrong.pw")
+    return out
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def test_security_settings_come_from_flags_then_environment(pki, users):
+    env = {"MTST_ZENOH_TLS_ROOT_CA": pki["ca"], "MTST_ZENOH_USER": "uav", "MTST_ZENOH_PASSWORD_FILE": users["uav"],
+           "MTST_ZENOH_TLS_MTLS": "0"}
+    s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env)
+    assert (s.tls_root_ca, s.user, s.password_file, s.tls_mtls) == (pki["ca"], "uav", users["uav"], False)
+    s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env, user="world",
+                     password_file=users["world"])
+    assert (s.user, s.password_file) == ("world", users["world"])
+    assert set(SECURITY_ENV.values()) == {v for v in SECURITY_ENV.values() if v.startswith("MTST_ZENOH_")}
+
+    args = build_parser().parse_args(["agent", "scenarios/hover.yaml", "--uav-id", "1", "--tls-root-ca", pki["ca"],
+                                      "--tls-cert", pki["cert"], "--tls-key", pki["key"], "--tls-mtls",
+                                      "--zenoh-user", "uav", "--zenoh-password-file", users["uav"]])
+    s = settings_from_args(args)
+    assert (s.tls_cert, s.tls_key, s.tls_mtls, s.user) == (pki["cert"], pki["key"], True, "uav")
+    r = build_parser().parse_args(["router", "--acl", str(ACL), "--auth-dictionary", users["dictionary"]])
+    s = settings_from_args(r)
+    assert (s.acl_file, s.auth_dictionary) == (str(ACL), users["dictionary"])
+
+
+def test_zenoh_config_carries_the_security_settings(pki, users):
+    s = BusSettings(mode="router", listen=("tls/0.0.0.0:7447",), tls_root_ca=pki["ca"], tls_cert=pki["cert"],
+                    tls_key=pki["key"], tls_mtls=True, user="world", password_file=users["world"],
+                    auth_dictionary=users["dictionary"], acl_file=str(ACL))
+    conf = json.loads(str(zenoh_config(s)))
+    tls = conf["transport"]["link"]["tls"]
+    assert tls["root_ca_certificate"] == pki["ca"]
+    assert tls["listen_certificate"] == tls["connect_certificate"] == pki["cert"]
+    assert tls["listen_private_key"] == tls["connect_private_key"] == pki["key"]
+    assert tls["enable_mtls"] is True
+    auth = conf["transport"]["auth"]["usrpwd"]
+    assert (auth["user"], auth["dictionary_file"]) == ("world", users["dictionary"])
+    acl = conf["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert {p["subjects"][0] for p in acl["policies"]} == {"authenticated", "world", "gcs"}
+    # Without security settings nothing changes.
+    plain = json.loads(str(zenoh_config(BusSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))))
+    assert plain["transport"]["auth"]["usrpwd"]["user"] is None
+    assert plain["access_control"]["enabled"] is False
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tls-cert", "CERT"], "both a certificate and its private key"),
+    (["--zenoh-user", "uav"], "both a user and a password file"),
+    (["--tls-root-ca", "/nonexistent/ca.pem"], "is not a readable file"),
+])
+def test_incomplete_security_settings_are_refused(pki, argv, message):
+    argv = [pki["cert"] if a == "CERT" else a for a in argv]
+    args = build_parser().parse_args(["world", "scenarios/hover.yaml", *argv])
+    with pytest.raises(ScenarioError, match=message):
+        settings_from_args(args)
+
+
+# --------------------------------------------------------------------------- a real router
+
+
+class Router:
+    """``mtst router`` in a subprocess (optionally inside a network namespace)."""
+
+    def __init__(self, listen: str, *extra: str, netns: str | None = None, env: dict | None = None):
+        cmd = [sys.executable, "-m", "services.cli", "router", "--listen", listen, *extra]
+        if netns:
+            cmd = ["ip", "netns", "exec", netns, *cmd]
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     env=env or clean_env(), start_new_session=True)
+        self.lines: "queue.Queue[str]" = queue.Queue()
+        self.log: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                line = self.lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                self.stop()
+                pytest.fail("router did not start:\n" + "".join(self.log))
+            if line.startswith("router ready"):
+                return
+            if self.proc.poll() is not None and self.lines.empty():
+                pytest.fail("router exited:\n" + "".join(self.log))
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.log.append(line)
+            self.lines.put(line)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def client(endpoint: str, **security) -> zenoh.Session:
+    return open_session(BusSettings(mode="client", connect=(endpoint,), **security))
+
+
+def refused(endpoint: str, **security) -> bool:
+    try:
+        client(endpoint, **security).close()
+    except zenoh.ZError:
+        return True
+    return False
+
+
+def test_tls_client_must_trust_the_router_ca(pki):
+    port = free_tcp_port()
+    with Router(f"tls/127.0.0.1:{port}", "--tls-cert", pki["cert"], "--tls-key", pki["key"]):
+        ep = f"tls/localhost:{port}"
+        got: "queue.Queue[str]" = queue.Queue()
+        with client(ep, tls_root_ca=pki["ca"]) as sub, client(ep, tls_root_ca=pki["ca"]) as pub:
+            sub.declare_subscriber("mtst/tls/**", lambda s: got.put(s.payload.to_string()))
+            deadline = time.monotonic() + 10
+            while got.empty() and time.monotonic() < deadline:  # until the subscription has propagated
+                pub.put("mtst/tls/x", "over tls")
+                time.sleep(0.1)
+            assert got.get(timeout=1) == "over tls"
+        assert refused(ep, tls_root_ca=pki["other_ca"]), "a client trusting another CA was let in"
+        assert refused(f"tcp/127.0.0.1:{port}"), "plain TCP reached the TLS listener"
+
+
+def test_wrong_credentials_are_refused(users):
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with Router(ep, "--auth-dictionary", users["dictionary"]):
+        assert refused(ep, user="uav", password_file=users["wrong"]), "a wrong password was accepted"
+        assert refused(ep, user="nobody", password_file=users["uav"]), "an unknown user was accepted"
+        assert refused(ep), "a client without credentials was accepted"
+        client(ep, user="uav", password_file=users["uav"]).close()
+
+
+def test_only_the_world_user_may_publish_the_clock(users):
+    """With the ACL, a uav-user session's clock never reaches a subscriber; the world's does."""
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with Router(ep, "--auth-dictionary", users["dictionary"], "--acl", str(ACL)):
+        got: "queue.Queue[tuple[str, str]]" = queue.Queue()
+        with client(ep, user="observer", password_file=users["observer"]) as obs, \
+                client(ep, user="world", password_file=users["world"]) as world, \
+                client(ep, user="uav", password_file=users["uav"]) as uav:
+            obs.declare_subscriber("mtst/**", lambda s: got.put((str(s.key_expr), s.payload.to_string())))
+
+            def until(key: str, payload: str, session: zenoh.Session) -> list[tuple[str, str]]:
+                """Put (key, payload) until it arrives; everything received on the way."""
+                seen: list[tuple[str, str]] = []
+                deadline = time.monotonic() + 10
+                while time.monotonic() < deadline:
+                    session.put(key, payload)
+                    try:
+                        while True:
+                            seen.append(got.get(timeout=0.1))
+                            if seen[-1] == (key, payload):
+                                return seen
+                    except queue.Empty:
+                        pass
+                pytest.fail(f"{payload} on {key} never arrived; got {seen}")
+
+            until("mtst/acl/uav/1/status", "warm-up", uav)  # the subscription is in place
+            # The uav user's clock and world state, then a marker on a key it may use: the marker
+            # comes through the same router after them, so anything let through would be here first.
+            uav.put("mtst/acl/clock/uav", "forged clock")
+            uav.put("mtst/acl/world/uav/1/state", "forged state")
+            uav.put("mtst/acl/gcs/mission/1", "forged mission")
+            seen = until("mtst/acl/uav/1/status", "marker", uav)
+            time.sleep(0.3)
+            while not got.empty():
+                seen.append(got.get())
+            assert not [s for s in seen if s[1].startswith("forged")], seen
+            # The world user may.
+            seen = until("mtst/acl/clock/uav", "world clock", world)
+            assert ("mtst/acl/clock/uav", "world clock") in seen
+
+
+# --------------------------------------------------------------------------- hosts as network namespaces
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check)
+
+
+class Hosts:
+    """Namespaces <p>-a, <p>-b, <p>-c on one bridge (in namespace <p>-sw), addresses SUBNET.1-3."""
+
+    def __init__(self):
+        self.prefix = f"mtst{os.getpid() % 100000}"
+        self.names = {h: f"{self.prefix}-{h}" for h in "abc"}
+        self.addr = {h: f"{SUBNET}.{i}" for i, h in enumerate("abc", 1)}
+        self.procs: list[subprocess.Popen] = []
+        self.created: list[str] = []
+
+    def setup(self) -> None:
+        sw = f"{self.prefix}-sw"
+        self._add(sw)
+        _ip("netns", "exec", sw, "ip", "link", "add", "br0", "type", "bridge")
+        _ip("netns", "exec", sw, "ip", "link", "set", "br0", "up")
+        for h, ns in self.names.items():
+            self._add(ns)
+            port = f"{self.prefix}{h}"  # the bridge port, inside the switch namespace
+            _ip("link", "add", port, "netns", sw, "type", "veth", "peer", "name", "eth0", "netns", ns)
+            _ip("netns", "exec", sw, "ip", "link", "set", port, "master", "br0", "up")
+            _ip("netns", "exec", ns, "ip", "addr", "add", f"{self.addr[h]}/24", "dev", "eth0")
+            _ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
+
+    def _add(self, ns: str) -> None:
+        _ip("netns", "add", ns)
+        self.created.append(ns)
+        _ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
+
+    def spawn(self, host: str, args: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
+        fh = open(log, "wb")
+        p = subprocess.Popen(["ip", "netns", "exec", self.names[host], sys.executable, "-m", "services.cli", *args],
+                             cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, env=env or clean_env(),
+                             start_new_session=True)
+        fh.close()
+        self.procs.append(p)
+        return p
+
+    def stop_processes(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.procs.clear()
+
+    def teardown(self) -> None:
+        self.stop_processes()
+        for ns in reversed(self.created):
+            # Whatever this test started and is still inside (a launcher's children), by pid.
+            pids = _ip("netns", "pids", ns, check=False).stdout.split()
+            for pid in pids:
+                try:
+                    os.kill(int(pid), 9)
+                except (OSError, ValueError):
+                    pass
+            _ip("netns", "del", ns, check=False)
+
+
+@pytest.fixture(scope="module")
+def hosts():
+    if not sys.platform.startswith("linux") or os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("network namespaces need Linux, root and iproute2")
+    h = Hosts()
+    try:
+        h.setup()
+    except subprocess.CalledProcessError as exc:
+        h.teardown()
+        pytest.skip(f"cannot create network namespaces here: {exc.stderr.strip()}")
+    yield h
+    h.teardown()
+
+
+@pytest.fixture
+def net(hosts):
+    """The hosts, with whatever a test started there stopped when it ends."""
+    yield hosts
+    hosts.stop_processes()
+
+
+def short_hover(tmp: Path) -> Path:
+    """hover.yaml with 4 UAVs and a small square: about 26 s of simulated time."""
+    data = yaml.safe_load((ROOT / "scenarios" / "hover.yaml").read_text())
+    data["name"] = "hover-multihost"
+    data["uavs"]["count"] = 4
+    data["timing"]["duration_s"] = 60
+    data["mission"].update(altitude_m=3, square_side_m=4, hover_s=0.5)
+    path = tmp / "hover-multihost.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _wait(p: subprocess.Popen, timeout: float, log: Path) -> int:
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail(f"{' '.join(p.args[4:8])} did not finish in {timeout:g} s; log:\n{log.read_text()[-3000:]}")
+
+
+def _metrics(out: Path, log: Path) -> dict:
+    path = out / "metrics.json"
+    assert path.exists(), f"no metrics.json; log:\n{log.read_text()[-3000:]}"
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory) -> Path:
+    return short_hover(tmp_path_factory.mktemp("scenario"))
+
+
+@pytest.fixture(scope="module")
+def single_host(hosts, scenario, tmp_path_factory) -> dict:
+    """The reference: the whole run on one host (namespace A, its own loopback)."""
+    d = tmp_path_factory.mktemp("single")
+    log = d / "run.log"
+    p = hosts.spawn("a", ["run", str(scenario), "--out", str(d / "out"), "--quiet", "--run-id", "single"], log)
+    assert _wait(p, 120, log) == 0, log.read_text()[-3000:]
+    met = _metrics(d / "out", log)
+    assert met["end_reason"] == "completed", met
+    return met
+
+
+@pytest.mark.slow
+def test_three_hosts_match_one_host(net, scenario, single_host, tmp_path):
+    """Host A: `mtst router` and `mtst run --only world`; B: agents 1-2; C: agents 3-4."""
+    a = net.addr["a"]
+    ep = f"tcp/{a}:7447"
+    router = net.spawn("a", ["router", "--listen", f"tcp/{a}:7447"], tmp_path / "router.log")
+    _wait_tcp(net, "a", a, 7447, router, tmp_path / "router.log")
+    common = ["--connect", ep, "--run-id", "three", "--quiet"]
+    b = net.spawn("b", ["run", str(scenario), "--only", "agents", "--uav-ids", "1-2", "--out",
+                          str(tmp_path / "b"), *common], tmp_path / "b.log")
+    c = net.spawn("c", ["run", str(scenario), "--only", "agents", "--uav-ids", "3-4", "--out",
+                          str(tmp_path / "c"), *common], tmp_path / "c.log")
+    w = net.spawn("a", ["run", str(scenario), "--only", "world", "--out", str(tmp_path / "a"), *common],
+                    tmp_path / "a.log")
+    assert _wait(w, 120, tmp_path / "a.log") == 0, (tmp_path / "a.log").read_text()[-3000:]
+    for p, name in ((b, "b"), (c, "c")):
+        assert _wait(p, 30, tmp_path / f"{name}.log") == 0, (tmp_path / f"{name}.log").read_text()[-3000:]
+    met = _metrics(tmp_path / "a", tmp_path / "a.log")
+    assert met["end_reason"] == "completed", met
+    assert met["state_digest"] == single_host["state_digest"]
+    assert sorted(met["barrier"]["participants"]) == ["uav1", "uav2", "uav3", "uav4"]
+    # The agents really ran on B and C.
+    assert sorted(p.name for p in (tmp_path / "b" / "logs").iterdir()) == ["uav1.log", "uav2.log"]
+    assert sorted(p.name for p in (tmp_path / "c" / "logs").iterdir()) == ["uav3.log", "uav4.log"]
+
+
+@pytest.mark.slow
+def test_two_hosts_launcher_router(net, scenario, single_host, tmp_path):
+    """Host A: `mtst run --only router,world --router-port 7448`; B: every agent."""
+    a = net.addr["a"]
+    common = ["--run-id", "two", "--quiet"]
+    w = net.spawn("a", ["run", str(scenario), "--only", "router,world", "--router-port", "7448",
+                          "--out", str(tmp_path / "a"), *common], tmp_path / "a.log")
+    # `mtst run --only agents` opens a Zenoh client session at once: the router must be up.
+    _wait_tcp(net, "a", a, 7448, w, tmp_path / "a.log")
+    b = net.spawn("b", ["run", str(scenario), "--only", "agents", "--connect", f"tcp/{a}:7448",
+                          "--out", str(tmp_path / "b"), *common], tmp_path / "b.log")
+    assert _wait(w, 120, tmp_path / "a.log") == 0, (tmp_path / "a.log").read_text()[-3000:]
+    assert _wait(b, 30, tmp_path / "b.log") == 0, (tmp_path / "b.log").read_text()[-3000:]
+    met = _metrics(tmp_path / "a", tmp_path / "a.log")
+    assert met["end_reason"] == "completed", met
+    assert met["state_digest"] == single_host["state_digest"]
+
+
+@pytest.mark.slow
+def test_secure_hosts_match_one_host(net, scenario, single_host, pki, users, tmp_path):
+    """TLS, user/password and the ACL; every service a Zenoh client of the router on A.
+
+    The services are started directly (`mtst world`, `mtst agent`): `mtst run`'s
+    own supervising session does not take the security settings yet.
+    """
+    a = net.addr["a"]
+    ep = f"tls/{a}:7447"
+    router = net.spawn("a", ["router", "--listen", ep, "--tls-cert", pki["cert"], "--tls-key", pki["key"],
+                               "--auth-dictionary", users["dictionary"], "--acl", str(ACL)],
+                         tmp_path / "router.log")
+    _wait_tcp(net, "a", a, 7447, router, tmp_path / "router.log")
+    bus = dict(MTST_ZENOH_CONNECT=ep, MTST_ZENOH_MODE="client", MTST_ZENOH_TLS_ROOT_CA=pki["ca"],
+               MTST_RUN_ID="secure")
+    uav_env = clean_env(**bus, MTST_ZENOH_USER="uav", MTST_ZENOH_PASSWORD_FILE=users["uav"])
+    agents = [net.spawn("b" if i <= 2 else "c", ["agent", str(scenario), "--uav-id", str(i)],
+                          tmp_path / f"uav{i}.log", env=uav_env) for i in range(1, 5)]
+    w = net.spawn("a", ["world", str(scenario), "--out", str(tmp_path / "a")], tmp_path / "world.log",
+                    env=clean_env(**bus, MTST_ZENOH_USER="world", MTST_ZENOH_PASSWORD_FILE=users["world"]))
+    assert _wait(w, 120, tmp_path / "world.log") == 0, (tmp_path / "world.log").read_text()[-3000:]
+    for i, p in enumerate(agents, 1):
+        assert _wait(p, 30, tmp_path / f"uav{i}.log") == 0, (tmp_path / f"uav{i}.log").read_text()[-3000:]
+    met = _metrics(tmp_path / "a", tmp_path / "world.log")
+    assert met["end_reason"] == "completed", met
+    assert met["state_digest"] == single_host["state_digest"]
+
+
+def _wait_tcp(hosts: Hosts, host: str, addr: str, port: int, proc: subprocess.Popen, log: Path) -> None:
+    """Until something listens on addr:port inside the host's namespace."""
+    probe = (f"import socket,sys; s=socket.socket(); s.settimeout(0.5); "
+             f"sys.exit(s.connect_ex(({addr!r}, {port})))")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"{' '.join(proc.args[4:8])} exited: {log.read_text()}")
+        if subprocess.run(["ip", "netns", "exec", hosts.names[host], sys.executable, "-c", probe]).returncode == 0:
+            return
+        time.sleep(0.2)
+    pytest.fail(f"nothing listens on {addr}:{port}: {log.read_text()}")
