@@ -31,6 +31,12 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY shared ./shared
 COPY services ./services
 RUN pip install --no-deps . && mtst --help > /dev/null
+# rerun-sdk's `rerun` is a Python wrapper that runs the viewer binary as a
+# child and does not pass SIGTERM on: point `rerun` at the binary itself, so
+# that `docker compose stop` stops the viewer at once.
+RUN ln -sf "$(python -c 'import os, rerun_cli; print(os.path.join(os.path.dirname(rerun_cli.__file__), "rerun"))')" \
+        /usr/local/bin/rerun \
+ && rerun --version
 # Scenarios are read by path (mtst world scenarios/hover.yaml); compose mounts
 # the host's scenarios/ over this copy so they can change without a rebuild.
 COPY scenarios ./scenarios

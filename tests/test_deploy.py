@@ -21,6 +21,8 @@ from services.launcher import health
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "deploy" / "compose.yaml"
+SECURE = ROOT / "deploy" / "compose.secure.yaml"
+BOTH = pytest.mark.parametrize("compose", [COMPOSE, SECURE], ids=["plain", "secure"])
 DOCKERFILE = ROOT / "deploy" / "Dockerfile"
 MAKE_COMPOSE = ROOT / "deploy" / "make_compose.py"
 APT_HINT = "apt-get update && apt-get install -y docker-compose"
@@ -51,8 +53,8 @@ def interpolate(value, env: dict[str, str]):
     return value
 
 
-def services(env: dict[str, str] | None = None) -> dict[str, dict]:
-    doc = yaml.safe_load(COMPOSE.read_text())  # PyYAML resolves the anchors and << merge keys
+def services(env: dict[str, str] | None = None, compose: Path = COMPOSE) -> dict[str, dict]:
+    doc = yaml.safe_load(compose.read_text())  # PyYAML resolves the anchors and << merge keys
     return interpolate(doc["services"], env or {})
 
 
@@ -63,11 +65,12 @@ def agent_services(svcs: dict[str, dict]) -> dict[str, dict]:
 # --------------------------------------------------------------------------- compose accepts the file
 
 
-def test_compose_config_accepts_the_file():
+@BOTH
+def test_compose_config_accepts_the_file(compose):
     cli = compose_cli()
-    r = subprocess.run([*cli, "-f", str(COMPOSE), "config"], capture_output=True, text=True, cwd=ROOT,
+    r = subprocess.run([*cli, "-f", str(compose), "config"], capture_output=True, text=True, cwd=ROOT,
                        env={**os.environ, "MTST_RUN_ID": "ci-check"})
-    assert r.returncode == 0, f"{' '.join(cli)} config rejected deploy/compose.yaml:\n{r.stderr}"
+    assert r.returncode == 0, f"{' '.join(cli)} config rejected {compose.relative_to(ROOT)}:\n{r.stderr}"
     resolved = yaml.safe_load(r.stdout)
     assert {"router", "world", "rerun"} <= set(resolved["services"])
     assert "results" in resolved["volumes"]
@@ -77,19 +80,21 @@ def test_compose_config_accepts_the_file():
     assert world["environment"]["MTST_RUN_ID"] == "ci-check"
 
 
-def test_compose_file_is_the_generated_default():
-    r = subprocess.run([sys.executable, str(MAKE_COMPOSE), "--check"], capture_output=True, text=True)
+@pytest.mark.parametrize("flags", [[], ["--secure"]], ids=["plain", "secure"])
+def test_compose_file_is_the_generated_default(flags):
+    r = subprocess.run([sys.executable, str(MAKE_COMPOSE), "--check", *flags], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
 
 
 # --------------------------------------------------------------------------- every command is a real one
 
 
-def test_every_mtst_service_command_parses():
+@BOTH
+def test_every_mtst_service_command_parses(compose):
     parser = build_parser()
     subcommands = set(parser._subparsers._group_actions[0].choices)
     seen = set()
-    for name, svc in services().items():
+    for name, svc in services(compose=compose).items():
         entry = svc.get("entrypoint")
         if entry not in (None, ["mtst"]):
             continue
@@ -102,14 +107,17 @@ def test_every_mtst_service_command_parses():
             pytest.fail(f"service {name}: `mtst {' '.join(cmd)}` does not parse")
         if getattr(args, "scenario", None):
             assert (ROOT / args.scenario).is_file(), f"service {name}: no scenario {args.scenario}"
+        if getattr(args, "acl", None):
+            assert (ROOT / args.acl).is_file(), f"service {name}: no ACL file {args.acl}"
         seen.add(args.cmd)
     assert {"router", "world", "agent"} <= seen
 
 
-def test_agents_match_the_scenario_and_are_distinct():
+@BOTH
+def test_agents_match_the_scenario_and_are_distinct(compose):
     from shared.scenario import load_scenario
 
-    svcs = services()
+    svcs = services(compose=compose)
     agents = agent_services(svcs)
     parser = build_parser()
     parsed = {n: parser.parse_args([str(c) for c in s["command"]]) for n, s in agents.items()}
@@ -122,12 +130,18 @@ def test_agents_match_the_scenario_and_are_distinct():
         uav = parsed[n].uav_id
         port = sc.mavlink_port(uav)
         assert s["ports"] == [f"{port}:{port}/udp"], n
-        assert s["environment"]["MTST_ZENOH_CONNECT"] == "tcp/router:7447"
+        env = s["environment"]
+        if compose == SECURE:
+            assert env["MTST_ZENOH_CONNECT"] == "tls/router:7447" and env["MTST_ZENOH_MODE"] == "client"
+            assert env["MTST_ZENOH_USER"] == "uav"
+        else:
+            assert env["MTST_ZENOH_CONNECT"] == "tcp/router:7447"
 
 
-def test_healthchecks_are_health_probes():
+@BOTH
+def test_healthchecks_are_health_probes(compose):
     hp = health.build_parser()
-    for name, svc in services().items():
+    for name, svc in services(compose=compose).items():
         test = svc.get("healthcheck", {}).get("test")
         assert test, f"service {name} has no healthcheck"
         assert test[0] == "CMD"
@@ -185,11 +199,27 @@ def test_make_compose_for_another_fleet(tmp_path):
     assert bad.returncode == 2 and "uavs.count 3" in bad.stderr
 
 
-def test_placeholders_are_comments_not_services():
-    text = COMPOSE.read_text()
+@BOTH
+def test_placeholders_are_comments_not_services(compose):
+    text = compose.read_text()
     for name in ("netem", "gcs", "tracker"):
         assert re.search(rf"^  # {name}:", text, re.M), f"no commented placeholder for {name}"
-        assert name not in services()
+        assert name not in services(compose=compose)
+
+
+def test_secure_compose_uses_the_acl_and_secrets():
+    svcs = services(compose=SECURE)
+    router = [str(c) for c in svcs["router"]["command"]]
+    args = build_parser().parse_args(router)
+    assert args.listen == ["tls/0.0.0.0:7447"]
+    assert args.acl == "deploy/security/acl.json5"
+    assert args.auth_dictionary == "/run/secrets/users.txt"
+    assert svcs["world"]["environment"]["MTST_ZENOH_USER"] == "world"
+    assert "world.password" in svcs["world"]["secrets"]
+    assert all(p.startswith("127.0.0.1:") for p in svcs["rerun"]["ports"])
+    doc = yaml.safe_load(SECURE.read_text())
+    used = {x for s in svcs.values() for x in s.get("secrets", [])}
+    assert used <= set(doc["secrets"])
 
 
 def test_dockerfile():

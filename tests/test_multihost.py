@@ -11,7 +11,7 @@
   scenario ends with the same ``state_digest`` as a single-host run. The same
   over TLS + authentication + ACL with every service a Zenoh client.
 
-Certificates are made at test time with ``openssl``.
+Certificates and passwords are made at test time by deploy/security/make_pki.sh (``openssl``).
 """
 
 from __future__ import annotations
@@ -51,41 +51,38 @@ def clean_env(**extra: str) -> dict[str, str]:
 # --------------------------------------------------------------------------- certificates and users
 
 
-def _openssl(*args: str, cwd: Path) -> None:
-    r = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True)
-    assert r.returncode == 0, f"openssl {' '.join(args)}:\n{r.stderr}"
+MAKE_PKI = ROOT / "deploy" / "security" / "make_pki.sh"
+
+
+def _make_pki(d: Path, *names: str) -> None:
+    r = subprocess.run(["bash", str(MAKE_PKI), str(d), *names], capture_output=True, text=True)
+    assert r.returncode == 0, f"make_pki.sh failed:\n{r.stdout}{r.stderr}"
 
 
 @pytest.fixture(scope="module")
-def pki(tmp_path_factory) -> dict[str, str]:
-    """A test CA, a router certificate it signed (localhost, 127.0.0.1, host A) and an unrelated CA."""
+def creds(tmp_path_factory) -> Path:
+    """deploy/security/make_pki.sh's CA, router certificate (localhost, 127.0.0.1, host A) and users."""
     if shutil.which("openssl") is None:
         pytest.skip("openssl is not installed (apt-get install -y openssl)")
     d = tmp_path_factory.mktemp("pki")
-    for ca in ("ca", "other-ca"):
-        _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN=mtst test {ca}",
-                 "-keyout", f"{ca}.key", "-out", f"{ca}.pem", cwd=d)
-    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=router", "-keyout", "router.key",
-             "-out", "router.csr", cwd=d)
-    (d / "san.cnf").write_text(f"subjectAltName=DNS:localhost,IP:127.0.0.1,IP:{SUBNET}.1\n")
-    _openssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-             "-days", "2", "-extfile", "san.cnf", "-out", "router.pem", cwd=d)
-    return {k: str(d / f) for k, f in (("ca", "ca.pem"), ("other_ca", "other-ca.pem"), ("cert", "router.pem"),
-                                       ("key", "router.key"))}
+    _make_pki(d, "localhost", "127.0.0.1", f"{SUBNET}.1")
+    (d / "wrong.password").write_text("not-the-password\n")
+    return d
 
 
 @pytest.fixture(scope="module")
-def users(tmp_path_factory) -> dict[str, str]:
-    """Password files of the users world, uav and observer; 'dictionary' is the router's list."""
-    d = tmp_path_factory.mktemp("users")
-    pw = {"world": "w0rld-secret", "uav": "uav-secret", "observer": "obs-secret"}
-    (d / "dictionary.txt").write_text("".join(f"{u}:{p}\n" for u, p in pw.items()))
-    out = {"dictionary": str(d / "dictionary.txt")}
-    for u, p in pw.items():
-        (d / f"{u}.pw").write_text(p + "\n")
-        out[u] = str(d / f"{u}.pw")
-    (d / "wrong.pw").write_text("not-the-password\n")
-    out["wrong"] = str(d / "wrong.pw")
+def pki(creds, tmp_path_factory) -> dict[str, str]:
+    other = tmp_path_factory.mktemp("other-pki")
+    _make_pki(other)  # an unrelated CA
+    return {"ca": str(creds / "ca.pem"), "other_ca": str(other / "ca.pem"), "cert": str(creds / "router.pem"),
+            "key": str(creds / "router.key")}
+
+
+@pytest.fixture(scope="module")
+def users(creds) -> dict[str, str]:
+    """Password files of the users world, uav, observer and a wrong one; 'dictionary' is the router's list."""
+    out = {u: str(creds / f"{u}.password") for u in ("world", "uav", "observer", "gcs", "wrong")}
+    out["dictionary"] = str(creds / "users.txt")
     return out
 
 

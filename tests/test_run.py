@@ -100,7 +100,13 @@ def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
         assert f["final_phase"] == "done", (uid, f)
     # Every UAV heard its neighbours' beacons through the network phase.
     assert met["network"]["delivered"] == met["network"]["sent"] * 8
-    assert (tmp_path / "out" / "run.rrd").stat().st_size > 10_000
+    rrd = tmp_path / "out" / "run.rrd"
+    rerun_cli = str(Path(sys.executable).with_name("rerun"))
+    subprocess.run([rerun_cli, "rrd", "verify", str(rrd)], check=True, capture_output=True, timeout=120)
+    printed = subprocess.run([rerun_cli, "rrd", "print", str(rrd)], check=True, capture_output=True, text=True,
+                             timeout=120).stdout
+    for entity in ("/world/ground", "/world/uav/9", "/world/paths/uav9/", "/world/truth/target/1"):
+        assert entity in printed, entity
     traj = np.load(tmp_path / "out" / "trajectory.npz")
     assert traj["uav_pos"].shape[1:] == (9, 3)
     assert traj["uav_pos"][:, :, 2].max() == pytest.approx(10.12, abs=0.3)
