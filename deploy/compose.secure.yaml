@@ -78,7 +78,7 @@ services:
       test: [CMD, python, -m, services.launcher.health, --connect, tls/localhost:7447,
              --tls-root-ca, /run/secrets/ca.pem, --zenoh-user, observer,
              --zenoh-password-file, /run/secrets/observer.password]
-      interval: 10s
+      interval: 5s
       timeout: 10s
       retries: 5
       start_period: 10s
@@ -116,7 +116,7 @@ services:
     stop_grace_period: 60s
     healthcheck:
       test: [CMD, python, -m, services.launcher.health, --world]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -129,7 +129,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav1.
       test: [CMD, python, -m, services.launcher.health, --uav, "1"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -142,7 +142,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav2.
       test: [CMD, python, -m, services.launcher.health, --uav, "2"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -155,7 +155,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav3.
       test: [CMD, python, -m, services.launcher.health, --uav, "3"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -168,7 +168,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav4.
       test: [CMD, python, -m, services.launcher.health, --uav, "4"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -181,7 +181,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav5.
       test: [CMD, python, -m, services.launcher.health, --uav, "5"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -194,7 +194,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav6.
       test: [CMD, python, -m, services.launcher.health, --uav, "6"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -207,7 +207,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav7.
       test: [CMD, python, -m, services.launcher.health, --uav, "7"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -220,7 +220,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav8.
       test: [CMD, python, -m, services.launcher.health, --uav, "8"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -233,7 +233,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav9.
       test: [CMD, python, -m, services.launcher.health, --uav, "9"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s

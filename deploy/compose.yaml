@@ -56,8 +56,10 @@ services:
       - "${MTST_ROUTER_PORT:-7447}:7447"
     healthcheck:
       # A Zenoh client session to the router opens.
+      # (Every probe is a short Python process: 5 s here, where the others wait
+      # for the first success; 30 s for the world and the agents, whose CPU the run needs.)
       test: [CMD, python, -m, services.launcher.health, --connect, tcp/127.0.0.1:7447]
-      interval: 10s
+      interval: 5s
       timeout: 10s
       retries: 5
       start_period: 10s
@@ -92,7 +94,7 @@ services:
     healthcheck:
       # The world's liveliness token mtst/<run id>/world/alive.
       test: [CMD, python, -m, services.launcher.health, --world]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -105,7 +107,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav1.
       test: [CMD, python, -m, services.launcher.health, --uav, "1"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -118,7 +120,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav2.
       test: [CMD, python, -m, services.launcher.health, --uav, "2"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -131,7 +133,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav3.
       test: [CMD, python, -m, services.launcher.health, --uav, "3"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -144,7 +146,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav4.
       test: [CMD, python, -m, services.launcher.health, --uav, "4"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -157,7 +159,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav5.
       test: [CMD, python, -m, services.launcher.health, --uav, "5"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -170,7 +172,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav6.
       test: [CMD, python, -m, services.launcher.health, --uav, "6"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -183,7 +185,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav7.
       test: [CMD, python, -m, services.launcher.health, --uav, "7"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -196,7 +198,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav8.
       test: [CMD, python, -m, services.launcher.health, --uav, "8"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -209,7 +211,7 @@ services:
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav9.
       test: [CMD, python, -m, services.launcher.health, --uav, "9"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s

@@ -121,7 +121,7 @@ services:
       test: [CMD, python, -m, services.launcher.health, --connect, tls/localhost:7447,
              --tls-root-ca, /run/secrets/ca.pem, --zenoh-user, observer,
              --zenoh-password-file, /run/secrets/observer.password]
-      interval: 10s
+      interval: 5s
       timeout: 10s
       retries: 5
       start_period: 10s
@@ -159,7 +159,7 @@ services:
     stop_grace_period: 60s
     healthcheck:
       test: [CMD, python, -m, services.launcher.health, --world]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -228,8 +228,10 @@ services:
       - "${{MTST_ROUTER_PORT:-7447}}:7447"
     healthcheck:
       # A Zenoh client session to the router opens.
+      # (Every probe is a short Python process: 5 s here, where the others wait
+      # for the first success; 30 s for the world and the agents, whose CPU the run needs.)
       test: [CMD, python, -m, services.launcher.health, --connect, tcp/127.0.0.1:7447]
-      interval: 10s
+      interval: 5s
       timeout: 10s
       retries: 5
       start_period: 10s
@@ -264,7 +266,7 @@ services:
     healthcheck:
       # The world's liveliness token mtst/<run id>/world/alive.
       test: [CMD, python, -m, services.launcher.health, --world]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s
@@ -280,7 +282,7 @@ AGENT = """\
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav{i}.
       test: [CMD, python, -m, services.launcher.health, --uav, "{i}"]
-      interval: 10s
+      interval: 30s
       timeout: 10s
       retries: 3
       start_period: 30s

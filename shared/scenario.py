@@ -64,6 +64,23 @@ class Uavs(_Section):
 
 
 class Timing(_Section):
+    """How simulated time is cut up. The defaults, and why:
+
+    - ``physics_rate_hz=500`` (10 steps per tick): the fastest dynamics in the
+      model are the 25 ms motor lag and the attitude modes (~15 rad/s);
+      explicit Euler at 2 ms resolves both with margin and stays stable for
+      ground contact. 1000 Hz doubles the cost (~130 -> ~260 us per tick for 9
+      airborne UAVs) and changes the flown paths by millimetres.
+    - ``sync_period_ms=20`` (50 Hz barrier; the autopilot runs once per tick):
+      the lowest rate at which the rate loop, designed on the exact discrete
+      model with the motor lag, keeps ~50 degrees of phase margin
+      (services/uav_agent/control.py explains the design); a 10 ms tick would
+      double the barrier's cost per simulated second, which dominates the run
+      time (each Zenoh delivery costs ~90 us of CPU on the 2-core reference).
+    - ``mission_rate_hz=10``: the companion-computer rate of DroneKit-style
+      mission layers; each exchange costs ~150 us of MAVLink packing and parsing.
+    """
+
     sync_period_ms: int = Field(
         20, ge=1, le=200,
         description="Length of one barrier tick (UAV phase + network phase) [ms]; the autopilot runs once per tick",

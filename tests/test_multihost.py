@@ -97,7 +97,7 @@ def test_security_settings_come_from_flags_then_environment(pki, users):
     s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env, user="world",
                      password_file=users["world"])
     assert (s.user, s.password_file) == ("world", users["world"])
-    assert set(SECURITY_ENV.values()) == {v for v in SECURITY_ENV.values() if v.startswith("MTST_ZENOH_")}
+    assert all(v.startswith("MTST_ZENOH_") for v in SECURITY_ENV.values())
 
     args = build_parser().parse_args(["agent", "scenarios/hover.yaml", "--uav-id", "1", "--tls-root-ca", pki["ca"],
                                       "--tls-cert", pki["cert"], "--tls-key", pki["key"], "--tls-mtls",

@@ -37,14 +37,13 @@ GIMBAL_RATE_RAD_S = 1.5
 GIMBAL_MAX_RAD = 1.5
 
 
+_OCV_SOC = np.array([0.0, 0.1, 0.2, 0.8, 1.0])
+_OCV_V = np.array([3.3, 3.6, 3.7, 3.95, 4.2])
+
+
 def cell_open_circuit_v(soc: float) -> float:
     """LiPo open-circuit cell voltage against state of charge (piecewise linear)."""
-    pts = ((0.0, 3.3), (0.1, 3.6), (0.2, 3.7), (0.8, 3.95), (1.0, 4.2))
-    soc = min(1.0, max(0.0, soc))
-    for (s0, v0), (s1, v1) in zip(pts, pts[1:]):
-        if soc <= s1:
-            return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
-    return pts[-1][1]
+    return float(np.interp(min(1.0, max(0.0, soc)), _OCV_SOC, _OCV_V))
 
 
 class Physics:
@@ -60,6 +59,8 @@ class Physics:
         jids = [mdl.joint(f"{uav_body(i)}_free").id for i in range(1, self.n + 1)]
         self.qadr = np.array([mdl.jnt_qposadr[j] for j in jids])
         self.vadr = np.array([mdl.jnt_dofadr[j] for j in jids])
+        self._vlin = self.vadr[:, None] + np.arange(3)
+        self._vang = self.vadr[:, None] + np.arange(3, 6)
         self.act_ids = np.array(
             [[mdl.actuator(f"{uav_body(i)}_m{k}").id for k in range(1, 5)] for i in range(1, self.n + 1)]
         )
@@ -118,7 +119,7 @@ class Physics:
     def step_tick(self) -> None:
         d = self.data
         dt = self.period_s
-        vel = d.qvel[self.vadr[:, None] + np.arange(3)]
+        vel = d.qvel[self._vlin]
         # Gusts: exact discretisation of a first-order Gauss-Markov process.
         tau = self.sc.wind.gust_time_constant_s
         phi = math.exp(-dt / tau)
@@ -130,12 +131,12 @@ class Physics:
         # (otherwise a strong mean wind would push parked UAVs over).
         airborne = (~self.on_ground)[:, None]
         d.xfrc_applied[self.body_ids, 0:3] = -self.drag_c * speed * air * airborne
-        omega_body = d.qvel[self.vadr[:, None] + np.arange(3, 6)]
+        omega_body = d.qvel[self._vang]
         rot = d.xmat[self.body_ids].reshape(-1, 3, 3)
         d.xfrc_applied[self.body_ids, 3:6] = -ANGULAR_DAMPING_NMS * np.einsum("nij,nj->ni", rot, omega_body)
-        self.v_start = vel.copy()
+        self.v_start = vel
         mujoco.mj_step(self.model, d, nstep=self.sc.substeps)
-        vel_end = d.qvel[self.vadr[:, None] + np.arange(3)]
+        vel_end = d.qvel[self._vlin]
         self.accel_world = (vel_end - self.v_start) / dt
         self._update_battery(dt)
         step = GIMBAL_RATE_RAD_S * dt
@@ -150,7 +151,7 @@ class Physics:
         p_elec = p_ideal / (FIGURE_OF_MERIT * MOTOR_ESC_EFFICIENCY) + AVIONICS_POWER_W
         p_elec[self.lost] = 0.0
         soc = np.clip(self.energy_j / self.capacity_j, 0.0, 1.0)
-        ocv = np.array([self.cells * cell_open_circuit_v(s) for s in soc])
+        ocv = self.cells * np.interp(soc, _OCV_SOC, _OCV_V)
         r = self.cells * CELL_INTERNAL_RESISTANCE_OHM
         # P = V I with V = OCV - I R  ->  I = (OCV - sqrt(OCV^2 - 4 R P)) / (2 R)
         disc = np.maximum(ocv * ocv - 4 * r * p_elec, 0.0)
@@ -187,11 +188,9 @@ class Physics:
         on = np.zeros(self.n, dtype=bool)
         if d.ncon:
             g = d.contact.geom[: d.ncon]
-            for g1, g2 in g:
-                if g1 == self.ground_geom and self.geom_uav[g2] >= 0:
-                    on[self.geom_uav[g2]] = True
-                elif g2 == self.ground_geom and self.geom_uav[g1] >= 0:
-                    on[self.geom_uav[g1]] = True
+            other = np.where(g[:, 0] == self.ground_geom, g[:, 1], np.where(g[:, 1] == self.ground_geom, g[:, 0], -1))
+            uav = self.geom_uav[other[other >= 0]]
+            on[uav[uav >= 0]] = True
         self.on_ground = on
 
     # ----- outputs -----
@@ -208,7 +207,8 @@ class Physics:
         mujoco.mju_quat2Mat(rot, q)  # from qpos: xmat lags one substep behind after mj_step
         rot = rot.reshape(3, 3)
         f_body = rot.T @ (self.accel_world[i] - GRAVITY)
-        return m.UavState(
+        # Built without validation: the world is the producer, every consumer validates what it decodes.
+        return m.UavState.model_construct(
             uav_id=uav_id,
             tick=tick,
             sim_time_ns=sim_time_ns,
