@@ -20,9 +20,18 @@ install: $(PY)
 # opencv-python (which would shadow opencv-python-headless) and GUI
 # libraries it does not need for a console session, so it is installed
 # without them, with the few it imports at start.
+# The deployment tests check deploy/compose.yaml with Debian's docker-compose
+# and build network namespaces (iproute2, root) with certificates (openssl).
+SYSTEM_TOOLS := docker-compose ip openssl
 install-test: install
 	$(PY) -m pip install -e ".[test]"
 	$(PY) -m pip install --no-deps "mavproxy>=1.8.70,<2"
+	@missing=""; for t in $(SYSTEM_TOOLS); do command -v $$t >/dev/null || missing="$$missing $$t"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system tools:$$missing"; \
+	  apt-get update -qq && apt-get install -y -qq docker-compose iproute2 openssl >/dev/null \
+	    || { echo "could not install docker-compose, iproute2 and openssl: install them (as root) and rerun"; exit 1; }; \
+	fi
 
 run: install
 	MUJOCO_GL=egl $(VENV)/bin/mtst run $(SCENARIO) --out $(OUT)

@@ -4,6 +4,7 @@
     mtst router --listen tcp/0.0.0.0:7447    a Zenoh router (no zenohd needed)
     mtst world SCENARIO --run-id R ...       the world server
     mtst agent SCENARIO --uav-id 3 ...       one UAV agent
+    mtst health --world --run-id R ...       exit 0 while a liveliness token is alive (container healthchecks)
     mtst schema                              JSON schema of the scenario file
     mtst check SCENARIO                      validate a scenario and exit
 """
@@ -86,6 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="udp:HOST:PORT", help="also stream telemetry to this address (e.g. QGC on 14550)")
     add_bus_arguments(a)
 
+    sub.add_parser("health", help="liveliness probe (see python -m services.launcher.health --help)",
+                   add_help=False)
     sub.add_parser("schema", help="print the scenario JSON schema")
     c = sub.add_parser("check", help="validate a scenario")
     c.add_argument("scenario")
@@ -107,6 +110,11 @@ def _rerun_args(text: str) -> tuple[str, str | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["health"]:
+        from services.launcher.health import main as health_main
+
+        return health_main(argv[1:])
     args = build_parser().parse_args(argv)
     _logging(args.log_level)
     try:
@@ -142,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"mtst: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        print(f"mtst: {exc}", file=sys.stderr)
+        return 1
     return 2
 
 

@@ -43,6 +43,10 @@ class Keys:
     def target_truth(self, target_id: int | str = "*") -> str:
         return f"{self.prefix}/world/truth/target/{target_id}"
 
+    def world_alive(self) -> str:
+        """Liveliness token of the world server (agents exit when it disappears)."""
+        return f"{self.prefix}/world/alive"
+
     def run_end(self) -> str:
         return f"{self.prefix}/run/end"
 
@@ -99,7 +103,7 @@ KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "net/rx/*": m.NetBundle,
 }
 # Liveliness only (no payload).
-LIVELINESS_PATTERNS = ("barrier/participant/*/*",)
+LIVELINESS_PATTERNS = ("barrier/participant/*/*", "world/alive")
 
 
 def schema_for(run_keys: Keys, key: str) -> type[m.Message]:

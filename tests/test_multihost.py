@@ -63,7 +63,7 @@ def _make_pki(d: Path, *names: str) -> None:
 def creds(tmp_path_factory) -> Path:
     """deploy/security/make_pki.sh's CA, router certificate (localhost, 127.0.0.1, host A) and users."""
     if shutil.which("openssl") is None:
-        pytest.skip("openssl is not installed (apt-get install -y openssl)")
+        pytest.fail("openssl is not installed (apt-get install -y openssl; `make install-test` does it)")
     d = tmp_path_factory.mktemp("pki")
     _make_pki(d, "localhost", "127.0.0.1", f"{SUBNET}.1")
     (d / "wrong.password").write_text("not-the-password\n")
@@ -342,13 +342,13 @@ class Hosts:
 @pytest.fixture(scope="module")
 def hosts():
     if not sys.platform.startswith("linux") or os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("network namespaces need Linux, root and iproute2")
+        pytest.fail("the multi-host tests need Linux, root and iproute2 (network namespaces); run them as root")
     h = Hosts()
     try:
         h.setup()
     except subprocess.CalledProcessError as exc:
         h.teardown()
-        pytest.skip(f"cannot create network namespaces here: {exc.stderr.strip()}")
+        pytest.fail(f"cannot create network namespaces here: {exc.stderr.strip()}")
     yield h
     h.teardown()
 

@@ -28,7 +28,7 @@ from shared.keys import Keys, uav_node
 def world_alive_key(run_id: str) -> str:
     # The world server declares this token (services/world/server.py); it has
     # no builder in shared/keys.py yet.
-    return f"{Keys(run_id).prefix}/world/alive"
+    return Keys(run_id).world_alive()
 
 
 def build_parser() -> argparse.ArgumentParser:

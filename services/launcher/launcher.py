@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from shared import codec, messages as m
-from shared.bus import BusSettings, open_session
+from shared.bus import ENV_RUN_ID, bus_settings, open_session
 from shared.keys import Keys
 from shared.scenario import Scenario, ScenarioError, load_scenario
 
@@ -174,14 +174,26 @@ class Launcher:
         self._subs = [session.declare_subscriber(keys.run_progress(), on_progress),
                       session.declare_subscriber(keys.run_end(), on_end)]
 
+    def _open_with_retry(self, bus):
+        """A router on another host may come up after us: retry for ROUTER_READY_TIMEOUT_S."""
+        deadline = time.monotonic() + ROUTER_READY_TIMEOUT_S
+        while True:
+            try:
+                return open_session(bus)
+            except Exception as exc:  # zenoh raises ZError for an unreachable router
+                if time.monotonic() > deadline or self.stop.is_set():
+                    raise RuntimeError(f"cannot reach the Zenoh router at {', '.join(bus.connect)}: {exc}") from None
+                time.sleep(0.5)
+
     def request_stop(self, session, detail: str) -> None:
         session.put(Keys(self.run_id).run_stop(),
                     codec.encode(m.StopRequest(reason=m.EndReason.INTERRUPTED, detail=detail)))
 
     def supervise(self) -> int:
-        bus = BusSettings(mode="client", connect=tuple(self.connect))
+        # The launcher's own session takes the same security settings (TLS, user) as the services.
+        bus = bus_settings(mode="client", connect=self.connect)
         world = next((c for c in self.children if c.name == "world"), None)
-        with open_session(bus) as session:
+        with self._open_with_retry(bus) as session:
             self._watch(session)
             stop_sent_at: float | None = None
             last_line = 0.0
@@ -266,6 +278,8 @@ def launch(args) -> int:
     unknown = services - {"router", "world", "agents"}
     if unknown:
         raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, agents)")
+    if services == {"router"}:
+        raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:
         services.discard("router")
     uav_ids = args.uav_ids or list(range(1, sc.uavs.count + 1))
@@ -279,7 +293,7 @@ def launch(args) -> int:
     except OSError as exc:
         raise ScenarioError(f"--out {out}: {exc.strerror}") from None
     preflight(sc, uav_ids if "agents" in services else [], args.router_port if "router" in services else None)
-    run_id = args.run_id or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
+    run_id = args.run_id or os.environ.get(ENV_RUN_ID) or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
     launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
                         args.connect or [], args.router_port, args.rerun, args.quiet, args.seed)
 

@@ -152,7 +152,7 @@ class Agent:
                     session.declare_subscriber(k.uav_states(), self._on_states),
                     session.declare_subscriber(k.net_rx(self.node), self._on(m.NetBundle, "rx")),
                     session.declare_subscriber(k.run_end(), self._on(m.RunEnd, "end")),
-                    session.liveliness().declare_subscriber(f"{k.prefix}/world/alive", self._on_world),
+                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
                 ]
                 self.pub_status = session.declare_publisher(k.uav_status(self.uav_id))
                 self.pub_tx = session.declare_publisher(k.net_tx(self.node))

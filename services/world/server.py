@@ -234,7 +234,7 @@ class WorldServer:
         sc = self.sc
         k = self.keys
         with open_session(self.bus) as session:
-            alive = session.liveliness().declare_token(f"{k.prefix}/world/alive")
+            alive = session.liveliness().declare_token(k.world_alive())
             subs = [
                 session.declare_subscriber(k.phase_done(), self._on(m.PhaseDone, "done")),
                 session.declare_subscriber(k.net_tx(), self._on(m.NetPacket, "tx")),
