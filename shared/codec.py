@@ -120,6 +120,15 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb([type(msg).SCHEMA_ID, *_to_list(msg)], use_bin_type=True)
 
 
+def encode_fields(cls: type[Message], fields: list[Any]) -> bytes:
+    """Bytes for a payload given as its positional field list (a producer's hot path).
+
+    The receiver validates as for any payload; tests check that a producer's
+    fields decode to the model it stands for.
+    """
+    return msgpack.packb([cls.SCHEMA_ID, *fields], use_bin_type=True)
+
+
 def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     """Validated model from bytes; DecodeError names the model and the problem."""
     try:

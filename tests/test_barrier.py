@@ -70,3 +70,28 @@ def test_finished_needs_everyone():
     assert not b.all_finished({"uav1", "uav2"})
     b.report(done("uav2", 0, finished=True))
     assert b.all_finished({"uav1", "uav2"})
+
+
+def test_world_hot_path_state_fields_decode_to_the_models():
+    """The world builds UavStates as positional fields; they must be exactly the UavState models."""
+    import numpy as np
+
+    from shared import codec
+    from shared.scenario import Scenario
+    from services.world.physics import Physics
+
+    ph = Physics(Scenario.model_validate({"uavs": {"count": 3}}))
+    ph.apply_all({1: ((0.6, 0.6, 0.6, 0.6), 0.2), 2: ((0.55, 0.6, 0.5, 0.6), 0.0), 3: ((0.0,) * 4, 0.0)})
+    for _ in range(30):
+        ph.step_tick()
+    msg = codec.decode(m.UavStates, codec.encode_fields(m.UavStates, ph.uav_states_fields(30, 600, {"uav2"})))
+    for i, st in enumerate(msg.states, start=1):
+        ref = ph.uav_state(i, 30, 600, rx_pending=(i == 2))
+        for name in m.UavState.model_fields:
+            a, b = getattr(st, name), getattr(ref, name)
+            assert np.allclose(a, b, atol=1e-9), (name, a, b)
+    assert msg.states[0].position_m[2] > 0.12 and msg.states[2].on_ground
+    bad = float("nan")
+    import pytest
+    with pytest.raises(ValueError, match=r"UAVs \[2\]"):
+        ph.apply_all({1: ((0.5,) * 4, 0.0), 2: ((bad, 0.5, 0.5, 0.5), 0.0)})

@@ -214,9 +214,11 @@ def test_message_interval_request_message_and_data_streams(sitl):
     assert gcs.wait_type("MESSAGE_INTERVAL").interval_us == 40000
     # Disable it; the mission link keeps its own rates.
     assert gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, -1).result == 0
-    before = sitl.missions[1].conn.messages["ATTITUDE"].time_boot_ms
-    assert not [m for m in gcs.run(1.0) if m.get_type() == "ATTITUDE"]
-    assert sitl.missions[1].conn.messages["ATTITUDE"].time_boot_ms > before
+    assert gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1).result == 0
+    before = sitl.missions[1].conn.messages["GLOBAL_POSITION_INT"].time_boot_ms
+    got = gcs.run(1.0)
+    assert not [m for m in got if m.get_type() in ("ATTITUDE", "GLOBAL_POSITION_INT")]
+    assert sitl.missions[1].conn.messages["GLOBAL_POSITION_INT"].time_boot_ms > before
     # REQUEST_MESSAGE (MAVSDK on connect): AUTOPILOT_VERSION and HOME_POSITION, after the ACK.
     gcs.mav.command_long_send(1, 0, mav.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
     got = gcs.run(0.1)

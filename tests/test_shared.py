@@ -137,3 +137,16 @@ def test_yaml_errors_name_the_file(tmp_path):
         load_scenario(p)
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "missing.yaml")
+
+
+def test_agent_hot_path_done_payload_equals_the_models():
+    from services.uav_agent.agent import done_payload
+
+    b = done_payload("uav4", 4, 12, 240_000_000, 1, True, (0.5, 0.25, 0.125, 1.0), 0.3)
+    ref = m.PhaseDone(participant="uav4", phase=m.Phase.UAV, tick=12, sim_time_ns=240_000_000, net_tx=1,
+                      finished=True, actuators=m.ActuatorCommand(uav_id=4, tick=12, sim_time_ns=240_000_000,
+                                                                 motors=(0.5, 0.25, 0.125, 1.0), gimbal_pitch_rad=0.3))
+    assert codec.decode(m.PhaseDone, b) == ref
+    assert b == codec.encode(ref)
+    with pytest.raises(codec.DecodeError, match="actuators.motors"):
+        codec.decode(m.PhaseDone, done_payload("uav4", 4, 12, 0, 0, False, (float("nan"), 0, 0, 0), 0.0))

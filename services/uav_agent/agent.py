@@ -66,6 +66,19 @@ def mission_plan(sc: Scenario, uav_id: int):
     return SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s, hover_s=mi.hover_s)
 
 
+def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
+                 motors, gimbal_pitch_rad: float) -> bytes:
+    """``PhaseDone(k, uav)`` with the actuator command, encoded from its fields.
+
+    The agent's hot path: building the two pydantic models costs more than the
+    autopilot's step; the world validates the payload when it decodes it
+    (tests/test_shared.py checks this equals encoding the models).
+    """
+    act = [uav_id, tick, sim_time_ns, [float(x) for x in motors], float(gimbal_pitch_rad)]
+    return codec.encode_fields(m.PhaseDone, [node, m.Phase.UAV.value, tick, sim_time_ns, net_tx, [], bool(finished),
+                                             act])
+
+
 def sensors_from_state(s: m.UavState) -> Sensors:
     return Sensors(
         sim_time_ns=s.sim_time_ns,
@@ -106,7 +119,6 @@ class Agent:
         self.seq = 0
         self.steps = 0
         self.cpu0 = 0.0
-        self.step_cpu = 0.0
         self.next_beacon_ns = 0
         self.neighbours: dict[int, m.Beacon] = {}
         self.beacons_heard = 0
@@ -178,10 +190,9 @@ class Agent:
                 self.bundles[ev[1].tick] = ev[1]
             elif tag == "end":
                 self.end = ev[1]
-                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick, "
-                         "%.1f us of it in the tick's own work", self.uav_id, self.end.reason.value, self.steps,
-                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps),
-                         self.step_cpu * 1e6 / max(1, self.steps))
+                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick",
+                         self.uav_id, self.end.reason.value, self.steps,
+                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps))
                 return 0
             elif tag == "world_gone":
                 log.error("UAV %d: the world server went away; exiting", self.uav_id)
@@ -197,9 +208,7 @@ class Agent:
         for tick in sorted(self.states):
             if self.states[tick].rx_pending and (tick - 1) not in self.bundles:
                 return
-            c0 = time.process_time()
             self.step(tick)
-            self.step_cpu += time.process_time() - c0
             self.states.pop(tick)
             self.bundles.pop(tick - 1, None)
 
@@ -220,8 +229,6 @@ class Agent:
             ep.read_mission_link()
         ep.poll_external()
         motors, gimbal = self.autopilot.step(sensors_from_state(state))
-        cmd = m.ActuatorCommand(uav_id=self.uav_id, tick=tick, sim_time_ns=now, motors=tuple(motors),
-                                gimbal_pitch_rad=gimbal)
         sent = 0
         if now >= self.next_beacon_ns:
             self.next_beacon_ns = now + BEACON_PERIOD_NS
@@ -234,9 +241,7 @@ class Agent:
             self.seq += 1
             sent += 1
         self._publish_status(now)
-        self.pub_done.put(codec.encode(m.PhaseDone(
-            participant=self.node, phase=m.Phase.UAV, tick=tick, sim_time_ns=now, net_tx=sent,
-            finished=self.mission.finished, actuators=cmd)))
+        self.pub_done.put(done_payload(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal))
 
     def _deliver(self, bundle: m.NetBundle) -> None:
         for d in bundle.packets:

@@ -128,6 +128,19 @@ DEFAULT_INTERVALS_NS: dict[int, int] = {
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: _hz(1),
 }
 
+# The mission layer's link streams what the mission layer reads; it can ask for
+# more with SET_MESSAGE_INTERVAL. (Every stream costs the agent packing here and
+# parsing there, inside the tick.)
+MISSION_LINK_INTERVALS_NS: dict[int, int] = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: _hz(1),
+    mav.MAVLINK_MSG_ID_SYS_STATUS: _hz(1),
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _hz(10),
+    mav.MAVLINK_MSG_ID_HOME_POSITION: _hz(1),
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _hz(1),
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: _hz(1),
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: _hz(1),
+}
+
 # REQUEST_DATA_STREAM groups (after ArduPilot's GCS_MAVLINK stream tables, coarse).
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
@@ -177,10 +190,11 @@ class _Command:
 class _Channel:
     """One output channel: its own MAVLink sequence numbers and message intervals."""
 
-    def __init__(self, name: str, sysid: int):
+    def __init__(self, name: str, sysid: int, defaults: dict[int, int] = DEFAULT_INTERVALS_NS):
         self.name = name
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
-        self.intervals_ns: dict[int, int] = dict(DEFAULT_INTERVALS_NS)
+        self.defaults = defaults
+        self.intervals_ns: dict[int, int] = dict(defaults)
         self.next_due_ns: dict[int, int] = {}
         self.statustext_id = 0
 
@@ -195,7 +209,7 @@ class _Channel:
             self.intervals_ns.pop(msgid, None)
             return
         if interval_ns == 0:
-            default = DEFAULT_INTERVALS_NS.get(msgid)
+            default = self.defaults.get(msgid)
             if default is None:
                 self.intervals_ns.pop(msgid, None)
                 return
@@ -329,7 +343,7 @@ class MavlinkEndpoint:
         self._public: socket.socket | None = None
         self._mission: socket.socket | None = None
         self._ext_channel = _Channel("external", self.sysid)
-        self._mission_channel = _Channel("mission", self.sysid)
+        self._mission_channel = _Channel("mission", self.sysid, MISSION_LINK_INTERVALS_NS)
         self._mission_peer: _Peer | None = None
         self._peers: dict[tuple[str, int], _Peer] = {}
         self._now_ns = 0
@@ -456,7 +470,10 @@ class MavlinkEndpoint:
         self._param_names = sorted(self.ap.params)
         self._drain_events()
         self._check_upload_timeouts()
-        for channel in (self._mission_channel, self._ext_channel):
+        channels = [self._mission_channel]
+        if self.outputs or any(p.valid for p in self._peers.values()):
+            channels.append(self._ext_channel)
+        for channel in channels:
             for msgid in channel.due(self._now_ns):
                 msg = self._builders[msgid]()
                 if msg is not None:

@@ -32,7 +32,6 @@ FIGURE_OF_MERIT = 0.7  # rotor aerodynamic efficiency in hover (momentum theory)
 MOTOR_ESC_EFFICIENCY = 0.8
 AVIONICS_POWER_W = 6.0
 CELL_INTERNAL_RESISTANCE_OHM = 0.008
-ANGULAR_DAMPING_NMS = 0.003  # rotational aerodynamic damping of the airframe
 GIMBAL_RATE_RAD_S = 1.5
 GIMBAL_MAX_RAD = 1.5
 
@@ -109,6 +108,22 @@ class Physics:
         self.data.ctrl[self.act_ids[i]] = np.clip(cmd, 0.0, 1.0)
         self.gimbal_cmd[i] = min(GIMBAL_MAX_RAD, max(0.0, float(gimbal_pitch_rad)))
 
+    def apply_all(self, commands: dict[int, tuple[tuple[float, float, float, float], float]]) -> None:
+        """Every UAV's (motors, gimbal pitch) at once; same checks as :meth:`apply`, one numpy pass."""
+        if not commands:
+            return
+        ids = np.fromiter(commands, dtype=np.int64, count=len(commands))
+        motors = np.array([c[0] for c in commands.values()], dtype=float)
+        gimbal = np.array([c[1] for c in commands.values()], dtype=float)
+        if motors.shape != (len(ids), 4) or not (np.isfinite(motors).all() and np.isfinite(gimbal).all()):
+            bad = [int(u) for u, mo, g in zip(ids, motors.reshape(len(ids), -1), gimbal)
+                   if mo.shape != (4,) or not (np.isfinite(mo).all() and np.isfinite(g))]
+            raise ValueError(f"UAVs {bad}: actuator commands must be 4 finite values")
+        keep = ~self.lost[ids - 1]
+        ids, motors, gimbal = ids[keep], motors[keep], gimbal[keep]
+        self.data.ctrl[self.act_ids[ids - 1]] = np.clip(motors, 0.0, 1.0)
+        self.gimbal_cmd[ids - 1] = np.clip(gimbal, 0.0, GIMBAL_MAX_RAD)
+
     def mark_lost(self, uav_id: int) -> None:
         """A dropped participant's UAV: motors stop and it stays down."""
         i = uav_id - 1
@@ -131,9 +146,6 @@ class Physics:
         # (otherwise a strong mean wind would push parked UAVs over).
         airborne = (~self.on_ground)[:, None]
         d.xfrc_applied[self.body_ids, 0:3] = -self.drag_c * speed * air * airborne
-        omega_body = d.qvel[self._vang]
-        rot = d.xmat[self.body_ids].reshape(-1, 3, 3)
-        d.xfrc_applied[self.body_ids, 3:6] = -ANGULAR_DAMPING_NMS * np.einsum("nij,nj->ni", rot, omega_body)
         self.v_start = vel
         mujoco.mj_step(self.model, d, nstep=self.sc.substeps)
         vel_end = d.qvel[self._vlin]
@@ -224,6 +236,36 @@ class Physics:
             on_ground=bool(self.on_ground[i]),
             rx_pending=rx_pending,
         )
+
+    def uav_states_fields(self, tick: int, sim_time_ns: int, rx_nodes: tuple[str, ...] | set[str]) -> list:
+        """The positional fields of ``UavStates`` for every UAV, computed in one numpy pass.
+
+        The world's hot path: building N pydantic models per tick costs more
+        than the physics. Field order is UavState's (checked by a test against
+        :meth:`uav_state`); consumers validate what they decode.
+        """
+        d = self.data
+        qpos = d.qpos[self.qadr[:, None] + np.arange(7)]
+        pos, q = qpos[:, :3], qpos[:, 3:]
+        vel = d.qvel[self._vlin]
+        omega = d.qvel[self._vang]
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        # Rows of world_from_body; f_body = R^T f_world.
+        r = np.stack([
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
+        ], axis=1)
+        f_body = np.einsum("nji,nj->ni", r, self.accel_world - GRAVITY)
+        soc = np.clip(self.energy_j / self.capacity_j, 0.0, 1.0)
+        cols = zip(pos.tolist(), vel.tolist(), q.tolist(), omega.tolist(), f_body.tolist(),
+                   self.voltage_v.tolist(), self.current_a.tolist(), soc.tolist(), self.gimbal.tolist(),
+                   self.on_ground.tolist())
+        states = [
+            [i, tick, sim_time_ns, p, v, qq, om, f, volt, cur, sc, gim, og, f"uav{i}" in rx_nodes]
+            for i, (p, v, qq, om, f, volt, cur, sc, gim, og) in enumerate(cols, start=1)
+        ]
+        return [tick, sim_time_ns, states]
 
     def target_truth(self, j: int, tick: int, sim_time_ns: int) -> m.TargetTruth:
         return m.TargetTruth(

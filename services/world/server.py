@@ -75,6 +75,9 @@ class WorldServer:
         self.physics = Physics(sc)
         self.barrier = Barrier()
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.lock = threading.Lock()  # guards self.barrier between zenoh threads and the main loop
+        self.wake = threading.Event()
+        self._waiting: m.Phase | None = None
         self.counters = Counters()
         self.uav_of = {uav_node(i): i for i in range(1, sc.uavs.count + 1)}
         self.expected = set(self.uav_of)
@@ -100,40 +103,61 @@ class WorldServer:
         self.cpu0 = 0.0
         self.wall_end = 0.0
 
-    # ----- bus callbacks (zenoh threads): decode and enqueue, nothing else -----
+    # ----- bus callbacks (zenoh threads) -----
+    # Phase reports and packets go straight into the barrier (under the lock) and
+    # wake the main thread only when the phase it waits for is complete: one
+    # wake-up per phase instead of one per participant. Everything else is
+    # queued for the main thread.
     def _on(self, model: type[m.Message], tag: str):
         def cb(sample: zenoh.Sample) -> None:
             try:
                 msg = codec.decode(model, sample.payload.to_bytes())
             except codec.DecodeError as exc:
-                self.events.put(("bad", str(sample.key_expr), exc))
+                self._post(("bad", str(sample.key_expr), exc))
                 return
-            self.events.put((tag, msg))
+            self._post((tag, msg))
         return cb
+
+    def _on_report(self, model: type[m.Message], tag: str):
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = codec.decode(model, sample.payload.to_bytes())
+            except codec.DecodeError as exc:
+                self._post(("bad", str(sample.key_expr), exc))
+                return
+            with self.lock:
+                if tag == "done":
+                    self.barrier.report(msg)
+                else:
+                    self.barrier.add_tx(msg, msg.sim_time_ns // self.sc.period_ns)
+                phase = self._waiting
+                if phase is not None and not self.barrier.missing(phase, self.uav_of):
+                    self.wake.set()
+        return cb
+
+    def _post(self, ev: tuple) -> None:
+        self.events.put(ev)
+        self.wake.set()
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:
             phase, name = self.keys.parse_participant_token(str(sample.key_expr))
         except ValueError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
+            self._post(("bad", str(sample.key_expr), exc))
             return
         kind = "join" if sample.kind == zenoh.SampleKind.PUT else "leave"
-        self.events.put((kind, phase, name))
+        self._post((kind, phase, name))
 
     # ----- event handling (main thread) -----
     def _handle(self, ev: tuple) -> None:
         tag = ev[0]
-        if tag == "done":
-            self.barrier.report(ev[1])
-        elif tag == "tx":
-            pkt: m.NetPacket = ev[1]
-            self.barrier.add_tx(pkt, pkt.sim_time_ns // self.sc.period_ns)
-        elif tag == "join":
+        if tag == "join":
             _, phase, name = ev
             if name in self.lost:
                 log.warning("participant %s came back after being dropped; ignored", name)
                 return
-            self.barrier.register(phase, name)
+            with self.lock:
+                self.barrier.register(phase, name)
             log.info("participant %s registered for the %s phase", name, phase.value)
         elif tag == "leave":
             _, _phase, name = ev
@@ -153,7 +177,8 @@ class WorldServer:
         log.error("%s", detail)
         if self.sc.barrier.on_participant_loss == LossPolicy.END or name not in self.uav_of:
             raise RunEnded(reason, detail)
-        self.barrier.unregister(name)
+        with self.lock:
+            self.barrier.unregister(name)
         self.lost[name] = detail
         self.physics.mark_lost(self.uav_of[name])
         self.expected.discard(name)
@@ -168,28 +193,35 @@ class WorldServer:
                 return
             self._handle(ev)
 
+    def _missing(self, phase: m.Phase) -> list[str]:
+        with self.lock:
+            return self.barrier.missing(phase, self.uav_of)
+
     def _wait_phase(self, phase: m.Phase) -> None:
         deadline = time.monotonic() + self.sc.barrier.deadline_s
-        while True:
-            self._drain()
-            if self.stop_requested is not None:
-                return
-            missing = self.barrier.missing(phase, self.uav_of)
-            if not missing:
-                return
-            left = deadline - time.monotonic()
-            if left <= 0:
-                for name in missing:
-                    self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
-                               f"participant {name} missed the {phase.value}-phase deadline of tick {self.tick} "
-                               f"({self.sc.barrier.deadline_s:g} s of wall time)")
-                deadline = time.monotonic() + self.sc.barrier.deadline_s
-                continue
-            try:
-                ev = self.events.get(timeout=left)
-            except queue.Empty:
-                continue
-            self._handle(ev)
+        with self.lock:
+            self._waiting = phase
+        try:
+            while True:
+                self.wake.clear()
+                self._drain()
+                if self.stop_requested is not None:
+                    return
+                missing = self._missing(phase)
+                if not missing:
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    for name in missing:
+                        self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
+                                   f"participant {name} missed the {phase.value}-phase deadline of tick "
+                                   f"{self.tick} ({self.sc.barrier.deadline_s:g} s of wall time)")
+                    deadline = time.monotonic() + self.sc.barrier.deadline_s
+                    continue
+                self.wake.wait(left)
+        finally:
+            with self.lock:
+                self._waiting = None
 
     def _wait_startup(self) -> None:
         deadline = time.monotonic() + self.sc.barrier.startup_timeout_s
@@ -205,19 +237,18 @@ class WorldServer:
                 raise RunEnded(m.EndReason.STARTUP_TIMEOUT,
                                f"participants never registered within {self.sc.barrier.startup_timeout_s:g} s: "
                                + ", ".join(missing))
-            try:
-                self._handle(self.events.get(timeout=min(left, 0.5)))
-            except queue.Empty:
-                pass
+            self.wake.wait(min(left, 0.5))
+            self.wake.clear()
 
     # ----- network pass-through -----
-    def _passthrough(self, tick: int) -> dict[str, list[m.NetDelivery]]:
+    def _passthrough(self, tick: int, tx: dict[str, list[m.NetPacket]]) -> dict[str, list[m.NetDelivery]]:
         """Hand every packet of this tick to its destination at the start of the next tick."""
-        nodes = sorted(self.barrier.registered[m.Phase.UAV])
+        with self.lock:
+            nodes = sorted(self.barrier.registered[m.Phase.UAV])
         deliver_ns = (tick + 1) * self.sc.period_ns
         out: dict[str, list[m.NetDelivery]] = {}
-        for src in sorted(self.barrier.tx):
-            for pkt in self.barrier.tx[src]:
+        for src in sorted(tx):
+            for pkt in tx[src]:
                 self.net_passthrough["sent"] += 1
                 dsts = [n for n in nodes if n != pkt.src] if pkt.dst == "*" else [pkt.dst]
                 for dst in dsts:
@@ -236,8 +267,8 @@ class WorldServer:
         with open_session(self.bus) as session:
             alive = session.liveliness().declare_token(k.world_alive())
             subs = [
-                session.declare_subscriber(k.phase_done(), self._on(m.PhaseDone, "done")),
-                session.declare_subscriber(k.net_tx(), self._on(m.NetPacket, "tx")),
+                session.declare_subscriber(k.phase_done(), self._on_report(m.PhaseDone, "done")),
+                session.declare_subscriber(k.net_tx(), self._on_report(m.NetPacket, "tx")),
                 session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
                 session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
                 session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
@@ -280,8 +311,9 @@ class WorldServer:
         return m.EndReason.TIME_LIMIT, f"reached the time limit of {self.sc.timing.duration_s:g} s"
 
     def _all_finished(self) -> bool:
-        uavs = {n for n in self.barrier.registered[m.Phase.UAV] if n in self.uav_of}
-        return self.barrier.all_finished(uavs)
+        with self.lock:
+            uavs = {n for n in self.barrier.registered[m.Phase.UAV] if n in self.uav_of}
+            return self.barrier.all_finished(uavs)
 
     def _loop(self, pub_clock, pub_state, pub_truth, pub_progress, pub_rx, session) -> None:
         sc = self.sc
@@ -300,12 +332,11 @@ class WorldServer:
                 lag = self.wall_start + now_ns / 1e9 / pace - time.monotonic()
                 if lag > 0:
                     time.sleep(lag)  # pacing for humans only; the result does not depend on it
-            self.barrier.start_tick(tick)
+            with self.lock:
+                self.barrier.start_tick(tick)
             t0 = time.perf_counter()
             self._record(tick, now_ns, viz_every)
-            states = tuple(self.physics.uav_state(i, tick, now_ns, rx_pending=uav_node(i) in rx_nodes)
-                           for i in range(1, sc.uavs.count + 1))
-            pub_state.put(codec.encode(m.UavStates(tick=tick, sim_time_ns=now_ns, states=states)))
+            pub_state.put(codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes)))
             for j, pub in pub_truth.items():
                 pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
@@ -315,18 +346,23 @@ class WorldServer:
             t2 = time.perf_counter()
             if self.stop_requested is not None or tick == last_tick or (tick > 0 and self._all_finished()):
                 return
-            for uid, cmd in self.barrier.actuators.items():
-                self.physics.apply(uid, cmd.motors, cmd.gimbal_pitch_rad)
-            counts = tuple(sorted((src, len(p)) for src, p in self.barrier.tx.items()))
-            self.pub_net_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
-                                              period_ns=period, tx_counts=counts)))
+            with self.lock:
+                actuators = dict(self.barrier.actuators)
+                tx = {src: list(p) for src, p in self.barrier.tx.items()}
+                network = bool(self.barrier.registered[m.Phase.NETWORK])
+            self.physics.apply_all({uid: (cmd.motors, cmd.gimbal_pitch_rad) for uid, cmd in actuators.items()})
+            if network:
+                counts = tuple(sorted((src, len(p)) for src, p in tx.items()))
+                self.pub_net_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
+                                                           period_ns=period, tx_counts=counts)))
             self.physics.step_tick()
             t3 = time.perf_counter()
-            if self.barrier.registered[m.Phase.NETWORK]:
+            if network:
                 self._wait_phase(m.Phase.NETWORK)
-                rx = sorted({n for d in self.barrier.network_reports() for n in d.delivered_to})
+                with self.lock:
+                    rx = sorted({n for d in self.barrier.network_reports() for n in d.delivered_to})
             else:
-                bundles = self._passthrough(tick)
+                bundles = self._passthrough(tick, tx)
                 for dst, packets in bundles.items():
                     pub = pub_rx.get(dst)
                     if pub is None:
