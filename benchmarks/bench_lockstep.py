@@ -47,8 +47,9 @@ def scenario(tmp: Path, n: int, duration: float, base_port: int) -> Path:
     return p
 
 
-def real_run(sc: Path, out: Path) -> dict:
-    subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet"],
+def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
+    subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
+                    "--agents-per-process", str(per_process)],
                    cwd=ROOT, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
     return json.loads((out / "metrics.json").read_text())
 
@@ -99,10 +100,12 @@ def main() -> None:
             sc = scenario(tmp, n, a.duration, 20000 + 100 * n)
             real = real_run(sc, tmp / f"real{n}")
             null = null_run(sc, tmp / f"null{n}", n)
-            rows.append((n, real, null))
+            k = max(1, -(-n // 2))  # two agent processes: one per core
+            grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
+            rows.append((n, real, null, k, grouped))
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
-    for n, real, null in rows:
+    for n, real, null, _k, _g in rows:
         b, nb = real["barrier"], null["barrier"]
         sp, nsp = b.get("split_ms_p50", {}), nb.get("split_ms_p50", {})
         overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
@@ -111,6 +114,11 @@ def main() -> None:
               f"| {null['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
               f"{overhead / rtt50:>10.2f}x  {real['end_reason']}")
     print("\nbarrier/RTT: (state publish + UAV-phase wait) per tick with null agents, over the raw round trip p50")
+    print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9}  same digest as one per process")
+    for n, real, _null, k, g in rows:
+        b = g["barrier"]
+        print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms  "
+              f"{g['state_digest'] == real['state_digest']}")
 
 
 if __name__ == "__main__":

@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="use an existing router instead of starting one")
     r.add_argument("--only", default=None, help="start only these services: router,world,agents")
     r.add_argument("--uav-ids", type=_parse_ids, default=None, help="agents to start, e.g. 5-9")
+    r.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                   help="fly K UAVs per agent process (default 1: one process per UAV; more is faster on few cores)")
     r.add_argument("--run-id", default=None)
     r.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -80,11 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("agent", help="one UAV agent")
     a.add_argument("scenario")
-    a.add_argument("--uav-id", type=int, required=True)
+    a.add_argument("--uav-id", type=_parse_ids, required=True, metavar="ID[S]",
+                   help="the UAV this process flies; several (e.g. 1-5) share one process, for sweeps")
     a.add_argument("--seed", type=int, default=None)
     a.add_argument("--mavlink-port", type=int, default=None, help="public MAVLink UDP port (default from scenario)")
     a.add_argument("--mavlink-out", action="append", type=_parse_host_port, default=[],
                    metavar="udp:HOST:PORT", help="also stream telemetry to this address (e.g. QGC on 14550)")
+    a.add_argument("--mavlink-signing-key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing on the public port: sign every frame and accept only frames signed "
+                        "with this key (a file of 64 hex characters or 32 raw bytes; MAVProxy's and QGC's "
+                        "passphrase P is the key sha256(P))")
     add_bus_arguments(a)
 
     sub.add_parser("health", help="liveliness probe (see python -m services.launcher.health --help)",
@@ -140,8 +147,12 @@ def main(argv: list[str] | None = None) -> int:
             from services.uav_agent.agent import serve
 
             sc = load(args.scenario, args.seed)
-            return serve(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
-                         tuple(args.mavlink_out), args.mavlink_port)
+            try:
+                return serve(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
+                             tuple(args.mavlink_out), args.mavlink_port)
+            except ValueError as exc:
+                print(f"mtst agent: {exc}", file=sys.stderr)
+                return 2
         if args.cmd == "run":
             from services.launcher.launcher import launch
 

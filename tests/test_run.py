@@ -119,7 +119,11 @@ def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path):
     b = run_to_end(write_scenario(tmp_path, "b", **small), tmp_path / "b")
     c = run_to_end(write_scenario(tmp_path, "c", **small), tmp_path / "c", "--seed", "2")
     d = run_to_end(write_scenario(tmp_path, "d", **{**small, "mission__speed_m_s": 4.0}), tmp_path / "d")
-    for r in (a, b, c, d):
+    # Three agents in one process: the same run as one process each.
+    e = run_to_end(write_scenario(tmp_path, "e", **small), tmp_path / "e", "--agents-per-process", "3")
+    assert e["exit_codes"].keys() == {"router", "world", "uav1-3"}
+    assert e["state_digest"] == a["state_digest"]
+    for r in (a, b, c, d, e):
         assert r["end_reason"] in ("completed", "time_limit"), r["_output"]
     assert a["state_digest"] == b["state_digest"]
     assert a["barrier"]["ticks"] == b["barrier"]["ticks"]

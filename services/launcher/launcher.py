@@ -86,7 +86,7 @@ class Child:
 class Launcher:
     def __init__(self, sc: Scenario, scenario_path: str, out: Path, run_id: str, services: set[str],
                  uav_ids: list[int], connect: list[str], router_port: int, rerun: str, quiet: bool,
-                 seed_override: int | None):
+                 seed_override: int | None, agents_per_process: int = 1):
         self.sc = sc
         self.scenario_path = scenario_path
         self.out = out
@@ -98,6 +98,7 @@ class Launcher:
         self.rerun = rerun
         self.quiet = quiet
         self.seed_override = seed_override
+        self.agents_per_process = agents_per_process
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.progress: m.Progress | None = None
@@ -150,11 +151,15 @@ class Launcher:
             self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
                                   *self._seed_args(), *self._bus_args()])
         if "agents" in self.services:
-            for i in self.uav_ids:
-                self._spawn(f"uav{i}", ["agent", self.scenario_path, "--uav-id", str(i),
-                                        *self._seed_args(), *self._bus_args()])
+            k = self.agents_per_process
+            for group in (self.uav_ids[j:j + k] for j in range(0, len(self.uav_ids), k)):
+                ids = ",".join(str(i) for i in group)
+                name = f"uav{group[0]}" if len(group) == 1 else f"uav{group[0]}-{group[-1]}"
+                self._spawn(name, ["agent", self.scenario_path, "--uav-id", ids, *self._seed_args(),
+                                   *self._bus_args()])
                 if not self.quiet:
-                    print(f"UAV {i}: MAVLink udp:127.0.0.1:{self.sc.mavlink_port(i)}", flush=True)
+                    for i in group:
+                        print(f"UAV {i}: MAVLink udp:127.0.0.1:{self.sc.mavlink_port(i)}", flush=True)
 
     def _watch(self, session) -> None:
         keys = Keys(self.run_id)
@@ -282,6 +287,8 @@ def launch(args) -> int:
         raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:
         services.discard("router")
+    if args.agents_per_process < 1:
+        raise ScenarioError(f"--agents-per-process {args.agents_per_process}: must be at least 1")
     uav_ids = args.uav_ids or list(range(1, sc.uavs.count + 1))
     bad = [i for i in uav_ids if not 1 <= i <= sc.uavs.count]
     if bad:
@@ -295,7 +302,8 @@ def launch(args) -> int:
     preflight(sc, uav_ids if "agents" in services else [], args.router_port if "router" in services else None)
     run_id = args.run_id or os.environ.get(ENV_RUN_ID) or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
     launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
-                        args.connect or [], args.router_port, args.rerun, args.quiet, args.seed)
+                        args.connect or [], args.router_port, args.rerun, args.quiet, args.seed,
+                        args.agents_per_process)
 
     def on_signal(signum, _frame):
         launcher.stop.set()

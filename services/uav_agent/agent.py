@@ -96,15 +96,20 @@ def sensors_from_state(s: m.UavState) -> Sensors:
 
 
 class Agent:
-    def __init__(self, sc: Scenario, uav_id: int, run_id: str, bus: BusSettings,
-                 mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None):
+    """One UAV: autopilot, MAVLink endpoint and mission layer, and its tick logic.
+
+    The bus side lives in :class:`AgentHost`, which feeds it states and network
+    bundles and gives it its publishers; a host normally carries one agent (one
+    process per UAV) and can carry several for sweeps (``--uav-id 1-5``).
+    """
+
+    def __init__(self, sc: Scenario, uav_id: int, mavlink_outputs: tuple[tuple[str, int], ...] = (),
+                 mavlink_port: int | None = None):
         if not 1 <= uav_id <= sc.uavs.count:
             raise ValueError(f"--uav-id {uav_id} is outside 1..{sc.uavs.count} (uavs.count)")
         self.sc = sc
         self.uav_id = uav_id
         self.node = uav_node(uav_id)
-        self.keys = Keys(run_id)
-        self.bus = bus
         self.autopilot = Autopilot(autopilot_config(sc, uav_id))
         configure_autopilot(self.autopilot, sc, uav_id)
         self.public_port = mavlink_port or sc.mavlink_port(uav_id)
@@ -112,97 +117,32 @@ class Agent:
                                         mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs)
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
-        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.states: dict[int, m.UavState] = {}
         self.bundles: dict[int, m.NetBundle] = {}
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
-        self.cpu0 = 0.0
         self.next_beacon_ns = 0
         self.neighbours: dict[int, m.Beacon] = {}
         self.beacons_heard = 0
         self.malformed = 0
         self.last_status: tuple | None = None
-        self.end: m.RunEnd | None = None
 
-    def _on(self, model, tag):
-        def cb(sample: zenoh.Sample) -> None:
-            try:
-                self.events.put((tag, codec.decode(model, sample.payload.to_bytes())))
-            except codec.DecodeError as exc:
-                self.events.put(("bad", str(sample.key_expr), exc))
-        return cb
-
-    def _on_states(self, sample: zenoh.Sample) -> None:
-        """Validate the envelope and this UAV's own entry only (the others are not ours to read)."""
-        try:
-            tick, sim_time_ns, states = codec.unpack(m.UavStates, sample.payload.to_bytes())
-            if not isinstance(states, list) or len(states) < self.uav_id:
-                raise codec.DecodeError(f"UavStates: no entry for UAV {self.uav_id}")
-            st = codec.from_fields(m.UavState, states[self.uav_id - 1])
-            if st.uav_id != self.uav_id or st.tick != tick:
-                raise codec.DecodeError(f"UavStates: entry {self.uav_id} is UAV {st.uav_id} at tick {st.tick}")
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
-            return
-        self.events.put(("state", st))
-
-    def _on_world(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.events.put(("world_gone",))
-
-    def run(self) -> int:
+    def open(self) -> None:
         self.endpoint.open()
         print(f"UAV {self.uav_id}: MAVLink on udp:0.0.0.0:{self.public_port} "
               f"(e.g. mavproxy.py --master=udpout:127.0.0.1:{self.public_port})", flush=True)
         self.mission = MissionLayer(self.uav_id, self.sc.mission_link_port(self.uav_id), self.plan)
-        k = self.keys
-        try:
-            with open_session(self.bus) as session:
-                subs = [
-                    session.declare_subscriber(k.uav_states(), self._on_states),
-                    session.declare_subscriber(k.net_rx(self.node), self._on(m.NetBundle, "rx")),
-                    session.declare_subscriber(k.run_end(), self._on(m.RunEnd, "end")),
-                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
-                ]
-                self.pub_status = session.declare_publisher(k.uav_status(self.uav_id))
-                self.pub_tx = session.declare_publisher(k.net_tx(self.node))
-                self.pub_done = session.declare_publisher(k.phase_done(self.node))
-                token = session.liveliness().declare_token(k.participant_token(m.Phase.UAV, self.node))
-                try:
-                    return self._loop()
-                finally:
-                    token.undeclare()
-                    for s in subs:
-                        s.undeclare()
-        finally:
-            self.endpoint.close()
+
+    def close(self) -> None:
+        self.endpoint.close()
+        if self.mission is not None:
             self.mission.close()
 
-    def _loop(self) -> int:
-        while True:
-            ev = self.events.get()
-            tag = ev[0]
-            if tag == "state":
-                self.states[ev[1].tick] = ev[1]
-            elif tag == "rx":
-                self.bundles[ev[1].tick] = ev[1]
-            elif tag == "end":
-                self.end = ev[1]
-                log.info("UAV %d: run ended (%s) after %d ticks; process CPU %.1f us per tick",
-                         self.uav_id, self.end.reason.value, self.steps,
-                         (time.process_time() - self.cpu0) * 1e6 / max(1, self.steps))
-                return 0
-            elif tag == "world_gone":
-                log.error("UAV %d: the world server went away; exiting", self.uav_id)
-                return 1
-            elif tag == "stop":
-                return 0
-            elif tag == "bad":
-                self.malformed += 1
-                log.error("UAV %d: malformed message on %s: %s", self.uav_id, ev[1], ev[2])
-            self._try_steps()
+    def attach(self, session, keys: Keys) -> None:
+        self.pub_status = session.declare_publisher(keys.uav_status(self.uav_id))
+        self.pub_tx = session.declare_publisher(keys.net_tx(self.node))
+        self.pub_done = session.declare_publisher(keys.phase_done(self.node))
 
     def _try_steps(self) -> None:
         for tick in sorted(self.states):
@@ -213,8 +153,6 @@ class Agent:
             self.bundles.pop(tick - 1, None)
 
     def step(self, tick: int) -> None:
-        if not self.steps:
-            self.cpu0 = time.process_time()
         self.steps += 1
         state = self.states[tick]
         now = state.sim_time_ns
@@ -270,14 +208,133 @@ class Agent:
             mission_phase=mission.phase, detail=mission.error or "")))
 
 
-def serve(sc: Scenario, uav_id: int, run_id: str, bus: BusSettings,
+class AgentHost:
+    """The bus side of one agent process: one Zenoh session for the agents it carries."""
+
+    def __init__(self, sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
+                 mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None):
+        if not uav_ids:
+            raise ValueError("no UAV ids given")
+        if mavlink_port is not None and len(uav_ids) > 1:
+            raise ValueError("--mavlink-port applies to a single --uav-id")
+        self.sc = sc
+        self.keys = Keys(run_id)
+        self.bus = bus
+        self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port) for uid in sorted(set(uav_ids))}
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.end: m.RunEnd | None = None
+        self.cpu0: float | None = None
+        self.ticks = 0
+
+    def _on_states(self, sample: zenoh.Sample) -> None:
+        """Validate the envelope and this process's own entries only (the others are not ours to read)."""
+        try:
+            tick, _sim_time_ns, states = codec.unpack(m.UavStates, sample.payload.to_bytes())
+            if not isinstance(states, list):
+                raise codec.DecodeError("UavStates.states: expected an array")
+            mine = []
+            for uid in self.agents:
+                if len(states) < uid:
+                    raise codec.DecodeError(f"UavStates: no entry for UAV {uid}")
+                st = codec.from_fields(m.UavState, states[uid - 1])
+                if st.uav_id != uid or st.tick != tick:
+                    raise codec.DecodeError(f"UavStates: entry {uid} is UAV {st.uav_id} at tick {st.tick}")
+                mine.append(st)
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+            return
+        self.events.put(("states", mine))
+
+    def _on_rx(self, uav_id: int):
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                self.events.put(("rx", uav_id, codec.decode(m.NetBundle, sample.payload.to_bytes())))
+            except codec.DecodeError as exc:
+                self.events.put(("bad", str(sample.key_expr), exc))
+        return cb
+
+    def _on_end(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("end", codec.decode(m.RunEnd, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+
+    def _on_world(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.events.put(("world_gone",))
+
+    def run(self) -> int:
+        k = self.keys
+        opened: list[Agent] = []
+        try:
+            for a in self.agents.values():
+                a.open()
+                opened.append(a)
+            with open_session(self.bus) as session:
+                subs = [
+                    session.declare_subscriber(k.uav_states(), self._on_states),
+                    session.declare_subscriber(k.run_end(), self._on_end),
+                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
+                ]
+                subs += [session.declare_subscriber(k.net_rx(a.node), self._on_rx(uid))
+                         for uid, a in self.agents.items()]
+                for a in self.agents.values():
+                    a.attach(session, k)
+                # Registered last: the world may start the moment it sees the tokens.
+                tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, a.node))
+                          for a in self.agents.values()]
+                try:
+                    return self._loop()
+                finally:
+                    for t in tokens:
+                        t.undeclare()
+                    for s in subs:
+                        s.undeclare()
+        finally:
+            for a in opened:
+                a.close()
+
+    def _loop(self) -> int:
+        names = ",".join(str(u) for u in self.agents)
+        while True:
+            ev = self.events.get()
+            tag = ev[0]
+            if tag == "states":
+                if self.cpu0 is None:
+                    self.cpu0 = time.process_time()
+                self.ticks += 1
+                for st in ev[1]:
+                    self.agents[st.uav_id].states[st.tick] = st
+            elif tag == "rx":
+                self.agents[ev[1]].bundles[ev[2].tick] = ev[2]
+            elif tag == "end":
+                self.end = ev[1]
+                cpu = (time.process_time() - self.cpu0) if self.cpu0 is not None else 0.0
+                log.info("UAV %s: run ended (%s) after %d ticks; process CPU %.1f us per tick", names,
+                         self.end.reason.value, self.ticks, cpu * 1e6 / max(1, self.ticks))
+                return 0
+            elif tag == "world_gone":
+                log.error("UAV %s: the world server went away; exiting", names)
+                return 1
+            elif tag == "stop":
+                return 0
+            elif tag == "bad":
+                log.error("UAV %s: malformed message on %s: %s", names, ev[1], ev[2])
+                for a in self.agents.values():
+                    a.malformed += 1
+                    break
+            for a in self.agents.values():  # in id order: the order is part of the run
+                a._try_steps()
+
+
+def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
           mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None) -> int:
-    agent = Agent(sc, uav_id, run_id, bus, mavlink_outputs, mavlink_port)
+    host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port)
 
     def on_signal(signum, _frame):
-        agent.events.put(("stop",))
+        host.events.put(("stop",))
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
-    return agent.run()
+    return host.run()

@@ -39,6 +39,32 @@ back to PARAM_REQUEST_LIST at once. Malformed or unknown input is counted in
 ``errors`` (by reason) and logged once per sender; refused requests in
 ``rejected``; valid messages in ``received`` (by type).
 
+MAVLink 2 signing (optional, ``signing_key``; ArduPilot's GCS_Signing): with a
+32-byte key every frame on the external channel is signed, and external peers'
+frames must be signed with that key, except RADIO_STATUS and RADIO, which
+ArduPilot accepts unsigned from radios. Refused frames are counted in
+``errors`` as ``unsigned``, ``bad_signature`` (wrong key or corrupted) or
+``old_timestamp`` (a replay, or a sender whose timestamp is over a minute
+behind ours); their sender never becomes a peer, so it gets no telemetry and
+no replies. The signature is checked before the timestamp, so frames signed
+with a wrong key cannot poison the replay table. All peers share one signing
+state, as ArduPilot's links do: one replay table keyed by (link id, system,
+component) and one timestamp. Outgoing frames carry the fixed link id
+:data:`SIGNING_LINK_ID` (each frame is packed once for all external peers).
+Timestamps follow *simulation* time, never the wall clock: simulation time 0
+is 2015-01-01 00:00:00 UTC, so a frame packed at simulation time t carries at
+least t in MAVLink's 10 us units; on top of that the timestamp grows by one
+per frame and jumps forward to any newer timestamp a correctly signed peer
+sent (the MAVLink rule), so it never goes backwards and never repeats. A tool
+whose own timestamp is the wall clock therefore rejects our frames as a stale
+"new stream" until we have received one signed frame from it (after that our
+timestamp is past its own); peers are only served after they sent something,
+so only ``outputs`` see this, for their first frames. A SETUP_SIGNING signed
+with the current key replaces the key (all zero key and timestamp: signing
+off, as ArduPilot does); not saved, the key file applies again at the next
+start. Without a key nothing is signed or checked and SETUP_SIGNING is
+refused. The mission link is never signed.
+
 Mission items travel as :class:`MissionItem`: for commands with a location in
 a global frame x/y are degE7 integers, in a local frame metres; for commands
 without a location x/y are param5/param6 as given.
@@ -46,6 +72,8 @@ without a location x/y are param5/param6 as given.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import math
 import select
@@ -54,6 +82,7 @@ import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -76,6 +105,15 @@ MISSION_MAX_RETRIES = 5
 RCVBUF_BYTES = 1 << 21
 STATUSTEXT_LEN = 50
 UDP_MAX = 65535
+
+# MAVLink 2 signing (see the module docstring).
+SIGNING_KEY_LEN = 32
+SIGNING_LINK_ID = 1  # the link id of our signed frames: one external channel, one id (ArduPilot: the channel number)
+SIGNING_NS_PER_TICK = 10_000  # signing timestamps count 10 us; simulation time 0 = 2015-01-01 00:00:00 UTC
+SIGNING_NEW_STREAM_WINDOW = 60 * 100_000  # a new stream may start at most 1 min behind our timestamp (MAVLink)
+# What ArduPilot accepts unsigned (or wrongly signed) on a link with signing (GCS_Signing.cpp accept_list);
+# it also accepts everything on its USB channel, which has no counterpart here.
+UNSIGNED_ACCEPTED = frozenset({mav.MAVLINK_MSG_ID_RADIO_STATUS, mav.MAVLINK_MSG_ID_RADIO})
 
 # ArduCopter 4.5.0, official release: what tools use to pick ArduCopter conventions.
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255
@@ -190,15 +228,20 @@ class _Command:
 class _Channel:
     """One output channel: its own MAVLink sequence numbers and message intervals."""
 
-    def __init__(self, name: str, sysid: int, defaults: dict[int, int] = DEFAULT_INTERVALS_NS):
+    def __init__(self, name: str, sysid: int, defaults: dict[int, int] = DEFAULT_INTERVALS_NS,
+                 signing_floor: Callable[[], int] | None = None):
         self.name = name
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self.signing_floor = signing_floor  # the least signing timestamp for the next frame (simulation time)
         self.defaults = defaults
         self.intervals_ns: dict[int, int] = dict(defaults)
         self.next_due_ns: dict[int, int] = {}
         self.statustext_id = 0
 
     def pack(self, msg) -> bytes:
+        signing = self.mav.signing
+        if signing.sign_outgoing and self.signing_floor is not None:
+            signing.timestamp = max(signing.timestamp, self.signing_floor())  # pymavlink adds 1 per frame
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(buf)
@@ -311,6 +354,12 @@ def mission_item_float_fields(it: MissionItem) -> tuple[float, float]:
     return float(it.x), float(it.y)
 
 
+def _msgid_of(frame: bytes) -> int:
+    if frame[:1] == bytes([mav.PROTOCOL_MARKER_V2]) and len(frame) >= mav.HEADER_LEN_V2:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    return frame[5] if len(frame) > 5 else -1
+
+
 def _bad_data_reason(msg) -> str:
     text = str(getattr(msg, "reason", ""))
     if "CRC" in text:
@@ -324,11 +373,71 @@ def _bad_data_reason(msg) -> str:
     return "bad_data"
 
 
+def load_signing_key(path: str | Path) -> bytes:
+    """A MAVLink 2 signing key from a file: 64 hexadecimal characters (whitespace around them ignored) or
+    exactly 32 raw bytes. Raises ValueError naming the file when it cannot be read or holds anything else."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"MAVLink signing key file {p}: {exc.strerror or exc}") from None
+    key = None
+    if len(data) == SIGNING_KEY_LEN:
+        key = data
+    else:
+        text = data.strip()
+        if len(text) == 2 * SIGNING_KEY_LEN:
+            try:
+                key = bytes.fromhex(text.decode("ascii"))
+            except (UnicodeDecodeError, ValueError):
+                key = None
+    if key is None:
+        raise ValueError(f"MAVLink signing key file {p}: expected 64 hexadecimal characters or 32 raw bytes, "
+                         f"found {len(data)} bytes that are neither")
+    if not any(key):
+        raise ValueError(f"MAVLink signing key file {p}: the key is all zeros (MAVLink's 'no signing')")
+    return key
+
+
+def _signature(key: bytes, signed_part: bytes) -> bytes:
+    """MAVLink 2's 48-bit signature: SHA-256(key + frame up to and including link id and timestamp)[:6]."""
+    return hashlib.sha256(key + bytes(signed_part)).digest()[:6]
+
+
+def _accept_unsigned(_mav, msgid: int) -> bool:
+    return msgid in UNSIGNED_ACCEPTED
+
+
+class _Parser(mav.MAVLink):
+    """pymavlink's parser with the signature check in MAVLink's C order: the signature first, then the
+    timestamp. (pymavlink records a stream's timestamp before comparing signatures, so a frame signed with
+    a wrong key could make a real peer's next frames look like replays.)"""
+
+    def check_signature(self, msgbuf, srcSystem: int, srcComponent: int) -> bool:
+        s = self.signing
+        if not hmac.compare_digest(_signature(s.secret_key, msgbuf[:-6]), bytes(msgbuf[-6:])):
+            return False
+        link_id = msgbuf[-13]
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (link_id, srcSystem, srcComponent)
+        last = s.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # a replay, or the same frame twice
+        elif timestamp + SIGNING_NEW_STREAM_WINDOW < s.timestamp:
+            return False  # a new stream more than a minute in the past
+        s.stream_timestamps[stream] = timestamp
+        s.timestamp = max(s.timestamp, timestamp)
+        return True
+
+
 class MavlinkEndpoint:
     """See the module docstring. Call :meth:`open` before anything else, :meth:`close` at the end."""
 
     def __init__(self, autopilot: Autopilot, sysid: int, public_port: int, mission_port: int,
-                 outputs: tuple[tuple[str, int], ...] | list = (), bind_host: str = "0.0.0.0"):
+                 outputs: tuple[tuple[str, int], ...] | list = (), bind_host: str = "0.0.0.0",
+                 signing_key: bytes | None = None):
         self.ap = autopilot
         self.sysid = int(sysid)
         self.public_port = int(public_port)
@@ -342,7 +451,10 @@ class MavlinkEndpoint:
         self._logged: set[tuple[str, str]] = set()
         self._public: socket.socket | None = None
         self._mission: socket.socket | None = None
-        self._ext_channel = _Channel("external", self.sysid)
+        # One signing state for the external channel and every external peer's parser (see the docstring).
+        self._signing = mav.MAVLinkSigning()
+        self._ext_channel = _Channel("external", self.sysid, signing_floor=self._signing_floor)
+        self._ext_channel.mav.signing = self._signing
         self._mission_channel = _Channel("mission", self.sysid, MISSION_LINK_INTERVALS_NS)
         self._mission_peer: _Peer | None = None
         self._peers: dict[tuple[str, int], _Peer] = {}
@@ -371,6 +483,7 @@ class MavlinkEndpoint:
             "MISSION_SET_CURRENT": self._on_mission_set_current,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "TIMESYNC": self._on_timesync,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
         self._commands: dict[int, Callable[[_Peer, _Command], _Outcome]] = {
             mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -405,6 +518,7 @@ class MavlinkEndpoint:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
         }
+        self.set_signing_key(signing_key)
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -462,6 +576,69 @@ class MavlinkEndpoint:
     def peers(self) -> list[tuple[tuple[str, int], int, int]]:
         """External peers heard so far: (address, system id, component id)."""
         return [(p.addr, p.sysid, p.compid) for p in self._peers.values() if p.valid and p.sysid]
+
+    # ------------------------------------------------------------------ signing
+    @property
+    def signing(self) -> bool:
+        """Whether the external link is signed (and requires signatures)."""
+        return self._signing.secret_key is not None
+
+    def set_signing_key(self, key: bytes | None) -> None:
+        """Sign the external link with this 32-byte key and require it from external peers; None: neither.
+
+        Takes effect on the next frame; may be called before or after :meth:`open`. The replay table and the
+        timestamp are kept, so timestamps never go backwards.
+        """
+        s = self._signing
+        if key is None:
+            s.secret_key = None
+            s.sign_outgoing = False
+            s.allow_unsigned_callback = None
+            return
+        key = bytes(key)
+        if len(key) != SIGNING_KEY_LEN:
+            raise ValueError(f"MAVLink signing key must be {SIGNING_KEY_LEN} bytes, got {len(key)}")
+        s.secret_key = key
+        s.sign_outgoing = True
+        s.link_id = SIGNING_LINK_ID
+        s.allow_unsigned_callback = _accept_unsigned
+
+    def _signing_floor(self) -> int:
+        return self._now_ns // SIGNING_NS_PER_TICK
+
+    def _signature_failure(self, frame: bytes) -> str:
+        """Why pymavlink refused a frame's signature: unsigned, bad_signature or old_timestamp."""
+        signed = (len(frame) > mav.HEADER_LEN_V2 + 2 + mav.MAVLINK_SIGNATURE_BLOCK_LEN
+                  and frame[0] == mav.PROTOCOL_MARKER_V2 and frame[2] & mav.MAVLINK_IFLAG_SIGNED)
+        if not signed:
+            return "unsigned"
+        key = self._signing.secret_key
+        if key is not None and hmac.compare_digest(_signature(key, frame[:-6]), frame[-6:]):
+            return "old_timestamp"
+        return "bad_signature"
+
+    def _on_setup_signing(self, peer: _Peer, msg) -> None:
+        """A new key from a peer that signs with the current one (ArduPilot's handle_setup_signing)."""
+        if not self.signing:
+            self._reject("setup_signing_refused", peer,
+                         "SETUP_SIGNING while signing is off (the key comes from --mavlink-signing-key-file)")
+            return
+        if peer is self._mission_peer or not msg.get_signed():
+            self._reject("setup_signing_refused", peer, "SETUP_SIGNING not signed with the current key")
+            return
+        key = bytes(msg.secret_key)
+        if not any(key):
+            if msg.initial_timestamp != 0:
+                self._reject("setup_signing_refused", peer, "SETUP_SIGNING with an all-zero key")
+                return
+            log.warning("UAV %d: MAVLink signing switched off by %s (system %d): SETUP_SIGNING with an "
+                        "all-zero key", self.sysid, peer.name, msg.get_srcSystem())
+            self.set_signing_key(None)
+            return
+        self.set_signing_key(key)
+        self._signing.timestamp = max(self._signing.timestamp, int(msg.initial_timestamp))
+        log.warning("UAV %d: MAVLink signing key replaced by %s (system %d) until the agent restarts",
+                    self.sysid, peer.name, msg.get_srcSystem())
 
     # ------------------------------------------------------------------ periodic
     def publish_telemetry(self, sim_time_ns: int) -> None:
@@ -538,8 +715,10 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ peers and sending
     def _new_peer(self, name: str, addr: tuple[str, int], channel: _Channel) -> _Peer:
-        parser = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
+        parser = _Parser(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
         parser.robust_parsing = True
+        if channel is self._ext_channel:
+            parser.signing = self._signing
         return _Peer(name=name, addr=addr, channel=channel, parser=parser)
 
     def _admit(self, addr: tuple[str, int]) -> _Peer:
@@ -635,7 +814,14 @@ class MavlinkEndpoint:
         for msg in msgs:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
-                self._error(_bad_data_reason(msg), peer.name, str(getattr(msg, "reason", "")))
+                reason = _bad_data_reason(msg)
+                detail = str(getattr(msg, "reason", ""))
+                if reason == "bad_signature" and self.signing and peer.channel is self._ext_channel:
+                    frame = bytes(msg.data)
+                    reason = self._signature_failure(frame)
+                    detail = "%s frame (message id %d) refused: MAVLink 2 signing is required" % (
+                        reason.replace("_", " "), _msgid_of(frame))
+                self._error(reason, peer.name, detail)
             elif mtype.startswith("UNKNOWN"):
                 self._error("unknown_msgid", peer.name, mtype)
             else:

@@ -78,8 +78,8 @@ def flight_metrics(sc: Scenario, out_dir: Path) -> dict:
             passes.append(float(d.min()))
             for idx in _holds(t_s, d, speed):
                 hover_err.append(d[idx])
-        err = np.concatenate(hover_err) if hover_err else np.array([np.nan])
-        rms = float(np.sqrt(np.mean(err ** 2)))
+        err = np.concatenate(hover_err) if hover_err else np.zeros(0)
+        rms = float(np.sqrt(np.mean(err ** 2))) if err.size else None
         start = np.array([*sc.start_positions()[i - 1], 0.0])
         landed_off = float(np.linalg.norm(p[-1, :2] - start[:2]))
         result["per_uav"][str(i)] = {
@@ -92,7 +92,7 @@ def flight_metrics(sc: Scenario, out_dir: Path) -> dict:
         }
         worst_pass = max(worst_pass, max(passes))
         all_hover.append(err)
-    allh = np.concatenate(all_hover) if all_hover else np.array([np.nan])
+    allh = np.concatenate(all_hover) if all_hover else np.zeros(0)
     result["max_pass_distance_m"] = worst_pass
-    result["hover_rms_m"] = float(np.sqrt(np.nanmean(allh ** 2)))
+    result["hover_rms_m"] = float(np.sqrt(np.mean(allh ** 2))) if allh.size else None  # None: never held
     return result
