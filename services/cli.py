@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             sc = load(args.scenario, args.seed)
             try:
                 return serve(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
-                             tuple(args.mavlink_out), args.mavlink_port)
+                             tuple(args.mavlink_out), args.mavlink_port, args.mavlink_signing_key_file)
             except ValueError as exc:
                 print(f"mtst agent: {exc}", file=sys.stderr)
                 return 2

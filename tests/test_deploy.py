@@ -121,13 +121,14 @@ def test_agents_match_the_scenario_and_are_distinct(compose):
     agents = agent_services(svcs)
     parser = build_parser()
     parsed = {n: parser.parse_args([str(c) for c in s["command"]]) for n, s in agents.items()}
-    ids = sorted(a.uav_id for a in parsed.values())
+    assert all(len(a.uav_id) == 1 for a in parsed.values())  # one UAV per container
+    ids = sorted(a.uav_id[0] for a in parsed.values())
     scenario = {a.scenario for a in parsed.values()}
     assert len(scenario) == 1
     sc = load_scenario(ROOT / scenario.pop())
     assert ids == list(range(1, sc.uavs.count + 1))
     for n, s in agents.items():
-        uav = parsed[n].uav_id
+        uav = parsed[n].uav_id[0]
         port = sc.mavlink_port(uav)
         assert s["ports"] == [f"{port}:{port}/udp"], n
         env = s["environment"]

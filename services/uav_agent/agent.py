@@ -31,7 +31,7 @@ from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
-from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
+from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
 from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan
 
 log = logging.getLogger("mtst.agent")
@@ -104,7 +104,7 @@ class Agent:
     """
 
     def __init__(self, sc: Scenario, uav_id: int, mavlink_outputs: tuple[tuple[str, int], ...] = (),
-                 mavlink_port: int | None = None):
+                 mavlink_port: int | None = None, signing_key: bytes | None = None):
         if not 1 <= uav_id <= sc.uavs.count:
             raise ValueError(f"--uav-id {uav_id} is outside 1..{sc.uavs.count} (uavs.count)")
         self.sc = sc
@@ -114,7 +114,8 @@ class Agent:
         configure_autopilot(self.autopilot, sc, uav_id)
         self.public_port = mavlink_port or sc.mavlink_port(uav_id)
         self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
-                                        mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs)
+                                        mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs,
+                                        signing_key=signing_key)
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
         self.states: dict[int, m.UavState] = {}
@@ -212,7 +213,8 @@ class AgentHost:
     """The bus side of one agent process: one Zenoh session for the agents it carries."""
 
     def __init__(self, sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
-                 mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None):
+                 mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None,
+                 signing_key: bytes | None = None):
         if not uav_ids:
             raise ValueError("no UAV ids given")
         if mavlink_port is not None and len(uav_ids) > 1:
@@ -220,7 +222,8 @@ class AgentHost:
         self.sc = sc
         self.keys = Keys(run_id)
         self.bus = bus
-        self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port) for uid in sorted(set(uav_ids))}
+        self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port, signing_key)
+                       for uid in sorted(set(uav_ids))}
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.end: m.RunEnd | None = None
         self.cpu0: float | None = None
@@ -328,8 +331,10 @@ class AgentHost:
 
 
 def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
-          mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None) -> int:
-    host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port)
+          mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None,
+          mavlink_signing_key_file: str | None = None) -> int:
+    signing_key = load_signing_key(mavlink_signing_key_file) if mavlink_signing_key_file else None
+    host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port, signing_key)
 
     def on_signal(signum, _frame):
         host.events.put(("stop",))

@@ -626,6 +626,9 @@ class MavlinkEndpoint:
         if peer is self._mission_peer or not msg.get_signed():
             self._reject("setup_signing_refused", peer, "SETUP_SIGNING not signed with the current key")
             return
+        if msg.initial_timestamp >= 1 << 48:  # signing timestamps have 48 bits
+            self._reject("setup_signing_refused", peer, "SETUP_SIGNING initial_timestamp beyond 48 bits")
+            return
         key = bytes(msg.secret_key)
         if not any(key):
             if msg.initial_timestamp != 0:
