@@ -131,20 +131,7 @@ def encode_fields(cls: type[Message], fields: list[Any]) -> bytes:
 
 def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     """Validated model from bytes; DecodeError names the model and the problem."""
-    try:
-        arr = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several unrelated types
-        raise DecodeError(f"{cls.__name__}: not MessagePack ({type(exc).__name__}: {exc})") from None
-    if not isinstance(arr, list) or not arr:
-        raise DecodeError(f"{cls.__name__}: payload is not a non-empty array")
-    if arr[0] != cls.SCHEMA_ID:
-        raise DecodeError(f"{cls.__name__}: schema id {arr[0]!r}, expected {cls.SCHEMA_ID}")
-    try:
-        return cls.model_validate(_to_dict(cls, arr[1:]))
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        raise DecodeError(f"{cls.__name__}.{loc}: {first['msg']}") from None
+    return from_fields(cls, unpack(cls, data))
 
 
 def unpack(cls: type[M], data: bytes | bytearray | memoryview) -> list[Any]:

@@ -319,3 +319,27 @@ def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
     met = r.metrics()
     assert met["end_reason"] == "interrupted", met
     assert not [p for p in children if alive(p)], "children left behind after Ctrl-C"
+
+
+def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
+    sc = write_scenario(tmp_path, "garbage", uavs__count=2, timing__duration_s=20.0,
+                        timing__realtime_factor_max=4.0, mission__square_side_m=5.0, mission__hover_s=1.0)
+    r = Run(sc, tmp_path / "out")
+    wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
+             and "registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 60, "the run to start")
+    k = Keys(r.run_id)
+    with open_session(BusSettings(mode="client", connect=(r.endpoint(),))) as s:
+        time.sleep(1.0)
+        s.put(k.phase_done("uav1"), b"\xc1 not msgpack")
+        s.put(k.run_stop(), codec.encode(m.Beacon(uav_id=1, sim_time_ns=0, position_m=(0, 0, 0),
+                                                 velocity_m_s=(0, 0, 0), mode="X", battery_remaining=1.0)))
+        s.put(k.uav_status(1), codec.encode(m.AgentStatus(uav_id=1, sim_time_ns=0, mode="GUIDED", armed=False,
+                                                          mission_phase="x"))[:-3])
+        time.sleep(1.0)
+    assert r.wait(120) == 0, r.output
+    met = r.metrics()
+    assert met["end_reason"] in ("completed", "time_limit")
+    bad = met["malformed_messages"]
+    assert bad.get(k.phase_done("uav1")) == 1 and bad.get(k.run_stop()) == 1 and bad.get(k.uav_status(1)) == 1, bad
+    log = (tmp_path / "out" / "logs" / "world.log").read_text()
+    assert "malformed message on " + k.run_stop() in log and "schema id 13, expected 12" in log

@@ -108,22 +108,24 @@ class WorldServer:
     # wake the main thread only when the phase it waits for is complete: one
     # wake-up per phase instead of one per participant. Everything else is
     # queued for the main thread.
+    def _decode(self, model: type[m.Message], sample: zenoh.Sample) -> m.Message | None:
+        try:
+            return codec.decode(model, sample.payload.to_bytes())
+        except codec.DecodeError as exc:
+            self._post(("bad", str(sample.key_expr), exc))
+            return None
+
     def _on(self, model: type[m.Message], tag: str):
         def cb(sample: zenoh.Sample) -> None:
-            try:
-                msg = codec.decode(model, sample.payload.to_bytes())
-            except codec.DecodeError as exc:
-                self._post(("bad", str(sample.key_expr), exc))
-                return
-            self._post((tag, msg))
+            msg = self._decode(model, sample)
+            if msg is not None:
+                self._post((tag, msg))
         return cb
 
     def _on_report(self, model: type[m.Message], tag: str):
         def cb(sample: zenoh.Sample) -> None:
-            try:
-                msg = codec.decode(model, sample.payload.to_bytes())
-            except codec.DecodeError as exc:
-                self._post(("bad", str(sample.key_expr), exc))
+            msg = self._decode(model, sample)
+            if msg is None:
                 return
             with self.lock:
                 if tag == "done":
