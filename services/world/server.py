@@ -337,12 +337,14 @@ class WorldServer:
             with self.lock:
                 self.barrier.start_tick(tick)
             t0 = time.perf_counter()
-            self._record(tick, now_ns, viz_every)
+            # States first, so the agents start while the world does its bookkeeping
+            # (the state does not change before the physics step).
             pub_state.put(codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes)))
-            for j, pub in pub_truth.items():
-                pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
                                               period_ns=period, rx_nodes=rx_nodes)))
+            for j, pub in pub_truth.items():
+                pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
+            self._record(tick, now_ns, viz_every)
             t1 = time.perf_counter()
             self._wait_phase(m.Phase.UAV)
             t2 = time.perf_counter()
