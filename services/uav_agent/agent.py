@@ -189,7 +189,9 @@ class Agent:
                     b = codec.decode(m.Beacon, d.payload)
                 except codec.DecodeError as exc:
                     self.malformed += 1
-                    log.error("UAV %d: malformed beacon from %s: %s", self.uav_id, d.src, exc)
+                    if self.malformed == 1:
+                        log.error("UAV %d: malformed beacon from %s (further ones are only counted): %s",
+                                  self.uav_id, d.src, exc)
                     continue
                 self.neighbours[b.uav_id] = b
                 self.beacons_heard += 1
@@ -227,6 +229,7 @@ class AgentHost:
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.end: m.RunEnd | None = None
         self.cpu0: float | None = None
+        self.malformed: dict[str, int] = {}
         self.ticks = 0
 
     def _on_states(self, sample: zenoh.Sample) -> None:
@@ -313,8 +316,9 @@ class AgentHost:
             elif tag == "end":
                 self.end = ev[1]
                 cpu = (time.process_time() - self.cpu0) if self.cpu0 is not None else 0.0
-                log.info("UAV %s: run ended (%s) after %d ticks; process CPU %.1f us per tick", names,
-                         self.end.reason.value, self.ticks, cpu * 1e6 / max(1, self.ticks))
+                log.info("UAV %s: run ended (%s) after %d ticks; process CPU %.1f us per tick; "
+                         "malformed messages %s", names, self.end.reason.value, self.ticks,
+                         cpu * 1e6 / max(1, self.ticks), self.malformed or "none")
                 return 0
             elif tag == "world_gone":
                 log.error("UAV %s: the world server went away; exiting", names)
@@ -322,10 +326,11 @@ class AgentHost:
             elif tag == "stop":
                 return 0
             elif tag == "bad":
-                log.error("UAV %s: malformed message on %s: %s", names, ev[1], ev[2])
-                for a in self.agents.values():
-                    a.malformed += 1
-                    break
+                key = ev[1]
+                self.malformed[key] = self.malformed.get(key, 0) + 1
+                if self.malformed[key] == 1:
+                    log.error("UAV %s: malformed message on %s (further ones on this key are only counted): %s",
+                              names, key, ev[2])
             for a in self.agents.values():  # in id order: the order is part of the run
                 a._try_steps()
 
