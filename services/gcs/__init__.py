@@ -1,0 +1,1 @@
+"""Ground control station: area decomposition and coverage path planning (pure cores)."""

@@ -1,0 +1,408 @@
+"""Coverage path planners for one sub-area (pure functions, no I/O).
+
+Two planners share one interface, :class:`Planner.plan`:
+
+* :class:`PaperPlanner`: the paper's lawnmower (section 4, eqs. (5)-(10)),
+  reproduced as written so its figures can be checked.
+* :class:`CoveragePlanner` (default): lanes spaced from the true footprint
+  width with overlap, sweep along the polygon's minimum-width direction, leg
+  ends that bring the footprint to the border, turns outside the area, and a
+  time estimate that slows down in turns to respect a lateral acceleration bound.
+
+All coordinates are world ENU [m]; waypoints are (x, y) at ``altitude_m``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from shapely import affinity
+from shapely.geometry import Polygon, box
+from shapely.validation import explain_validity
+
+from shared.camera import Camera, footprint_extent
+
+log = logging.getLogger(__name__)
+
+XY = tuple[float, float]
+
+#: ArduCopter's default WPNAV_ACCEL (250 cm/s^2), used as the lateral bound in turns.
+DEFAULT_LATERAL_ACCEL_M_S2 = 2.5
+_TURN_SEGMENTS = 8  # polyline segments per half-circle turn
+
+
+class PlanningError(ValueError):
+    """The planning request cannot be satisfied; the message says why."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A coverage path for one UAV.
+
+    ``length_m``/``time_s``: planned length [m] and estimated flight time [s]
+    of the coverage path (from the first to the last waypoint, transit from the
+    start position excluded; ``transit_m`` gives that distance). For
+    :class:`PaperPlanner` these are the paper's eq. (6) and (5) values, and
+    ``path_length_m`` is the length of the waypoint polyline actually produced.
+    """
+
+    waypoints: list[XY]
+    length_m: float
+    time_s: float
+    path_length_m: float
+    lanes: int
+    turns: int
+    spacing_m: float
+    sweep_angle_rad: float
+    altitude_m: float
+    speed_m_s: float
+    turn_speed_m_s: float
+    transit_m: float = 0.0
+    max_outside_m: float = 0.0
+    planner: str = ""
+    extras: dict = field(default_factory=dict)
+
+
+def validate_area(area: Polygon) -> Polygon:
+    """Raise :class:`PlanningError` unless ``area`` is one valid, non-empty polygon."""
+    if not isinstance(area, Polygon):
+        raise PlanningError(f"area must be a shapely Polygon, got {type(area).__name__}")
+    if not area.is_empty and not area.is_valid:
+        raise PlanningError(f"area polygon is invalid (self-intersecting?): {explain_validity(area)}")
+    if area.is_empty or area.area <= 0:
+        raise PlanningError("area is empty (zero area)")
+    return area
+
+
+def polyline_length(pts) -> float:
+    a = np.asarray(pts, dtype=float)
+    if len(a) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(a, axis=0).T).sum())
+
+
+def _arc(c_u: float, c_v: float, r: float, v_from: float, bulge: float) -> list[XY]:
+    """Half circle in (u, v) from (c_u, v_from) to (c_u, 2*c_v - v_from) through
+    (c_u + bulge*r, c_v); interior points only."""
+    s = 1.0 if v_from > c_v else -1.0
+    pts = []
+    for k in range(1, _TURN_SEGMENTS):
+        phi = math.pi * k / _TURN_SEGMENTS
+        pts.append((c_u + bulge * r * math.sin(phi), c_v + s * r * math.cos(phi)))
+    return pts
+
+
+def _time_estimate(straight_m: float, turn_arcs_m: list[float], turn_radii_m: list[float],
+                   speed: float, a_lat: float) -> tuple[float, float]:
+    """Time [s] for straight parts at ``speed`` and turns at the speed allowed by
+    ``a_lat`` (v = sqrt(a r)), with slow-down/speed-up at ``a_lat`` and a start
+    from and stop to rest. Returns (time_s, slowest turn speed)."""
+    t = straight_m / speed + speed / a_lat  # start + stop penalty: v/(2a) each
+    v_min = speed
+    for arc, r in zip(turn_arcs_m, turn_radii_m):
+        vt = min(speed, math.sqrt(a_lat * r)) if r > 0 else speed
+        v_min = min(v_min, vt)
+        t += arc / vt + (speed - vt) ** 2 / (a_lat * speed)  # two speed changes
+    return t, v_min
+
+
+def _pick_start(variants: list[list[XY]], start_xy: XY | None) -> tuple[list[XY], float]:
+    if start_xy is None:
+        return variants[0], 0.0
+    best = min(variants, key=lambda w: math.dist(w[0], start_xy))
+    return best, math.dist(best[0], start_xy)
+
+
+class Planner:
+    """Coverage pattern for one sub-area."""
+
+    name = "planner"
+
+    def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
+             speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
+        raise NotImplementedError
+
+
+def _check_common(altitude_m: float, speed_m_s: float) -> None:
+    if not altitude_m > 0:
+        raise PlanningError(f"altitude_m={altitude_m!r} must be > 0")
+    if not speed_m_s > 0:
+        raise PlanningError(f"speed_m_s={speed_m_s!r} must be > 0")
+
+
+class PaperPlanner(Planner):
+    """The paper's lawnmower, eqs. (5)-(10), on the sub-area's bounding rectangle.
+
+    The paper assumes rectangular sub-RoIs; a polygon is replaced by its
+    axis-aligned bounding box. Legs run along the longer side.
+
+    * (7)  m = min(RoI_width, RoI_height) / GDX, plus 1 if not a whole number;
+    * (8)  SL = max(RoI_width, RoI_height) - 2 * GDY;
+    * (9)  XTA = GDX * pi / 2;   (10) YTA = GDY * pi / 2;
+    * (6)  L = m * SL + (m - 1) * (XTA + YTA);
+    * (5)  T = L / V.
+
+    ``Plan.length_m``/``time_s`` are eqs. (6)/(5). The waypoints realise the
+    pattern geometrically: lanes GDX apart starting GDX/2 from the border, legs
+    of length SL from GDY to side - GDY, and half-circle turns of diameter GDX
+    (which is what a lane change of GDX needs; the paper's XTA + YTA is longer),
+    so legs stop short of the border as in the paper's Fig. 3 green path.
+    """
+
+    name = "paper"
+
+    def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
+             speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
+        validate_area(area)
+        _check_common(altitude_m, speed_m_s)
+        ext = footprint_extent(camera, altitude_m, gimbal_pitch_from_nadir_rad)
+        gdx, gdy = ext.far_width_m, ext.far_m - ext.near_m
+        minx, miny, maxx, maxy = area.bounds
+        w, h = maxx - minx, maxy - miny
+        short, long_ = min(w, h), max(w, h)
+        m = int(short // gdx)                                   # (7)
+        if m == 0 or short - m * gdx > 1e-9 * short:
+            m += 1
+        sl = long_ - 2.0 * gdy                                  # (8)
+        if sl <= 0:
+            raise PlanningError(
+                f"sub-area {w:.1f}x{h:.1f} m is shorter than 2*GDY={2 * gdy:.1f} m: "
+                "eq. (8) gives no straight line")
+        xta = gdx * math.pi / 2.0                               # (9)
+        yta = gdy * math.pi / 2.0                               # (10)
+        length = m * sl + (m - 1) * (xta + yta)                 # (6)
+        t = length / speed_m_s                                  # (5)
+        # Geometry in (u along legs, v across), then to world.
+        along_x = w >= h
+        u0 = (minx if along_x else miny) + gdy
+        u1 = u0 + sl
+        v_base = miny if along_x else minx
+        r = gdx / 2.0
+        uv: list[XY] = []
+        for i in range(m):
+            v = v_base + gdx / 2.0 + i * gdx
+            a, b = (u0, u1) if i % 2 == 0 else (u1, u0)
+            uv += [(a, v), (b, v)]
+            if i < m - 1:
+                uv += _arc(b, v + r, r, v, 1.0 if i % 2 == 0 else -1.0)
+        wp = [(p[0], p[1]) if along_x else (p[1], p[0]) for p in uv]
+        variants = _mirror_variants(wp, area.bounds)
+        wp, transit = _pick_start(variants, start_xy)
+        return Plan(waypoints=wp, length_m=length, time_s=t, path_length_m=polyline_length(wp),
+                    lanes=m, turns=m - 1, spacing_m=gdx, sweep_angle_rad=0.0 if along_x else math.pi / 2,
+                    altitude_m=altitude_m, speed_m_s=speed_m_s, turn_speed_m_s=speed_m_s,
+                    transit_m=transit, max_outside_m=max(0.0, r - gdy), planner=self.name,
+                    extras={"GDX": gdx, "GDY": gdy, "SL": sl, "XTA": xta, "YTA": yta})
+
+
+def _mirror_variants(wp: list[XY], bounds) -> list[list[XY]]:
+    """The path, reversed, and mirrored about the bounding box centre lines: the
+    same pattern entered from each corner."""
+    minx, miny, maxx, maxy = bounds
+    cx, cy = minx + maxx, miny + maxy
+    out = []
+    for fx in (False, True):
+        for fy in (False, True):
+            p = [(cx - x if fx else x, cy - y if fy else y) for x, y in wp]
+            out += [p, p[::-1]]
+    return out
+
+
+def min_width_angle(area: Polygon) -> tuple[float, float]:
+    """(angle [rad], width [m]): direction of the convex-hull edge across which
+    the polygon is narrowest (rotating calipers); lanes parallel to it need the
+    fewest turns."""
+    hull = np.asarray(area.convex_hull.exterior.coords)[:-1]
+    best = (0.0, math.inf)
+    for i in range(len(hull)):
+        d = hull[(i + 1) % len(hull)] - hull[i]
+        n = float(np.hypot(*d))
+        if n < 1e-9:
+            continue
+        normal = np.array([-d[1], d[0]]) / n
+        proj = hull @ normal
+        width = float(proj.max() - proj.min())
+        if width < best[1] - 1e-9:
+            best = (math.atan2(d[1], d[0]) % math.pi, width)
+    return best
+
+
+class CoveragePlanner(Planner):
+    """Boustrophedon lanes that see every point of any simple polygon.
+
+    * lanes parallel to the minimum-width direction (fewest turns), evenly
+      spaced at no more than ``swath * (1 - overlap)``, the outer ones half a
+      swath inside the border; swath = footprint width (narrow edge when tilted);
+    * each lane is responsible for a strip; the strip is clipped with the
+      polygon (shapely), and every connected piece gives a leg whose ends put
+      the footprint's rear/front edge on the piece's first/last point;
+    * a concave polygon can give several pieces per lane: they are flown in
+      order along the lane (straight over the gap);
+    * turns are half circles of diameter equal to the lane spacing outside the
+      area; ``margin_m`` bounds how far outside they may go;
+    * the time estimate flies turns at sqrt(a_lat * r) at most.
+    """
+
+    name = "coverage"
+
+    def __init__(self, overlap: float = 0.08, lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
+                 margin_m: float = 30.0, sweep_angle_rad: float | None = None) -> None:
+        if not 0.0 <= overlap < 0.9:
+            raise PlanningError(f"overlap={overlap!r} must be in [0, 0.9)")
+        if not lateral_accel_m_s2 > 0:
+            raise PlanningError(f"lateral_accel_m_s2={lateral_accel_m_s2!r} must be > 0")
+        self.overlap = overlap
+        self.a_lat = lateral_accel_m_s2
+        self.margin_m = margin_m
+        self.sweep_angle_rad = sweep_angle_rad
+
+    def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
+             speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
+        validate_area(area)
+        _check_common(altitude_m, speed_m_s)
+        ext = footprint_extent(camera, altitude_m, gimbal_pitch_from_nadir_rad)
+        if self.sweep_angle_rad is not None:
+            return self._plan_at(area, start_xy, ext, altitude_m, speed_m_s, self.sweep_angle_rad)
+        # Minimum-width direction first; for concave polygons another hull-edge
+        # direction can need fewer or shorter turns, so the quickest one wins.
+        angle0, _ = min_width_angle(area)
+        cands = [angle0] + [a for a in _hull_edge_angles(area) if abs(a - angle0) > 1e-6]
+        best: Plan | None = None
+        for a in cands:
+            try:
+                p = self._plan_at(area, start_xy, ext, altitude_m, speed_m_s, a)
+            except PlanningError:
+                continue
+            if best is None or p.time_s < best.time_s - 1e-6:
+                best = p
+        if best is None:
+            raise PlanningError("no sweep direction gives a valid plan (turns outside margin_m?)")
+        return best
+
+    def _plan_at(self, area: Polygon, start_xy: XY | None, ext, altitude_m: float,
+                 speed_m_s: float, angle: float) -> Plan:
+        swath = ext.swath_m
+        # Rotate so that lanes run along +u (x') and lanes are stacked along v (y').
+        origin = area.centroid
+        rot = affinity.rotate(area, -angle, origin=origin, use_radians=True)
+        minu, minv, maxu, maxv = rot.bounds
+        width = maxv - minv
+        s_max = swath * (1.0 - self.overlap)
+        if width <= swath:
+            vs = [0.5 * (minv + maxv)]
+        else:
+            n = int(math.ceil((width - swath) / s_max - 1e-9)) + 1
+            s = (width - swath) / (n - 1)
+            vs = [minv + swath / 2.0 + i * s for i in range(n)]
+        spacing = (vs[1] - vs[0]) if len(vs) > 1 else swath
+        big = (maxu - minu) + 10.0
+        legs: list[list[tuple[float, float]]] = []  # per lane: (u_start, u_end) along +u
+        for i, v in enumerate(vs):
+            lo = minv - 1.0 if i == 0 else v - spacing / 2.0
+            hi = maxv + 1.0 if i == len(vs) - 1 else v + spacing / 2.0
+            piece = rot.intersection(box(minu - big, lo, maxu + big, hi))
+            parts = [g for g in getattr(piece, "geoms", [piece]) if isinstance(g, Polygon) and g.area > 1e-6]
+            segs = []
+            for g in parts:
+                a, _, b, _ = g.bounds
+                ua, ub = a - ext.near_m, b - ext.far_m
+                if ua > ub:
+                    ua = ub = 0.5 * (ua + ub)
+                segs.append((ua, ub))
+            segs = _merge(sorted(segs))
+            if segs:
+                legs.append([(v, sa, sb) for sa, sb in segs])
+        if not legs:
+            raise PlanningError("area produced no lanes")
+        uv: list[XY] = []
+        straight = 0.0
+        arcs: list[float] = []
+        radii: list[float] = []
+        forward = True
+        max_out = 0.0
+        prev_end: tuple[float, float] | None = None  # (u, v)
+        for lane in legs:
+            v = lane[0][0]
+            segs = [(a, b) for _, a, b in lane]
+            if forward:
+                u_first, u_last = segs[0][0], segs[-1][1]
+            else:
+                u_first, u_last = segs[-1][1], segs[0][0]
+            if prev_end is not None:
+                pu, pv = prev_end
+                r = abs(v - pv) / 2.0
+                bulge = 1.0 if not forward else -1.0  # previous lane went +u if now going -u
+                u_t = max(pu, u_first) if bulge > 0 else min(pu, u_first)
+                if abs(u_t - pu) > 1e-9:
+                    uv.append((u_t, pv))
+                    straight += abs(u_t - pu)
+                uv += _arc(u_t, 0.5 * (pv + v), r, pv, bulge)
+                arcs.append(math.pi * r)
+                radii.append(r)
+                if abs(u_t - u_first) > 1e-9:
+                    uv.append((u_t, v))
+                    straight += abs(u_t - u_first)
+                edge = maxu if bulge > 0 else minu
+                max_out = max(max_out, bulge * (u_t + bulge * r - edge))
+            uv.append((u_first, v))
+            uv.append((u_last, v))
+            straight += abs(u_last - u_first)
+            prev_end = (u_last, v)
+            forward = not forward
+        pts: list[XY] = []
+        ca, sa = math.cos(angle), math.sin(angle)
+        ox, oy = origin.x, origin.y
+        for u, v in uv:
+            du, dv = u - ox, v - oy
+            pts.append((ox + ca * du - sa * dv, oy + sa * du + ca * dv))
+        pts = _dedupe(pts)
+        if max_out > self.margin_m:
+            raise PlanningError(
+                f"turns reach {max_out:.1f} m outside the area, more than margin_m={self.margin_m} m")
+        variants = [pts, pts[::-1]]
+        pts, transit = _pick_start(variants, start_xy)
+        t, vt = _time_estimate(straight, arcs, radii, speed_m_s, self.a_lat)
+        length = straight + sum(arcs)
+        return Plan(waypoints=pts, length_m=length, time_s=t, path_length_m=polyline_length(pts),
+                    lanes=len(legs), turns=len(arcs), spacing_m=spacing, sweep_angle_rad=angle,
+                    altitude_m=altitude_m, speed_m_s=speed_m_s, turn_speed_m_s=vt,
+                    transit_m=transit, max_outside_m=max_out, planner=self.name,
+                    extras={"swath_m": swath, "overlap": self.overlap})
+
+
+def _hull_edge_angles(area: Polygon, limit: int = 16) -> list[float]:
+    """Distinct hull-edge directions [rad, mod pi], longest edges first."""
+    hull = np.asarray(area.convex_hull.exterior.coords)
+    d = np.diff(hull, axis=0)
+    lens = np.hypot(d[:, 0], d[:, 1])
+    out: list[float] = []
+    for k in np.argsort(-lens):
+        if lens[k] < 1e-9:
+            continue
+        a = math.atan2(d[k, 1], d[k, 0]) % math.pi
+        if all(min(abs(a - b), math.pi - abs(a - b)) > 1e-6 for b in out):
+            out.append(a)
+        if len(out) >= limit:
+            break
+    return out
+
+
+def _merge(segs: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for a, b in segs:
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def _dedupe(pts: list[XY]) -> list[XY]:
+    out: list[XY] = []
+    for p in pts:
+        if not out or math.dist(out[-1], p) > 1e-6:
+            out.append((float(p[0]), float(p[1])))
+    return out

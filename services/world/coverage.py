@@ -1,0 +1,154 @@
+"""Raster coverage evaluator: which ground cells did the cameras see?
+
+The region is rasterised into square cells (``cell_m`` <= 0.5 m); a cell is
+covered when its centre lies inside at least one camera footprint. Footprints
+are convex (rectangles or trapezoids, see :mod:`shared.camera`), so each is
+rasterised with half-plane tests on the cells of its bounding box (numpy).
+Frames: world ENU [m].
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from shared.camera import Camera, CameraGeometryError, footprint_corners
+
+log = logging.getLogger(__name__)
+
+MAX_CELL_M = 0.5
+
+
+@dataclass(frozen=True)
+class CoverageResult:
+    """``total``: covered fraction of the region's cells [0..1]; ``per_subarea``:
+    the same per sub-area, in the order given; ``covered``: boolean map (rows = y,
+    columns = x, row 0 at ``origin_xy``'s y); ``inside``: cells inside the region."""
+
+    total: float
+    per_subarea: tuple[float, ...]
+    covered: np.ndarray
+    inside: np.ndarray
+    origin_xy: tuple[float, float]
+    cell_m: float
+    samples: int
+    rejected_samples: int
+
+
+class CoverageGrid:
+    """Accumulates camera footprints over a region polygon."""
+
+    def __init__(self, region: Polygon, cell_m: float = MAX_CELL_M,
+                 subareas: Sequence[Polygon] = ()) -> None:
+        if not 0 < cell_m <= MAX_CELL_M:
+            raise ValueError(f"cell_m={cell_m!r} must be in (0, {MAX_CELL_M}] m")
+        if region.is_empty or not region.is_valid:
+            raise ValueError("region must be a valid, non-empty polygon")
+        self.region = region
+        self.cell_m = float(cell_m)
+        minx, miny, maxx, maxy = region.bounds
+        self.x0, self.y0 = minx, miny
+        self.nx = max(1, int(math.ceil((maxx - minx) / cell_m)))
+        self.ny = max(1, int(math.ceil((maxy - miny) / cell_m)))
+        self.xc = minx + (np.arange(self.nx) + 0.5) * cell_m
+        self.yc = miny + (np.arange(self.ny) + 0.5) * cell_m
+        gx, gy = np.meshgrid(self.xc, self.yc)
+        self.inside = shapely.contains_xy(region, gx, gy)
+        self.sub_masks = [shapely.contains_xy(s, gx, gy) & self.inside for s in subareas]
+        self.covered = np.zeros((self.ny, self.nx), dtype=bool)
+        self.samples = 0
+        self.rejected = 0
+
+    def add_polygon(self, corners: np.ndarray) -> None:
+        """Mark cells whose centre is inside the convex polygon ``corners`` (k, 2),
+        counter-clockwise or clockwise."""
+        c = np.asarray(corners, dtype=float)
+        i0 = int(math.floor((c[:, 0].min() - self.x0) / self.cell_m - 0.5))
+        i1 = int(math.ceil((c[:, 0].max() - self.x0) / self.cell_m - 0.5))
+        j0 = int(math.floor((c[:, 1].min() - self.y0) / self.cell_m - 0.5))
+        j1 = int(math.ceil((c[:, 1].max() - self.y0) / self.cell_m - 0.5))
+        i0, j0 = max(i0, 0), max(j0, 0)
+        i1, j1 = min(i1, self.nx - 1), min(j1, self.ny - 1)
+        if i0 > i1 or j0 > j1:
+            return
+        xs = self.xc[i0:i1 + 1][None, :]
+        ys = self.yc[j0:j1 + 1][:, None]
+        # signed area orientation
+        sx = np.roll(c[:, 0], -1)
+        sy = np.roll(c[:, 1], -1)
+        orient = 1.0 if np.sum(c[:, 0] * sy - sx * c[:, 1]) >= 0 else -1.0
+        mask = np.ones((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
+        for k in range(len(c)):
+            ax, ay = c[k]
+            bx, by = sx[k], sy[k]
+            mask &= orient * ((bx - ax) * (ys - ay) - (by - ay) * (xs - ax)) >= 0.0
+        self.covered[j0:j1 + 1, i0:i1 + 1] |= mask
+
+    def add_sample(self, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float,
+                   camera: Camera) -> bool:
+        """Add one camera frame; returns False (and counts it) when the camera
+        cannot see the ground (e.g. UAV on the ground)."""
+        self.samples += 1
+        try:
+            corners = footprint_corners(position_enu, yaw_rad, gimbal_pitch_from_nadir_rad, camera)
+        except CameraGeometryError as exc:
+            if self.rejected == 0:
+                log.warning("coverage sample without footprint (logged once): %s", exc)
+            self.rejected += 1
+            return False
+        self.add_polygon(corners)
+        return True
+
+    def add_samples(self, samples: Iterable[tuple[Sequence[float], float, float]], camera: Camera) -> None:
+        for pos, yaw, pitch in samples:
+            self.add_sample(pos, yaw, pitch, camera)
+
+    def result(self) -> CoverageResult:
+        n_in = int(self.inside.sum())
+        cov = self.covered & self.inside
+        total = float(cov.sum()) / n_in if n_in else 0.0
+        per = tuple(float((self.covered & m).sum()) / max(1, int(m.sum())) for m in self.sub_masks)
+        return CoverageResult(total=total, per_subarea=per, covered=cov, inside=self.inside.copy(),
+                              origin_xy=(self.x0, self.y0), cell_m=self.cell_m,
+                              samples=self.samples, rejected_samples=self.rejected)
+
+
+def evaluate_coverage(region: Polygon, samples: Iterable[tuple[Sequence[float], float, float]],
+                      camera: Camera, cell_m: float = MAX_CELL_M,
+                      subareas: Sequence[Polygon] = ()) -> CoverageResult:
+    """Covered fraction of ``region`` (total and per sub-area) seen by the camera
+    frames ``samples`` = (position_enu [m], yaw_rad, gimbal_pitch_from_nadir_rad)."""
+    grid = CoverageGrid(region, cell_m, subareas)
+    grid.add_samples(samples, camera)
+    return grid.result()
+
+
+def sample_path(waypoints_xy: Sequence[tuple[float, float]], altitude_m: float, speed_m_s: float,
+                fps: float, gimbal_pitch_from_nadir_rad: float = 0.0):
+    """Camera frames along a waypoint polyline flown at constant speed: one
+    sample every speed/fps metres, yaw along the current segment. Yields
+    ((x, y, z), yaw_rad, pitch)."""
+    pts = np.asarray(waypoints_xy, dtype=float)
+    step = speed_m_s / fps
+    carry = 0.0
+    for a, b in zip(pts[:-1], pts[1:]):
+        d = b - a
+        seg = float(np.hypot(*d))
+        if seg < 1e-12:
+            continue
+        yaw = math.atan2(d[1], d[0])
+        s = carry
+        while s < seg:
+            p = a + d * (s / seg)
+            yield (float(p[0]), float(p[1]), altitude_m), yaw, gimbal_pitch_from_nadir_rad
+            s += step
+        carry = s - seg
+    if len(pts) >= 2:
+        d = pts[-1] - pts[-2]
+        yield (float(pts[-1, 0]), float(pts[-1, 1]), altitude_m), math.atan2(d[1], d[0]), gimbal_pitch_from_nadir_rad

@@ -1,0 +1,110 @@
+import math
+import time
+
+import pytest
+from shapely.geometry import Polygon, box
+
+from shared.camera import Camera
+from services.gcs.decomposition import assign, decompose, plan_mission
+from services.gcs.planning import CoveragePlanner, PaperPlanner, PlanningError
+from services.world.coverage import evaluate_coverage, sample_path
+
+CAM = Camera()
+SUB = box(0, 0, 1000 / 3, 1000 / 3)
+L_SHAPE = Polygon([(0, 0), (300, 0), (300, 120), (120, 120), (120, 300), (0, 300)])
+
+
+def _coverage(area, plan, alt=10.0, speed=8.0):
+    return evaluate_coverage(area, sample_path(plan.waypoints, alt, speed, CAM.fps), CAM, 0.5).total
+
+
+def test_paper_equations_reproduce_reference():
+    p = PaperPlanner().plan(SUB, (0.0, 0.0), CAM, 10.0, 8.0)
+    assert p.lanes == 11
+    assert p.length_m == pytest.approx(4008.95, abs=0.1)
+    assert p.time_s == pytest.approx(501.12, abs=0.05)
+    assert p.extras["SL"] == pytest.approx(286.611, abs=1e-3)
+
+
+def test_paper_pattern_coverage_about_reference():
+    p = PaperPlanner().plan(SUB, (0.0, 0.0), CAM, 10.0, 8.0)
+    cov = _coverage(SUB, p)
+    print(f"paper pattern coverage at 10 m: {cov:.4f}")
+    assert cov == pytest.approx(0.988, abs=0.005)
+
+
+@pytest.mark.parametrize("area, minimum", [(SUB, 0.995), (L_SHAPE, 0.99)])
+def test_coverage_planner_covers(area, minimum):
+    p = CoveragePlanner().plan(area, (0.0, 0.0), CAM, 10.0, 8.0)
+    cov = _coverage(area, p)
+    print(f"coverage planner: {cov:.5f}, {p.lanes} lanes, L={p.length_m:.0f} m, T={p.time_s:.0f} s")
+    assert cov >= minimum
+    assert p.max_outside_m <= 30.0
+    assert p.time_s > p.length_m / 8.0  # turns slowed by the lateral acceleration bound
+
+
+def test_coverage_planner_square_figures():
+    p = CoveragePlanner().plan(SUB, None, CAM, 10.0, 8.0)
+    assert p.lanes == 12 and p.spacing_m == pytest.approx(27.471, abs=1e-3)
+    assert p.length_m == pytest.approx(4194.3, abs=1.0)  # reference "better_8pct_overlap"
+    fast = CoveragePlanner(lateral_accel_m_s2=100.0).plan(SUB, None, CAM, 10.0, 8.0)
+    assert fast.time_s < p.time_s
+
+
+def test_sweep_along_long_side():
+    rect = box(0, 0, 100, 600)
+    p = CoveragePlanner().plan(rect, None, CAM, 10.0, 8.0)
+    assert p.lanes == 4
+    assert abs(math.sin(p.sweep_angle_rad)) == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("region, n", [
+    (box(0, 0, 1000, 1000), 9),
+    (Polygon([(0, 0), (1000, 0), (1000, 400), (400, 400), (400, 1000), (0, 1000)]), 7),
+    (box(0, 0, 1000, 1000), 8),
+    (Polygon([(0, 0), (800, 0), (800, 800), (0, 800)], [[(300, 300), (500, 300), (500, 500), (300, 500)]]), 5),
+])
+def test_decomposition_balanced(region, n):
+    subs = decompose(region, n, CAM, 10.0)
+    assert len(subs) == n
+    areas = [s.area for s in subs]
+    mean = sum(areas) / n
+    assert all(abs(a - mean) <= 0.10 * mean for a in areas)
+    assert all(s.geom_type == "Polygon" and s.is_valid for s in subs)
+    assert sum(areas) == pytest.approx(region.area, rel=1e-6)
+
+
+def test_paper_scenario_nine_grid_and_timing():
+    region = box(0, 0, 1000, 1000)
+    starts = [(i * 5.0, -20.0) for i in range(9)]
+    t0 = time.perf_counter()
+    tasks = plan_mission(region, starts, CAM, 10.0, 8.0)
+    dt = time.perf_counter() - t0
+    print(f"planning 9 sub-areas of the 1000x1000 m scenario: {dt:.3f} s")
+    assert {tuple(round(v) for v in t.subarea.bounds) for t in tasks} == {
+        (round(i * 1000 / 3), round(j * 1000 / 3), round((i + 1) * 1000 / 3), round((j + 1) * 1000 / 3))
+        for i in range(3) for j in range(3)}
+    assert sorted({round(t.plan.time_s) for t in tasks}) == [round(tasks[0].plan.time_s)]
+
+
+def test_assignment_minimises_transit():
+    subs = [box(0, 0, 10, 10), box(100, 0, 110, 10)]
+    assert assign([(120.0, 5.0), (-5.0, 5.0)], subs) == [1, 0]
+
+
+def test_bad_inputs():
+    bowtie = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
+    with pytest.raises(PlanningError, match="self-intersecting"):
+        decompose(bowtie, 2)
+    with pytest.raises(PlanningError, match="self-intersecting"):
+        CoveragePlanner().plan(bowtie, None, CAM, 10.0, 8.0)
+    with pytest.raises(PlanningError, match="smaller than one camera footprint"):
+        decompose(box(0, 0, 10, 10), 1, CAM, 10.0)
+    with pytest.raises(PlanningError, match="holds only"):
+        decompose(box(0, 0, 100, 100), 20, CAM, 10.0)
+    with pytest.raises(PlanningError, match="1..50"):
+        decompose(box(0, 0, 1000, 1000), 51)
+    with pytest.raises(PlanningError, match="altitude_m"):
+        CoveragePlanner().plan(SUB, None, CAM, 0.0, 8.0)
+    with pytest.raises(PlanningError, match="overlap"):
+        CoveragePlanner(overlap=1.5)
