@@ -28,6 +28,12 @@ nothing is delivered before its computed arrival time
   ('queue_age', ns-3's 500 ms WifiMacQueue MaxDelay), checked before every
   transmission attempt (retries included) and on enqueue.
 
+Simplifications: a transmission's outcome is decided when it starts, with
+the positions of the step it starts in (it may be delivered in the next
+step); nodes joining a collision in the last ``vulnerable_ns`` of a step with
+a packet of the next step are not seen; no capture, no hidden terminals, no
+rate adaptation, no RTS/CTS, no A-MPDU.
+
 Randomness (backoff, fading) comes from one ``numpy.random.Generator(PCG64(seed))``;
 events are processed in a fixed order, so a seed fixes the result.
 """
