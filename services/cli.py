@@ -94,6 +94,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "passphrase P is the key sha256(P))")
     add_bus_arguments(a)
 
+    n = sub.add_parser("netem", help="the network emulator (the barrier's network phase)")
+    n.add_argument("scenario")
+    n.add_argument("--out", default=None)
+    n.add_argument("--seed", type=int, default=None)
+    add_bus_arguments(n)
+
     sub.add_parser("health", help="liveliness probe (see python -m services.launcher.health --help)",
                    add_help=False)
     sub.add_parser("schema", help="print the scenario JSON schema")
@@ -143,6 +149,12 @@ def main(argv: list[str] | None = None) -> int:
             mode, url = _rerun_args(args.rerun)
             return serve(sc, run_id_from_args(args), settings_from_args(args),
                          Path(args.out) if args.out else None, mode, url, args.scenario)
+        if args.cmd == "netem":
+            from services.netem.service import serve as serve_netem
+
+            sc = load(args.scenario, args.seed)
+            return serve_netem(sc, run_id_from_args(args), settings_from_args(args),
+                               Path(args.out) if args.out else None)
         if args.cmd == "agent":
             from services.uav_agent.agent import serve
 

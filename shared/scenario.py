@@ -170,6 +170,20 @@ class Target(_Section):
     )
 
 
+class NetworkBackend(str, Enum):
+    PASSTHROUGH = "passthrough"
+    NETEM = "netem"
+
+
+class Network(_Section):
+    backend: NetworkBackend = Field(
+        NetworkBackend.PASSTHROUGH,
+        description="'passthrough': the world hands every packet over at the next tick; "
+        "'netem': the network emulator (802.11b, 250 m range) is the network phase",
+    )
+    seed_offset: int = Field(1000, ge=0, description="The emulator's random stream is seeded with seed + this")
+
+
 class Rerun(_Section):
     rate_hz: float = Field(10.0, gt=0, le=1000, description="Simulated-time rate of visual logging [Hz]")
 
@@ -185,6 +199,7 @@ class Scenario(_Section):
     geofence: Geofence = Field(default_factory=Geofence)
     wind: Wind = Field(default_factory=Wind)
     targets: tuple[Target, ...] = Field(default=(Target(),), description="Ground targets")
+    network: Network = Field(default_factory=Network)
     rerun: Rerun = Field(default_factory=Rerun)
 
     @model_validator(mode="after")

@@ -343,3 +343,55 @@ def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
     assert bad.get(k.phase_done("uav1")) == 1 and bad.get(k.run_stop()) == 1 and bad.get(k.uav_status(1)) == 1, bad
     log = (tmp_path / "out" / "logs" / "world.log").read_text()
     assert "malformed message on " + k.run_stop() in log and "schema id 13, expected 12" in log
+
+
+def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path):
+    sc = write_scenario(tmp_path, "apart", uavs__count=2, mission__idle_uavs=[2], mission__square_side_m=300.0,
+                        mission__speed_m_s=12.0, mission__hover_s=1.0, timing__duration_s=200.0,
+                        network__backend="netem")
+    met = run_to_end(sc, tmp_path / "out")
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    assert met["exit_codes"].get("netem") == 0, met["exit_codes"]
+    net = met["network"]
+    assert net["backend"] == "netem" and net["sent"] > 0 and net["dropped"].get("range", 0) > 0, net
+    traj = np.load(tmp_path / "out" / "trajectory.npz")
+    t_ns, pos = traj["t_ns"], traj["uav_pos"]
+    events = json.loads((tmp_path / "out" / "network_events.json").read_text())
+    beacons = [e for e in events if e[1] == "uav1" and e[2] == "uav2"]
+    assert beacons
+    outcomes = []
+    for sent_ns, _src, _dst, _seq, outcome, _t in beacons:
+        k = int(np.searchsorted(t_ns, sent_ns))
+        d = float(np.linalg.norm(pos[k, 0] - pos[k, 1]))
+        if abs(d - 250.4) > 2.0:  # the cliff of the calibrated 802.11b link
+            assert outcome == ("range" if d > 250.4 else "delivered"), (sent_ns, d, outcome)
+        outcomes.append(outcome)
+    # Heard, then out of range, then heard again on the way back.
+    first_drop = outcomes.index("range")
+    assert "delivered" in outcomes[:first_drop] and "delivered" in outcomes[first_drop:]
+    # Light load, ~100-byte beacons: DIFS 50 us + long preamble 192 us + (payload + 64 B headers) at 11 Mb/s.
+    assert 0.30 < met["network"]["latency_ms_p50"] < 0.40, met["network"]
+
+
+def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path):
+    sc = write_scenario(tmp_path, "dies", uavs__count=2)
+    r = Run(sc, tmp_path / "out")
+    victim = None
+    deadline = time.monotonic() + 30
+    while victim is None and time.monotonic() < deadline:  # kill agent 2 while it is still starting
+        for pid in children_of(r.proc.pid):
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in cmdline and cmdline[cmdline.index(b"--uav-id") + 1] == b"2":
+                victim = pid
+        time.sleep(0.01)
+    assert victim is not None
+    os.kill(victim, signal.SIGKILL)
+    t0 = time.monotonic()
+    r.wait(120)
+    met = r.metrics()
+    assert met["end_reason"] == "error", met
+    assert "uav2 exited with code -9 during startup" in met["end_detail"], met
+    assert time.monotonic() - t0 < 30  # far below the 120 s startup timeout

@@ -26,7 +26,7 @@ from pathlib import Path
 from shared import codec, messages as m
 from shared.bus import ENV_RUN_ID, bus_settings, open_session
 from shared.keys import Keys
-from shared.scenario import Scenario, ScenarioError, load_scenario
+from shared.scenario import NetworkBackend, Scenario, ScenarioError, load_scenario
 
 log = logging.getLogger("mtst.launcher")
 
@@ -150,6 +150,9 @@ class Launcher:
         if "world" in self.services:
             self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
                                   *self._seed_args(), *self._bus_args()])
+        if "netem" in self.services and self.sc.network.backend == NetworkBackend.NETEM:
+            self._spawn("netem", ["netem", self.scenario_path, "--out", str(self.out), *self._seed_args(),
+                                  *self._bus_args()])
         if "agents" in self.services:
             k = self.agents_per_process
             for group in (self.uav_ids[j:j + k] for j in range(0, len(self.uav_ids), k)):
@@ -190,10 +193,6 @@ class Launcher:
                     raise RuntimeError(f"cannot reach the Zenoh router at {', '.join(bus.connect)}: {exc}") from None
                 time.sleep(0.5)
 
-    def request_stop(self, session, detail: str) -> None:
-        session.put(Keys(self.run_id).run_stop(),
-                    codec.encode(m.StopRequest(reason=m.EndReason.INTERRUPTED, detail=detail)))
-
     def supervise(self) -> int:
         # The launcher's own session takes the same security settings (TLS, user) as the services.
         bus = bus_settings(mode="client", connect=self.connect)
@@ -201,17 +200,38 @@ class Launcher:
         with self._open_with_retry(bus) as session:
             self._watch(session)
             stop_sent_at: float | None = None
+            stop_msg: m.StopRequest | None = None
+            last_stop = 0.0
             last_line = 0.0
             while True:
                 if self.stop.is_set() and stop_sent_at is None:
-                    stop_sent_at = time.monotonic()
-                    self.request_stop(session, "launcher interrupted (Ctrl-C or SIGTERM)")
+                    stop_sent_at = last_stop = time.monotonic()
+                    stop_msg = m.StopRequest(reason=m.EndReason.INTERRUPTED,
+                                             detail="launcher interrupted (Ctrl-C or SIGTERM)")
+                    session.put(Keys(self.run_id).run_stop(), codec.encode(stop_msg))
                     if world is None:
                         break
                     if not self.quiet:
                         print("\nstopping: asked the world to end the run", flush=True)
                 if world is not None and world.proc.poll() is not None:
                     break
+                starting = self.progress is None or self.progress.phase == "starting"
+                dead = [c for c in self.children if c.name not in ("world", "router") and c.proc.poll() is not None
+                        and c.proc.returncode != 0]
+                if starting and dead and stop_sent_at is None:
+                    # A participant that died before the first tick would only be noticed at the
+                    # world's startup timeout: end the run now, naming it.
+                    c = dead[0]
+                    detail = (f"{c.name} exited with code {c.proc.returncode} during startup; see {c.log_path}")
+                    log.error("%s", detail)
+                    stop_msg = m.StopRequest(reason=m.EndReason.ERROR, detail=detail)
+                    session.put(Keys(self.run_id).run_stop(), codec.encode(stop_msg))
+                    stop_sent_at = last_stop = time.monotonic()
+                if stop_msg is not None and time.monotonic() - last_stop > 1.0:
+                    # A put reaches only subscribers that exist: a world still starting up
+                    # (importing, opening its session) would miss a single request.
+                    session.put(Keys(self.run_id).run_stop(), codec.encode(stop_msg))
+                    last_stop = time.monotonic()
                 if world is None and self.end is not None:
                     break
                 if world is None and all(c.proc.poll() is not None for c in self.children if c.name != "router"):
@@ -267,6 +287,9 @@ class Launcher:
             return 1
         met = json.loads(metrics_path.read_text())
         met["exit_codes"] = codes
+        net = self.out / "network.json"
+        if net.exists():
+            met["network"] = json.loads(net.read_text())
         metrics_path.write_text(json.dumps(met, indent=2))
         if not self.quiet:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
@@ -279,10 +302,10 @@ def launch(args) -> int:
     sc = load_scenario(args.scenario)
     if args.seed is not None:
         sc = sc.model_copy(update={"seed": args.seed})
-    services = {"router", "world", "agents"} if not args.only else set(args.only.split(","))
-    unknown = services - {"router", "world", "agents"}
+    services = {"router", "world", "netem", "agents"} if not args.only else set(args.only.split(","))
+    unknown = services - {"router", "world", "netem", "agents"}
     if unknown:
-        raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, agents)")
+        raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, netem, agents)")
     if services == {"router"}:
         raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:

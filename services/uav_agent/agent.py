@@ -37,6 +37,7 @@ from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan
 log = logging.getLogger("mtst.agent")
 
 BEACON_PERIOD_NS = 1_000_000_000
+BEACON_STAGGER_NS = 997_000
 
 
 def autopilot_config(sc: Scenario, uav_id: int) -> AutopilotConfig:
@@ -175,8 +176,11 @@ class Agent:
             beacon = m.Beacon(uav_id=self.uav_id, sim_time_ns=now, position_m=state.position_m,
                               velocity_m_s=state.velocity_m_s, mode=Mode(ap.mode).name,
                               battery_remaining=state.battery_remaining)
+            # Sent a UAV-specific moment into the tick: radios of different UAVs do not
+            # all key up in the same microsecond (they would always collide).
+            sent_ns = now + (self.uav_id * BEACON_STAGGER_NS) % (self.sc.period_ns // 2)
             self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="*", seq=self.seq, channel="coop",
-                                                     sim_time_ns=now, payload=codec.encode(beacon))))
+                                                     sim_time_ns=sent_ns, payload=codec.encode(beacon))))
             self.seq += 1
             sent += 1
         self._publish_status(now)

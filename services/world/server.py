@@ -36,7 +36,7 @@ import zenoh
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
-from shared.scenario import LossPolicy, Scenario
+from shared.scenario import LossPolicy, NetworkBackend, Scenario
 from shared.viz import Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
@@ -81,6 +81,8 @@ class WorldServer:
         self.counters = Counters()
         self.uav_of = {uav_node(i): i for i in range(1, sc.uavs.count + 1)}
         self.expected = set(self.uav_of)
+        if sc.network.backend == NetworkBackend.NETEM:
+            self.expected.add("netem")
         self.lost: dict[str, str] = {}
         self.status: dict[int, m.AgentStatus] = {}
         self.status_log: list[dict] = []
