@@ -16,8 +16,9 @@ import pytest
 from shared.geometry import enu_to_geodetic
 from shared.scenario import Scenario
 from services.world.physics import Physics
+from services.uav_agent.agent import autopilot_config
 from services.uav_agent.autopilot import (
-    ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, AutopilotConfig, MissionItem, Mode, Sensors,
+    ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, MissionItem, Mode, Sensors,
 )
 
 NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
@@ -25,14 +26,7 @@ DO_CHANGE_SPEED, DO_MOUNT_CONTROL = 178, 205
 REL_ALT_INT, GLOBAL_INT, LOCAL_NED, LOCAL_ENU, MISSION = 6, 5, 1, 4, 2
 
 
-def config(sc: Scenario, uav_id: int) -> AutopilotConfig:
-    af = sc.uavs.airframe
-    return AutopilotConfig(
-        uav_id=uav_id, home_lat_deg=sc.home.lat_deg, home_lon_deg=sc.home.lon_deg, home_alt_m=sc.home.alt_m,
-        period_s=sc.period_ns / 1e9, mass_kg=af.mass_kg, max_thrust_per_rotor_n=af.max_thrust_per_rotor_n,
-        arm_length_m=af.arm_length_m, torque_per_thrust_m=af.torque_per_thrust_m,
-        inertia_kg_m2=af.inertia_kg_m2, motor_time_constant_s=af.motor_time_constant_s,
-    )
+config = autopilot_config
 
 
 class Flight:

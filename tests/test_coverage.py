@@ -1,8 +1,5 @@
-import math
-
-import numpy as np
 import pytest
-from shapely.geometry import Polygon, box
+from shapely.geometry import box
 
 from shared.camera import Camera, footprint_corners
 from services.world.coverage import CoverageGrid, evaluate_coverage, sample_path

@@ -8,13 +8,8 @@ list these tests follow is /work/shared/reference/mavlink.md.
 from __future__ import annotations
 
 import math
-import os
-import queue
 import socket
 import struct
-import subprocess
-import sys
-import threading
 from collections import deque
 from pathlib import Path
 

@@ -26,7 +26,6 @@ from typing import Sequence
 import numpy as np
 from shapely import affinity
 from shapely.geometry import Point, Polygon, box
-from shapely.ops import unary_union
 
 from shared.camera import Camera, footprint_extent
 from services.gcs.planning import CoveragePlanner, Plan, Planner, PlanningError, validate_area

@@ -17,8 +17,6 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import signal
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +25,7 @@ import zenoh
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
+from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
 from services.netem.link import DcfLinkModel, DropReason
 
@@ -196,10 +195,5 @@ class NetemService:
 def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None) -> int:
     svc = NetemService(sc, run_id, bus, out_dir)
 
-    def on_signal(signum, _frame):
-        svc.events.put(("stop",))
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    on_stop_signals(lambda _name: svc.events.put(("stop",)))
     return svc.run()

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import signal
-import threading
 import time
 
 import numpy as np
@@ -29,6 +27,7 @@ import zenoh
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
+from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
@@ -345,10 +344,5 @@ def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
     signing_key = load_signing_key(mavlink_signing_key_file) if mavlink_signing_key_file else None
     host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port, signing_key)
 
-    def on_signal(signum, _frame):
-        host.events.put(("stop",))
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    on_stop_signals(lambda _name: host.events.put(("stop",)))
     return host.run()

@@ -24,7 +24,6 @@ import hashlib
 import json
 import logging
 import queue
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ import zenoh
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
+from shared.lifecycle import on_stop_signals
 from shared.scenario import LossPolicy, NetworkBackend, Scenario
 from shared.viz import Viz
 from services.world.barrier import Barrier
@@ -497,12 +497,7 @@ def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rer
           rerun_url: str | None, scenario_path: str) -> int:
     server = WorldServer(sc, run_id, bus, out_dir, rerun_mode, rerun_url, scenario_path)
 
-    def on_signal(signum, _frame):
-        server.events.put(("stop", m.StopRequest(reason=m.EndReason.INTERRUPTED,
-                                                  detail=f"world received signal {signal.Signals(signum).name}")))
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    on_stop_signals(lambda name: server._post(("stop", m.StopRequest(
+        reason=m.EndReason.INTERRUPTED, detail=f"world received signal {name}"))))
     end = server.run()
     return 0 if end.reason in (m.EndReason.COMPLETED, m.EndReason.TIME_LIMIT) else 1
