@@ -394,3 +394,25 @@ def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path):
     assert met["end_reason"] == "error", met
     assert "uav2 exited with code -9 during startup" in met["end_detail"], met
     assert time.monotonic() - t0 < 30  # far below the 120 s startup timeout
+
+
+def test_netem_counts_malformed_and_oversized_packets_by_sender_and_keeps_running(tmp_path):
+    sc = write_scenario(tmp_path, "netbad", uavs__count=2, timing__duration_s=15.0, timing__realtime_factor_max=4.0,
+                        mission__square_side_m=5.0, mission__hover_s=1.0, network__backend="netem")
+    r = Run(sc, tmp_path / "out")
+    wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
+             and "netem registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 60, "netem to register")
+    k = Keys(r.run_id)
+    with open_session(BusSettings(mode="client", connect=(r.endpoint(),))) as s:
+        time.sleep(1.0)
+        s.put(k.net_tx("uav1"), b"\x93 garbage")
+        big = m.NetPacket(src="uav2", dst="*", seq=10**6, channel="coop", sim_time_ns=0, payload=bytes(5000))
+        s.put(k.net_tx("uav2"), codec.encode(big))
+        time.sleep(1.0)
+    assert r.wait(120) == 0, r.output
+    met = r.metrics()
+    assert met["end_reason"] in ("completed", "time_limit")
+    assert met["network"]["malformed"] == {"uav1": 1, "uav2": 1}, met["network"]
+    assert met["network"]["delivered"] > 0  # beacons kept flowing
+    log = (tmp_path / "out" / "logs" / "netem.log").read_text()
+    assert "from uav2" in log and "exceeds 2304 B" in log
