@@ -66,6 +66,22 @@ class Run:
         return f"tcp/127.0.0.1:{self.router_port}"
 
 
+def agent_pid(r: Run, uav_id: int, timeout: float, poll_s: float) -> int:
+    """PID of the launcher's child that flies ``uav_id`` (``mtst agent ... --uav-id N``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for pid in children_of(r.proc.pid):
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in cmdline and b"--uav-id" in cmdline and \
+                    cmdline[cmdline.index(b"--uav-id") + 1] == str(uav_id).encode():
+                return pid
+        time.sleep(poll_s)
+    raise AssertionError(f"agent {uav_id} never started")
+
+
 def run_to_end(scenario: Path, out: Path, *extra: str, timeout: float = 600) -> dict:
     r = Run(scenario, out, *extra)
     code = r.wait(timeout)
@@ -164,17 +180,7 @@ def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy):
                         barrier__on_participant_loss=policy, barrier__deadline_s=5.0)
     r = Run(sc, tmp_path / "out")
     deadline = time.monotonic() + 60
-    victim = None
-    while victim is None and time.monotonic() < deadline:
-        for pid in children_of(r.proc.pid):
-            try:
-                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"agent" in cmdline and b"--uav-id" in cmdline and cmdline[cmdline.index(b"--uav-id") + 1] == b"2":
-                victim = pid
-        time.sleep(0.2)
-    assert victim is not None, "agent 2 never started"
+    victim = agent_pid(r, 2, timeout=60, poll_s=0.2)
     # Let the run get going, then kill the agent the hard way.
     log = tmp_path / "out" / "logs" / "world.log"
     while time.monotonic() < deadline and "registered" not in (log.read_text() if log.exists() else ""):
@@ -375,18 +381,7 @@ def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path
 def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path):
     sc = write_scenario(tmp_path, "dies", uavs__count=2)
     r = Run(sc, tmp_path / "out")
-    victim = None
-    deadline = time.monotonic() + 30
-    while victim is None and time.monotonic() < deadline:  # kill agent 2 while it is still starting
-        for pid in children_of(r.proc.pid):
-            try:
-                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"agent" in cmdline and cmdline[cmdline.index(b"--uav-id") + 1] == b"2":
-                victim = pid
-        time.sleep(0.01)
-    assert victim is not None
+    victim = agent_pid(r, 2, timeout=30, poll_s=0.01)  # kill agent 2 while it is still starting
     os.kill(victim, signal.SIGKILL)
     t0 = time.monotonic()
     r.wait(120)

@@ -1085,6 +1085,15 @@ class Autopilot:
             self._nav = None
             self._nav_complete(nav)
 
+    def _fly_to_land_point(self, nav) -> None:
+        """Follow the track; within 1 m of the landing point at its end, start the descent."""
+        self._follow(nav.track)
+        p = self._pos
+        dx, dy = p[0] - nav.land_xy[0], p[1] - nav.land_xy[1]
+        if nav.track.done and dx * dx + dy * dy < 1.0:
+            nav.stage = "descend"
+            nav.track = None
+
     def _run_nav_sequence(self) -> None:
         """RTL (climb, return, land) and LAND (optionally fly to the point first, then descend)."""
         nav = self._nav
@@ -1101,20 +1110,10 @@ class Autopilot:
                     nav.stage = "return"
                 return
             if nav.stage == "return":
-                self._follow(nav.track)
-                p = self._pos
-                dx, dy = p[0] - nav.land_xy[0], p[1] - nav.land_xy[1]
-                if nav.track.done and dx * dx + dy * dy < 1.0:
-                    nav.stage = "descend"
-                    nav.track = None
+                self._fly_to_land_point(nav)
                 return
         elif nav.stage == "fly":
-            self._follow(nav.track)
-            p = self._pos
-            dx, dy = p[0] - nav.land_xy[0], p[1] - nav.land_xy[1]
-            if nav.track.done and dx * dx + dy * dy < 1.0:
-                nav.stage = "descend"
-                nav.track = None
+            self._fly_to_land_point(nav)
             return
         # Descend: hold the horizontal point, integrate the vertical target down.
         if nav.land_xy is None:

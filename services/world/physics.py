@@ -98,18 +98,15 @@ class Physics:
 
     # ----- inputs -----
     def apply(self, uav_id: int, motors, gimbal_pitch_rad: float) -> None:
-        i = uav_id - 1
-        if self.lost[i]:
-            return
-        cmd = np.asarray(motors, dtype=float)
-        if cmd.shape != (4,) or not np.all(np.isfinite(cmd)) or not np.isfinite(gimbal_pitch_rad):
-            # A non-finite control would make MuJoCo reset every actuator of every UAV.
-            raise ValueError(f"UAV {uav_id}: actuator command must be 4 finite values, got {motors!r}")
-        self.data.ctrl[self.act_ids[i]] = np.clip(cmd, 0.0, 1.0)
-        self.gimbal_cmd[i] = min(GIMBAL_MAX_RAD, max(0.0, float(gimbal_pitch_rad)))
+        """One UAV's motor commands (0..1, quad-X order) and gimbal pitch; see :meth:`apply_all`."""
+        self.apply_all({uav_id: (motors, gimbal_pitch_rad)})
 
     def apply_all(self, commands: dict[int, tuple[tuple[float, float, float, float], float]]) -> None:
-        """Every UAV's (motors, gimbal pitch) at once; same checks as :meth:`apply`, one numpy pass."""
+        """Every UAV's (motors, gimbal pitch) at once, in one numpy pass.
+
+        Non-finite or malformed commands raise ValueError naming the UAVs: a non-finite
+        control would make MuJoCo reset every actuator of every UAV.
+        """
         if not commands:
             return
         ids = np.fromiter(commands, dtype=np.int64, count=len(commands))
