@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from shared.bus import add_bus_arguments, add_security_arguments, run_id_from_args, settings_from_args
-from shared.scenario import ScenarioError, load_scenario, scenario_json_schema
+from shared.scenario import MissionKind, ScenarioError, load_scenario, scenario_json_schema
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
 
@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--seed", type=int, default=None)
     add_bus_arguments(n)
 
+    g = sub.add_parser("gcs", help="the ground control station (plans and flies a search mission)")
+    g.add_argument("scenario")
+    g.add_argument("--out", default=None)
+    g.add_argument("--seed", type=int, default=None)
+    add_bus_arguments(g)
+
     sub.add_parser("health", help="liveliness probe (see python -m services.launcher.health --help)",
                    add_help=False)
     sub.add_parser("schema", help="print the scenario JSON schema")
@@ -136,7 +142,14 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.cmd == "check":
             sc = load_scenario(args.scenario)
-            print(f"{args.scenario}: ok ({sc.uavs.count} UAVs, seed {sc.seed})")
+            extra = ""
+            if sc.mission.kind == MissionKind.SEARCH:
+                from services.gcs.search import plan_search
+
+                plan = plan_search(sc)
+                extra = (f"; search planned with the {plan.planner} planner, longest planned sweep "
+                         f"{max(t.plan.time_s for t in plan.tasks):.0f} s")
+            print(f"{args.scenario}: ok ({sc.uavs.count} UAVs, seed {sc.seed}{extra})")
             return 0
         if args.cmd == "router":
             from services.launcher.router import serve_router
@@ -155,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
             sc = load(args.scenario, args.seed)
             return serve_netem(sc, run_id_from_args(args), settings_from_args(args),
                                Path(args.out) if args.out else None)
+        if args.cmd == "gcs":
+            from services.gcs.service import serve as serve_gcs
+
+            sc = load(args.scenario, args.seed)
+            return serve_gcs(sc, run_id_from_args(args), settings_from_args(args),
+                             Path(args.out) if args.out else None)
         if args.cmd == "agent":
             from services.uav_agent.agent import serve
 

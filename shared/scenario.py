@@ -130,10 +130,15 @@ class Barrier(_Section):
 class MissionKind(str, Enum):
     SQUARE = "square"
     IDLE = "idle"
+    SEARCH = "search"
 
 
 class Mission(_Section):
-    kind: MissionKind = Field(MissionKind.SQUARE, description="What each UAV's mission layer does")
+    kind: MissionKind = Field(
+        MissionKind.SQUARE,
+        description="'square' / 'idle': what each UAV's mission layer does; 'search': the GCS plans the "
+        "search region and flies every UAV through MAVLink (the mission layers stay idle)",
+    )
     altitude_m: float = Field(10.0, gt=0, le=500, description="Flight altitude above home [m]")
     speed_m_s: float = Field(5.0, gt=0, le=30, description="Horizontal cruise speed [m/s]")
     square_side_m: float = Field(40.0, gt=0, description="Side of the square flown by 'square' [m]")
@@ -141,6 +146,83 @@ class Mission(_Section):
     idle_uavs: tuple[int, ...] = Field(
         (), description="UAVs whose mission layer stays idle (left to external MAVLink tools)"
     )
+
+
+class CameraSpec(_Section):
+    """The onboard gimbal camera. Fields of view come from ``hfov_rad`` or, when all three are
+    given, from the sensor size and focal length (paper eqs. (3), (4))."""
+
+    hfov_rad: float = Field(2.0, gt=0, lt=3.14159, description="Horizontal field of view [rad]")
+    sensor_width_mm: float | None = Field(None, gt=0, description="Sensor width [mm] (with height and focal length)")
+    sensor_height_mm: float | None = Field(None, gt=0, description="Sensor height [mm]")
+    focal_length_mm: float | None = Field(None, gt=0, description="Focal length [mm]")
+    width_px: int = Field(640, ge=16, le=8192, description="Image width [px]")
+    height_px: int = Field(480, ge=16, le=8192, description="Image height [px]")
+    fps: float = Field(30.0, gt=0, le=240, description="Frame rate [frames/s]")
+    gimbal_pitch_deg: float = Field(
+        0.0, ge=-89.9, le=89.9,
+        description="Gimbal pitch from nadir during the search [deg]; 0 looks straight down, positive tilts "
+        "forward along the flight direction",
+    )
+
+    @model_validator(mode="after")
+    def _sensor_all_or_none(self) -> "CameraSpec":
+        given = [v is not None for v in (self.sensor_width_mm, self.sensor_height_mm, self.focal_length_mm)]
+        if any(given) and not all(given):
+            raise ValueError("camera: sensor_width_mm, sensor_height_mm and focal_length_mm go together")
+        return self
+
+    def model(self):
+        """The :class:`shared.camera.Camera` this section describes."""
+        from shared.camera import Camera
+
+        if self.focal_length_mm is not None:
+            return Camera.from_sensor(self.sensor_width_mm, self.sensor_height_mm, self.focal_length_mm,
+                                      self.width_px, self.height_px, self.fps)
+        return Camera(hfov_rad=self.hfov_rad, width_px=self.width_px, height_px=self.height_px, fps=self.fps)
+
+
+class PlannerKind(str, Enum):
+    COVERAGE = "coverage"
+    PAPER = "paper"
+
+
+class Search(_Section):
+    """The search region and how the GCS covers it (``mission.kind: search``).
+
+    Polygons are lists of world ENU (x, y) vertices [m] relative to ``home``; the region must be a
+    simple polygon, keep-out zones lie inside it.
+    """
+
+    region_m: tuple[tuple[float, float], ...] = Field(
+        ((0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0), (0.0, 1000.0)),
+        description="Region of interest: simple polygon, world ENU (x, y) vertices [m]",
+    )
+    keep_out_m: tuple[tuple[tuple[float, float], ...], ...] = Field(
+        (), description="Keep-out zones inside the region: polygons of world ENU (x, y) vertices [m]"
+    )
+    planner: PlannerKind = Field(
+        PlannerKind.COVERAGE,
+        description="'coverage': lanes from the true footprint with overlap, fewest turns; "
+        "'paper': the paper's lawnmower, eqs. (5)-(10)",
+    )
+    overlap: float = Field(0.08, ge=0, lt=0.9, description="Side overlap of neighbouring lanes (coverage planner)")
+    lateral_accel_m_s2: float = Field(2.5, gt=0, le=20, description="Lateral acceleration bound in turns [m/s^2]")
+    turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m]")
+    cell_m: float = Field(0.5, gt=0, le=0.5, description="Cell size of the coverage raster [m]")
+    end: Literal["sweep", "landed"] = Field(
+        "sweep",
+        description="When the run completes: 'sweep' once every UAV has flown its last lane, "
+        "'landed' once every UAV is back home and disarmed",
+    )
+
+
+class Gcs(_Section):
+    position_m: tuple[float, float, float] = Field(
+        (0.0, -10.0, 2.0), description="Ground station antenna, world ENU [m] (its network node 'gcs')"
+    )
+    retry_s: float = Field(1.0, gt=0, le=60, description="Simulated time before a MAVLink request is repeated [s]")
+    max_retries: int = Field(20, ge=1, le=1000, description="Repeats of one request before the GCS gives the UAV up")
 
 
 class Geofence(_Section):
@@ -201,6 +283,9 @@ class Scenario(_Section):
     targets: tuple[Target, ...] = Field(default=(Target(),), description="Ground targets")
     network: Network = Field(default_factory=Network)
     rerun: Rerun = Field(default_factory=Rerun)
+    camera: CameraSpec = Field(default_factory=CameraSpec)
+    search: Search = Field(default_factory=Search)
+    gcs: Gcs = Field(default_factory=Gcs)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Scenario":
@@ -211,6 +296,8 @@ class Scenario(_Section):
             raise ValueError(
                 f"mission.altitude_m={self.mission.altitude_m} is above geofence.alt_max_m={self.geofence.alt_max_m}"
             )
+        if self.mission.kind == MissionKind.SEARCH:
+            _check_search(self)
         last = self.uavs.mavlink_base_port + 1000 + self.uavs.count
         if last > 65535:
             raise ValueError(f"uavs.mavlink_base_port too high for {self.uavs.count} UAVs (needs up to {last})")
@@ -246,6 +333,39 @@ class Scenario(_Section):
 
     def mission_link_port(self, uav_id: int) -> int:
         return self.uavs.mavlink_base_port + 1000 + uav_id
+
+
+def _polygon(points, what: str):
+    from shapely.geometry import Polygon
+    from shapely.validation import explain_validity
+
+    if len(points) < 3:
+        raise ValueError(f"{what}: a polygon needs at least 3 vertices, got {len(points)}")
+    poly = Polygon(points)
+    if not poly.is_valid:
+        raise ValueError(f"{what} is not a simple polygon: {explain_validity(poly)}")
+    if poly.area <= 0:
+        raise ValueError(f"{what} has zero area")
+    return poly
+
+
+def _check_search(sc: "Scenario") -> None:
+    """Geometry that can be checked without planning: simple polygons, a camera that sees the ground.
+    (Footprint size against the region and the number of UAVs it can use are checked by the planner,
+    which ``mtst check`` and the launcher run before anything starts.)"""
+    from shared.camera import CameraGeometryError, footprint_extent
+
+    region = _polygon(sc.search.region_m, "search.region_m")
+    for i, zone in enumerate(sc.search.keep_out_m):
+        z = _polygon(zone, f"search.keep_out_m[{i}]")
+        if not region.contains(z):
+            raise ValueError(f"search.keep_out_m[{i}] is not inside search.region_m")
+    import math
+
+    try:
+        footprint_extent(sc.camera.model(), sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg))
+    except CameraGeometryError as exc:
+        raise ValueError(f"camera.gimbal_pitch_deg={sc.camera.gimbal_pitch_deg}: {exc}") from None
 
 
 def _format_error(exc: ValidationError, source: str) -> str:

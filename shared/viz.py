@@ -110,6 +110,28 @@ class Viz:
                         rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.875]], colors=[[220, 40, 40]],
                                    labels=[f"target {target_id}"]), static=True)
 
+    # ----- search -----
+    def search_plan(self, subareas: list[np.ndarray], paths: list[np.ndarray], altitude_m: float) -> None:
+        """Sub-area outlines on the ground and each UAV's planned path at its altitude (static)."""
+        if not self.rr:
+            return
+        rr = self.rr
+        for i, (poly, path) in enumerate(zip(subareas, paths)):
+            ring = np.column_stack([poly[:, :2], np.full(len(poly), 0.05)])
+            self.stream.log(f"world/search/subarea/{i + 1}",
+                            rr.LineStrips3D([ring], colors=[[255, 255, 255]], radii=[0.5],
+                                            labels=[f"sub-area {i + 1}"]), static=True)
+            wp = np.column_stack([path[:, :2], np.full(len(path), altitude_m)])
+            self.stream.log(f"world/search/plan/{i + 1}",
+                            rr.LineStrips3D([wp], colors=[[80, 160, 255]], radii=[0.2]), static=True)
+
+    def coverage_map(self, rgb: np.ndarray, fraction: float) -> None:
+        """The coverage raster (north up) at the current time, and the covered fraction."""
+        if not self.rr:
+            return
+        self.stream.log("coverage/map", self.rr.Image(rgb))
+        self.stream.log("coverage/fraction", self.rr.Scalars(fraction))
+
     def scalar(self, path: str, value: float) -> None:
         if self.rr:
             self.stream.log(path, self.rr.Scalars(value))

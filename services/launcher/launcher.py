@@ -26,7 +26,7 @@ from pathlib import Path
 from shared import codec, messages as m
 from shared.bus import ENV_RUN_ID, bus_settings, open_session
 from shared.keys import Keys
-from shared.scenario import NetworkBackend, Scenario, ScenarioError, load_scenario
+from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
 
 log = logging.getLogger("mtst.launcher")
 
@@ -153,6 +153,9 @@ class Launcher:
         if "netem" in self.services and self.sc.network.backend == NetworkBackend.NETEM:
             self._spawn("netem", ["netem", self.scenario_path, "--out", str(self.out), *self._seed_args(),
                                   *self._bus_args()])
+        if "gcs" in self.services and self.sc.mission.kind == MissionKind.SEARCH:
+            self._spawn("gcs", ["gcs", self.scenario_path, "--out", str(self.out), *self._seed_args(),
+                                *self._bus_args()])
         if "agents" in self.services:
             k = self.agents_per_process
             for group in (self.uav_ids[j:j + k] for j in range(0, len(self.uav_ids), k)):
@@ -290,6 +293,9 @@ class Launcher:
         net = self.out / "network.json"
         if net.exists():
             met["network"] = json.loads(net.read_text())
+        gcs = self.out / "gcs.json"
+        if gcs.exists():
+            met["gcs"] = json.loads(gcs.read_text())
         metrics_path.write_text(json.dumps(met, indent=2))
         if not self.quiet:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
@@ -302,10 +308,16 @@ def launch(args) -> int:
     sc = load_scenario(args.scenario)
     if args.seed is not None:
         sc = sc.model_copy(update={"seed": args.seed})
-    services = {"router", "world", "netem", "agents"} if not args.only else set(args.only.split(","))
-    unknown = services - {"router", "world", "netem", "agents"}
+    if sc.mission.kind == MissionKind.SEARCH:
+        from services.gcs.search import plan_search
+
+        plan_search(sc)  # an unplannable search fails here, naming the cause, before any process starts
+    known = {"router", "world", "netem", "gcs", "agents"}
+    services = set(known) if not args.only else set(args.only.split(","))
+    unknown = services - known
     if unknown:
-        raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, netem, agents)")
+        raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, netem, gcs, "
+                            "agents)")
     if services == {"router"}:
         raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:

@@ -26,7 +26,7 @@ from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
-from shared.scenario import Scenario
+from shared.scenario import MissionKind, Scenario
 from services.netem.link import DcfLinkModel, DropReason
 
 log = logging.getLogger("mtst.netem")
@@ -49,6 +49,10 @@ class NetemService:
         self.bad: dict[str, int] = {}
         self.log_events: list[tuple[int, str, str, int, str, int]] = []  # (sent_ns, src, dst, seq, outcome, t_ns)
         self.steps = 0
+        # Ground nodes: the GCS's antenna when a search mission has one.
+        self.fixed_nodes: dict[str, tuple[float, float, float]] = {}
+        if sc.mission.kind == MissionKind.SEARCH:
+            self.fixed_nodes["gcs"] = tuple(float(c) for c in sc.gcs.position_m)
 
     # ----- bus callbacks -----
     def _on_tx(self, sample: zenoh.Sample) -> None:
@@ -77,7 +81,9 @@ class NetemService:
         except codec.DecodeError as exc:
             self.events.put(("bad", "world", exc))
             return
-        self.events.put(("pos", msg.tick, {uav_node(s.uav_id): s.position_m for s in msg.states}))
+        pos = {uav_node(s.uav_id): s.position_m for s in msg.states}
+        pos.update(self.fixed_nodes)
+        self.events.put(("pos", msg.tick, pos))
 
     def _on_end(self, sample: zenoh.Sample) -> None:
         self.events.put(("end",))

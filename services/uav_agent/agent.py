@@ -3,12 +3,14 @@
 Per tick k, once it holds its own ``UavState(k)`` (the world's signal that the
 UAV phase of k has begun) and, if the state says one is pending, the network
 bundle the previous network phase sent it:
-  1. hand the delivered packets to their consumers (neighbour beacons);
+  1. hand the delivered packets to their consumers (neighbour beacons; the
+     GCS's MAVLink bytes to the endpoint's radio link);
   2. MAVLink: stream due telemetry; on mission ticks run the deterministic
      exchange with the mission layer (autopilot batch + marker, mission layer
      batch + marker); then drain external tools (MAVProxy, QGC);
   3. step the autopilot: sensors in, motor commands out;
-  4. publish any outgoing packets and status changes, and last
+  4. publish any outgoing packets (beacon, the radio link's MAVLink to the
+     GCS) and status changes, and last
      ``PhaseDone(k, uav)`` carrying the actuator command and the count of
      packets sent.
 The order is fixed, so a run is reproducible; only an external MAVLink tool
@@ -37,6 +39,8 @@ log = logging.getLogger("mtst.agent")
 
 BEACON_PERIOD_NS = 1_000_000_000
 BEACON_STAGGER_NS = 997_000
+RADIO_CHUNK_BYTES = 1024  # MAVLink bytes per network packet to the GCS (whole frames)
+GCS_NODE = "gcs"
 
 
 def autopilot_config(sc: Scenario, uav_id: int) -> AutopilotConfig:
@@ -60,7 +64,8 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
 
 
 def mission_plan(sc: Scenario, uav_id: int):
-    if sc.mission.kind == MissionKind.IDLE or uav_id in sc.mission.idle_uavs:
+    # 'search': the GCS flies the vehicle over MAVLink; the mission layer only watches.
+    if sc.mission.kind in (MissionKind.IDLE, MissionKind.SEARCH) or uav_id in sc.mission.idle_uavs:
         return IdlePlan()
     mi = sc.mission
     return SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s, hover_s=mi.hover_s)
@@ -115,7 +120,7 @@ class Agent:
         self.public_port = mavlink_port or sc.mavlink_port(uav_id)
         self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
                                         mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs,
-                                        signing_key=signing_key)
+                                        signing_key=signing_key, radio=sc.mission.kind == MissionKind.SEARCH)
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
         self.states: dict[int, m.UavState] = {}
@@ -182,6 +187,16 @@ class Agent:
                                                      sim_time_ns=sent_ns, payload=codec.encode(beacon))))
             self.seq += 1
             sent += 1
+        chunks = ep.take_radio_output(RADIO_CHUNK_BYTES)
+        if chunks:
+            # Second half of the tick, staggered per UAV like the beacons.
+            half = self.sc.period_ns // 2
+            sent_ns = now + half + (self.uav_id * BEACON_STAGGER_NS) % half
+            for c in chunks:
+                self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst=GCS_NODE, seq=self.seq,
+                                                         channel="mavlink", sim_time_ns=sent_ns, payload=c)))
+                self.seq += 1
+                sent += 1
         self._publish_status(now)
         self.pub_done.put(done_payload(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal))
 
@@ -198,6 +213,8 @@ class Agent:
                     continue
                 self.neighbours[b.uav_id] = b
                 self.beacons_heard += 1
+            elif d.channel == "mavlink" and d.src == GCS_NODE:
+                self.endpoint.feed_radio(d.payload)
             else:
                 self.malformed += 1
                 log.error("UAV %d: packet on unknown channel %r from %s", self.uav_id, d.channel, d.src)

@@ -33,7 +33,9 @@ Behaviour (ArduCopter's, where it has one):
   item must be NAV_TAKEOFF ("Auto: Missing Takeoff Cmd"). DO items between
   two NAV items run when the mission advances past them (AP_Mission order).
   Waypoints with a hold time (and the last one) are stopped at; others are
-  passed at a speed set by the turn angle. MISSION_ITEM_REACHED is emitted
+  passed at a speed set by the turn angle. The nose turns to face each leg
+  (WP_YAW_BEHAVIOR, ArduCopter's default 2), which keeps a forward-looking
+  camera along the track. MISSION_ITEM_REACHED is emitted
   when a NAV item completes (after its hold), MISSION_CURRENT when one
   starts. At the end the vehicle holds (or is already landed and disarmed).
 * Mode changes hold at the stopping point; setting the current mode again
@@ -237,6 +239,7 @@ class Autopilot:
         "WPNAV_ACCEL": 250.0,  # cm/s^2 horizontal
         "WPNAV_ACCEL_Z": 100.0,  # cm/s^2 vertical
         "WPNAV_RADIUS": 200.0,  # cm waypoint acceptance radius
+        "WP_YAW_BEHAVIOR": 2.0,  # AUTO yaw: 0 keep, 1 face the next waypoint, 2 same except RTL, 3 along the course
         "RTL_ALT": 1500.0,  # cm above home
         "LAND_SPEED": 50.0,  # cm/s final descent
         "LAND_SPEED_HIGH": 0.0,  # cm/s descent above 10 m (0: WPNAV_SPEED_DN)
@@ -715,6 +718,7 @@ class Autopilot:
             nav.track = self._new_track(dest, v_end=v_end, origin=origin, v_start=self._carry_speed)
             self._carry_speed = 0.0
             nav.stage = "fly"
+            self._face(origin, dest)
         elif c == CMD_NAV_TAKEOFF:
             x, y, _ = self._pos
             alt = float(it.z)
@@ -749,6 +753,17 @@ class Autopilot:
             return
         self._nav = nav
         self._track = None
+
+    def _face(self, origin, dest) -> None:
+        """WP_YAW_BEHAVIOR 1-3: point the nose (and the camera) along a leg longer than 2 m
+        (ArduCopter turns to face the next waypoint; short hops keep the heading)."""
+        if self._p("WP_YAW_BEHAVIOR") < 1.0:
+            return
+        dx, dy = dest[0] - origin[0], dest[1] - origin[1]
+        if dx * dx + dy * dy < 4.0:
+            return
+        self._yaw_t = math.atan2(dy, dx)
+        self._yaw_rate = 0.0
 
     def _corner_speed(self, t, here, nxt) -> float:
         """Speed to pass a waypoint at, from the turn angle onto the next leg (0 for >= 90 deg)."""

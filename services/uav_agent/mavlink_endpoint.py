@@ -8,6 +8,12 @@ for encoding and parsing only; the sockets are ours):
   heard a valid MAVLink message from gets telemetry and its replies, like an
   ArduPilot UDP server port; ``outputs`` are destinations that always get
   telemetry. External tools are the one allowed source of nondeterminism.
+* the **radio link** (optional, ``radio=True``): the telemetry radio to the
+  GCS. It has no socket: the agent hands received bytes to
+  :meth:`MavlinkEndpoint.feed_radio` at a fixed point of the tick and sends
+  what :meth:`MavlinkEndpoint.take_radio_output` returns as network packets,
+  so the GCS's traffic goes through the network phase (range, loss, latency)
+  and stays deterministic. Its streams are thin (``RADIO_INTERVALS_NS``).
 * the **mission link**, an ephemeral socket on 127.0.0.1 sending to the
   in-process mission layer on ``127.0.0.1:mission_port``. Exchanges on it are
   deterministic: the endpoint's batch ends with a TIMESYNC(tc1=0,
@@ -178,6 +184,17 @@ MISSION_LINK_INTERVALS_NS: dict[int, int] = {
     mav.MAVLINK_MSG_ID_MISSION_CURRENT: _hz(1),
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: _hz(1),
 }
+
+# The telemetry radio to the GCS (through the network emulator): what a GCS needs
+# to follow a mission at a few hundred bytes per second, as on an SiK radio.
+RADIO_INTERVALS_NS: dict[int, int] = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: _hz(1),
+    mav.MAVLINK_MSG_ID_SYS_STATUS: _hz(0.5),
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _hz(2),
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: _hz(1),
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: _hz(0.2),
+}
+RADIO_ADDR = ("radio", 0)  # the radio peer's pseudo address (it has no socket)
 
 # REQUEST_DATA_STREAM groups (after ArduPilot's GCS_MAVLINK stream tables, coarse).
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
@@ -437,7 +454,7 @@ class MavlinkEndpoint:
 
     def __init__(self, autopilot: Autopilot, sysid: int, public_port: int, mission_port: int,
                  outputs: tuple[tuple[str, int], ...] | list = (), bind_host: str = "0.0.0.0",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, radio: bool = False):
         self.ap = autopilot
         self.sysid = int(sysid)
         self.public_port = int(public_port)
@@ -457,6 +474,13 @@ class MavlinkEndpoint:
         self._ext_channel.mav.signing = self._signing
         self._mission_channel = _Channel("mission", self.sysid, MISSION_LINK_INTERVALS_NS)
         self._mission_peer: _Peer | None = None
+        self._radio_channel: _Channel | None = None
+        self._radio_peer: _Peer | None = None
+        self._radio_out: list[bytes] = []
+        if radio:
+            self._radio_channel = _Channel("radio", self.sysid, RADIO_INTERVALS_NS)
+            self._radio_peer = self._new_peer("radio", RADIO_ADDR, self._radio_channel)
+            self._radio_peer.valid = self._radio_peer.permanent = True
         self._peers: dict[tuple[str, int], _Peer] = {}
         self._now_ns = 0
         self._datagrams = 0
@@ -651,6 +675,8 @@ class MavlinkEndpoint:
         self._drain_events()
         self._check_upload_timeouts()
         channels = [self._mission_channel]
+        if self._radio_channel is not None:
+            channels.append(self._radio_channel)
         if self.outputs or any(p.valid for p in self._peers.values()):
             channels.append(self._ext_channel)
         for channel in channels:
@@ -736,12 +762,16 @@ class MavlinkEndpoint:
         return peer
 
     def _all_peers(self) -> list[_Peer]:
-        return [self._mission_peer, *self._peers.values()]
+        radio = [self._radio_peer] if self._radio_peer is not None else []
+        return [self._mission_peer, *radio, *self._peers.values()]
 
     def _socket_of(self, channel: _Channel) -> socket.socket | None:
         return self._mission if channel is self._mission_channel else self._public
 
     def _sendto(self, channel: _Channel, buf: bytes, addrs) -> None:
+        if channel is self._radio_channel:
+            self._radio_out.append(buf)
+            return
         sock = self._socket_of(channel)
         if sock is None:
             return
@@ -755,6 +785,8 @@ class MavlinkEndpoint:
         """Telemetry: to everyone on the channel."""
         if channel is self._mission_channel:
             addrs = [self._mission_peer.addr]
+        elif channel is self._radio_channel:
+            addrs = [RADIO_ADDR]
         else:
             addrs = [p.addr for p in self._peers.values() if p.valid]
             if not addrs:
@@ -767,12 +799,14 @@ class MavlinkEndpoint:
     def _broadcast(self, msg) -> None:
         """Both channels (STATUSTEXT, MISSION_ITEM_REACHED...), as ArduPilot sends to every link."""
         self._send_channel(self._mission_channel, msg)
+        if self._radio_channel is not None:
+            self._send_channel(self._radio_channel, msg)
         self._send_channel(self._ext_channel, msg)
 
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
         """Send a STATUSTEXT on both channels (chunked with an id when longer than 50 characters)."""
         raw = text.encode("utf-8", errors="replace")
-        for channel in (self._mission_channel, self._ext_channel):
+        for channel in self._channels():
             if len(raw) <= STATUSTEXT_LEN:
                 self._send_channel(channel, mav.MAVLink_statustext_message(severity, raw, 0, 0))
                 continue
@@ -780,6 +814,35 @@ class MavlinkEndpoint:
             chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
             for n, chunk in enumerate(chunks):
                 self._send_channel(channel, mav.MAVLink_statustext_message(severity, chunk, channel.statustext_id, n))
+
+    def _channels(self) -> list[_Channel]:
+        radio = [self._radio_channel] if self._radio_channel is not None else []
+        return [self._mission_channel, *radio, self._ext_channel]
+
+    # ------------------------------------------------------------------ radio link
+    def feed_radio(self, data: bytes) -> None:
+        """Handle bytes the telemetry radio received (one network packet: whole MAVLink frames)."""
+        if self._radio_peer is None:
+            self._error("no_radio", "network", "MAVLink bytes from the network, but the radio link is off")
+            return
+        for msg in self._parse(self._radio_peer, bytes(data)):
+            self._handle(self._radio_peer, msg)
+        self._drain_events()
+
+    def take_radio_output(self, max_bytes: int) -> list[bytes]:
+        """What the radio link sent since the last call, packed into chunks of whole frames of at
+        most ``max_bytes`` each (one network packet per chunk)."""
+        out: list[bytes] = []
+        cur = b""
+        for frame in self._radio_out:
+            if cur and len(cur) + len(frame) > max_bytes:
+                out.append(cur)
+                cur = b""
+            cur += frame
+        if cur:
+            out.append(cur)
+        self._radio_out = []
+        return out
 
     # ------------------------------------------------------------------ diagnostics
     def _count(self, table: dict[str, int], key: str) -> None:

@@ -154,74 +154,29 @@ class _Uploader:
 
 # ---------------------------------------------------------------------- plans
 class Plan(ABC):
-    """What a mission layer does with its vehicle; one protocol step per :meth:`advance` at most."""
+    """What a mission layer (or the GCS) does with a vehicle; one protocol step per :meth:`advance` at most."""
 
     phase: str = "idle"
     finished: bool = False
     error: str | None = None
+    _sent_ns: int | None = None  # when the command of this phase was last sent
+    _retry_at_ns: int = 0
+    _accepted: bool = False
+    _refusals: int = 0  # of the current phase's command
 
     @abstractmethod
-    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
+    def advance(self, layer: "VehicleLink", now_ns: int) -> None:
         """Called once per exchange, after the vehicle view is up to date."""
 
-
-class IdlePlan(Plan):
-    """Does nothing but the exchange (the vehicle is left to external MAVLink tools)."""
-
-    phase = "idle"
-
-    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
-        return
-
-
-class SquarePlan(Plan):
-    """GUIDED, arm, take off, hover, then an AUTO mission around a square, land, done when disarmed.
-
-    The square's corners are (+side, 0), (+side, +side), (0, +side), (0, 0) in
-    ENU metres from the take-off point (home), each with a hold of ``hover_s``;
-    a DO_CHANGE_SPEED sets the cruise speed and the last item lands.
-    """
-
-    def __init__(self, altitude_m: float, side_m: float, speed_m_s: float, hover_s: float):
-        self.altitude_m = float(altitude_m)
-        self.side_m = float(side_m)
-        self.speed_m_s = float(speed_m_s)
-        self.hover_s = float(hover_s)
-        self.phase = "wait_vehicle"
-        self.finished = False
-        self.error = None
-        self._sent_ns: int | None = None  # when the command of this phase was last sent
-        self._retry_at_ns = 0
-        self._accepted = False
-        self._refusals = 0  # of the current phase's command
-        self._hover_start_ns: int | None = None
-
-    def mission_items(self, home: tuple[float, float, float]) -> list[MissionItem]:
-        lat0, lon0, alt0 = home
-        items = [MissionItem(seq=0, frame=mav.MAV_FRAME_GLOBAL, command=mav.MAV_CMD_NAV_WAYPOINT,
-                             x=int(round(lat0 * 1e7)), y=int(round(lon0 * 1e7)), z=alt0),
-                 MissionItem(seq=1, frame=mav.MAV_FRAME_MISSION, command=mav.MAV_CMD_DO_CHANGE_SPEED,
-                             param1=1.0, param2=self.speed_m_s, param3=-1.0)]
-        s = self.side_m
-        for east, north in ((s, 0.0), (s, s), (0.0, s), (0.0, 0.0)):
-            lat, lon, _ = geometry.enu_to_geodetic(east, north, 0.0, lat0, lon0, alt0)
-            items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                     command=mav.MAV_CMD_NAV_WAYPOINT, param1=self.hover_s,
-                                     x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=self.altitude_m))
-        items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                 command=mav.MAV_CMD_NAV_LAND, x=int(round(lat0 * 1e7)),
-                                 y=int(round(lon0 * 1e7)), z=0.0))
-        return items
-
     def _goto(self, phase: str) -> None:
-        log.debug("square plan: %s -> %s", self.phase, phase)
+        log.debug("%s: %s -> %s", type(self).__name__, self.phase, phase)
         self.phase = phase
         self._sent_ns = None
         self._accepted = False
         self._retry_at_ns = 0
         self._refusals = 0
 
-    def _command_step(self, layer: "MissionLayer", now_ns: int, command: int, params: tuple, done) -> bool:
+    def _command_step(self, layer: "VehicleLink", now_ns: int, command: int, params: tuple, done) -> bool:
         """Send ``command`` until it is ACCEPTED and ``done()`` (what the telemetry shows) holds.
 
         A refusal (e.g. PreArm) waits RETRY_AFTER_DENIAL_NS and tries again; an
@@ -251,7 +206,53 @@ class SquarePlan(Plan):
             layer.command_long(command, *params)
             self._sent_ns = now_ns
             self._accepted = False
+            layer.commands_sent += 1
         return False
+
+
+class IdlePlan(Plan):
+    """Does nothing but the exchange (the vehicle is left to external MAVLink tools)."""
+
+    phase = "idle"
+
+    def advance(self, layer: "MissionLayer", now_ns: int) -> None:
+        return
+
+
+class SquarePlan(Plan):
+    """GUIDED, arm, take off, hover, then an AUTO mission around a square, land, done when disarmed.
+
+    The square's corners are (+side, 0), (+side, +side), (0, +side), (0, 0) in
+    ENU metres from the take-off point (home), each with a hold of ``hover_s``;
+    a DO_CHANGE_SPEED sets the cruise speed and the last item lands.
+    """
+
+    def __init__(self, altitude_m: float, side_m: float, speed_m_s: float, hover_s: float):
+        self.altitude_m = float(altitude_m)
+        self.side_m = float(side_m)
+        self.speed_m_s = float(speed_m_s)
+        self.hover_s = float(hover_s)
+        self.phase = "wait_vehicle"
+        self.finished = False
+        self.error = None
+        self._hover_start_ns: int | None = None
+
+    def mission_items(self, home: tuple[float, float, float]) -> list[MissionItem]:
+        lat0, lon0, alt0 = home
+        items = [MissionItem(seq=0, frame=mav.MAV_FRAME_GLOBAL, command=mav.MAV_CMD_NAV_WAYPOINT,
+                             x=int(round(lat0 * 1e7)), y=int(round(lon0 * 1e7)), z=alt0),
+                 MissionItem(seq=1, frame=mav.MAV_FRAME_MISSION, command=mav.MAV_CMD_DO_CHANGE_SPEED,
+                             param1=1.0, param2=self.speed_m_s, param3=-1.0)]
+        s = self.side_m
+        for east, north in ((s, 0.0), (s, s), (0.0, s), (0.0, 0.0)):
+            lat, lon, _ = geometry.enu_to_geodetic(east, north, 0.0, lat0, lon0, alt0)
+            items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                     command=mav.MAV_CMD_NAV_WAYPOINT, param1=self.hover_s,
+                                     x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=self.altitude_m))
+        items.append(MissionItem(seq=len(items), frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                 command=mav.MAV_CMD_NAV_LAND, x=int(round(lat0 * 1e7)),
+                                 y=int(round(lon0 * 1e7)), z=0.0))
+        return items
 
     def advance(self, layer: "MissionLayer", now_ns: int) -> None:
         v = layer.vehicle
@@ -303,28 +304,30 @@ class SquarePlan(Plan):
                 self._goto("done")
 
 
-# ---------------------------------------------------------------------- the layer
-class MissionLayer:
-    """One UAV's mission layer; see the module docstring. Bind happens here: create it before the first marker."""
+# ---------------------------------------------------------------------- the vehicle link
+class VehicleLink:
+    """The controlling side of one vehicle's MAVLink: the vehicle view, commands and mission upload.
 
-    def __init__(self, uav_id: int, mission_port: int, plan: Plan, timeout_s: float = 10.0):
+    Shared by the onboard mission layer and the GCS. Subclasses set ``self.mav``
+    (a pymavlink ``MAVLink`` whose file takes the packed bytes), feed received
+    messages to :meth:`_on_message` between :meth:`begin_batch` and
+    :meth:`end_batch`, and decide where the bytes go.
+    """
+
+    def __init__(self, uav_id: int, plan: Plan, component_id: int, own_sysid: int | None = None):
         self.uav_id = int(uav_id)
-        self.mission_port = int(mission_port)
+        self.own_sysid = self.uav_id if own_sysid is None else int(own_sysid)  # ours, as messages address us
         self.plan = plan
-        self.timeout_s = float(timeout_s)
+        self.component_id = int(component_id)
         self.vehicle = VehicleView()
         self.upload: _Uploader | None = None
         self.errors: dict[str, int] = {}
         self.target_system = self.uav_id
-        try:
-            self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.mission_port}",
-                                                   source_system=self.uav_id, source_component=COMPONENT_ID,
-                                                   dialect="ardupilotmega")
-        except OSError as exc:
-            raise OSError(exc.errno, f"UAV {self.uav_id}: mission layer cannot bind 127.0.0.1:"
-                                     f"{self.mission_port}: {exc.strerror}") from None
-        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        self.commands_sent = 0
+        self.uploads = 0
         self._now_ns = 0
+        self.mav: mav.MAVLink | None = None
+        self.upload_max_tries = UPLOAD_MAX_TRIES
 
     # ----- public state -----
     @property
@@ -339,54 +342,23 @@ class MissionLayer:
     def error(self) -> str | None:
         return self.plan.error
 
-    def close(self) -> None:
-        self.conn.close()
-
-    def __enter__(self) -> "MissionLayer":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    # ----- the exchange -----
-    def step(self, sim_time_ns: int) -> None:
+    def begin_batch(self, sim_time_ns: int) -> None:
         self._now_ns = int(sim_time_ns)
         v = self.vehicle
         v.acks.clear()
         v.texts.clear()
         if self.upload is not None:
             self.upload.requests.clear()
-        self._read_until_marker(self._now_ns)
+
+    def end_batch(self) -> None:
+        """Advance the plan by one protocol step and answer mission requests."""
         if not self.plan.finished and self.plan.error is None:
             self.plan.advance(self, self._now_ns)
         self._service_upload()
-        self.conn.mav.timesync_send(0, self._now_ns)
-
-    def _read_until_marker(self, marker_ns: int) -> None:
-        deadline = time.monotonic() + self.timeout_s  # liveness timeout only
-        while True:
-            msg = self.conn.recv_msg()
-            if msg is None:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise MissionLayerError(
-                        f"UAV {self.uav_id}: mission layer got no autopilot marker (TIMESYNC ts1={marker_ns}) "
-                        f"on 127.0.0.1:{self.mission_port} within {self.timeout_s:g} s")
-                self.conn.select(remaining)
-                continue
-            mtype = msg.get_type()
-            if mtype == "TIMESYNC" and msg.tc1 == 0:
-                if msg.ts1 == marker_ns:
-                    return
-                if msg.ts1 > marker_ns:
-                    raise MissionLayerError(f"UAV {self.uav_id}: autopilot marker ts1={msg.ts1} is ahead of "
-                                            f"this step ({marker_ns}): the exchange is out of step")
-                continue  # a marker of an exchange this layer skipped
-            self._on_message(msg)
 
     def _count(self, key: str) -> None:
         if key not in self.errors:
-            log.warning("UAV %d: mission layer: %s (further ones are only counted)", self.uav_id, key)
+            log.warning("UAV %d: %s: %s (further ones are only counted)", self.uav_id, type(self).__name__, key)
         self.errors[key] = self.errors.get(key, 0) + 1
 
     def _on_message(self, msg) -> None:
@@ -398,7 +370,7 @@ class MissionLayer:
         if msg.get_srcComponent() != AUTOPILOT_COMPONENT:
             return
         target_system = getattr(msg, "target_system", None)
-        if target_system not in (None, 0, self.uav_id):
+        if target_system not in (None, 0, self.own_sysid):
             return
         if mtype == "HEARTBEAT":
             v.heartbeat = True
@@ -423,7 +395,7 @@ class MissionLayer:
             v.texts.append(text)
             log.info("UAV %d autopilot: %s", self.uav_id, text)
         elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if self.upload is not None and msg.target_component in (0, COMPONENT_ID):
+            if self.upload is not None and msg.target_component in (0, self.component_id):
                 self.upload.requests.append((msg.seq, mtype == "MISSION_REQUEST_INT"))
         elif mtype == "MISSION_ACK":
             up = self.upload
@@ -437,7 +409,7 @@ class MissionLayer:
     # ----- what plans may send -----
     def command_long(self, command: int, *params: float) -> None:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(self.target_system, AUTOPILOT_COMPONENT, command, 0, *p)
+        self.mav.command_long_send(self.target_system, AUTOPILOT_COMPONENT, command, 0, *p)
 
     def start_upload(self, items: list[MissionItem]) -> None:
         """Upload a mission (item 0 = home); progress in ``self.upload.state``."""
@@ -449,13 +421,13 @@ class MissionLayer:
             return
         now = self._now_ns
         if up.state == "start" or (not up.requests and now - up.last_activity_ns >= UPLOAD_TIMEOUT_NS):
-            if up.tries >= UPLOAD_MAX_TRIES:
+            if up.tries >= self.upload_max_tries:
                 up.state, up.detail = "failed", "no answer from the autopilot"
                 return
             up.tries += 1
             up.state = "sending"
             up.last_activity_ns = now
-            self.conn.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items),
+            self.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items),
                                              mav.MAV_MISSION_TYPE_MISSION)
             return
         for seq, as_int in up.requests:
@@ -466,15 +438,71 @@ class MissionLayer:
             it = up.items[seq]
             if as_int:
                 x, y = mission_item_int_fields(it)
-                self.conn.mav.mission_item_int_send(
+                self.mav.mission_item_int_send(
                     self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
                     it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
                     mav.MAV_MISSION_TYPE_MISSION)
             else:
                 x, y = mission_item_float_fields(it)
-                self.conn.mav.mission_item_send(
+                self.mav.mission_item_send(
                     self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
                     it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
                     mav.MAV_MISSION_TYPE_MISSION)
 
+
+# ---------------------------------------------------------------------- the layer
+class MissionLayer(VehicleLink):
+    """One UAV's mission layer; see the module docstring. Bind happens here: create it before the first marker."""
+
+    def __init__(self, uav_id: int, mission_port: int, plan: Plan, timeout_s: float = 10.0):
+        super().__init__(uav_id, plan, COMPONENT_ID)
+        self.mission_port = int(mission_port)
+        self.timeout_s = float(timeout_s)
+        try:
+            self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.mission_port}",
+                                                   source_system=self.uav_id, source_component=COMPONENT_ID,
+                                                   dialect="ardupilotmega")
+        except OSError as exc:
+            raise OSError(exc.errno, f"UAV {self.uav_id}: mission layer cannot bind 127.0.0.1:"
+                                     f"{self.mission_port}: {exc.strerror}") from None
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        self.mav = self.conn.mav
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> "MissionLayer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ----- the exchange -----
+    def step(self, sim_time_ns: int) -> None:
+        self.begin_batch(sim_time_ns)
+        self._read_until_marker(self._now_ns)
+        self.end_batch()
+        self.conn.mav.timesync_send(0, self._now_ns)
+
+    def _read_until_marker(self, marker_ns: int) -> None:
+        deadline = time.monotonic() + self.timeout_s  # liveness timeout only
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise MissionLayerError(
+                        f"UAV {self.uav_id}: mission layer got no autopilot marker (TIMESYNC ts1={marker_ns}) "
+                        f"on 127.0.0.1:{self.mission_port} within {self.timeout_s:g} s")
+                self.conn.select(remaining)
+                continue
+            mtype = msg.get_type()
+            if mtype == "TIMESYNC" and msg.tc1 == 0:
+                if msg.ts1 == marker_ns:
+                    return
+                if msg.ts1 > marker_ns:
+                    raise MissionLayerError(f"UAV {self.uav_id}: autopilot marker ts1={msg.ts1} is ahead of "
+                                            f"this step ({marker_ns}): the exchange is out of step")
+                continue  # a marker of an exchange this layer skipped
+            self._on_message(msg)
 

@@ -36,12 +36,14 @@ from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
-from shared.scenario import LossPolicy, NetworkBackend, Scenario
+from shared.scenario import LossPolicy, MissionKind, NetworkBackend, Scenario
 from shared.viz import Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
 
 log = logging.getLogger("mtst.world")
+
+GCS_NODE = "gcs"
 
 
 class RunEnded(Exception):
@@ -83,6 +85,13 @@ class WorldServer:
         self.expected = set(self.uav_of)
         if sc.network.backend == NetworkBackend.NETEM:
             self.expected.add("netem")
+        self.search_plan = None
+        if sc.mission.kind == MissionKind.SEARCH:
+            from services.gcs.search import plan_search
+
+            # The same pure plan the GCS computes: the evaluator scores each UAV on its sub-area.
+            self.search_plan = plan_search(sc)
+            self.expected.add(GCS_NODE)
         self.lost: dict[str, str] = {}
         self.status: dict[int, m.AgentStatus] = {}
         self.status_log: list[dict] = []
@@ -97,6 +106,7 @@ class WorldServer:
         self.traj_pos: list[np.ndarray] = []
         self.traj_quat: list[np.ndarray] = []
         self.traj_target: list[np.ndarray] = []
+        self.traj_gimbal: list[np.ndarray] = []
         self.net_passthrough = {"sent": 0, "delivered": 0}
         self.stop_requested: m.StopRequest | None = None
         self.tick = 0
@@ -311,11 +321,17 @@ class WorldServer:
         if self.stop_requested is not None:
             return self.stop_requested.reason, self.stop_requested.detail or "stop requested"
         if self._all_finished():
+            if self.search_plan is not None:
+                what = "swept its sub-area" if self.sc.search.end == "sweep" else "swept its sub-area and landed"
+                return m.EndReason.COMPLETED, f"the GCS reports every UAV {what}"
             return m.EndReason.COMPLETED, "every UAV's mission layer finished"
         return m.EndReason.TIME_LIMIT, f"reached the time limit of {self.sc.timing.duration_s:g} s"
 
     def _all_finished(self) -> bool:
+        """Every UAV's mission layer is done; in a search, the GCS says every sweep is done."""
         with self.lock:
+            if self.search_plan is not None:
+                return self.barrier.all_finished({GCS_NODE})
             uavs = {n for n in self.barrier.registered[m.Phase.UAV] if n in self.uav_of}
             return self.barrier.all_finished(uavs)
 
@@ -398,7 +414,10 @@ class WorldServer:
 
     def _setup_viz(self) -> None:
         v = self.viz
-        v.ground(max(200.0, self.sc.geofence.radius_m / 4))
+        half = max(200.0, self.sc.geofence.radius_m / 4)
+        if self.search_plan is not None:
+            half = max(half, *(abs(c) + 50.0 for c in self.search_plan.region.bounds))
+        v.ground(half)
         for i in range(1, self.sc.uavs.count + 1):
             v.uav_body(i, self.sc.uavs.airframe.arm_length_m)
         for j in range(1, len(self.sc.targets) + 1):
@@ -416,6 +435,7 @@ class WorldServer:
         self.traj_pos.append(pos)
         self.traj_quat.append(quat)
         self.traj_target.append(ph.target_pos.copy())
+        self.traj_gimbal.append(ph.gimbal.copy())
         chunk_ticks = viz_every * 20
         if self.viz.enabled and tick and tick % chunk_ticks == 0:
             # Visual log in chunks of 20 samples: columns cost one Rerun call per
@@ -483,7 +503,7 @@ class WorldServer:
         if self.traj_t:
             np.savez_compressed(out / "trajectory.npz", t_ns=np.array(self.traj_t, dtype=np.int64),
                                 uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
-                                target_pos=np.array(self.traj_target))
+                                target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal))
         try:
             from services.world.evaluate import flight_metrics
             met["flight"] = flight_metrics(self.sc, out)
@@ -491,6 +511,28 @@ class WorldServer:
             log.exception("flight evaluation failed")
             met["flight"] = {"error": f"{type(exc).__name__}: {exc}"}
         (out / "metrics.json").write_text(json.dumps(met, indent=2))
+        if self.search_plan is not None and self.traj_t:
+            try:
+                met["coverage"] = self._evaluate_search(out)
+            except Exception as exc:  # as above: keep what is already written
+                log.exception("coverage evaluation failed")
+                met["coverage"] = {"error": f"{type(exc).__name__}: {exc}"}
+            (out / "metrics.json").write_text(json.dumps(met, indent=2))
+
+    def _evaluate_search(self, out: Path) -> dict:
+        from services.world.search_eval import SearchEvaluation
+
+        t0 = time.perf_counter()
+        t = np.array(self.traj_t, dtype=np.int64)
+        pos = np.array(self.traj_pos)
+        ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m)
+        ev.run(t, pos, np.array(self.traj_quat), np.array(self.traj_gimbal))
+        res = ev.metrics(t, pos)
+        ev.write_png(out / "coverage.png", pos)
+        ev.log_rerun(self.viz)
+        log.info("coverage %.2f %% of %.0f m^2 (%d camera frames, evaluated in %.1f s)", 100 * res["fraction"],
+                 res["region_m2"], res["camera_frames"], time.perf_counter() - t0)
+        return res
 
 
 def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str,

@@ -1,0 +1,120 @@
+"""The search mission of a scenario: region, sub-areas, plans and the MAVLink mission of each UAV.
+
+:func:`plan_search` is a pure function of the scenario, so every service that
+needs the plan (the GCS that flies it, the world that scores it) computes the
+same one. :func:`mission_items` turns one UAV's plan into the mission the GCS
+uploads: item 0 home, NAV_TAKEOFF to the search altitude, DO_CHANGE_SPEED,
+DO_MOUNT_CONTROL (gimbal pitch), one NAV_WAYPOINT per plan point, then
+NAV_RETURN_TO_LAUNCH. The first and last plan points are where the sweep
+starts and ends (:attr:`UavMission.sweep_first_seq` / ``sweep_last_seq``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from shapely.geometry import Polygon
+
+from shared import geometry
+from shared.camera import Camera
+from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
+from services.gcs.decomposition import UavTask, plan_mission
+from services.gcs.planning import CoveragePlanner, PaperPlanner, Planner, PlanningError
+from services.uav_agent.autopilot import MissionItem
+
+# MAVLink values (pymavlink's names; kept numeric so this module stays free of pymavlink).
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_MOUNT_CONTROL = 205
+FIRST_WAYPOINT_SEQ = 4  # home, takeoff, speed, mount, then the plan's points
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """Everything the search needs: ``tasks[i]`` belongs to UAV i + 1."""
+
+    region: Polygon
+    camera: Camera
+    gimbal_pitch_rad: float
+    altitude_m: float
+    speed_m_s: float
+    planner: str
+    tasks: tuple[UavTask, ...]
+
+
+@dataclass(frozen=True)
+class UavMission:
+    uav_id: int
+    items: tuple[MissionItem, ...]
+    sweep_first_seq: int
+    sweep_last_seq: int
+
+
+def region_polygon(sc: Scenario) -> Polygon:
+    """The region of interest with its keep-out zones as holes, world ENU [m]."""
+    return Polygon(sc.search.region_m, holes=[list(z) for z in sc.search.keep_out_m])
+
+
+def make_planner(sc: Scenario) -> Planner:
+    s = sc.search
+    if s.planner == PlannerKind.PAPER:
+        return PaperPlanner()
+    return CoveragePlanner(overlap=s.overlap, lateral_accel_m_s2=s.lateral_accel_m_s2, margin_m=s.turn_margin_m)
+
+
+def plan_search(sc: Scenario) -> SearchPlan:
+    """Decompose the region, assign sub-areas to UAVs by their start positions and plan each path.
+
+    Raises :class:`ScenarioError` naming the cause when the scenario cannot be planned (region
+    smaller than one footprint, more UAVs than the region can use, a planner refusing a sub-area).
+    """
+    if sc.mission.kind != MissionKind.SEARCH:
+        raise ScenarioError(f"mission.kind is {sc.mission.kind.value!r}, not 'search': nothing to plan")
+    camera = sc.camera.model()
+    pitch = math.radians(sc.camera.gimbal_pitch_deg)
+    try:
+        tasks = plan_mission(region_polygon(sc), sc.start_positions(), camera, sc.mission.altitude_m,
+                             sc.mission.speed_m_s, make_planner(sc), pitch)
+    except PlanningError as exc:
+        raise ScenarioError(f"search cannot be planned ({sc.uavs.count} UAVs, search.planner="
+                            f"{sc.search.planner.value}, mission.altitude_m={sc.mission.altitude_m}): {exc}") from None
+    return SearchPlan(region=region_polygon(sc), camera=camera, gimbal_pitch_rad=pitch,
+                      altitude_m=sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
+                      planner=sc.search.planner.value, tasks=tuple(tasks))
+
+
+def _global(sc: Scenario, x: float, y: float) -> tuple[int, int]:
+    lat, lon, _ = geometry.enu_to_geodetic(x, y, 0.0, sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
+    return int(round(lat * 1e7)), int(round(lon * 1e7))
+
+
+def mission_items(sc: Scenario, plan: SearchPlan, uav_id: int) -> UavMission:
+    """The MAVLink mission of UAV ``uav_id`` (1-based) for ``plan``; item 0 is its start position."""
+    task = plan.tasks[uav_id - 1]
+    sx, sy = sc.start_positions()[uav_id - 1]
+    hx, hy = _global(sc, sx, sy)
+    alt = plan.altitude_m
+    items = [
+        MissionItem(seq=0, frame=MAV_FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=sc.home.alt_m),
+        MissionItem(seq=1, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT, command=MAV_CMD_NAV_TAKEOFF, x=0, y=0, z=alt),
+        MissionItem(seq=2, frame=MAV_FRAME_MISSION, command=MAV_CMD_DO_CHANGE_SPEED, param1=1.0,
+                    param2=plan.speed_m_s, param3=-1.0),
+        # param1 pitch [deg]: -90 straight down (MAV_MOUNT_MODE_MAVLINK_TARGETING)
+        MissionItem(seq=3, frame=MAV_FRAME_MISSION, command=MAV_CMD_DO_MOUNT_CONTROL,
+                    param1=math.degrees(plan.gimbal_pitch_rad) - 90.0),
+    ]
+    assert len(items) == FIRST_WAYPOINT_SEQ
+    for x, y in task.plan.waypoints:
+        lat, lon = _global(sc, x, y)
+        items.append(MissionItem(seq=len(items), frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                 command=MAV_CMD_NAV_WAYPOINT, x=lat, y=lon, z=alt))
+    last = len(items) - 1
+    items.append(MissionItem(seq=len(items), frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             command=MAV_CMD_NAV_RETURN_TO_LAUNCH, x=0, y=0, z=0.0))
+    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last)

@@ -1,0 +1,352 @@
+"""The ground control station: plans the search, uploads each UAV's mission over MAVLink, flies it.
+
+The GCS is network node ``gcs`` and a UAV-phase participant of the barrier.
+It talks to the UAVs only through MAVLink carried in network packets (channel
+``mavlink``), so with ``network.backend: netem`` every byte goes through the
+emulator's range, loss and latency, and a UAV out of radio range is out of
+reach. Per tick k, once it holds ``Tick(k, uav)`` and, when the tick says one
+is pending, the bundle the previous network phase delivered to it:
+  1. every UAV link starts a batch; the delivered MAVLink bytes are parsed in
+     delivery order into each link's vehicle view (HEARTBEAT mode and arming,
+     position, mission progress, ACKs, mission requests);
+  2. in UAV order each link advances its sortie by at most one protocol step
+     (:class:`Sortie`: upload the mission, GUIDED, arm, MISSION_START, follow);
+  3. the bytes each link packed go out as network packets, then
+     ``PhaseDone(k, uav)`` with their count (finished: every sweep is done).
+Nothing here reads the wall clock: retries count simulated time.
+
+Results: ``DIR/missions/uav<i>.waypoints`` (QGC WPL 110, written before the
+first tick) and ``DIR/gcs.json`` (plan figures, each UAV's timeline in
+simulated time, traffic and error counts).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+from pathlib import Path
+
+import zenoh
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys, uav_node
+from shared.lifecycle import on_stop_signals
+from shared.scenario import Scenario
+from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search
+from services.uav_agent.mission_layer import MODE_AUTO, MODE_GUIDED, Plan, VehicleLink, write_qgc_wpl
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
+
+log = logging.getLogger("mtst.gcs")
+
+NODE = "gcs"
+GCS_SYSID = 255
+GCS_COMPONENT = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
+CHUNK_BYTES = 1024  # MAVLink bytes per network packet (whole frames)
+SEND_OFFSET_NS = 3_000_000  # the GCS keys its radio 3 ms into the tick (the UAVs use other moments)
+
+
+class Sortie(Plan):
+    """One UAV's search flight, driven from the GCS: upload, GUIDED, arm, MISSION_START, follow.
+
+    Phases: wait_vehicle, upload, guided, arm, start, transit, sweep, return, done (or failed).
+    ``times_ns`` records when each phase began (simulated time, as seen at the GCS).
+    """
+
+    def __init__(self, mission: UavMission, end_after_sweep: bool):
+        self.mission = mission
+        self.end_after_sweep = end_after_sweep
+        self.phase = "wait_vehicle"
+        self.finished = False
+        self.error = None
+        self.times_ns: dict[str, int] = {}
+        self.sweep_done = False
+
+    def _enter(self, phase: str, now_ns: int) -> None:
+        self.times_ns.setdefault(phase, now_ns)
+        self._goto(phase)
+
+    def advance(self, link: VehicleLink, now_ns: int) -> None:
+        v = link.vehicle
+        mi = self.mission
+        if mi.sweep_first_seq in v.reached and "sweep" not in self.times_ns:
+            self.times_ns["sweep"] = now_ns
+        if mi.sweep_last_seq in v.reached and not self.sweep_done:
+            self.sweep_done = True
+            self.times_ns["sweep_done"] = now_ns
+            if self.end_after_sweep:
+                self.finished = True
+        ph = self.phase
+        if ph == "wait_vehicle":
+            if v.heartbeat and v.has_position:
+                link.start_upload(list(mi.items))
+                link.uploads += 1
+                self._enter("upload", now_ns)
+        elif ph == "upload":
+            up = link.upload
+            if up.state == "accepted":
+                self._enter("guided", now_ns)
+            elif up.state == "failed":
+                self.error = f"mission upload failed: {up.detail}"
+                self._enter("failed", now_ns)
+        elif ph == "guided":
+            if self._command_step(link, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED), lambda: v.mode == MODE_GUIDED):
+                self._enter("arm", now_ns)
+        elif ph == "arm":
+            if v.mode != MODE_GUIDED:
+                self._goto("guided")
+            elif self._command_step(link, now_ns, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: v.armed):
+                self._enter("start", now_ns)
+        elif ph == "start":
+            if not v.armed:
+                self._goto("arm")
+            elif self._command_step(link, now_ns, mav.MAV_CMD_MISSION_START, (0, 0),
+                                    lambda: v.mode == MODE_AUTO):
+                self._enter("transit", now_ns)
+        elif ph == "transit":
+            if "sweep" in self.times_ns:
+                self._enter("sweep", now_ns)
+        elif ph == "sweep":
+            if self.sweep_done:
+                self._enter("return", now_ns)
+        elif ph == "return":
+            if not v.armed:
+                self.finished = True
+                self._enter("done", now_ns)
+        if ph in ("transit", "sweep") and v.mode != MODE_AUTO and v.heartbeat:
+            # The autopilot left AUTO on its own (geofence RTL, low battery...): report it once.
+            if "left_auto" not in self.times_ns:
+                self.times_ns["left_auto"] = now_ns
+                log.warning("UAV %d left AUTO during the %s (mode %s)", link.uav_id, ph, v.mode)
+
+
+class _Frames:
+    """pymavlink's output file: collects packed frames."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, buf) -> None:
+        self.frames.append(bytes(buf))
+
+
+class GcsLink(VehicleLink):
+    """The GCS's MAVLink link to one UAV over the network (system 255, component 190)."""
+
+    def __init__(self, uav_id: int, sortie: Sortie):
+        super().__init__(uav_id, sortie, GCS_COMPONENT, own_sysid=GCS_SYSID)
+        self.out = _Frames()
+        self.mav = mav.MAVLink(self.out, srcSystem=GCS_SYSID, srcComponent=GCS_COMPONENT)
+        self.parser = mav.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPONENT)
+        self.parser.robust_parsing = True
+        self.received = 0
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self.position_enu: tuple[float, float, float] | None = None
+
+    def feed(self, data: bytes) -> None:
+        self.bytes_in += len(data)
+        for msg in self.parser.parse_buffer(bytes(data)) or []:
+            self.received += 1
+            self._on_message(msg)
+        if self.parser.buf_len() > 0:  # a packet holds whole frames: a remainder is a truncated one
+            self._count("truncated MAVLink frame")
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            self.parser.expected_length = mav.HEADER_LEN_V1 + 2
+
+    def take_chunks(self) -> list[bytes]:
+        out: list[bytes] = []
+        cur = b""
+        for f in self.out.frames:
+            if cur and len(cur) + len(f) > CHUNK_BYTES:
+                out.append(cur)
+                cur = b""
+            cur += f
+        if cur:
+            out.append(cur)
+        self.out.frames = []
+        self.bytes_out += sum(len(c) for c in out)
+        return out
+
+
+class GcsService:
+    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None):
+        self.sc = sc
+        self.keys = Keys(run_id)
+        self.bus = bus
+        self.out_dir = out_dir
+        self.plan: SearchPlan = plan_search(sc)
+        self.missions = {i: mission_items(sc, self.plan, i) for i in range(1, sc.uavs.count + 1)}
+        end_after_sweep = sc.search.end == "sweep"
+        self.links = {i: GcsLink(i, Sortie(mi, end_after_sweep)) for i, mi in self.missions.items()}
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.ticks: dict[int, m.Tick] = {}
+        self.bundles: dict[int, m.NetBundle] = {}
+        self.bad: dict[str, int] = {}
+        self.seq = 0
+        self.last_tick = -1
+        self.packets_out = 0
+        self.write_missions()
+
+    # ----- bus callbacks -----
+    def _on_tick(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("tick", codec.decode(m.Tick, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+
+    def _on_rx(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("rx", codec.decode(m.NetBundle, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+
+    def _on_end(self, sample: zenoh.Sample) -> None:
+        self.events.put(("end",))
+
+    def _on_world(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.events.put(("world_gone",))
+
+    # ----- one tick -----
+    def _ready(self, tick: m.Tick) -> bool:
+        return NODE not in tick.rx_nodes or (tick.tick - 1) in self.bundles
+
+    def step(self, tick: m.Tick, pub_tx, pub_done) -> None:
+        now = tick.sim_time_ns
+        for link in self.links.values():
+            link.begin_batch(now)
+        bundle = self.bundles.pop(tick.tick - 1, None)
+        if bundle is not None:
+            for d in bundle.packets:
+                uid = self._uav_of(d.src)
+                if d.channel != "mavlink" or uid is None:
+                    continue  # neighbour beacons heard by the GCS radio: not ours to read
+                self.links[uid].feed(d.payload)
+        sent = 0
+        for uid, link in self.links.items():
+            link.end_batch()
+            for chunk in link.take_chunks():
+                pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=uav_node(uid), seq=self.seq, channel="mavlink",
+                                                    sim_time_ns=now + SEND_OFFSET_NS, payload=chunk)))
+                self.seq += 1
+                sent += 1
+        self.packets_out += sent
+        self.last_tick = tick.tick
+        finished = all(link.finished or link.error is not None for link in self.links.values())
+        pub_done.put(codec.encode(m.PhaseDone(participant=NODE, phase=m.Phase.UAV, tick=tick.tick, sim_time_ns=now,
+                                              net_tx=sent, finished=finished)))
+
+    def _uav_of(self, node: str) -> int | None:
+        if node.startswith("uav") and node[3:].isdigit():
+            uid = int(node[3:])
+            if uid in self.links:
+                return uid
+        return None
+
+    def run(self) -> int:
+        k = self.keys
+        with open_session(self.bus) as session:
+            subs = [
+                session.declare_subscriber(k.clock(m.Phase.UAV), self._on_tick),
+                session.declare_subscriber(k.net_rx(NODE), self._on_rx),
+                session.declare_subscriber(k.run_end(), self._on_end),
+                session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
+            ]
+            pub_tx = session.declare_publisher(k.net_tx(NODE))
+            pub_done = session.declare_publisher(k.phase_done(NODE))
+            token = session.liveliness().declare_token(k.participant_token(m.Phase.UAV, NODE))
+            code = 0
+            try:
+                while True:
+                    ev = self.events.get()
+                    tag = ev[0]
+                    if tag == "tick":
+                        self.ticks[ev[1].tick] = ev[1]
+                    elif tag == "rx":
+                        self.bundles[ev[1].tick] = ev[1]
+                    elif tag == "bad":
+                        self.bad[ev[1]] = self.bad.get(ev[1], 0) + 1
+                        if self.bad[ev[1]] == 1:
+                            log.error("malformed message on %s (further ones are only counted): %s", ev[1], ev[2])
+                    elif tag == "world_gone":
+                        log.error("the world server went away; exiting")
+                        code = 1
+                        break
+                    elif tag in ("end", "stop"):
+                        break
+                    for t in sorted(self.ticks):
+                        if not self._ready(self.ticks[t]):
+                            break
+                        self.step(self.ticks.pop(t), pub_tx, pub_done)
+            finally:
+                token.undeclare()
+                for s in subs:
+                    s.undeclare()
+        self.write_results()
+        return code
+
+    # ----- results -----
+    def write_missions(self) -> None:
+        if self.out_dir is None:
+            return
+        d = self.out_dir / "missions"
+        d.mkdir(parents=True, exist_ok=True)
+        for uid, mi in self.missions.items():
+            write_qgc_wpl(d / f"uav{uid}.waypoints", list(mi.items))
+
+    def summary(self) -> dict:
+        period_s = self.sc.period_ns / 1e9
+        uavs = {}
+        for uid, link in self.links.items():
+            s: Sortie = link.plan
+            t = {k: v / 1e9 for k, v in s.times_ns.items()}
+            task = self.plan.tasks[uid - 1]
+            uavs[str(uid)] = {
+                "phase": s.phase,
+                "error": s.error,
+                "times_s": t,
+                "sweep_time_s_seen_by_gcs": (t["sweep_done"] - t["sweep"]) if "sweep_done" in t and "sweep" in t
+                else None,
+                "mission_items": len(s.mission.items),
+                "subarea_m2": task.subarea.area,
+                "planned_length_m": task.plan.length_m,
+                "planned_time_s": task.plan.time_s,
+                "lanes": task.plan.lanes,
+                "turns": task.plan.turns,
+                "uploads": link.uploads,
+                "upload_tries": link.upload.tries if link.upload else 0,
+                "commands_sent": link.commands_sent,
+                "messages_received": link.received,
+                "bytes_in": link.bytes_in,
+                "bytes_out": link.bytes_out,
+                "errors": dict(link.errors),
+            }
+        return {
+            "planner": self.plan.planner,
+            "ticks": self.last_tick + 1,
+            "sim_time_s": (self.last_tick + 1) * period_s,
+            "packets_out": self.packets_out,
+            "malformed": dict(self.bad),
+            "uavs": uavs,
+        }
+
+    def write_results(self) -> None:
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.out_dir / "gcs.json").write_text(json.dumps(self.summary(), indent=2))
+
+
+def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None) -> int:
+    svc = GcsService(sc, run_id, bus, out_dir)
+    log.info("search planned with the %s planner: %d sub-areas, longest planned sweep %.1f s",
+             svc.plan.planner, len(svc.plan.tasks), max(t.plan.time_s for t in svc.plan.tasks))
+    on_stop_signals(lambda _name: svc.events.put(("stop",)))
+    return svc.run()
