@@ -1,6 +1,10 @@
-# The paper's scenario (CF-UAVs-MTST, section 7): 9 UAVs over a 1000 x 1000 m
-# region at 10 m and 8 m/s. Until the search planner lands (issue 3) each UAV
-# flies the lockstep core's square mission at the paper's altitude and speed.
+# The paper's search scenario (CF-UAVs-MTST, sections 6.1 and 7): 9 UAVs sweep a
+# 1000 x 1000 m region at 10 m and 8 m/s with the default camera (640 x 480,
+# 2.0 rad horizontal field of view, 30 frames/s) pointing straight down. The GCS
+# splits the region into 9 sub-areas, plans a lawnmower for each from the camera
+# footprint, uploads the missions over MAVLink and starts the search; the world
+# measures coverage from the flown trajectories (metrics.json `coverage`,
+# coverage.png). search.planner: paper reproduces the paper's own pattern.
 name: paper
 seed: 7
 home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
@@ -12,13 +16,16 @@ timing:
   sync_period_ms: 20
   physics_rate_hz: 500
   mission_rate_hz: 10
-  duration_s: 600
+  duration_s: 900
 mission:
-  kind: square
+  kind: search
   altitude_m: 10
   speed_m_s: 8
-  square_side_m: 100
-  hover_s: 2
+camera: {hfov_rad: 2.0, width_px: 640, height_px: 480, fps: 30, gimbal_pitch_deg: 0}
+search:
+  region_m: [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]
+  planner: coverage
+  overlap: 0.08
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:
   - motion: random_waypoints

@@ -221,8 +221,10 @@ class Gcs(_Section):
     position_m: tuple[float, float, float] = Field(
         (0.0, -10.0, 2.0), description="Ground station antenna, world ENU [m] (its network node 'gcs')"
     )
-    retry_s: float = Field(1.0, gt=0, le=60, description="Simulated time before a MAVLink request is repeated [s]")
-    max_retries: int = Field(20, ge=1, le=1000, description="Repeats of one request before the GCS gives the UAV up")
+    link_timeout_s: float = Field(
+        30.0, gt=0, le=3600,
+        description="Simulated time the GCS waits for a UAV's first heartbeat before it gives that UAV up [s]",
+    )
 
 
 class Geofence(_Section):

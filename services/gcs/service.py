@@ -47,6 +47,7 @@ NODE = "gcs"
 GCS_SYSID = 255
 GCS_COMPONENT = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
 CHUNK_BYTES = 1024  # MAVLink bytes per network packet (whole frames)
+HEARTBEAT_PERIOD_NS = 1_000_000_000
 SEND_OFFSET_NS = 3_000_000  # the GCS keys its radio 3 ms into the tick (the UAVs use other moments)
 
 
@@ -57,9 +58,10 @@ class Sortie(Plan):
     ``times_ns`` records when each phase began (simulated time, as seen at the GCS).
     """
 
-    def __init__(self, mission: UavMission, end_after_sweep: bool):
+    def __init__(self, mission: UavMission, end_after_sweep: bool, link_timeout_ns: int):
         self.mission = mission
         self.end_after_sweep = end_after_sweep
+        self.link_timeout_ns = link_timeout_ns
         self.phase = "wait_vehicle"
         self.finished = False
         self.error = None
@@ -73,16 +75,23 @@ class Sortie(Plan):
     def advance(self, link: VehicleLink, now_ns: int) -> None:
         v = link.vehicle
         mi = self.mission
-        if mi.sweep_first_seq in v.reached and "sweep" not in self.times_ns:
+        # Progress from MISSION_ITEM_REACHED, or (when that was lost, e.g. out of radio range)
+        # from the current item that MISSION_CURRENT keeps repeating.
+        if "sweep" not in self.times_ns and (mi.sweep_first_seq in v.reached or v.mission_seq > mi.sweep_first_seq):
             self.times_ns["sweep"] = now_ns
-        if mi.sweep_last_seq in v.reached and not self.sweep_done:
+        if not self.sweep_done and (mi.sweep_last_seq in v.reached or v.mission_seq > mi.sweep_last_seq):
             self.sweep_done = True
             self.times_ns["sweep_done"] = now_ns
             if self.end_after_sweep:
                 self.finished = True
         ph = self.phase
         if ph == "wait_vehicle":
-            if v.heartbeat and v.has_position:
+            self.times_ns.setdefault("wait_vehicle", now_ns)
+            if now_ns - self.times_ns["wait_vehicle"] > self.link_timeout_ns:
+                self.error = (f"no heartbeat and position within gcs.link_timeout_s="
+                              f"{self.link_timeout_ns / 1e9:g} s (out of radio range?)")
+                self._enter("failed", now_ns)
+            elif v.heartbeat and v.has_position:
                 link.start_upload(list(mi.items))
                 link.uploads += 1
                 self._enter("upload", now_ns)
@@ -108,21 +117,22 @@ class Sortie(Plan):
             elif self._command_step(link, now_ns, mav.MAV_CMD_MISSION_START, (0, 0),
                                     lambda: v.mode == MODE_AUTO):
                 self._enter("transit", now_ns)
-        elif ph == "transit":
-            if "sweep" in self.times_ns:
-                self._enter("sweep", now_ns)
-        elif ph == "sweep":
+        elif ph in ("transit", "sweep"):
             if self.sweep_done:
                 self._enter("return", now_ns)
+            elif ph == "transit" and "sweep" in self.times_ns:
+                self._enter("sweep", now_ns)
+            elif not v.armed:
+                self.error = f"disarmed during the {ph} (mission item {v.mission_seq}), sweep not done"
+                self._enter("failed", now_ns)
+            elif v.mode != MODE_AUTO and "left_auto" not in self.times_ns:
+                # The autopilot left AUTO on its own (geofence RTL, low battery...): report it once.
+                self.times_ns["left_auto"] = now_ns
+                log.warning("UAV %d left AUTO during the %s (mode %s)", link.uav_id, ph, v.mode)
         elif ph == "return":
             if not v.armed:
                 self.finished = True
                 self._enter("done", now_ns)
-        if ph in ("transit", "sweep") and v.mode != MODE_AUTO and v.heartbeat:
-            # The autopilot left AUTO on its own (geofence RTL, low battery...): report it once.
-            if "left_auto" not in self.times_ns:
-                self.times_ns["left_auto"] = now_ns
-                log.warning("UAV %d left AUTO during the %s (mode %s)", link.uav_id, ph, v.mode)
 
 
 class _Frames:
@@ -184,7 +194,8 @@ class GcsService:
         self.plan: SearchPlan = plan_search(sc)
         self.missions = {i: mission_items(sc, self.plan, i) for i in range(1, sc.uavs.count + 1)}
         end_after_sweep = sc.search.end == "sweep"
-        self.links = {i: GcsLink(i, Sortie(mi, end_after_sweep)) for i, mi in self.missions.items()}
+        timeout_ns = int(round(sc.gcs.link_timeout_s * 1e9))
+        self.links = {i: GcsLink(i, Sortie(mi, end_after_sweep, timeout_ns)) for i, mi in self.missions.items()}
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.ticks: dict[int, m.Tick] = {}
         self.bundles: dict[int, m.NetBundle] = {}
@@ -192,6 +203,9 @@ class GcsService:
         self.seq = 0
         self.last_tick = -1
         self.packets_out = 0
+        self.stop_sent = False
+        self.next_heartbeat_ns = 0
+        self.session = None
         self.write_missions()
 
     # ----- bus callbacks -----
@@ -230,8 +244,13 @@ class GcsService:
                     continue  # neighbour beacons heard by the GCS radio: not ours to read
                 self.links[uid].feed(d.payload)
         sent = 0
+        heartbeat = now >= self.next_heartbeat_ns
+        if heartbeat:
+            self.next_heartbeat_ns = now + HEARTBEAT_PERIOD_NS
         for uid, link in self.links.items():
             link.end_batch()
+            if heartbeat:  # as QGroundControl does: 1 Hz, so the vehicle knows its GCS is there
+                link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
             for chunk in link.take_chunks():
                 pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=uav_node(uid), seq=self.seq, channel="mavlink",
                                                     sim_time_ns=now + SEND_OFFSET_NS, payload=chunk)))
@@ -239,7 +258,14 @@ class GcsService:
                 sent += 1
         self.packets_out += sent
         self.last_tick = tick.tick
-        finished = all(link.finished or link.error is not None for link in self.links.values())
+        finished = all(link.finished for link in self.links.values())
+        failed = [f"UAV {uid}: {link.error}" for uid, link in self.links.items() if link.error is not None]
+        if failed and not self.stop_sent and all(link.finished or link.error for link in self.links.values()):
+            # Nothing more will happen: end the run now, saying why, instead of running into the time limit.
+            self.stop_sent = True
+            log.error("search cannot complete: %s", "; ".join(failed))
+            self.session.put(self.keys.run_stop(), codec.encode(m.StopRequest(
+                reason=m.EndReason.ERROR, detail="GCS: " + "; ".join(failed))))
         pub_done.put(codec.encode(m.PhaseDone(participant=NODE, phase=m.Phase.UAV, tick=tick.tick, sim_time_ns=now,
                                               net_tx=sent, finished=finished)))
 
@@ -253,6 +279,7 @@ class GcsService:
     def run(self) -> int:
         k = self.keys
         with open_session(self.bus) as session:
+            self.session = session
             subs = [
                 session.declare_subscriber(k.clock(m.Phase.UAV), self._on_tick),
                 session.declare_subscriber(k.net_rx(NODE), self._on_rx),

@@ -1,0 +1,103 @@
+"""Whole search runs: the GCS plans, uploads over MAVLink (through the network phase), the UAVs sweep,
+the world scores coverage from their true trajectories."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from shared.scenario import load_scenario
+from services.gcs.search import mission_items, plan_search
+from services.uav_agent.mission_layer import load_qgc_wpl
+from tests.test_run import ROOT, Run, run_to_end, write_scenario
+
+pytestmark = pytest.mark.slow
+
+
+def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path):
+    sc_path = write_scenario(tmp_path, "s", base="search_small")
+    a = run_to_end(sc_path, tmp_path / "a")
+    assert a["end_reason"] == "completed", a["_output"]
+    assert "every UAV swept" in a["end_detail"]
+    assert set(a["exit_codes"].values()) == {0}, a["exit_codes"]
+    assert a["exit_codes"].keys() == {"router", "world", "gcs", "uav1", "uav2"}
+    cov = a["coverage"]
+    assert cov["fraction"] >= 0.99, cov
+    assert cov["sweeps_completed"] == 2 and cov["cell_m"] == 0.5
+    sc = load_scenario(sc_path)
+    plan = plan_search(sc)
+    for uid in ("1", "2"):
+        assert cov["per_uav"][uid] >= 0.99, cov
+        t = cov["search_time_s"][uid]
+        planned = cov["planned_length_m"][uid]
+        # The sweep was flown near cruise speed along the planned path.
+        assert planned / sc.mission.speed_m_s < t < 2.0 * cov["planned_time_s"][uid], cov
+        assert 0.9 * planned < cov["flown_length_m"][uid] < 1.2 * planned, cov
+    # About 30 frames/s per UAV over the whole run.
+    assert cov["camera_frames"] == pytest.approx(2 * 30 * a["sim_time_s"], rel=0.02)
+    # The GCS saw the same sweeps through MAVLink (MISSION_ITEM_REACHED), one network hop late.
+    for uid, g in a["gcs"]["uavs"].items():
+        assert g["error"] is None and g["upload_tries"] == 1, g
+        assert g["sweep_time_s_seen_by_gcs"] == pytest.approx(cov["search_time_s"][uid], abs=1.0)
+    # The missions the GCS uploaded, as QGC WPL 110 files.
+    for uid in (1, 2):
+        items = load_qgc_wpl(tmp_path / "a" / "missions" / f"uav{uid}.waypoints")
+        expected = mission_items(sc, plan, uid).items
+        assert [(i.command, i.x, i.y) for i in items] == [(i.command, i.x, i.y) for i in expected]
+    img = cv2.imread(str(tmp_path / "a" / "coverage.png"))
+    assert img.shape[:2] == (160, 240)  # 80 x 120 m at 0.5 m, north up
+    rerun_cli = str(Path(sys.executable).with_name("rerun"))
+    printed = subprocess.run([rerun_cli, "rrd", "print", str(tmp_path / "a" / "run.rrd")], check=True,
+                             capture_output=True, text=True, timeout=120).stdout
+    for entity in ("/coverage/map", "/coverage/fraction", "/world/search/subarea/2", "/world/search/plan/1"):
+        assert entity in printed, entity
+    b = run_to_end(sc_path, tmp_path / "b")
+    assert b["state_digest"] == a["state_digest"]
+    assert b["coverage"] == a["coverage"]
+
+
+def test_search_through_netem_and_a_gcs_out_of_range(tmp_path):
+    near = run_to_end(write_scenario(tmp_path, "near", base="search_small", network__backend="netem"),
+                      tmp_path / "near")
+    assert near["end_reason"] == "completed", near["_output"]
+    links = near["network"]["links"]
+    # The mission went up and the telemetry came down through the emulator.
+    for uid in (1, 2):
+        assert links[f"gcs->uav{uid}"]["delivered"] > 0, links
+        assert links[f"uav{uid}->gcs"]["delivered"] > 100, links
+    assert near["coverage"]["fraction"] >= 0.99
+    # A GCS 600 m away is out of radio range (250 m): the upload cannot happen and the run says so.
+    far = run_to_end(write_scenario(tmp_path, "far", base="search_small", network__backend="netem",
+                                    gcs__position_m=[0.0, -600.0, 2.0]), tmp_path / "far")
+    assert far["end_reason"] == "error", far["_output"]
+    assert "UAV 1: no heartbeat and position within gcs.link_timeout_s=30 s" in far["end_detail"], far
+    assert "UAV 2" in far["end_detail"]
+    assert far["sim_time_s"] < 35.0
+    far_links = far["network"]["links"]
+    assert far_links["gcs->uav1"]["sent"] >= 25 and far_links["gcs->uav1"]["delivered"] == 0, far_links
+    assert far["network"]["dropped"].get("range", 0) > 0
+    assert far["coverage"]["sweeps_completed"] == 0
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    ({"search__region_m": [[0, 0], [100, 100], [100, 0], [0, 100]]}, "search.region_m is not a simple polygon"),
+    ({"search__region_m": [[0, 0], [12, 0], [12, 12], [0, 12]]}, "smaller than one camera footprint"),
+    ({"camera__gimbal_pitch_deg": 60}, "camera.gimbal_pitch_deg=60.0: corner ray does not hit the ground"),
+    ({"uavs__count": 9, "search__region_m": [[0, 0], [60, 0], [60, 40], [0, 40]]}, "holds only 3 camera footprints"),
+    ({"search__keep_out_m": [[[200, 0], [210, 0], [210, 10]]]}, "search.keep_out_m[0] is not inside"),
+])
+def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle):
+    sc = write_scenario(tmp_path, "bad", base="search_small", **overrides)
+    r = Run(sc, tmp_path / "out")
+    assert r.wait(60) == 2
+    assert needle in r.output, r.output
+    assert not (tmp_path / "out" / "logs").exists()  # nothing was started
+    check = subprocess.run([sys.executable, "-m", "services.cli", "check", str(sc)], cwd=ROOT, capture_output=True,
+                           text=True, timeout=60)
+    assert check.returncode == 2 and needle in check.stderr, check.stderr
