@@ -66,28 +66,32 @@ class CoverageGrid:
         self.rejected = 0
 
     def add_polygon(self, corners: np.ndarray) -> None:
-        """Mark cells whose centre is inside the convex polygon ``corners`` (k, 2),
-        counter-clockwise or clockwise."""
+        """Mark cells whose centre is inside the convex polygon ``corners`` (k, 2), either orientation.
+
+        Scanline form: for each cell row of the bounding box, the polygon's x-span at the row's
+        centre line (from the edges that cross it), then one comparison against the cell
+        columns; about 4x cheaper than one half-plane test per edge.
+        """
         c = np.asarray(corners, dtype=float)
-        i0 = int(math.floor((c[:, 0].min() - self.x0) / self.cell_m - 0.5))
-        i1 = int(math.ceil((c[:, 0].max() - self.x0) / self.cell_m - 0.5))
-        j0 = int(math.floor((c[:, 1].min() - self.y0) / self.cell_m - 0.5))
-        j1 = int(math.ceil((c[:, 1].max() - self.y0) / self.cell_m - 0.5))
-        i0, j0 = max(i0, 0), max(j0, 0)
-        i1, j1 = min(i1, self.nx - 1), min(j1, self.ny - 1)
+        cs = self.cell_m
+        j0 = max(int(math.floor((c[:, 1].min() - self.y0) / cs - 0.5)), 0)
+        j1 = min(int(math.ceil((c[:, 1].max() - self.y0) / cs - 0.5)), self.ny - 1)
+        i0 = max(int(math.floor((c[:, 0].min() - self.x0) / cs - 0.5)), 0)
+        i1 = min(int(math.ceil((c[:, 0].max() - self.x0) / cs - 0.5)), self.nx - 1)
         if i0 > i1 or j0 > j1:
             return
-        xs = self.xc[i0:i1 + 1][None, :]
         ys = self.yc[j0:j1 + 1][:, None]
-        # signed area orientation
-        sx = np.roll(c[:, 0], -1)
-        sy = np.roll(c[:, 1], -1)
-        orient = 1.0 if np.sum(c[:, 0] * sy - sx * c[:, 1]) >= 0 else -1.0
-        mask = np.ones((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
-        for k in range(len(c)):
-            ax, ay = c[k]
-            bx, by = sx[k], sy[k]
-            mask &= orient * ((bx - ax) * (ys - ay) - (by - ay) * (xs - ax)) >= 0.0
+        a = c
+        b = np.roll(c, -1, axis=0)
+        dy = b[:, 1] - a[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (ys - a[:, 1]) / dy  # (rows, edges); edges along a row (dy = 0) give inf/nan
+        ok = (t >= 0.0) & (t <= 1.0)
+        x = a[:, 0] + t * (b[:, 0] - a[:, 0])
+        lo = np.where(ok, x, np.inf).min(axis=1)
+        hi = np.where(ok, x, -np.inf).max(axis=1)
+        xs = self.xc[i0:i1 + 1][None, :]
+        mask = (xs >= lo[:, None]) & (xs <= hi[:, None])
         self.covered[j0:j1 + 1, i0:i1 + 1] |= mask
 
     def add_sample(self, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float,
