@@ -121,6 +121,40 @@ services:
       retries: 3
       start_period: 30s
 
+  netem:
+    <<: *service
+    command: [--log-level, "${MTST_LOG_LEVEL:-info}", netem, "${MTST_SCENARIO:-scenarios/hover.yaml}",
+              --out, "/results/${MTST_RUN_ID:-compose}"]
+    volumes:
+      - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
+      - results:/results
+    healthcheck:
+      # Its barrier participant token (it exits at once when the scenario has no use for it).
+      test: [CMD, python, -m, services.launcher.health, --participant, netem]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
+  gcs:
+    <<: *service
+    command: [--log-level, "${MTST_LOG_LEVEL:-info}", gcs, "${MTST_SCENARIO:-scenarios/hover.yaml}",
+              --out, "/results/${MTST_RUN_ID:-compose}"]
+    volumes:
+      - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
+      - results:/results
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: gcs
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/gcs.password
+    secrets: [ca.pem, gcs.password]
+    healthcheck:
+      test: [CMD, python, -m, services.launcher.health, --participant, gcs]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
   uav1:
     <<: *service
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "1"]
@@ -238,11 +272,8 @@ services:
       retries: 3
       start_period: 30s
 
-  # --- Not yet implemented; placeholders only (no such service exists yet) ---
-  # netem:     the network emulator (user to be defined in acl.json5).
-  # gcs:       the ground control station, Zenoh user `gcs`: the only one the ACL
-  #            lets publish missions on mtst/<run id>/gcs/mission/**.
-  # tracker:   target search and tracking.
+  # --- Not yet implemented; placeholder only (no such service exists yet) ---
+  # tracker:   target detection and tracking over the UAVs' camera images.
 
 secrets:
   ca.pem:
@@ -257,6 +288,8 @@ secrets:
     file: ${MTST_SECRETS_DIR:-./secrets}/world.password
   uav.password:
     file: ${MTST_SECRETS_DIR:-./secrets}/uav.password
+  gcs.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/gcs.password
   observer.password:
     file: ${MTST_SECRETS_DIR:-./secrets}/observer.password
 

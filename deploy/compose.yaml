@@ -99,6 +99,35 @@ services:
       retries: 3
       start_period: 30s
 
+  netem:
+    <<: *service
+    command: [--log-level, "${MTST_LOG_LEVEL:-info}", netem, "${MTST_SCENARIO:-scenarios/hover.yaml}",
+              --out, "/results/${MTST_RUN_ID:-compose}"]
+    volumes:
+      - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
+      - results:/results
+    healthcheck:
+      # Its barrier participant token (it exits at once when the scenario has no use for it).
+      test: [CMD, python, -m, services.launcher.health, --participant, netem]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
+  gcs:
+    <<: *service
+    command: [--log-level, "${MTST_LOG_LEVEL:-info}", gcs, "${MTST_SCENARIO:-scenarios/hover.yaml}",
+              --out, "/results/${MTST_RUN_ID:-compose}"]
+    volumes:
+      - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
+      - results:/results
+    healthcheck:
+      test: [CMD, python, -m, services.launcher.health, --participant, gcs]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
   uav1:
     <<: *service
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "1"]
@@ -216,13 +245,8 @@ services:
       retries: 3
       start_period: 30s
 
-  # --- Not yet implemented; placeholders only (no such service exists yet) ---
-  # netem:     the network emulator, a participant of the barrier's network phase
-  #            (mtst/<run id>/clock/network, net/tx -> net/rx); until it exists the
-  #            world passes packets through unchanged.
-  # gcs:       the ground control station; the only user the router's ACL lets
-  #            publish missions on mtst/<run id>/gcs/mission/** (deploy/security/acl.json5).
-  # tracker:   target search and tracking over the UAVs' camera detections.
+  # --- Not yet implemented; placeholder only (no such service exists yet) ---
+  # tracker:   target detection and tracking over the UAVs' camera images.
 
 volumes:
   results:

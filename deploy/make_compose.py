@@ -167,11 +167,8 @@ services:
 
 SECURE_BODY_END = """\
 
-  # --- Not yet implemented; placeholders only (no such service exists yet) ---
-  # netem:     the network emulator (user to be defined in acl.json5).
-  # gcs:       the ground control station, Zenoh user `gcs`: the only one the ACL
-  #            lets publish missions on mtst/<run id>/gcs/mission/**.
-  # tracker:   target search and tracking.
+  # --- Not yet implemented; placeholder only (no such service exists yet) ---
+  # tracker:   target detection and tracking over the UAVs' camera images.
 
 secrets:
   ca.pem:
@@ -186,6 +183,8 @@ secrets:
     file: ${MTST_SECRETS_DIR:-./secrets}/world.password
   uav.password:
     file: ${MTST_SECRETS_DIR:-./secrets}/uav.password
+  gcs.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/gcs.password
   observer.password:
     file: ${MTST_SECRETS_DIR:-./secrets}/observer.password
 
@@ -272,6 +271,47 @@ services:
       start_period: 30s
 """
 
+# The network emulator and the GCS run in every deployment and step aside (exit 0 at once)
+# when the scenario does not use them (network.backend passthrough; a mission other than search).
+SUPPORT = """\
+
+  netem:
+    <<: *service
+    command: [--log-level, "${{MTST_LOG_LEVEL:-info}}", netem, "${{MTST_SCENARIO:-{scenario}}}",
+              --out, "/results/${{MTST_RUN_ID:-compose}}"]
+    volumes:
+      - ${{MTST_SCENARIOS_DIR:-../scenarios}}:/app/scenarios:ro
+      - results:/results{netem_auth}
+    healthcheck:
+      # Its barrier participant token (it exits at once when the scenario has no use for it).
+      test: [CMD, python, -m, services.launcher.health, --participant, netem]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
+  gcs:
+    <<: *service
+    command: [--log-level, "${{MTST_LOG_LEVEL:-info}}", gcs, "${{MTST_SCENARIO:-{scenario}}}",
+              --out, "/results/${{MTST_RUN_ID:-compose}}"]
+    volumes:
+      - ${{MTST_SCENARIOS_DIR:-../scenarios}}:/app/scenarios:ro
+      - results:/results{gcs_auth}
+    healthcheck:
+      test: [CMD, python, -m, services.launcher.health, --participant, gcs]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+"""
+
+SECURE_GCS_AUTH = """
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: gcs
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/gcs.password
+    secrets: [ca.pem, gcs.password]"""
+
 AGENT = """\
 
   uav{i}:
@@ -290,13 +330,8 @@ AGENT = """\
 
 BODY_END = """\
 
-  # --- Not yet implemented; placeholders only (no such service exists yet) ---
-  # netem:     the network emulator, a participant of the barrier's network phase
-  #            (mtst/<run id>/clock/network, net/tx -> net/rx); until it exists the
-  #            world passes packets through unchanged.
-  # gcs:       the ground control station; the only user the router's ACL lets
-  #            publish missions on mtst/<run id>/gcs/mission/** (deploy/security/acl.json5).
-  # tracker:   target search and tracking over the UAVs' camera detections.
+  # --- Not yet implemented; placeholder only (no such service exists yet) ---
+  # tracker:   target detection and tracking over the UAVs' camera images.
 
 volumes:
   results:
@@ -309,6 +344,7 @@ def render(n: int, scenario: str, mavlink_ports: list[int], args_text: str, secu
         out += [SECURE_HEADER, SECURE_BODY_TOP.format(scenario=scenario)]
     else:
         out.append(BODY_TOP.format(scenario=scenario))
+    out.append(SUPPORT.format(scenario=scenario, netem_auth="", gcs_auth=SECURE_GCS_AUTH if secure else ""))
     for i, port in zip(range(1, n + 1), mavlink_ports):
         out.append(AGENT.format(i=i, scenario=scenario, port=port))
     out.append(SECURE_BODY_END if secure else BODY_END)

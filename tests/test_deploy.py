@@ -203,7 +203,7 @@ def test_make_compose_for_another_fleet(tmp_path):
 @BOTH
 def test_placeholders_are_comments_not_services(compose):
     text = compose.read_text()
-    for name in ("netem", "gcs", "tracker"):
+    for name in ("tracker",):
         assert re.search(rf"^  # {name}:", text, re.M), f"no commented placeholder for {name}"
         assert name not in services(compose=compose)
 

@@ -3,6 +3,7 @@
     python -m services.launcher.health --connect tcp/router:7447            # the router answers
     python -m services.launcher.health --world --connect tcp/router:7447    # the world is up
     python -m services.launcher.health --uav 3 --connect tcp/router:7447    # UAV 3 has registered
+    python -m services.launcher.health --participant gcs ...                # the GCS has registered
     python -m services.launcher.health --key 'mtst/*/world/alive' ...       # any liveliness key expr
 
 Opens a Zenoh *client* session (it listens on nothing and leaves no trace),
@@ -38,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--key", default=None, metavar="KEYEXPR", help="liveliness key expression to look for")
     what.add_argument("--world", action="store_true", help="the world server of the run is alive")
     what.add_argument("--uav", type=int, default=None, metavar="ID", help="this UAV's agent has registered")
+    what.add_argument("--participant", default=None, metavar="NAME",
+                      help="this barrier participant (netem, gcs...) has registered, for either phase")
     p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for answers (default 3)")
     p.add_argument("--quiet", action="store_true", help="print nothing")
     add_bus_arguments(p)
@@ -52,6 +55,10 @@ def key_from_args(args) -> str | None:
         return world_alive_key(run_id)
     if args.uav is not None:
         return Keys(run_id).participant_token(m.Phase.UAV, uav_node(args.uav))
+    if args.participant:
+        k = Keys(run_id)
+        return k.participant_token(m.Phase.UAV, args.participant).replace(
+            f"/{m.Phase.UAV.value}/", "/*/")
     return None
 
 
