@@ -97,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     n = sub.add_parser("netem", help="the network emulator (the barrier's network phase)")
     n.add_argument("scenario")
     n.add_argument("--out", default=None)
+    n.add_argument("--rerun", default="none", help="none | connect[=URL]: also stream the links live "
+                                                   "(DIR/network.rrd is written with --out)")
     n.add_argument("--seed", type=int, default=None)
     add_bus_arguments(n)
 
@@ -170,8 +172,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"mtst netem: {args.scenario} uses network.backend {sc.network.backend.value}; "
                       "nothing to emulate, exiting", flush=True)
                 return 0
+            mode, url = _rerun_args(args.rerun)
+            if mode == "spawn":
+                raise ScenarioError("mtst netem --rerun: spawn is the world's; use connect[=URL]")
             return serve_netem(sc, run_id_from_args(args), settings_from_args(args),
-                               Path(args.out) if args.out else None)
+                               Path(args.out) if args.out else None, mode, url)
         if args.cmd == "gcs":
             from services.gcs.service import serve as serve_gcs
 

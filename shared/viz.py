@@ -132,6 +132,16 @@ class Viz:
         self.stream.log("coverage/map", self.rr.Image(rgb))
         self.stream.log("coverage/fraction", self.rr.Scalars(fraction))
 
+    # ----- network -----
+    def links(self, segments: list, colors: list, pdr: float | None) -> None:
+        """Radio links that carried traffic in the last window, coloured by quality (``network/``)."""
+        if not self.rr:
+            return
+        rr = self.rr
+        self.stream.log("world/network/links", rr.LineStrips3D(segments, colors=colors, radii=[0.4]))
+        if pdr is not None:
+            self.stream.log("network/pdr", rr.Scalars(pdr))
+
     def scalar(self, path: str, value: float) -> None:
         if self.rr:
             self.stream.log(path, self.rr.Scalars(value))

@@ -72,6 +72,11 @@ def test_search_through_netem_and_a_gcs_out_of_range(tmp_path):
         assert links[f"gcs->uav{uid}"]["delivered"] > 0, links
         assert links[f"uav{uid}->gcs"]["delivered"] > 100, links
     assert near["coverage"]["fraction"] >= 0.99
+    assert near["network"]["phase_ms_p99"] >= near["network"]["phase_ms_p50"] > 0
+    rerun_cli = str(Path(sys.executable).with_name("rerun"))
+    printed = subprocess.run([rerun_cli, "rrd", "print", str(tmp_path / "near" / "network.rrd")], check=True,
+                             capture_output=True, text=True, timeout=120).stdout
+    assert "/world/network/links" in printed and "/network/pdr" in printed
     # A GCS 600 m away is out of radio range (250 m): the upload cannot happen and the run says so.
     far = run_to_end(write_scenario(tmp_path, "far", base="search_small", network__backend="netem",
                                     gcs__position_m=[0.0, -600.0, 2.0]), tmp_path / "far")

@@ -151,8 +151,11 @@ class Launcher:
             self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
                                   *self._seed_args(), *self._bus_args()])
         if "netem" in self.services and self.sc.network.backend == NetworkBackend.NETEM:
-            self._spawn("netem", ["netem", self.scenario_path, "--out", str(self.out), *self._seed_args(),
-                                  *self._bus_args()])
+            # The world spawns the viewer; netem streams its links into the same recording.
+            rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
+                self.rerun.partition("=")[2]
+            self._spawn("netem", ["netem", self.scenario_path, "--out", str(self.out), "--rerun", rr,
+                                  *self._seed_args(), *self._bus_args()])
         if "gcs" in self.services and self.sc.mission.kind == MissionKind.SEARCH:
             self._spawn("gcs", ["gcs", self.scenario_path, "--out", str(self.out), *self._seed_args(),
                                 *self._bus_args()])

@@ -10,6 +10,14 @@ positions at the start of k:
   3. report ``PhaseDone(k, network)`` naming the nodes that got a bundle.
 A malformed or oversized packet is counted and logged once per sender, and
 never reaches the model.
+
+Observability: ``network.json`` (per link: sent, delivered, drops by reason;
+latency percentiles; the wall-clock cost of each phase, ``phase_ms_p50/p99``,
+and of the model step alone), ``network_events.json`` (every packet's fate),
+and in Rerun (``network.rrd`` beside them, and the live viewer when given) the
+links that carried traffic in each second of simulated time, drawn between
+the nodes and coloured by their delivery ratio in that second (green 1 ...
+red 0), with the per-second PDR as a scalar.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,16 +36,25 @@ from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
+from shared.viz import Viz
 from services.netem.link import DcfLinkModel, DropReason
 
 log = logging.getLogger("mtst.netem")
 
 PARTICIPANT = "netem"
 MAX_PAYLOAD_BYTES = 2304  # 802.11 MSDU limit
+VIZ_WINDOW_NS = 1_000_000_000  # links are drawn per second of simulated time
+
+
+def quality_color(pdr: float) -> tuple[int, int, int]:
+    """Green (all delivered) through yellow to red (nothing delivered)."""
+    p = min(1.0, max(0.0, pdr))
+    return (int(round(255 * min(1.0, 2.0 * (1.0 - p)))), int(round(255 * min(1.0, 2.0 * p))), 40)
 
 
 class NetemService:
-    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None):
+    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None,
+                 rerun_mode: str = "none", rerun_url: str | None = None):
         self.sc = sc
         self.keys = Keys(run_id)
         self.bus = bus
@@ -49,6 +67,13 @@ class NetemService:
         self.bad: dict[str, int] = {}
         self.log_events: list[tuple[int, str, str, int, str, int]] = []  # (sent_ns, src, dst, seq, outcome, t_ns)
         self.steps = 0
+        self.phase_s: list[float] = []  # wall time of each network phase (model step + publishing)
+        self.model_s: list[float] = []  # of the model step alone
+        self.viz = Viz(run_id, rerun_mode, rerun_url, (out_dir / "network.rrd") if out_dir else None,
+                       process="netem")
+        self._win: dict[tuple[str, str], list[int]] = {}  # (src, dst) -> [sent, delivered] this window
+        self._win_end_ns = VIZ_WINDOW_NS
+        self._last_pos: dict[str, tuple[float, float, float]] = {}
         # Ground nodes: the GCS's antenna when a search mission has one.
         self.fixed_nodes: dict[str, tuple[float, float, float]] = {}
         if sc.mission.kind == MissionKind.SEARCH:
@@ -102,7 +127,9 @@ class NetemService:
         t0, t1 = k * period, (k + 1) * period
         packets = self.tx.pop(k, [])
         positions = self.positions.pop(k)
+        w0 = time.perf_counter()
         res = self.model.step(t0, t1, positions, packets)
+        w1 = time.perf_counter()
         self.steps += 1
         bundles: dict[str, list[m.NetDelivery]] = {}
         for d in res.deliveries:
@@ -119,6 +146,40 @@ class NetemService:
             pub.put(codec.encode(m.NetBundle(dst=dst, tick=k, sim_time_ns=t1, packets=tuple(items))))
         pub_done.put(codec.encode(m.PhaseDone(participant=PARTICIPANT, phase=m.Phase.NETWORK, tick=k,
                                               sim_time_ns=t0, delivered_to=tuple(sorted(bundles)))))
+        self.model_s.append(w1 - w0)
+        self.phase_s.append(time.perf_counter() - w0)
+        if self.viz.enabled:
+            self._viz_links(t1, positions, res)
+
+    def _viz_links(self, t_end_ns: int, positions, res) -> None:
+        """Count this step's outcomes per directed link; at each second's end draw the links."""
+        self._last_pos = positions
+        for d in res.deliveries:
+            c = self._win.setdefault((d.src, d.dst), [0, 0])
+            c[0] += 1
+            c[1] += 1
+        for dr in res.drops:
+            if dr.dst is not None and dr.dst != "*":
+                self._win.setdefault((dr.src, dr.dst), [0, 0])[0] += 1
+        if t_end_ns < self._win_end_ns:
+            return
+        # Undirected segments: both directions' counts together.
+        pairs: dict[tuple[str, str], list[int]] = {}
+        for (a, b), (n_sent, n_ok) in self._win.items():
+            c = pairs.setdefault(tuple(sorted((a, b))), [0, 0])
+            c[0] += n_sent
+            c[1] += n_ok
+        strips, colors, total = [], [], [0, 0]
+        for (a, b), (n_sent, n_ok) in sorted(pairs.items()):
+            if a in positions and b in positions and n_sent:
+                strips.append([positions[a], positions[b]])
+                colors.append(quality_color(n_ok / n_sent))
+                total[0] += n_sent
+                total[1] += n_ok
+        self.viz.at(self._win_end_ns)
+        self.viz.links(strips, colors, total[1] / total[0] if total[0] else None)
+        self._win = {}
+        self._win_end_ns += VIZ_WINDOW_NS
 
     def run(self) -> int:
         k = self.keys
@@ -161,6 +222,7 @@ class NetemService:
                 for s in subs:
                     s.undeclare()
         self.write_results()
+        self.viz.close()
         return 0
 
     def metrics(self) -> dict:
@@ -177,6 +239,8 @@ class NetemService:
             links[f"{src}->{dst}"] = {"sent": c.sent, "delivered": c.delivered,
                                       "dropped": {DropReason(r).value: n for r, n in c.dropped.items()}}
         lat_ms = np.array(lat) / 1e6 if lat else np.zeros(1)
+        ph = np.array(self.phase_s) * 1e3 if self.phase_s else np.zeros(1)
+        mo = np.array(self.model_s) * 1e3 if self.model_s else np.zeros(1)
         return {
             "backend": "netem",
             "pdr": delivered / sent if sent else None,
@@ -188,6 +252,10 @@ class NetemService:
             "malformed": dict(self.bad),
             "links": links,
             "steps": self.steps,
+            "phase_ms_p50": float(np.percentile(ph, 50)),
+            "phase_ms_p99": float(np.percentile(ph, 99)),
+            "model_step_ms_p50": float(np.percentile(mo, 50)),
+            "model_step_ms_p99": float(np.percentile(mo, 99)),
         }
 
     def write_results(self) -> None:
@@ -198,8 +266,9 @@ class NetemService:
         (self.out_dir / "network_events.json").write_text(json.dumps(self.log_events))
 
 
-def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None) -> int:
-    svc = NetemService(sc, run_id, bus, out_dir)
+def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str = "none",
+          rerun_url: str | None = None) -> int:
+    svc = NetemService(sc, run_id, bus, out_dir, rerun_mode, rerun_url)
 
     on_stop_signals(lambda _name: svc.events.put(("stop",)))
     return svc.run()
