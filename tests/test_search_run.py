@@ -106,3 +106,14 @@ def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle):
     check = subprocess.run([sys.executable, "-m", "services.cli", "check", str(sc)], cwd=ROOT, capture_output=True,
                            text=True, timeout=60)
     assert check.returncode == 2 and needle in check.stderr, check.stderr
+
+
+def test_concave_region_with_seven_uavs_is_covered(tmp_path):
+    met = run_to_end(write_scenario(tmp_path, "c7", base="search_concave7"), tmp_path / "out")
+    assert met["end_reason"] == "completed", met["_output"]
+    cov = met["coverage"]
+    assert cov["sweeps_completed"] == 7
+    assert cov["fraction"] >= 0.99, cov
+    assert min(cov["per_uav"].values()) >= 0.98, cov
+    areas = [u["subarea_m2"] for u in met["gcs"]["uavs"].values()]
+    assert max(areas) / min(areas) < 1.1, areas  # balanced
