@@ -1,11 +1,14 @@
 import math
 import time
 
+import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 from shapely.geometry import Polygon, box
+from shapely.ops import unary_union
 
-from shared.camera import Camera
-from services.gcs.decomposition import assign, decompose, plan_mission
+from shared.camera import Camera, CameraGeometryError, footprint_extent
+from services.gcs.decomposition import _CutFrames, _edges, _lsap, _strip_parts, assign, decompose, plan_mission
 from services.gcs.planning import CoveragePlanner, PaperPlanner, PlanningError
 from services.world.coverage import evaluate_coverage, sample_path
 
@@ -108,3 +111,79 @@ def test_bad_inputs():
         CoveragePlanner().plan(SUB, None, CAM, 0.0, 8.0)
     with pytest.raises(PlanningError, match="overlap"):
         CoveragePlanner(overlap=1.5)
+
+
+U_SHAPE = Polygon([(0, 0), (600, 0), (600, 600), (420, 600), (420, 200), (180, 200), (180, 600), (0, 600)])
+
+
+def test_concave_region_seven_uavs_balanced_connected_and_covered():
+    starts = [(8.0 * (i % 3), 8.0 * (i // 3)) for i in range(7)]
+    tasks = plan_mission(U_SHAPE, starts, CAM, 10.0, 8.0)
+    subs = [t.subarea for t in tasks]
+    assert len(subs) == 7 and len({id(s) for s in subs}) == 7
+    assert all(s.geom_type == "Polygon" and s.is_valid for s in subs)  # one piece each: connected
+    areas = [s.area for s in subs]
+    mean = U_SHAPE.area / 7
+    assert all(abs(a - mean) <= 0.10 * mean for a in areas)
+    assert sum(areas) == pytest.approx(U_SHAPE.area, rel=1e-6)
+    assert unary_union(subs).symmetric_difference(U_SHAPE).area <= 1e-6 * U_SHAPE.area  # a tiling
+    samples = [s for t in tasks for s in sample_path(t.plan.waypoints, 10.0, 8.0, CAM.fps)]
+    res = evaluate_coverage(U_SHAPE, samples, CAM, 0.5, subs)
+    print(f"U-shape, 7 UAVs: coverage {res.total:.5f}, worst sub-area {min(res.per_subarea):.5f}")
+    assert res.total >= 0.99
+
+
+@pytest.mark.parametrize("region, n", [(U_SHAPE, 7), (L_SHAPE, 3),
+                                       (Polygon([(0, 0), (700, 300), (500, 800), (-100, 600), (100, 300)]), 6)])
+def test_closed_form_cuts_match_bisection_reference(region, n):
+    fast = decompose(region, n, CAM, 10.0)
+    ref = decompose(region, n, CAM, 10.0, cut_method="bisect")
+    for p in fast:
+        assert min(p.symmetric_difference(q).area for q in ref) <= 1e-6 * region.area
+
+
+def test_cut_frames_area_and_perimeter_match_shapely():
+    poly = Polygon([(0, 0), (800, 0), (800, 800), (0, 800)], [[(300, 300), (500, 300), (500, 500), (300, 500)]])
+    angles = [0.0, 0.3, 1.2, math.pi / 2]
+    frames = _CutFrames(_edges(poly), angles, (400.0, 400.0))
+    cuts = frames.solve([0.25 * poly.area, 0.6 * poly.area])
+    perims = frames.perimeters(cuts)
+    for a, cut, per in zip(angles, cuts, perims):
+        parts = _strip_parts(poly, a, (400.0, 400.0), cut, frames.pad)
+        assert [p.area / poly.area for p in parts] == pytest.approx([0.25, 0.35, 0.40], abs=1e-9)
+        assert [p.length for p in parts] == pytest.approx(list(per), rel=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 8, 23])
+def test_assignment_is_exact(n):
+    rng = np.random.default_rng(n)
+    cost = rng.uniform(0, 100, (n, n))
+    cost[:, : n // 2] = np.round(cost[:, : n // 2])  # some ties
+    got = _lsap(cost)
+    assert sorted(got) == list(range(n))
+    rows, cols = linear_sum_assignment(cost)
+    assert cost[np.arange(n), got].sum() == pytest.approx(cost[rows, cols].sum(), abs=1e-9)
+
+
+def test_bad_mission_inputs_fail_before_planning():
+    starts = [(0.0, 0.0), (8.0, 0.0)]
+    bowtie = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
+    with pytest.raises(PlanningError, match="self-intersecting"):
+        plan_mission(bowtie, starts, CAM, 10.0, 8.0)
+    with pytest.raises(PlanningError, match="smaller than one camera footprint"):
+        plan_mission(box(0, 0, 10, 10), starts[:1], CAM, 10.0, 8.0)
+    with pytest.raises(PlanningError, match="use at most 13"):
+        plan_mission(box(0, 0, 100, 100), [(float(i), 0.0) for i in range(14)], CAM, 10.0, 8.0)
+    with pytest.raises(PlanningError, match="cut_method"):
+        decompose(SUB, 2, cut_method="exact")
+
+
+@pytest.mark.parametrize("planner", [CoveragePlanner(), PaperPlanner()])
+def test_impossible_tilt_raises_camera_geometry_error(planner):
+    tilt = math.radians(45)  # VFOV/2 ~ 49.4 deg: the far edge is beyond the horizon
+    with pytest.raises(CameraGeometryError, match="gimbal_pitch_from_nadir_rad"):
+        footprint_extent(CAM, 10.0, tilt)
+    with pytest.raises(CameraGeometryError, match="gimbal_pitch_from_nadir_rad"):
+        planner.plan(SUB, None, CAM, 10.0, 8.0, tilt)
+    with pytest.raises(CameraGeometryError, match="gimbal_pitch_from_nadir_rad"):
+        plan_mission(box(0, 0, 1000, 1000), [(0.0, 0.0)] * 2, CAM, 10.0, 8.0, planner, tilt)

@@ -19,8 +19,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from shapely import affinity
-from shapely.geometry import Polygon, box
+from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
 from shared.camera import Camera, footprint_extent
@@ -32,6 +33,7 @@ XY = tuple[float, float]
 #: ArduCopter's default WPNAV_ACCEL (250 cm/s^2), used as the lateral bound in turns.
 DEFAULT_LATERAL_ACCEL_M_S2 = 2.5
 _TURN_SEGMENTS = 8  # polyline segments per half-circle turn
+_POLYGON_TYPE_ID = 3  # shapely.get_type_id of a Polygon
 
 
 class PlanningError(ValueError):
@@ -84,15 +86,16 @@ def polyline_length(pts) -> float:
     return float(np.hypot(*np.diff(a, axis=0).T).sum())
 
 
+_ARC_SIN_COS = tuple((math.sin(math.pi * k / _TURN_SEGMENTS), math.cos(math.pi * k / _TURN_SEGMENTS))
+                     for k in range(1, _TURN_SEGMENTS))
+
+
 def _arc(c_u: float, c_v: float, r: float, v_from: float, bulge: float) -> list[XY]:
     """Half circle in (u, v) from (c_u, v_from) to (c_u, 2*c_v - v_from) through
     (c_u + bulge*r, c_v); interior points only."""
-    s = 1.0 if v_from > c_v else -1.0
-    pts = []
-    for k in range(1, _TURN_SEGMENTS):
-        phi = math.pi * k / _TURN_SEGMENTS
-        pts.append((c_u + bulge * r * math.sin(phi), c_v + s * r * math.cos(phi)))
-    return pts
+    br = bulge * r
+    sr = r if v_from > c_v else -r
+    return [(c_u + br * sn, c_v + sr * cs) for sn, cs in _ARC_SIN_COS]
 
 
 def _time_estimate(straight_m: float, turn_arcs_m: list[float], turn_radii_m: list[float],
@@ -268,22 +271,32 @@ class CoveragePlanner(Planner):
             return self._plan_at(area, start_xy, ext, altitude_m, speed_m_s, self.sweep_angle_rad)
         # Minimum-width direction first; for concave polygons another hull-edge
         # direction can need fewer or shorter turns, so the quickest one wins.
+        # Candidates are compared on lanes and turn statistics only; the
+        # waypoints are built for the winner.
         angle0, _ = min_width_angle(area)
         cands = [angle0] + [a for a in _hull_edge_angles(area) if abs(a - angle0) > 1e-6]
-        best: Plan | None = None
+        best: tuple[float, _Sweep] | None = None
         for a in cands:
             try:
-                p = self._plan_at(area, start_xy, ext, altitude_m, speed_m_s, a)
+                sw = self._sweep(area, ext, a)
             except PlanningError:
                 continue
-            if best is None or p.time_s < best.time_s - 1e-6:
-                best = p
+            if sw.max_out_m > self.margin_m:
+                continue
+            t = _time_estimate(sw.straight_m, sw.arcs_m, sw.radii_m, speed_m_s, self.a_lat)[0]
+            if best is None or t < best[0] - 1e-6:
+                best = (t, sw)
         if best is None:
             raise PlanningError("no sweep direction gives a valid plan (turns outside margin_m?)")
-        return best
+        return self._to_plan(best[1], start_xy, ext, altitude_m, speed_m_s)
 
     def _plan_at(self, area: Polygon, start_xy: XY | None, ext, altitude_m: float,
                  speed_m_s: float, angle: float) -> Plan:
+        """Plan with lanes along ``angle`` [rad, from +x]."""
+        return self._to_plan(self._sweep(area, ext, angle), start_xy, ext, altitude_m, speed_m_s)
+
+    def _sweep(self, area: Polygon, ext, angle: float) -> _Sweep:
+        """Lanes along ``angle`` and the route through them, without waypoints."""
         swath = ext.swath_m
         # Rotate so that lanes run along +u (x') and lanes are stacked along v (y').
         origin = area.centroid
@@ -299,78 +312,114 @@ class CoveragePlanner(Planner):
             vs = [minv + swath / 2.0 + i * s for i in range(n)]
         spacing = (vs[1] - vs[0]) if len(vs) > 1 else swath
         big = (maxu - minu) + 10.0
-        legs: list[list[tuple[float, float]]] = []  # per lane: (u_start, u_end) along +u
+        # Each lane's strip clipped with the area (GEOS rectangle clipping is
+        # several times faster than a general intersection; only bounds are used).
+        lo = [v - spacing / 2.0 for v in vs]
+        hi = [v + spacing / 2.0 for v in vs]
+        lo[0], hi[-1] = minv - 1.0, maxv + 1.0
+        pieces = np.array([shapely.clip_by_rect(rot, minu - big, a, maxu + big, b) for a, b in zip(lo, hi)],
+                          dtype=object)
+        parts, lane_of = shapely.get_parts(pieces, return_index=True)
+        keep = (shapely.get_type_id(parts) == _POLYGON_TYPE_ID) & (shapely.area(parts) > 1e-6)
+        pb = shapely.bounds(parts[keep])
+        ua, ub = pb[:, 0] - ext.near_m, pb[:, 2] - ext.far_m
+        short = ua > ub
+        ua[short] = ub[short] = 0.5 * (ua[short] + ub[short])
+        by_lane: dict[int, list[tuple[float, float]]] = {}
+        for i, a, b in zip(lane_of[keep].tolist(), ua.tolist(), ub.tolist()):
+            by_lane.setdefault(i, []).append((a, b))
+        legs: list[tuple[float, list[tuple[float, float]]]] = []  # per lane: (v, [(u_start, u_end)]), u increasing
         for i, v in enumerate(vs):
-            lo = minv - 1.0 if i == 0 else v - spacing / 2.0
-            hi = maxv + 1.0 if i == len(vs) - 1 else v + spacing / 2.0
-            piece = rot.intersection(box(minu - big, lo, maxu + big, hi))
-            parts = [g for g in getattr(piece, "geoms", [piece]) if isinstance(g, Polygon) and g.area > 1e-6]
-            segs = []
-            for g in parts:
-                a, _, b, _ = g.bounds
-                ua, ub = a - ext.near_m, b - ext.far_m
-                if ua > ub:
-                    ua = ub = 0.5 * (ua + ub)
-                segs.append((ua, ub))
-            segs = _merge(sorted(segs))
-            if segs:
-                legs.append([(v, sa, sb) for sa, sb in segs])
+            if i in by_lane:
+                legs.append((v, _merge(sorted(by_lane[i]))))
         if not legs:
             raise PlanningError("area produced no lanes")
-        uv: list[XY] = []
-        straight = 0.0
-        arcs: list[float] = []
-        radii: list[float] = []
-        forward = True
-        max_out = 0.0
-        prev_end: tuple[float, float] | None = None  # (u, v)
-        for lane in legs:
-            v = lane[0][0]
-            segs = [(a, b) for _, a, b in lane]
-            if forward:
-                u_first, u_last = segs[0][0], segs[-1][1]
-            else:
-                u_first, u_last = segs[-1][1], segs[0][0]
-            if prev_end is not None:
-                pu, pv = prev_end
-                r = abs(v - pv) / 2.0
-                bulge = 1.0 if not forward else -1.0  # previous lane went +u if now going -u
-                u_t = max(pu, u_first) if bulge > 0 else min(pu, u_first)
-                if abs(u_t - pu) > 1e-9:
-                    uv.append((u_t, pv))
-                    straight += abs(u_t - pu)
-                uv += _arc(u_t, 0.5 * (pv + v), r, pv, bulge)
-                arcs.append(math.pi * r)
-                radii.append(r)
-                if abs(u_t - u_first) > 1e-9:
-                    uv.append((u_t, v))
-                    straight += abs(u_t - u_first)
-                edge = maxu if bulge > 0 else minu
-                max_out = max(max_out, bulge * (u_t + bulge * r - edge))
-            uv.append((u_first, v))
-            uv.append((u_last, v))
-            straight += abs(u_last - u_first)
-            prev_end = (u_last, v)
-            forward = not forward
-        pts: list[XY] = []
-        ca, sa = math.cos(angle), math.sin(angle)
-        ox, oy = origin.x, origin.y
-        for u, v in uv:
-            du, dv = u - ox, v - oy
-            pts.append((ox + ca * du - sa * dv, oy + sa * du + ca * dv))
-        pts = _dedupe(pts)
-        if max_out > self.margin_m:
+        sw = _Sweep(angle=angle, origin_xy=(origin.x, origin.y), min_u=minu, max_u=maxu,
+                    spacing_m=spacing, legs=legs)
+        _route(sw, None)
+        return sw
+
+    def _to_plan(self, sw: _Sweep, start_xy: XY | None, ext, altitude_m: float, speed_m_s: float) -> Plan:
+        if sw.max_out_m > self.margin_m:
             raise PlanningError(
-                f"turns reach {max_out:.1f} m outside the area, more than margin_m={self.margin_m} m")
+                f"turns reach {sw.max_out_m:.1f} m outside the area, more than margin_m={self.margin_m} m")
+        uv: list[XY] = []
+        _route(sw, uv)
+        ca, sa = math.cos(sw.angle), math.sin(sw.angle)
+        ox, oy = sw.origin_xy
+        d = np.asarray(uv) - (ox, oy)
+        pts = _dedupe(np.column_stack([ox + ca * d[:, 0] - sa * d[:, 1], oy + sa * d[:, 0] + ca * d[:, 1]]))
         variants = [pts, pts[::-1]]
         pts, transit = _pick_start(variants, start_xy)
-        t, vt = _time_estimate(straight, arcs, radii, speed_m_s, self.a_lat)
-        length = straight + sum(arcs)
+        t, vt = _time_estimate(sw.straight_m, sw.arcs_m, sw.radii_m, speed_m_s, self.a_lat)
+        length = sw.straight_m + sum(sw.arcs_m)
         return Plan(waypoints=pts, length_m=length, time_s=t, path_length_m=polyline_length(pts),
-                    lanes=len(legs), turns=len(arcs), spacing_m=spacing, sweep_angle_rad=angle,
+                    lanes=len(sw.legs), turns=len(sw.arcs_m), spacing_m=sw.spacing_m, sweep_angle_rad=sw.angle,
                     altitude_m=altitude_m, speed_m_s=speed_m_s, turn_speed_m_s=vt,
-                    transit_m=transit, max_outside_m=max_out, planner=self.name,
-                    extras={"swath_m": swath, "overlap": self.overlap})
+                    transit_m=transit, max_outside_m=sw.max_out_m, planner=self.name,
+                    extras={"swath_m": ext.swath_m, "overlap": self.overlap})
+
+
+@dataclass
+class _Sweep:
+    """Boustrophedon layout in the sweep frame (u along the lanes, v across,
+    rotated by ``angle`` [rad] about ``origin_xy`` [m, world]) and its route
+    statistics (filled by :func:`_route`): straight length [m], turn arc
+    lengths and radii [m], furthest turn excursion beyond the area [m]."""
+
+    angle: float
+    origin_xy: XY
+    min_u: float
+    max_u: float
+    spacing_m: float
+    legs: list[tuple[float, list[tuple[float, float]]]]
+    straight_m: float = 0.0
+    arcs_m: list[float] = field(default_factory=list)
+    radii_m: list[float] = field(default_factory=list)
+    max_out_m: float = 0.0
+
+
+def _route(sw: _Sweep, uv: list[XY] | None) -> None:
+    """Fly the legs alternately forward and back, with half-circle turns between
+    lanes; sets the route statistics of ``sw`` and, when ``uv`` is a list,
+    appends the (u, v) waypoints to it."""
+    straight = 0.0
+    arcs: list[float] = []
+    radii: list[float] = []
+    forward = True
+    max_out = 0.0
+    prev_end: tuple[float, float] | None = None  # (u, v)
+    for v, segs in sw.legs:
+        if forward:
+            u_first, u_last = segs[0][0], segs[-1][1]
+        else:
+            u_first, u_last = segs[-1][1], segs[0][0]
+        if prev_end is not None:
+            pu, pv = prev_end
+            r = abs(v - pv) / 2.0
+            bulge = 1.0 if not forward else -1.0  # previous lane went +u if now going -u
+            u_t = max(pu, u_first) if bulge > 0 else min(pu, u_first)
+            if abs(u_t - pu) > 1e-9:
+                straight += abs(u_t - pu)
+                if uv is not None:
+                    uv.append((u_t, pv))
+            if uv is not None:
+                uv += _arc(u_t, 0.5 * (pv + v), r, pv, bulge)
+            arcs.append(math.pi * r)
+            radii.append(r)
+            if abs(u_t - u_first) > 1e-9:
+                straight += abs(u_t - u_first)
+                if uv is not None:
+                    uv.append((u_t, v))
+            edge = sw.max_u if bulge > 0 else sw.min_u
+            max_out = max(max_out, bulge * (u_t + bulge * r - edge))
+        if uv is not None:
+            uv.append((u_first, v))
+            uv.append((u_last, v))
+        straight += abs(u_last - u_first)
+        prev_end = (u_last, v)
+        forward = not forward
+    sw.straight_m, sw.arcs_m, sw.radii_m, sw.max_out_m = straight, arcs, radii, max_out
 
 
 def _hull_edge_angles(area: Polygon, limit: int = 16) -> list[float]:
@@ -400,9 +449,8 @@ def _merge(segs: list[tuple[float, float]]) -> list[tuple[float, float]]:
     return out
 
 
-def _dedupe(pts: list[XY]) -> list[XY]:
-    out: list[XY] = []
-    for p in pts:
-        if not out or math.dist(out[-1], p) > 1e-6:
-            out.append((float(p[0]), float(p[1])))
-    return out
+def _dedupe(pts: np.ndarray) -> list[XY]:
+    """(k, 2) points [m] without consecutive repeats (closer than 1 um), as tuples."""
+    keep = np.ones(len(pts), dtype=bool)
+    keep[1:] = np.hypot(*np.diff(pts, axis=0).T) > 1e-6
+    return list(map(tuple, pts[keep].tolist()))
