@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from shared.bus import add_bus_arguments, add_security_arguments, run_id_from_args, settings_from_args
-from shared.scenario import MissionKind, NetworkBackend, ScenarioError, load_scenario, scenario_json_schema
+from shared.scenario import MissionKind, ScenarioError, load_scenario, scenario_json_schema
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
 
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             from services.netem.service import serve as serve_netem
 
             sc = load(args.scenario, args.seed)
-            if sc.network.backend != NetworkBackend.NETEM:
+            if not sc.network.emulated:
                 print(f"mtst netem: {args.scenario} uses network.backend {sc.network.backend.value}; "
                       "nothing to emulate, exiting", flush=True)
                 return 0

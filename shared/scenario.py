@@ -257,15 +257,23 @@ class Target(_Section):
 class NetworkBackend(str, Enum):
     PASSTHROUGH = "passthrough"
     NETEM = "netem"
+    NS3 = "ns3"
 
 
 class Network(_Section):
     backend: NetworkBackend = Field(
         NetworkBackend.PASSTHROUGH,
         description="'passthrough': the world hands every packet over at the next tick; "
-        "'netem': the network emulator (802.11b, 250 m range) is the network phase",
+        "'netem': the network emulator (802.11b, 250 m range) is the network phase; "
+        "'ns3': the same service stepping ns-3's 802.11b instead of its own link model "
+        "(pip install 'cf-uavs-mtst[ns3]')",
     )
     seed_offset: int = Field(1000, ge=0, description="The emulator's random stream is seeded with seed + this")
+
+    @property
+    def emulated(self) -> bool:
+        """Whether the network-emulator service is the network phase."""
+        return self.backend != NetworkBackend.PASSTHROUGH
 
 
 class Rerun(_Section):

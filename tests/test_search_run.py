@@ -117,3 +117,13 @@ def test_concave_region_with_seven_uavs_is_covered(tmp_path):
     assert min(cov["per_uav"].values()) >= 0.98, cov
     areas = [u["subarea_m2"] for u in met["gcs"]["uavs"].values()]
     assert max(areas) / min(areas) < 1.1, areas  # balanced
+
+
+def test_search_through_the_ns3_backend(tmp_path):
+    pytest.importorskip("ns", reason="the optional ns-3 backend: pip install 'cf-uavs-mtst[ns3]'")
+    met = run_to_end(write_scenario(tmp_path, "ns3", base="search_small", network__backend="ns3"), tmp_path / "out")
+    assert met["end_reason"] == "completed", met["_output"]
+    net = met["network"]
+    assert net["link_model"] == "ns3" and net["links"]["gcs->uav1"]["delivered"] > 0, net
+    assert 0.30 < net["latency_ms_p50"] < 0.70, net
+    assert met["coverage"]["fraction"] >= 0.99

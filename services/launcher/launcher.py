@@ -10,6 +10,7 @@ world's end, on Ctrl-C or on SIGTERM every child is stopped and waited for.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import json
 import logging
 import os
@@ -150,7 +151,7 @@ class Launcher:
         if "world" in self.services:
             self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
                                   *self._seed_args(), *self._bus_args()])
-        if "netem" in self.services and self.sc.network.backend == NetworkBackend.NETEM:
+        if "netem" in self.services and self.sc.network.emulated:
             # The world spawns the viewer; netem streams its links into the same recording.
             rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
                 self.rerun.partition("=")[2]
@@ -315,6 +316,9 @@ def launch(args) -> int:
         from services.gcs.search import plan_search
 
         plan_search(sc)  # an unplannable search fails here, naming the cause, before any process starts
+    if sc.network.backend == NetworkBackend.NS3 and importlib.util.find_spec("ns") is None:
+        raise ScenarioError("network.backend: ns3 needs ns-3's Python bindings: pip install 'cf-uavs-mtst[ns3]' "
+                            "(or pip install 'ns3>=3.44,<3.45')")
     known = {"router", "world", "netem", "gcs", "agents"}
     services = set(known) if not args.only else set(args.only.split(","))
     unknown = services - known

@@ -35,7 +35,7 @@ from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
-from shared.scenario import MissionKind, Scenario
+from shared.scenario import MissionKind, NetworkBackend, Scenario
 from shared.viz import Viz
 from services.netem.link import DcfLinkModel, DropReason
 
@@ -59,7 +59,13 @@ class NetemService:
         self.keys = Keys(run_id)
         self.bus = bus
         self.out_dir = out_dir
-        self.model = DcfLinkModel(seed=sc.seed + sc.network.seed_offset)
+        seed = sc.seed + sc.network.seed_offset
+        if sc.network.backend == NetworkBackend.NS3:
+            from services.netem.ns3_backend import Ns3LinkModel
+
+            self.model = Ns3LinkModel(seed=seed)
+        else:
+            self.model = DcfLinkModel(seed=seed)
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.tx: dict[int, list[m.NetPacket]] = {}
         self.positions: dict[int, dict[str, tuple[float, float, float]]] = {}
@@ -243,6 +249,7 @@ class NetemService:
         mo = np.array(self.model_s) * 1e3 if self.model_s else np.zeros(1)
         return {
             "backend": "netem",
+            "link_model": "ns3" if self.sc.network.backend == NetworkBackend.NS3 else "dcf",
             "pdr": delivered / sent if sent else None,
             "latency_ms_p50": float(np.percentile(lat_ms, 50)),
             "latency_ms_p95": float(np.percentile(lat_ms, 95)),

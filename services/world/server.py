@@ -36,7 +36,7 @@ from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
-from shared.scenario import LossPolicy, MissionKind, NetworkBackend, Scenario
+from shared.scenario import LossPolicy, MissionKind, Scenario
 from shared.viz import Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
@@ -83,7 +83,7 @@ class WorldServer:
         self.counters = Counters()
         self.uav_of = {uav_node(i): i for i in range(1, sc.uavs.count + 1)}
         self.expected = set(self.uav_of)
-        if sc.network.backend == NetworkBackend.NETEM:
+        if sc.network.emulated:
             self.expected.add("netem")
         self.search_plan = None
         if sc.mission.kind == MissionKind.SEARCH:
