@@ -167,3 +167,57 @@ def paper_gdx_gdy(alt: float, aog: float, xaov: float, yaov: float) -> tuple[flo
     gdx = alt * math.tan(aog + 0.5 * xaov) - alt * math.tan(aog - 0.5 * xaov)
     gdy = alt * math.tan(aog + 0.5 * yaov) - alt * math.tan(aog - 0.5 * yaov)
     return gdx, gdy
+
+
+# ----------------------------------------------------------------------------- image geometry
+# OpenCV's camera frame: x right in the image, y down, z along the optical axis.
+# Pixel coordinates are continuous, (0, 0) the top-left corner of the top-left
+# pixel, (width_px, height_px) the bottom-right corner; the principal point is
+# the image centre. Image "up" is the footprint's far (front) edge, image left
+# its left edge when looking along ``yaw_rad``: the same corners as
+# :func:`footprint_corners`.
+
+def camera_rotation(yaw_rad: float, gimbal_pitch_from_nadir_rad: float) -> np.ndarray:
+    """(3, 3) rotation whose columns are the camera frame's x, y, z axes in world ENU."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(gimbal_pitch_from_nadir_rad), math.sin(gimbal_pitch_from_nadir_rad)
+    axis = np.array([sp * cy, sp * sy, -cp])
+    right = np.array([sy, -cy, 0.0])
+    up = np.array([cp * cy, cp * sy, sp])
+    return np.column_stack([right, -up, axis])
+
+
+def intrinsics(camera: Camera) -> np.ndarray:
+    """(3, 3) pinhole matrix K [px]: fx, fy from the fields of view, principal point at the centre."""
+    fx = camera.width_px / 2.0 / math.tan(camera.hfov_rad / 2.0)
+    fy = camera.height_px / 2.0 / math.tan(camera.vfov_rad / 2.0)
+    return np.array([[fx, 0.0, camera.width_px / 2.0], [0.0, fy, camera.height_px / 2.0], [0.0, 0.0, 1.0]])
+
+
+def project(points_enu, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float,
+            camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """World points (k, 3) -> pixel coordinates (k, 2) and depth along the optical axis (k,) [m].
+    Points behind the camera have depth <= 0 (their pixels are meaningless)."""
+    p = np.atleast_2d(np.asarray(points_enu, dtype=float)) - np.asarray(position_enu, dtype=float)
+    pc = p @ camera_rotation(yaw_rad, gimbal_pitch_from_nadir_rad)  # world -> camera: R^T p
+    z = pc[:, 2]
+    k = intrinsics(camera)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.column_stack([k[0, 0] * pc[:, 0] / z + k[0, 2], k[1, 1] * pc[:, 1] / z + k[1, 2]])
+    return uv, z
+
+
+def pixel_to_ground(uv, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float, camera: Camera,
+                    ground_z_m: float = 0.0) -> np.ndarray:
+    """Pixels (k, 2) -> points (k, 3) where their rays meet the plane z = ``ground_z_m`` [m, world ENU].
+    Rays that do not go down to the plane give NaN rows."""
+    uv = np.atleast_2d(np.asarray(uv, dtype=float))
+    k = intrinsics(camera)
+    rays_c = np.column_stack([(uv[:, 0] - k[0, 2]) / k[0, 0], (uv[:, 1] - k[1, 2]) / k[1, 1], np.ones(len(uv))])
+    rays = rays_c @ camera_rotation(yaw_rad, gimbal_pitch_from_nadir_rad).T
+    o = np.asarray(position_enu, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ground_z_m - o[2]) / rays[:, 2]
+    out = o + t[:, None] * rays
+    out[~(t > 0)] = np.nan
+    return out

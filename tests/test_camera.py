@@ -46,3 +46,23 @@ def test_camera_from_sensor_and_paper_formulas():
     assert paper_gdx_gdy(10.0, math.radians(30), x, y)[0] < 0
     with pytest.raises(ValueError, match="hfov_rad"):
         Camera(hfov_rad=4.0)
+
+
+def test_image_geometry_matches_the_footprint():
+    """Image corners project onto the footprint corners (rear-left = bottom-left ...) and back."""
+    import numpy as np
+
+    from shared.camera import footprint_corners, pixel_to_ground, project
+
+    cam = Camera()
+    corners_px = [[0, 480], [640, 480], [640, 0], [0, 0]]
+    for yaw, pitch in [(0.3, 0.0), (1.2, 0.4), (-2.0, 0.7)]:
+        pos = (10.0, 20.0, 12.0)
+        c = footprint_corners(pos, yaw, pitch, cam)
+        uv, depth = project(np.column_stack([c, np.zeros(4)]), pos, yaw, pitch, cam)
+        assert np.allclose(uv, corners_px, atol=1e-6) and (depth > 0).all()
+        assert np.allclose(pixel_to_ground(corners_px, pos, yaw, pitch, cam)[:, :2], c)
+        centre = pixel_to_ground([[320, 240]], pos, yaw, pitch, cam)[0]
+        assert np.isclose(np.hypot(centre[0] - pos[0], centre[1] - pos[1]), 12.0 * math.tan(pitch))
+    # A pixel above the horizon has no ground point.
+    assert np.isnan(pixel_to_ground([[320, 0]], (0, 0, 10), 0.0, 1.3, cam)).all()
