@@ -128,7 +128,9 @@ class Agent:
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
-        self.next_beacon_ns = 0
+        # Beacons of different UAVs are spread over the whole period (golden-ratio phases), as
+        # free-running radios are; all in the same tick they would contend for the channel at once.
+        self.next_beacon_ns = int(((uav_id * 0.6180339887498949) % 1.0) * BEACON_PERIOD_NS)
         self.neighbours: dict[int, m.Beacon] = {}
         self.beacons_heard = 0
         self.malformed = 0
