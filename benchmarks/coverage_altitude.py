@@ -2,6 +2,7 @@
 
     python benchmarks/coverage_altitude.py [--altitudes 5,10,15,20,30] [--cell 0.5]
                                            [--uavs 9] [--jobs 2] [--json OUT]
+    python benchmarks/coverage_altitude.py --flown [--altitudes ...] [--json OUT]
 
 Paper scenario: region (0,0)-(1000,1000) m, UAVs starting on an 8 m grid at the
 origin, 8 m/s, default camera (640x480, 2.0 rad HFOV, nadir, 30 fps). For each
@@ -11,8 +12,11 @@ sampled at the camera frame rate (:func:`services.world.coverage.sample_path`)
 and rasterised with :class:`CoverageGrid` (whole region and per sub-area).
 
 This samples the *planned* waypoint path flown at constant speed, transit from
-the start excluded; the figure for the *flown* trajectory (autopilot tracking,
-turns, altitude holds) comes from whole runs.
+the start excluded. ``--flown`` instead runs the whole paper scenario
+(`mtst run scenarios/paper.yaml`, the GCS uploading the missions over
+MAVLink) once per altitude and planner and reports the world's coverage of the
+*flown* trajectories and each UAV's measured sweep time (slow: a 10 m run is
+about 3 minutes of wall time on 2 cores, a 5 m run twice that).
 
 Columns: coverage of the region [%]; the worst UAV's sub-area coverage [%]
 (seen by any UAV); planned sweep time = max over UAVs of the planner's estimate
@@ -72,6 +76,51 @@ def evaluate(altitude_m: float, planner_name: str, n_uavs: int, cell_m: float) -
     }
 
 
+def flown(altitudes: list[float], json_out: Path | None) -> None:
+    import os
+    import subprocess
+    import tempfile
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    base = yaml.safe_load((root / "scenarios" / "paper.yaml").read_text())
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        for alt in altitudes:
+            for name in PLANNERS:
+                data = json.loads(json.dumps(base))
+                data["name"] = f"alt{alt:g}{name}"
+                data["mission"]["altitude_m"] = alt
+                data["search"]["planner"] = name
+                data["timing"]["duration_s"] = 2400
+                sc = Path(td) / f"{data['name']}.yaml"
+                sc.write_text(yaml.safe_dump(data))
+                out = Path(td) / data["name"]
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
+                                "--rerun", "none"], cwd=root, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+                met = json.loads((out / "metrics.json").read_text())
+                cov = met.get("coverage", {})
+                times = [t for t in cov.get("search_time_s", {}).values() if t is not None]
+                rows.append({"altitude_m": alt, "planner": name, "end_reason": met["end_reason"],
+                             "coverage_pct": 100 * cov.get("fraction", float("nan")),
+                             "min_uav_pct": 100 * min(cov.get("per_uav", {"": float("nan")}).values()),
+                             "sweep_time_s_max": max(times) if times else None,
+                             "sweeps": cov.get("sweeps_completed"), "sim_s": met["sim_time_s"],
+                             "wall_s": time.perf_counter() - t0})
+                print(rows[-1], flush=True)
+    print("\n9 UAVs, 1000 x 1000 m, 8 m/s, flown trajectories (whole runs), camera frames at 30 fps, 0.5 m cells\n")
+    print("| altitude [m] | planner | coverage [%] | min per-UAV [%] | sweep time max [s] | sweeps | run end |")
+    print("|---:|---|---:|---:|---:|---:|---|")
+    for r in rows:
+        st = f"{r['sweep_time_s_max']:.1f}" if r["sweep_time_s_max"] is not None else "-"
+        print(f"| {r['altitude_m']:g} | {r['planner']} | {r['coverage_pct']:.2f} | {r['min_uav_pct']:.2f} | {st} "
+              f"| {r['sweeps']} | {r['end_reason']} |")
+    if json_out:
+        json_out.write_text(json.dumps(rows, indent=2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--altitudes", default="5,10,15,20,30", help="comma-separated altitudes [m]")
@@ -79,6 +128,7 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, default=9, help="number of UAVs")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--json", type=Path, metavar="OUT", help="also write the rows as JSON to OUT")
+    ap.add_argument("--flown", action="store_true", help="whole runs of the paper scenario instead (slow)")
     args = ap.parse_args()
     try:
         altitudes = [float(a) for a in args.altitudes.split(",") if a.strip()]
@@ -91,6 +141,9 @@ def main() -> None:
     if args.uavs < 1 or args.jobs < 1:
         ap.error(f"--uavs={args.uavs} and --jobs={args.jobs} must be >= 1")
 
+    if args.flown:
+        flown(altitudes, args.json)
+        return
     configs = [(alt, name, args.uavs, args.cell) for alt in altitudes for name in PLANNERS]
     t0 = time.perf_counter()
     if args.jobs == 1:
