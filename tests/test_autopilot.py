@@ -449,3 +449,25 @@ def test_leaning_vehicle_may_not_arm():
         ap.step(Sensors(**{**s.__dict__, "sim_time_ns": k * f.sc.period_ns, "quaternion_wxyz": q}))
     ap.set_mode(Mode.GUIDED)
     assert ap.arm() == (FAILED, "PreArm: Leaning")
+
+
+def test_low_battery_rtl_then_critical_land_and_remaining_time():
+    # A 2 Wh pack: about 48 s of hover at ~150 W, so both failsafes come within a minute.
+    f = Flight(uavs={"count": 1, "airframe": {"battery_capacity_wh": 2.0}})
+    ap = f.ap
+    ap.params["BATT_CAPACITY"] = 2.0
+    f.take_off(8.0, settle_s=6.0)
+    left = ap.battery_time_remaining_s
+    soc = ap.sensors.battery_remaining
+    # Hover power ~150 W: the estimate is what is left of 2 Wh at that draw.
+    assert left == pytest.approx(soc * 2.0 * 3600.0 / 150.0, rel=0.2)
+    assert ap.battery_range_m == pytest.approx(left * ap.params["WPNAV_SPEED"] / 100.0)
+    assert ap.reposition(ap.home_enu + np.array([30.0, 0.0, 8.0])) == (ACCEPTED, "")
+    assert f.run(60.0, until=lambda: ap.mode == Mode.RTL)
+    assert ap.sensors.battery_remaining <= 0.20 + 1e-3
+    assert [t for t in f.texts() if t.startswith("Battery low")], f.texts()
+    assert f.run(60.0, until=lambda: ap.mode == Mode.LAND)
+    assert ap.sensors.battery_remaining <= 0.10 + 1e-3
+    assert [t for t in f.texts() if t.startswith("Battery critical")]
+    assert f.run(60.0, until=lambda: not ap.armed)
+    assert ap.landed

@@ -61,6 +61,7 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
     p["FENCE_RADIUS"] = float(sc.geofence.radius_m)
     p["FENCE_ALT_MAX"] = float(sc.geofence.alt_max_m)
     p["WPNAV_SPEED"] = float(sc.mission.speed_m_s * 100.0)
+    p["BATT_CAPACITY"] = float(sc.uavs.airframe.battery_capacity_wh)
 
 
 def mission_plan(sc: Scenario, uav_id: int):

@@ -248,7 +248,11 @@ class Autopilot:
         "FENCE_RADIUS": 300.0,  # m around home
         "FENCE_ALT_MAX": 100.0,  # m above home
         "ANGLE_MAX": 3000.0,  # cdeg lean angle limit
-        "BATT_LOW": 20.0,  # pct of capacity: arming refused at or below
+        "BATT_LOW": 20.0,  # pct of capacity: arming refused at or below; in flight the low failsafe
+        "BATT_CRT": 10.0,  # pct of capacity: critical failsafe
+        "BATT_FS_LOW_ACT": 2.0,  # low-battery action: 0 none, 1 LAND, 2 RTL (ArduCopter's numbering)
+        "BATT_FS_CRT_ACT": 1.0,  # critical-battery action: 0 none, 1 LAND, 2 RTL
+        "BATT_CAPACITY": 36.6,  # Wh usable when full (for the remaining-time estimate)
         "PSC_POSXY_P": 1.5,
         "PSC_VELXY_P": 4.0,
         "PSC_VELXY_I": 1.0,
@@ -311,6 +315,7 @@ class Autopilot:
         self._mission_done = False
         self._speed_override: float | None = None  # DO_CHANGE_SPEED, m/s, until the next mode change
         self._fence_tripped = False
+        self._batt_failsafe: set[str] = set()  # failsafes taken this flight
         self._gimbal = 0.0
         self._last_motors = (0.0, 0.0, 0.0, 0.0)
 
@@ -430,6 +435,7 @@ class Autopilot:
         self._ground_since_ns = self._now_ns
         self._touch_ns = self._air_ns = None
         self._fence_tripped = False
+        self._batt_failsafe: set[str] = set()  # failsafes taken this flight
         self.ctrl.reset()
         if s is not None:
             self._set_home(self._pos)
@@ -836,6 +842,7 @@ class Autopilot:
             return self._last_motors, self._gimbal
         if self._flying():
             self._fence_check()
+            self._battery_check()
 
         mode = self.mode
         if mode == Mode.GUIDED:
@@ -987,6 +994,44 @@ class Autopilot:
             self.mode = Mode.RTL
             self._speed_override = None
             self._enter_mode(Mode.RTL)
+
+    def _battery_check(self) -> None:
+        """Low and critical battery failsafes, once each per flight (ArduCopter's BATT_FS_*_ACT)."""
+        s = self.sensors
+        if s is None:
+            return
+        pct = s.battery_remaining * 100.0
+        for level, threshold, act in (("critical", "BATT_CRT", "BATT_FS_CRT_ACT"), ("low", "BATT_LOW", "BATT_FS_LOW_ACT")):
+            if pct > self._p(threshold) or level in self._batt_failsafe:
+                continue
+            self._batt_failsafe.add(level)
+            if level == "critical":
+                self._batt_failsafe.add("low")
+            action = int(self._p(act))
+            new = {1: Mode.LAND, 2: Mode.RTL}.get(action)
+            self._text(f"Battery {level} ({pct:.0f}%)" + (f", {new.name}" if new else ""), SEV_CRITICAL)
+            if new is not None and self.mode != new and not (new == Mode.RTL and self.mode == Mode.LAND):
+                self.mode = new
+                self._speed_override = None
+                self._enter_mode(new)
+            return
+
+    @property
+    def battery_time_remaining_s(self) -> float | None:
+        """Flight time left at the present power draw [s] (None before the first sample or at zero power)."""
+        s = self.sensors
+        if s is None:
+            return None
+        power_w = s.battery_voltage_v * s.battery_current_a
+        if power_w <= 1.0:
+            return None
+        return s.battery_remaining * self._p("BATT_CAPACITY") * 3600.0 / power_w
+
+    @property
+    def battery_range_m(self) -> float | None:
+        """Distance left at the present power draw and cruise speed [m]."""
+        t = self.battery_time_remaining_s
+        return None if t is None else t * self._speed_xy()
 
     # ----- mode runners (set the position target / feed-forward) -----
     def _follow(self, track: Track) -> None:

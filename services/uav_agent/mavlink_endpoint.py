@@ -1549,7 +1549,16 @@ class MavlinkEndpoint:
         return mav.MAVLink_battery_status_message(
             0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
             max(-1, min(int(round(s.battery_current_a * 100)), 32767)), -1, -1,
-            int(round(s.battery_remaining * 100)), 0, mav.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
+            int(round(s.battery_remaining * 100)), int(round(self.ap.battery_time_remaining_s or 0)),
+            self._charge_state(s.battery_remaining), [0] * 4, 0, 0)
+
+    def _charge_state(self, remaining: float) -> int:
+        pct = remaining * 100.0
+        if pct <= self.ap.params.get("BATT_CRT", 10.0):
+            return mav.MAV_BATTERY_CHARGE_STATE_CRITICAL
+        if pct <= self.ap.params.get("BATT_LOW", 20.0):
+            return mav.MAV_BATTERY_CHARGE_STATE_LOW
+        return mav.MAV_BATTERY_CHARGE_STATE_OK
 
     def _autopilot_version(self):
         return mav.MAVLink_autopilot_version_message(
