@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -242,16 +242,176 @@ class Wind(_Section):
 class TargetMotion(str, Enum):
     RANDOM_WAYPOINTS = "random_waypoints"
     STILL = "still"
+    WAYPOINTS = "waypoints"
+    RANDOM_TURNS = "random_turns"
+    STOP_AND_GO = "stop_and_go"
+
+
+class TargetKind(str, Enum):
+    PEDESTRIAN = "pedestrian"
+    VEHICLE = "vehicle"
+
+
+XY = tuple[float, float]
+Rgb = tuple[
+    Annotated[float, Field(ge=0.0, le=1.0)], Annotated[float, Field(ge=0.0, le=1.0)],
+    Annotated[float, Field(ge=0.0, le=1.0)],
+]
+
+
+def _check_range(rng: tuple[float, float] | None, name: str, lo_min: float = 0.0, strict: bool = False) -> None:
+    """A (min, max) pair: min <= max and min >= lo_min (> lo_min when strict); the message names the field."""
+    if rng is None:
+        return
+    lo, hi = rng
+    if strict and not lo > lo_min or not strict and not lo >= lo_min:
+        raise ValueError(f"{name}: min {lo} must be {'>' if strict else '>='} {lo_min}")
+    if hi < lo:
+        raise ValueError(f"{name}: max {hi} is below min {lo}")
+
+
+def _check_box(box: tuple[XY, XY], name: str) -> None:
+    (x0, y0), (x1, y1) = box
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"{name}: need x_min < x_max and y_min < y_max, got {box}")
 
 
 class Target(_Section):
+    """One ground target, moved kinematically by the world (no physics cost).
+
+    Motion models (``motion``): ``still``; ``random_waypoints``: straight legs to goals drawn
+    uniformly in ``area_m``; ``waypoints``: straight legs through ``waypoints_m`` (then back to
+    the first when ``loop``, else it stops at the last); ``random_turns``: constant speed, the
+    heading a random walk (``heading_noise_rad_per_sqrt_s``), reflected at the ``area_m`` edges;
+    ``stop_and_go``: walks for a duration drawn from ``walk_s``, stands for one drawn from
+    ``stand_s``, and again; it walks through ``waypoints_m`` when given, else to random goals in
+    ``area_m``. ``speed_range_m_s``, when given, draws the speed of each leg / walk uniformly
+    in [min, max] instead of ``speed_m_s``. Every draw comes from the scenario seed.
+    """
+
     motion: TargetMotion = Field(TargetMotion.RANDOM_WAYPOINTS, description="Scripted motion model")
+    kind: TargetKind = Field(
+        TargetKind.PEDESTRIAN,
+        description="'pedestrian': articulated walking figure of height_m; 'vehicle': car, 4.5 x 1.8 x 1.5 m",
+    )
     start_m: tuple[float, float] = Field((30.0, 30.0), description="Start position, world ENU x, y [m]")
     speed_m_s: float = Field(1.4, ge=0, le=40, description="Walking speed [m/s]")
+    speed_range_m_s: tuple[float, float] | None = Field(
+        None, description="(min, max) speed drawn per leg / walk phase, overrides speed_m_s [m/s]"
+    )
     area_m: tuple[tuple[float, float], tuple[float, float]] = Field(
         ((-100.0, -100.0), (100.0, 100.0)),
         description="Box the random waypoints are drawn in: ((x_min, y_min), (x_max, y_max)) [m]",
     )
+    waypoints_m: tuple[XY, ...] = Field(
+        (), description="'waypoints' / 'stop_and_go': goals in order, world ENU x, y [m]"
+    )
+    loop: bool = Field(True, description="'waypoints': after the last waypoint head for the first again")
+    heading_noise_rad_per_sqrt_s: float = Field(
+        0.5, ge=0, le=10,
+        description="'random_turns': heading random walk, std. dev. of the heading change over 1 s "
+        "[rad/sqrt(s)]",
+    )
+    walk_s: tuple[float, float] = Field((10.0, 30.0), description="'stop_and_go': (min, max) walk duration [s]")
+    stand_s: tuple[float, float] = Field((3.0, 15.0), description="'stop_and_go': (min, max) stand duration [s]")
+    height_m: float = Field(1.75, ge=1.0, le=2.3, description="Pedestrian height [m]")
+    stride_m: float = Field(
+        1.4, gt=0.2, le=4.0,
+        description="Pedestrian gait cycle length (two steps) [m]; gait phase = distance walked / stride_m",
+    )
+    shirt_rgb: Rgb = Field((0.85, 0.2, 0.2), description="Pedestrian shirt / upper-body colour, linear RGB 0..1")
+    trousers_rgb: Rgb = Field((0.15, 0.18, 0.35), description="Pedestrian trousers colour, RGB 0..1")
+    skin_rgb: Rgb = Field((0.9, 0.75, 0.6), description="Pedestrian skin (head, hands) colour, RGB 0..1")
+    vehicle_rgb: Rgb = Field((0.75, 0.75, 0.78), description="Vehicle body colour, RGB 0..1")
+
+    @model_validator(mode="after")
+    def _motion_fields(self) -> "Target":
+        _check_range(self.speed_range_m_s, "speed_range_m_s")
+        if self.speed_range_m_s is not None and self.speed_range_m_s[1] > 40:
+            raise ValueError(f"speed_range_m_s: max {self.speed_range_m_s[1]} m/s is above 40")
+        _check_range(self.walk_s, "walk_s", strict=True)
+        _check_range(self.stand_s, "stand_s")
+        _check_box(self.area_m, "area_m")
+        if self.motion == TargetMotion.WAYPOINTS and not self.waypoints_m:
+            raise ValueError("waypoints_m: motion 'waypoints' needs at least one waypoint")
+        return self
+
+
+class Tree(_Section):
+    """A tree: a cylindrical trunk under an ellipsoid crown (radii r, r, 0.9 r)."""
+
+    position_m: XY = Field(description="Trunk base, world ENU x, y [m]")
+    height_m: float = Field(8.0, gt=0, le=60, description="Top of the crown above ground [m]")
+    crown_radius_m: float = Field(2.5, gt=0, le=20, description="Horizontal crown radius [m]")
+
+    @model_validator(mode="after")
+    def _crown_above_ground(self) -> "Tree":
+        if self.height_m < 1.8 * self.crown_radius_m + 0.5:
+            raise ValueError(
+                f"height_m={self.height_m} is too low for crown_radius_m={self.crown_radius_m} "
+                f"(needs >= 1.8 * crown_radius_m + 0.5 m of trunk)")
+        return self
+
+
+class Building(_Section):
+    """A building: a box standing on the ground with a roof slab."""
+
+    position_m: XY = Field(description="Footprint centre, world ENU x, y [m]")
+    size_m: tuple[float, float, float] = Field(
+        (10.0, 8.0, 6.0), description="Length along its x, width along its y, height [m]"
+    )
+    yaw_rad: float = Field(0.0, description="Rotation of its x axis from East, counter-clockwise [rad]")
+
+    @model_validator(mode="after")
+    def _positive(self) -> "Building":
+        if min(self.size_m) <= 0:
+            raise ValueError(f"size_m={self.size_m} must be positive")
+        return self
+
+
+class Scene(_Section):
+    """Static scenery for the onboard cameras (rendered only: no physics cost, UAVs fly through it).
+
+    Objects come from the explicit lists plus ``random_trees`` / ``random_buildings`` placed
+    in ``area_m`` from the seed (``seed + seed_offset``), at least ``clear_radius_m`` from
+    every UAV start and target start / waypoint and from each other.
+    """
+
+    trees: tuple[Tree, ...] = Field((), description="Trees at given positions")
+    buildings: tuple[Building, ...] = Field((), description="Buildings at given positions")
+    random_trees: int = Field(0, ge=0, le=5000, description="Trees placed at random in area_m [count]")
+    random_buildings: int = Field(0, ge=0, le=500, description="Buildings placed at random in area_m [count]")
+    area_m: tuple[XY, XY] = Field(
+        ((-100.0, -100.0), (100.0, 100.0)),
+        description="Box for random objects and ground marks: ((x_min, y_min), (x_max, y_max)) [m]",
+    )
+    tree_height_m: tuple[float, float] = Field((6.0, 14.0), description="(min, max) random tree height [m]")
+    crown_radius_m: tuple[float, float] = Field(
+        (1.5, 3.5), description="(min, max) random crown radius [m]; capped at (tree height - 0.5 m) / 1.8"
+    )
+    building_side_m: tuple[float, float] = Field(
+        (6.0, 20.0), description="(min, max) random building length and width [m]"
+    )
+    building_height_m: tuple[float, float] = Field((3.0, 12.0), description="(min, max) random building height [m]")
+    clear_radius_m: float = Field(
+        5.0, ge=0, description="Random objects keep this far from UAV starts and target starts / waypoints [m]"
+    )
+    ground: Literal["grass", "checker"] = Field(
+        "grass", description="Ground texture of the rendered images: seeded grass noise, or the plain checker"
+    )
+    ground_marks: int = Field(
+        200, ge=0, le=5000, description="Random ground patches (dirt, dry grass, dark grass) in area_m [count]"
+    )
+    seed_offset: int = Field(2000, ge=0, description="Scenery random stream is seeded with seed + this")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "Scene":
+        _check_box(self.area_m, "area_m")
+        _check_range(self.tree_height_m, "tree_height_m", strict=True)
+        _check_range(self.crown_radius_m, "crown_radius_m", strict=True)
+        _check_range(self.building_side_m, "building_side_m", strict=True)
+        _check_range(self.building_height_m, "building_height_m", strict=True)
+        return self
 
 
 class NetworkBackend(str, Enum):
@@ -269,6 +429,17 @@ class Network(_Section):
         "(pip install 'cf-uavs-mtst[ns3]')",
     )
     seed_offset: int = Field(1000, ge=0, description="The emulator's random stream is seeded with seed + this")
+    phy: str = Field(
+        "dsss_11", pattern=r"^(dsss_(1|2|5\.5|11)|ht_mcs[0-7])$",
+        description="802.11 mode of every radio: dsss_1/2/5.5/11 (802.11b, Mb/s) or ht_mcs0..7 (802.11n, 20 MHz)",
+    )
+    fading: Literal["none", "rayleigh", "nakagami"] = Field(
+        "none", description="Seeded small-scale fading on top of log-distance path loss (a soft range edge)"
+    )
+    nakagami_m: float = Field(1.0, ge=0.5, le=20, description="Nakagami shape m (fading: nakagami)")
+    max_retries: int = Field(7, ge=0, le=30, description="Unicast MAC retransmissions before a drop [count]")
+    queue_limit: int = Field(500, ge=1, le=100000, description="Per-node transmit queue length [packets]")
+    queue_age_ms: float = Field(500.0, gt=0, description="Age after which a queued packet is dropped [ms]")
 
     @property
     def emulated(self) -> bool:
@@ -296,6 +467,7 @@ class Scenario(_Section):
     camera: CameraSpec = Field(default_factory=CameraSpec)
     search: Search = Field(default_factory=Search)
     gcs: Gcs = Field(default_factory=Gcs)
+    scene: Scene = Field(default_factory=Scene)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Scenario":

@@ -240,3 +240,23 @@ def test_accepts_shared_netpacket():
     p = NetPacket(src="uav1", dst="gcs", seq=0, channel="mavlink", sim_time_ns=1000, payload=b"x" * 40)
     res = model.step(0, STEP_NS, {"uav1": (0.0, 0, 10), "gcs": (30.0, 0, 0)}, [p])
     assert [(d.src, d.dst, d.payload) for d in res.deliveries] == [("uav1", "gcs", b"x" * 40)]
+
+
+def test_scenario_network_section_builds_the_model():
+    from shared.scenario import ScenarioError, parse_scenario
+    from services.netem.service import link_model
+
+    def model(**network):
+        return link_model(parse_scenario({"network": {"backend": "netem", **network}}))
+
+    assert model().mode.name == "80211b_DSSS11"
+    m7 = model(phy="ht_mcs7", queue_limit=3, max_retries=2)
+    assert m7.mode.name == "80211n_MCS7" and m7.max_retries == 2
+    d, _ = _pair_run(m7, 200.0, n_packets=20)
+    assert d == []  # MCS7 reaches ~140 m only
+    d, _ = _pair_run(model(), 200.0, n_packets=20)
+    assert len(d) == 20
+    soft, _ = _pair_run(model(fading="rayleigh"), 200.0, n_packets=200)
+    assert 0 < len(soft) < 200  # fading gives the edge a slope
+    with pytest.raises(ScenarioError, match="network.phy"):
+        model(phy="ht_mcs9")

@@ -46,6 +46,18 @@ MAX_PAYLOAD_BYTES = 2304  # 802.11 MSDU limit
 VIZ_WINDOW_NS = 1_000_000_000  # links are drawn per second of simulated time
 
 
+def link_model(sc: Scenario) -> DcfLinkModel:
+    """The DCF link model the scenario's ``network`` section describes."""
+    from services.netem.phy import dsss, ht_mcs
+    from services.netem.radio import NakagamiFading, NoFading, RayleighFading
+
+    n = sc.network
+    mode = dsss(float(n.phy[5:])) if n.phy.startswith("dsss_") else ht_mcs(int(n.phy[6:]))
+    fading = {"none": NoFading(), "rayleigh": RayleighFading(), "nakagami": NakagamiFading(m=n.nakagami_m)}[n.fading]
+    return DcfLinkModel(seed=sc.seed + n.seed_offset, mode=mode, fading=fading, max_retries=n.max_retries,
+                        queue_limit=n.queue_limit, queue_age_ns=int(round(n.queue_age_ms * 1e6)))
+
+
 def quality_color(pdr: float) -> tuple[int, int, int]:
     """Green (all delivered) through yellow to red (nothing delivered)."""
     p = min(1.0, max(0.0, pdr))
@@ -65,7 +77,7 @@ class NetemService:
 
             self.model = Ns3LinkModel(seed=seed)
         else:
-            self.model = DcfLinkModel(seed=seed)
+            self.model = link_model(sc)
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.tx: dict[int, list[m.NetPacket]] = {}
         self.positions: dict[int, dict[str, tuple[float, float, float]]] = {}
