@@ -256,7 +256,7 @@ def test_scenario_network_section_builds_the_model():
     assert d == []  # MCS7 reaches ~140 m only
     d, _ = _pair_run(model(), 200.0, n_packets=20)
     assert len(d) == 20
-    soft, _ = _pair_run(model(fading="rayleigh"), 200.0, n_packets=200)
-    assert 0 < len(soft) < 200  # fading gives the edge a slope
+    soft, _ = _pair_run(model(fading="rayleigh"), 200.0, n_packets=200, dst=BROADCAST)
+    assert 0 < len(soft) < 200  # fading gives the edge a slope (broadcast: no retries to hide it)
     with pytest.raises(ScenarioError, match="network.phy"):
         model(phy="ht_mcs9")
