@@ -76,7 +76,8 @@ def evaluate(altitude_m: float, planner_name: str, n_uavs: int, cell_m: float) -
     }
 
 
-def flown(altitudes: list[float], json_out: Path | None) -> None:
+def flown(altitudes: list[float], json_out: Path | None, keep: Path | None = None,
+          planners: tuple[str, ...] = tuple(PLANNERS)) -> None:
     import os
     import subprocess
     import tempfile
@@ -87,8 +88,11 @@ def flown(altitudes: list[float], json_out: Path | None) -> None:
     base = yaml.safe_load((root / "scenarios" / "paper.yaml").read_text())
     rows = []
     with tempfile.TemporaryDirectory() as td:
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
+            td = str(keep)
         for alt in altitudes:
-            for name in PLANNERS:
+            for name in planners:
                 data = json.loads(json.dumps(base))
                 data["name"] = f"alt{alt:g}{name}"
                 data["mission"]["altitude_m"] = alt
@@ -129,6 +133,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--json", type=Path, metavar="OUT", help="also write the rows as JSON to OUT")
     ap.add_argument("--flown", action="store_true", help="whole runs of the paper scenario instead (slow)")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="--flown: keep each run's folder here")
+    ap.add_argument("--planners", default=",".join(PLANNERS), help="--flown: planners to run")
     args = ap.parse_args()
     try:
         altitudes = [float(a) for a in args.altitudes.split(",") if a.strip()]
@@ -142,7 +148,7 @@ def main() -> None:
         ap.error(f"--uavs={args.uavs} and --jobs={args.jobs} must be >= 1")
 
     if args.flown:
-        flown(altitudes, args.json)
+        flown(altitudes, args.json, args.keep, tuple(p for p in args.planners.split(",") if p))
         return
     configs = [(alt, name, args.uavs, args.cell) for alt in altitudes for name in PLANNERS]
     t0 = time.perf_counter()
