@@ -189,6 +189,11 @@ class TargetTruth(Message):
     position_m: Vec3 = Field(description="Target reference point, world ENU [m]")
     velocity_m_s: Vec3 = Field(description="Target velocity, world ENU [m/s]")
     heading_rad: float = Field(description="Heading, counter-clockwise from east [rad]")
+    gait_phase: float = Field(
+        0.0, ge=0.0, lt=1.0,
+        description="Gait cycle phase [cycles, 0..1): distance walked / stride length, mod 1; at 0 and 0.5 "
+        "the legs pass each other",
+    )
 
 
 class AgentStatus(Message):
@@ -252,3 +257,26 @@ class Beacon(Message):
     velocity_m_s: Vec3 = Field(description="Sender velocity, world ENU [m/s]")
     mode: str = Field(description="Sender flight mode name")
     battery_remaining: float = Field(ge=0, le=1, description="Sender state of charge [fraction]")
+
+
+class TrackerReport(Message):
+    """What a UAV's onboard tracker tells its own agent after each UAV phase (key uav/<id>/tracker).
+
+    Onboard wiring, not radio: it does not go through the network emulator. The
+    agent reads report k at the start of tick k + 1 (the tracker's one-tick
+    latency), so the exchange is deterministic.
+    """
+
+    SCHEMA_ID: ClassVar[int] = 15
+    uav_id: int = Field(ge=1, description="UAV the tracker rides on")
+    tick: int = Field(ge=0, description="Tick whose UAV phase produced it [count]")
+    sim_time_ns: int = SimTime
+    status: str = Field(description="Track status: searching, tentative, tracking, coasting or lost")
+    guidance: str = Field(description="Guidance mode: idle (keep searching), track, or lost (give up, resume)")
+    target_position_m: Vec3 | None = Field(None, description="Estimated target position, world ENU [m]")
+    target_velocity_m_s: Vec3 | None = Field(None, description="Estimated target velocity, world ENU [m/s]")
+    setpoint_position_m: Vec3 | None = Field(None, description="Commanded UAV position, world ENU [m]")
+    setpoint_velocity_m_s: Vec3 | None = Field(None, description="Velocity feed-forward, world ENU [m/s]")
+    setpoint_yaw_rad: float | None = Field(None, description="Commanded heading, CCW from east [rad]")
+    gimbal_pitch_rad: float | None = Field(None, description="Commanded gimbal pitch from nadir [rad]")
+    frames: int = Field(0, ge=0, description="Camera frames processed so far [count]")

@@ -284,9 +284,18 @@ class Target(_Section):
     the first when ``loop``, else it stops at the last); ``random_turns``: constant speed, the
     heading a random walk (``heading_noise_rad_per_sqrt_s``), reflected at the ``area_m`` edges;
     ``stop_and_go``: walks for a duration drawn from ``walk_s``, stands for one drawn from
-    ``stand_s``, and again; it walks through ``waypoints_m`` when given, else to random goals in
-    ``area_m``. ``speed_range_m_s``, when given, draws the speed of each leg / walk uniformly
-    in [min, max] instead of ``speed_m_s``. Every draw comes from the scenario seed.
+    ``stand_s``, and again; it walks through ``waypoints_m`` (always looping) when given, else to
+    random goals in ``area_m``. ``speed_range_m_s``, when given, draws the speed uniformly in
+    [min, max] instead of ``speed_m_s``: per leg (waypoint models), per walk (stop_and_go), once
+    (random_turns). Every draw comes from the scenario seed.
+
+    Example::
+
+        targets:
+          - {motion: stop_and_go, start_m: [60, 40], walk_s: [10, 30], stand_s: [3, 15],
+             speed_range_m_s: [0.8, 1.6], shirt_rgb: [0.2, 0.3, 0.8]}
+          - {motion: waypoints, kind: vehicle, start_m: [0, 0], waypoints_m: [[100, 0], [100, 80]],
+             speed_m_s: 8, loop: false}
     """
 
     motion: TargetMotion = Field(TargetMotion.RANDOM_WAYPOINTS, description="Scripted motion model")
@@ -375,6 +384,14 @@ class Scene(_Section):
     Objects come from the explicit lists plus ``random_trees`` / ``random_buildings`` placed
     in ``area_m`` from the seed (``seed + seed_offset``), at least ``clear_radius_m`` from
     every UAV start and target start / waypoint and from each other.
+
+    Example::
+
+        scene:
+          trees: [{position_m: [20, 30], height_m: 9, crown_radius_m: 3}]
+          buildings: [{position_m: [80, 20], size_m: [12, 8, 6], yaw_rad: 0.3}]
+          random_trees: 40
+          area_m: [[0, 0], [120, 80]]
     """
 
     trees: tuple[Tree, ...] = Field((), description="Trees at given positions")
@@ -412,6 +429,33 @@ class Scene(_Section):
         _check_range(self.building_side_m, "building_side_m", strict=True)
         _check_range(self.building_height_m, "building_height_m", strict=True)
         return self
+
+
+class Tracking(_Section):
+    """Onboard detection and tracking (``mtst tracker``): each listed UAV's camera is rendered, a
+    cascade detects the target, a Kalman filter estimates its motion, and on a confirmed track the
+    UAV's mission layer leaves the search (AUTO) to follow it in GUIDED, back to AUTO when lost."""
+
+    enabled: bool = Field(False, description="Run the onboard trackers")
+    uavs: tuple[int, ...] = Field((), description="UAVs that carry a tracker (empty: every UAV)")
+    cascade: str = Field(
+        "services/tracker/data/target_cascade.xml",
+        description="OpenCV cascade XML of the target detector, relative to the repository root or absolute",
+    )
+    search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")
+    track_fps: float | None = Field(
+        None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
+    )
+    lost_after_s: float = Field(3.0, gt=0, le=120, description="P: seconds without the target before giving up")
+    standoff_m: float = Field(5.0, ge=0, le=100, description="Horizontal distance kept behind the target [m]")
+    altitude_m: float | None = Field(None, gt=0, le=500, description="Tracking altitude (None: mission.altitude_m)")
+    max_speed_m_s: float = Field(8.0, gt=0, le=30, description="Speed limit while tracking [m/s]")
+    record_hz: float = Field(2.0, ge=0, le=30, description="Camera images with boxes logged to Rerun per second")
+
+    def tracked(self, n_uavs: int) -> tuple[int, ...]:
+        if not self.enabled:
+            return ()
+        return self.uavs or tuple(range(1, n_uavs + 1))
 
 
 class NetworkBackend(str, Enum):
@@ -468,6 +512,7 @@ class Scenario(_Section):
     search: Search = Field(default_factory=Search)
     gcs: Gcs = Field(default_factory=Gcs)
     scene: Scene = Field(default_factory=Scene)
+    tracking: Tracking = Field(default_factory=Tracking)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Scenario":
@@ -480,6 +525,9 @@ class Scenario(_Section):
             )
         if self.mission.kind == MissionKind.SEARCH:
             _check_search(self)
+        for uid in self.tracking.uavs:
+            if not 1 <= uid <= self.uavs.count:
+                raise ValueError(f"tracking.uavs names UAV {uid}, but uavs.count is {self.uavs.count}")
         last = self.uavs.mavlink_base_port + 1000 + self.uavs.count
         if last > 65535:
             raise ValueError(f"uavs.mavlink_base_port too high for {self.uavs.count} UAVs (needs up to {last})")

@@ -3,8 +3,9 @@
 Pure of any bus or renderer: :class:`Physics` takes actuator commands and
 returns vehicle states, so it is used by the world server and, unchanged, by
 tests and tools that fly a UAV without the bus. Everything random draws from
-one seeded generator per process (wind gusts, target waypoints), so a run is a
-function of its scenario and seed.
+seeded generators (wind gusts and random_waypoints goals from the world's, the
+other target motion models from one per target, see :class:`TargetMover`), so a
+run is a function of its scenario and seed.
 
 Tick structure (one sync period of ``sc.period_ns``):
   1. the commands received for tick k are written into ``data.ctrl``;
@@ -22,7 +23,7 @@ import mujoco
 import numpy as np
 
 from shared import messages as m
-from shared.scenario import Scenario, TargetMotion
+from shared.scenario import Scenario, Target, TargetMotion
 from services.world.model import build_mjcf, target_body, uav_body
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -43,6 +44,120 @@ _OCV_V = np.array([3.3, 3.6, 3.7, 3.95, 4.2])
 def cell_open_circuit_v(soc: float) -> float:
     """LiPo open-circuit cell voltage against state of charge (piecewise linear)."""
     return float(np.interp(min(1.0, max(0.0, soc)), _OCV_SOC, _OCV_V))
+
+
+GOAL_REACHED_M = 0.5  # a target heads for its next goal within this distance of the current one [m]
+
+
+class TargetMover:
+    """One target's scripted ground motion (``Target.motion``), advanced once per tick.
+
+    Random draws: ``random_waypoints`` goals come from the world's generator (as they
+    always have, so existing runs keep their paths); every other draw (speeds from
+    ``speed_range_m_s``, turns, stop-and-go durations and goals) from the target's own
+    generator seeded with (seed, 1, index), so one target's model does not change
+    another's path. Positions are world ENU [m] with z = 0, headings counter-clockwise
+    from East [rad].
+    """
+
+    def __init__(self, t: Target, index: int, world_rng: np.random.Generator, seed: int):
+        self.t = t
+        self.world_rng = world_rng
+        self.rng = np.random.Generator(np.random.PCG64([seed, 1, index]))
+        self.wp_index = 0
+        self.final = False  # 'waypoints' without loop: heading for the last one, then it stays
+        self.walking = True  # 'stop_and_go' phase
+        self.phase_left_s = self._draw(t.walk_s) if t.motion == TargetMotion.STOP_AND_GO else math.inf
+        self.speed = self._leg_speed()
+        self.goal = self._first_goal()
+
+    def _draw(self, lo_hi: tuple[float, float]) -> float:
+        return float(self.rng.uniform(*lo_hi))
+
+    def _leg_speed(self) -> float:
+        r = self.t.speed_range_m_s
+        return self.t.speed_m_s if r is None else self._draw(r)
+
+    def _random_goal(self, rng: np.random.Generator) -> np.ndarray:
+        (x0, y0), (x1, y1) = self.t.area_m
+        return np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), 0.0])
+
+    def _first_goal(self) -> np.ndarray | None:
+        m = self.t.motion
+        if m == TargetMotion.RANDOM_WAYPOINTS:
+            return self._random_goal(self.world_rng)
+        if self.t.waypoints_m and m in (TargetMotion.WAYPOINTS, TargetMotion.STOP_AND_GO):
+            return np.array([*self.t.waypoints_m[0], 0.0])
+        if m == TargetMotion.STOP_AND_GO:
+            return self._random_goal(self.rng)
+        return None
+
+    def _next_goal(self) -> np.ndarray | None:
+        m = self.t.motion
+        if m == TargetMotion.RANDOM_WAYPOINTS:
+            return self._random_goal(self.world_rng)
+        if self.t.waypoints_m:
+            self.wp_index += 1
+            if self.wp_index >= len(self.t.waypoints_m):
+                if m == TargetMotion.WAYPOINTS and not self.t.loop:
+                    self.final = True
+                    self.wp_index -= 1
+                    return self.goal
+                self.wp_index = 0
+            return np.array([*self.t.waypoints_m[self.wp_index], 0.0])
+        return self._random_goal(self.rng)
+
+    def initial_heading(self) -> float:
+        if self.t.motion == TargetMotion.RANDOM_TURNS:
+            return float(self.rng.uniform(-math.pi, math.pi))
+        return 0.0
+
+    def step(self, pos: np.ndarray, heading: float, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(position, velocity, heading) after ``dt`` [s] from ``pos`` / ``heading``."""
+        t = self.t
+        zero = np.zeros(3)
+        if t.motion == TargetMotion.STILL or (t.speed_m_s == 0 and t.speed_range_m_s is None):
+            return pos, zero, heading
+        if t.motion == TargetMotion.RANDOM_TURNS:
+            return self._turn_step(pos, heading, dt)
+        if t.motion == TargetMotion.STOP_AND_GO:
+            self.phase_left_s -= dt
+            if self.phase_left_s <= 0:
+                self.walking = not self.walking
+                self.phase_left_s += self._draw(t.walk_s if self.walking else t.stand_s)
+                if self.walking:
+                    self.speed = self._leg_speed()
+            if not self.walking:
+                return pos, zero, heading
+        delta = self.goal - pos
+        dist = float(np.linalg.norm(delta))
+        if dist < GOAL_REACHED_M and not self.final:
+            self.goal = self._next_goal()
+            if t.motion != TargetMotion.STOP_AND_GO and not self.final:
+                self.speed = self._leg_speed()
+            delta = self.goal - pos
+            dist = float(np.linalg.norm(delta))
+        if self.final and dist <= 1e-9:
+            return pos, zero, heading
+        v = delta / max(dist, 1e-9) * min(self.speed, dist / dt)
+        if dist > 1e-9:
+            heading = math.atan2(v[1], v[0])
+        return pos + v * dt, v, heading
+
+    def _turn_step(self, pos: np.ndarray, heading: float, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+        t = self.t
+        heading += t.heading_noise_rad_per_sqrt_s * math.sqrt(dt) * float(self.rng.standard_normal())
+        v = self.speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        nxt = pos + v * dt
+        (x0, y0), (x1, y1) = t.area_m
+        if not x0 <= nxt[0] <= x1 and (nxt[0] - pos[0]) * (nxt[0] - 0.5 * (x0 + x1)) > 0:
+            heading = math.pi - heading  # reflect off the x edge
+        if not y0 <= nxt[1] <= y1 and (nxt[1] - pos[1]) * (nxt[1] - 0.5 * (y0 + y1)) > 0:
+            heading = -heading
+        heading = (heading + math.pi) % (2 * math.pi) - math.pi
+        v = self.speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        return pos + v * dt, v, heading
+
 
 
 class Physics:
@@ -86,11 +201,14 @@ class Physics:
         # Wind: mean + first-order Gauss-Markov gust per UAV.
         self.wind_mean = np.array(sc.wind.mean_m_s)
         self.gust = np.zeros((self.n, 3))
-        # Targets: kinematic, scripted.
+        # Targets: kinematic, scripted (see TargetMover).
         self.target_pos = np.array([[t.start_m[0], t.start_m[1], 0.0] for t in sc.targets]).reshape(-1, 3)
         self.target_vel = np.zeros_like(self.target_pos)
-        self.target_goal = [self._draw_goal(j) for j in range(len(sc.targets))]
         self.target_heading = np.zeros(len(sc.targets))
+        self.target_walked_m = np.zeros(len(sc.targets))
+        self.target_movers = [TargetMover(t, j, self.rng, sc.seed) for j, t in enumerate(sc.targets)]
+        for j, mover in enumerate(self.target_movers):
+            self.target_heading[j] = mover.initial_heading()
         self.v_start = np.zeros((self.n, 3))
         self.accel_world = np.zeros((self.n, 3))
         mujoco.mj_forward(self.model, self.data)
@@ -168,29 +286,19 @@ class Physics:
         self.voltage_v = ocv - self.current_a * r
         self.energy_j = np.maximum(self.energy_j - p_elec * dt, 0.0)
 
-    def _draw_goal(self, j: int) -> np.ndarray:
-        (x0, y0), (x1, y1) = self.sc.targets[j].area_m
-        return np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1), 0.0])
-
     def _update_targets(self, dt: float) -> None:
-        for j, t in enumerate(self.sc.targets):
-            if t.motion == TargetMotion.STILL or t.speed_m_s == 0:
-                self.target_vel[j] = 0.0
-            else:
-                delta = self.target_goal[j] - self.target_pos[j]
-                dist = float(np.linalg.norm(delta))
-                if dist < 0.5:
-                    self.target_goal[j] = self._draw_goal(j)
-                    delta = self.target_goal[j] - self.target_pos[j]
-                    dist = float(np.linalg.norm(delta))
-                v = delta / max(dist, 1e-9) * min(t.speed_m_s, dist / dt)
-                self.target_vel[j] = v
-                self.target_pos[j] = self.target_pos[j] + v * dt
-                if dist > 1e-9:
-                    self.target_heading[j] = math.atan2(v[1], v[0])
-            self.data.mocap_pos[self.target_mocap[j]] = self.target_pos[j]
-            h = self.target_heading[j]
-            self.data.mocap_quat[self.target_mocap[j]] = (math.cos(h / 2), 0.0, 0.0, math.sin(h / 2))
+        for j, mover in enumerate(self.target_movers):
+            pos, vel, heading = mover.step(self.target_pos[j], self.target_heading[j], dt)
+            self.target_walked_m[j] += float(np.linalg.norm(pos - self.target_pos[j]))
+            self.target_pos[j] = pos
+            self.target_vel[j] = vel
+            self.target_heading[j] = heading
+            self.data.mocap_pos[self.target_mocap[j]] = pos
+            self.data.mocap_quat[self.target_mocap[j]] = (math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2))
+
+    def gait_phase(self, j: int) -> float:
+        """Target j's (0-based) gait phase [cycles, 0..1): distance walked / ``stride_m``, mod 1."""
+        return float(self.target_walked_m[j] / self.sc.targets[j].stride_m % 1.0)
 
     def _update_contacts(self) -> None:
         d = self.data
@@ -272,6 +380,7 @@ class Physics:
             position_m=tuple(self.target_pos[j].tolist()),
             velocity_m_s=tuple(self.target_vel[j].tolist()),
             heading_rad=float(self.target_heading[j]),
+            gait_phase=self.gait_phase(j),
         )
 
     def digest_update(self, h: "hashlib._Hash") -> None:
