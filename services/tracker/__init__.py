@@ -1,0 +1,1 @@
+"""Target tracking cores: detection, ground-plane motion estimation, tracking guidance, metrics."""

@@ -1,0 +1,229 @@
+"""Target detection in camera images: a small detector interface and a Haar/LBP cascade detector.
+
+Boxes are ``(x, y, w, h)`` [px] in OpenCV's image frame: ``(x, y)`` the
+top-left corner, x right, y down, pixel (0, 0) the top-left corner of the
+image (see :mod:`shared.camera`). Frames: world ENU [m], flat ground z = 0.
+
+:class:`FrameContext` is the camera pose of one frame (stabilised gimbal
+looking along ``yaw_rad``, pitched from nadir by ``gimbal_pitch_rad``) and its
+simulation time; the detector uses it to bound the object size, the estimator
+to map boxes to the ground. :class:`TargetExtent` is the target's shape (an
+upright cylinder standing on the ground) and projects it into the image.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shared.camera import Camera, pixel_to_ground, project
+
+Box = tuple[float, float, float, float]  # (x, y, w, h) [px], top-left corner, OpenCV image frame
+
+_RING_AZIMUTHS = 8  # points per ring of the target cylinder
+_MIN_DEPTH_M = 0.05  # a target point closer to the image plane than this gives no box
+
+
+@dataclass(frozen=True)
+class FrameContext:
+    """Camera pose of one image: ``position_enu`` [m, world ENU] of the camera, ``yaw_rad`` its
+    look direction (CCW from East), ``gimbal_pitch_rad`` its tilt from nadir [rad], the image's
+    ``sim_time_ns`` [ns]."""
+
+    sim_time_ns: int
+    position_enu: tuple[float, float, float]
+    yaw_rad: float
+    gimbal_pitch_rad: float
+    camera: Camera = field(default_factory=Camera)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sim_time_ns, (int, np.integer)) or isinstance(self.sim_time_ns, bool):
+            raise TypeError(f"sim_time_ns={self.sim_time_ns!r} must be an integer count of nanoseconds")
+        pos = tuple(float(c) for c in self.position_enu)
+        if len(pos) != 3 or not all(math.isfinite(c) for c in pos):
+            raise ValueError(f"position_enu={self.position_enu!r} must be three finite numbers [m]")
+        if not pos[2] > 0.0:
+            raise ValueError(f"position_enu z={pos[2]!r} m: the camera must be above the ground z=0")
+        object.__setattr__(self, "position_enu", pos)
+        if not math.isfinite(self.yaw_rad) or not math.isfinite(self.gimbal_pitch_rad):
+            raise ValueError(f"yaw_rad={self.yaw_rad!r}, gimbal_pitch_rad={self.gimbal_pitch_rad!r} "
+                             "must be finite")
+
+    @property
+    def altitude_m(self) -> float:
+        """Camera height above the ground plane z = 0 [m]."""
+        return self.position_enu[2]
+
+
+@functools.lru_cache(maxsize=16)
+def _outline(height_m: float, width_m: float) -> np.ndarray:
+    """Outline offsets (m, 3) [m] of the cylinder from its ground point: two rings."""
+    a = np.arange(_RING_AZIMUTHS) * (2.0 * math.pi / _RING_AZIMUTHS)
+    r = width_m / 2.0
+    ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    out = np.concatenate([np.column_stack([ring, np.zeros(len(a))]),
+                          np.column_stack([ring, np.full(len(a), height_m)])])
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True)
+class TargetExtent:
+    """The target as an upright cylinder on z = 0: ``height_m`` tall, ``width_m`` in diameter [m]."""
+
+    height_m: float = 1.75
+    width_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.height_m > 0.0:
+            raise ValueError(f"height_m={self.height_m!r} must be positive [m]")
+        if not self.width_m > 0.0:
+            raise ValueError(f"width_m={self.width_m!r} must be positive [m]")
+
+    def points_enu(self, ground_xy) -> np.ndarray:
+        """Outline points (k, m, 3) [m, world ENU] of targets standing at ground points (k, 2)."""
+        g = np.atleast_2d(np.asarray(ground_xy, dtype=float))
+        pts = np.repeat(_outline(self.height_m, self.width_m)[None, :, :], len(g), axis=0)
+        pts[:, :, :2] += g[:, None, :]
+        return pts
+
+    def boxes_px(self, ground_xy, ctx: FrameContext) -> np.ndarray:
+        """Image boxes (k, 4) [px] of targets at ground points (k, 2); NaN rows where part of the
+        target is behind (or within 5 cm of) the camera. Not clipped to the image."""
+        pts = self.points_enu(ground_xy)
+        k, m, _ = pts.shape
+        uv, depth = project(pts.reshape(-1, 3), ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera)
+        uv = uv.reshape(k, m, 2)
+        bad = (depth.reshape(k, m) <= _MIN_DEPTH_M).any(axis=1)
+        lo = uv.min(axis=1)
+        hi = uv.max(axis=1)
+        out = np.column_stack([lo, hi - lo])
+        out[bad] = np.nan
+        return out
+
+    def box_px(self, ground_xy, ctx: FrameContext) -> Box | None:
+        """Image box (x, y, w, h) [px] of the target standing at ``ground_xy`` [m], or None."""
+        b = self.boxes_px(np.asarray(ground_xy, dtype=float)[:2], ctx)[0]
+        return None if np.isnan(b).any() else (float(b[0]), float(b[1]), float(b[2]), float(b[3]))
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected object: ``box_px`` (x, y, w, h) [px] and a detector-specific ``score``
+    (higher is more confident)."""
+
+    box_px: Box
+    score: float = 1.0
+
+    @property
+    def center_px(self) -> tuple[float, float]:
+        """Box centre (u, v) [px]."""
+        x, y, w, h = self.box_px
+        return x + w / 2.0, y + h / 2.0
+
+
+class Detector(ABC):
+    """Finds target candidates in one image."""
+
+    @abstractmethod
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext) -> list[Detection]:
+        """Detections in ``image_bgr`` (H, W, 3) uint8 BGR (or (H, W) grey), taken at pose ``ctx``."""
+
+
+class CascadeDetector(Detector):
+    """OpenCV cascade classifier (Viola-Jones) with object-size bounds from the camera geometry.
+
+    Per frame, the target (:class:`TargetExtent`) is placed on the ground under a
+    ``grid`` of image points and projected with the camera intrinsics from the
+    pose in ``ctx`` (altitude, tilt); the cascade's scan is then limited to the
+    window scales whose window could just contain one of those boxes, widened
+    by ``size_margin`` = (low, high) factors. Ground points farther than
+    ``max_range_m`` horizontally (near the horizon of a tilted camera) are left
+    out. The image is converted to grey and, if ``equalize``, histogram-
+    equalised. ``score`` is the number of raw windows merged into a detection
+    (OpenCV's ``numDetections``).
+    """
+
+    def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
+                 extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
+                 equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7)):
+        path = Path(xml_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
+        if not scale_factor > 1.0:
+            raise ValueError(f"scale_factor={scale_factor!r} must be > 1")
+        if int(min_neighbors) != min_neighbors or min_neighbors < 0:
+            raise ValueError(f"min_neighbors={min_neighbors!r} must be a non-negative integer")
+        lo, hi = (float(s) for s in size_margin)
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"size_margin={size_margin!r} must be (low, high) with 0 < low <= 1 <= high")
+        if not max_range_m > 0.0:
+            raise ValueError(f"max_range_m={max_range_m!r} must be positive [m]")
+        if len(grid) != 2 or min(grid) < 2:
+            raise ValueError(f"grid={grid!r} must be (columns, rows), each >= 2")
+        try:
+            self._clf = cv2.CascadeClassifier(str(path))
+        except (cv2.error, SystemError) as exc:  # a malformed file raises from inside OpenCV
+            raise ValueError(f"xml_path={str(xml_path)!r}: OpenCV could not parse the cascade: {exc}") from exc
+        if self._clf.empty():
+            raise ValueError(f"xml_path={str(xml_path)!r}: OpenCV could not load a cascade classifier from it")
+        w0, h0 = self._clf.getOriginalWindowSize()
+        self.window_size_px: tuple[int, int] = (int(w0), int(h0))
+        self.scale_factor = float(scale_factor)
+        self.min_neighbors = int(min_neighbors)
+        self.extent = extent
+        self.size_margin = (lo, hi)
+        self.equalize = bool(equalize)
+        self.max_range_m = float(max_range_m)
+        self.grid = (int(grid[0]), int(grid[1]))
+
+    def expected_boxes_px(self, ctx: FrameContext) -> np.ndarray:
+        """Boxes (k, 4) [px] of the target on the ground under the sample grid (valid ones only)."""
+        cam = ctx.camera
+        u = (np.arange(self.grid[0]) + 0.5) * cam.width_px / self.grid[0]
+        v = (np.arange(self.grid[1]) + 0.5) * cam.height_px / self.grid[1]
+        uv = np.array([(a, b) for b in v for a in u])
+        g = pixel_to_ground(uv, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, cam, 0.0)
+        ok = ~np.isnan(g).any(axis=1)
+        ok &= np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1]) <= self.max_range_m
+        boxes = self.extent.boxes_px(g[ok, :2], ctx) if ok.any() else np.empty((0, 4))
+        return boxes[~np.isnan(boxes).any(axis=1)]
+
+    def size_bounds(self, ctx: FrameContext) -> tuple[tuple[int, int], tuple[int, int]] | None:
+        """(minSize, maxSize) (w, h) [px] for ``detectMultiScale``, in the cascade window's aspect;
+        None when no part of the ground is in view within ``max_range_m``."""
+        boxes = self.expected_boxes_px(ctx)
+        if not len(boxes):
+            return None
+        w0, h0 = self.window_size_px
+        scale = np.maximum(boxes[:, 2] / w0, boxes[:, 3] / h0)  # smallest window containing the box
+        s_lo = max(float(scale.min()) * self.size_margin[0], 1.0)
+        s_hi = max(float(scale.max()) * self.size_margin[1], s_lo)
+        return ((int(math.floor(w0 * s_lo)), int(math.floor(h0 * s_lo))),
+                (int(math.ceil(w0 * s_hi)), int(math.ceil(h0 * s_hi))))
+
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext) -> list[Detection]:
+        img = np.asarray(image_bgr)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
+            raise ValueError(f"image_bgr must be (H, W[, 3|4]) uint8, got shape {img.shape} dtype {img.dtype}")
+        grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3
+                                                       else cv2.COLOR_BGRA2GRAY)
+        if self.equalize:
+            grey = cv2.equalizeHist(grey)
+        bounds = self.size_bounds(ctx)
+        if bounds is None:
+            return []
+        min_size, max_size = bounds
+        rects, counts = self._clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
+                                                    minNeighbors=self.min_neighbors,
+                                                    minSize=min_size, maxSize=max_size)
+        out = [Detection((float(x), float(y), float(w), float(h)), float(n))
+               for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]
+        out.sort(key=lambda d: (-d.score, d.box_px))  # deterministic order, best first
+        return out
