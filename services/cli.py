@@ -61,10 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--router-port", type=int, default=0, help="TCP port of the run's Zenoh router (0 = any free)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="use an existing router instead of starting one")
-    r.add_argument("--only", default=None, help="start only these services: router,world,agents")
+    r.add_argument("--only", default=None,
+                   help="start only these services (comma-separated): router, world, netem, gcs, trackers, agents")
     r.add_argument("--uav-ids", type=_parse_ids, default=None, help="agents to start, e.g. 5-9")
     r.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="fly K UAVs per agent process (default 1: one process per UAV; more is faster on few cores)")
+    r.add_argument("--trackers-per-process", type=int, default=0, metavar="K",
+                   help="onboard trackers per tracker process (default 0: split over two processes)")
     r.add_argument("--run-id", default=None)
     r.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -93,6 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "with this key (a file of 64 hex characters or 32 raw bytes; MAVProxy's and QGC's "
                         "passphrase P is the key sha256(P))")
     add_bus_arguments(a)
+
+    t = sub.add_parser("tracker", help="onboard camera, detection and tracking of one or more UAVs")
+    t.add_argument("scenario")
+    t.add_argument("--uav-id", type=_parse_ids, required=True, metavar="ID[S]", help="UAV(s) whose tracker runs here")
+    t.add_argument("--out", default=None)
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--rerun", default="none", help="none | connect[=URL]: also stream the camera views live")
+    add_bus_arguments(t)
 
     n = sub.add_parser("netem", help="the network emulator (the barrier's network phase)")
     n.add_argument("scenario")
@@ -177,6 +188,19 @@ def main(argv: list[str] | None = None) -> int:
                 raise ScenarioError("mtst netem --rerun: spawn is the world's; use connect[=URL]")
             return serve_netem(sc, run_id_from_args(args), settings_from_args(args),
                                Path(args.out) if args.out else None, mode, url)
+        if args.cmd == "tracker":
+            from services.tracker.service import serve as serve_tracker
+
+            sc = load(args.scenario, args.seed)
+            mode, url = _rerun_args(args.rerun)
+            if mode == "spawn":
+                raise ScenarioError("mtst tracker --rerun: spawn is the world's; use connect[=URL]")
+            try:
+                return serve_tracker(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
+                                     Path(args.out) if args.out else None, mode, url)
+            except (ValueError, FileNotFoundError) as exc:
+                print(f"mtst tracker: {exc}", file=sys.stderr)
+                return 2
         if args.cmd == "gcs":
             from services.gcs.service import serve as serve_gcs
 

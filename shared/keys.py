@@ -60,6 +60,10 @@ class Keys:
     def uav_status(self, uav_id: int | str = "*") -> str:
         return f"{self.prefix}/uav/{uav_id}/status"
 
+    def tracker_report(self, uav_id: int | str = "*") -> str:
+        """The onboard tracker's reports to its agent (TrackerReport)."""
+        return f"{self.prefix}/uav/{uav_id}/tracker"
+
     # --- barrier ---
     def participant_token(self, phase: m.Phase, name: str) -> str:
         return f"{self.prefix}/barrier/participant/{m.Phase(phase).value}/{_check(name, 'participant')}"
@@ -98,6 +102,7 @@ KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "run/progress": m.Progress,
     "run/stop": m.StopRequest,
     "uav/*/status": m.AgentStatus,
+    "uav/*/tracker": m.TrackerReport,
     "barrier/done/*": m.PhaseDone,
     "net/tx/*": m.NetPacket,
     "net/rx/*": m.NetBundle,

@@ -132,6 +132,37 @@ class Viz:
         self.stream.log("coverage/map", self.rr.Image(rgb))
         self.stream.log("coverage/fraction", self.rr.Scalars(fraction))
 
+    # ----- tracking -----
+    def camera_frame(self, uav_id: int, image_bgr: np.ndarray, detections, predicted, estimated, truth) -> None:
+        """A UAV's camera image with the detector's (green), predicted (blue), estimated (red) and
+        true (white) boxes, (x, y, w, h) [px] (paper Fig. 8)."""
+        if not self.rr:
+            return
+        rr = self.rr
+        base = f"camera/uav{uav_id}"
+        self.stream.log(f"{base}/image", rr.Image(np.ascontiguousarray(image_bgr[..., ::-1])))
+        for name, boxes, color in (("measured", list(detections), (40, 220, 40)),
+                                   ("predicted", [predicted] if predicted else [], (60, 120, 255)),
+                                   ("estimated", [estimated] if estimated else [], (230, 40, 40)),
+                                   ("truth", [truth] if truth else [], (255, 255, 255))):
+            if boxes:
+                self.stream.log(f"{base}/image/{name}", rr.Boxes2D(array=np.array(boxes, dtype=float),
+                                                                   array_format=rr.Box2DFormat.XYWH,
+                                                                   colors=[color]))
+            else:
+                self.stream.log(f"{base}/image/{name}", rr.Clear(recursive=False))
+
+    def target_estimate(self, uav_id: int, estimated, measured) -> None:
+        """The estimated (red) and measured (green) target ground positions (paper Fig. 9)."""
+        if not self.rr:
+            return
+        rr = self.rr
+        self.stream.log(f"world/tracking/uav{uav_id}/estimated", rr.Points3D([estimated], colors=[[230, 40, 40]],
+                                                                             radii=[0.3]))
+        if measured is not None:
+            self.stream.log(f"world/tracking/uav{uav_id}/measured", rr.Points3D([measured], colors=[[40, 220, 40]],
+                                                                                radii=[0.2]))
+
     # ----- network -----
     def links(self, segments: list, colors: list, pdr: float | None) -> None:
         """Radio links that carried traffic in the last window, coloured by quality (``network/``)."""

@@ -87,7 +87,7 @@ class Child:
 class Launcher:
     def __init__(self, sc: Scenario, scenario_path: str, out: Path, run_id: str, services: set[str],
                  uav_ids: list[int], connect: list[str], router_port: int, rerun: str, quiet: bool,
-                 seed_override: int | None, agents_per_process: int = 1):
+                 seed_override: int | None, agents_per_process: int = 1, trackers_per_process: int = 0):
         self.sc = sc
         self.scenario_path = scenario_path
         self.out = out
@@ -100,6 +100,7 @@ class Launcher:
         self.quiet = quiet
         self.seed_override = seed_override
         self.agents_per_process = agents_per_process
+        self.trackers_per_process = trackers_per_process
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.progress: m.Progress | None = None
@@ -160,6 +161,17 @@ class Launcher:
         if "gcs" in self.services and self.sc.mission.kind == MissionKind.SEARCH:
             self._spawn("gcs", ["gcs", self.scenario_path, "--out", str(self.out), *self._seed_args(),
                                 *self._bus_args()])
+        tracked = [u for u in self.sc.tracking.tracked(self.sc.uavs.count) if u in self.uav_ids]
+        if "trackers" in self.services and tracked:
+            # Rendering is the heavy part: one tracker process per core (two here) by default.
+            k = self.trackers_per_process or max(1, -(-len(tracked) // 2))
+            rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
+                self.rerun.partition("=")[2]
+            for group in (tracked[j:j + k] for j in range(0, len(tracked), k)):
+                ids = ",".join(str(i) for i in group)
+                name = f"tracker{group[0]}" if len(group) == 1 else f"tracker{group[0]}-{group[-1]}"
+                self._spawn(name, ["tracker", self.scenario_path, "--uav-id", ids, "--out", str(self.out),
+                                   "--rerun", rr, *self._seed_args(), *self._bus_args()])
         if "agents" in self.services:
             k = self.agents_per_process
             for group in (self.uav_ids[j:j + k] for j in range(0, len(self.uav_ids), k)):
@@ -300,12 +312,34 @@ class Launcher:
         gcs = self.out / "gcs.json"
         if gcs.exists():
             met["gcs"] = json.loads(gcs.read_text())
+        per_uav: dict = {}
+        for f in sorted(self.out.glob("tracking*.json")):
+            per_uav.update(json.loads(f.read_text()))
+        if per_uav:
+            met["detection"], met["tracking"] = split_tracking(per_uav)
         metrics_path.write_text(json.dumps(met, indent=2))
         if not self.quiet:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
                   f"  sim {met.get('sim_time_s', 0):.2f} s in {met.get('wall_time_s', 0):.2f} s "
                   f"(RTF {met.get('rtf', 0):.2f}); results in {self.out}", flush=True)
         return 0 if met.get("end_reason") in ("completed", "time_limit") else 1
+
+
+def split_tracking(per_uav: dict) -> tuple[dict, dict]:
+    """The trackers' per-UAV results as metrics.json ``detection`` and ``tracking`` sections."""
+    det_keys = ("detector_recall", "false_positives_per_frame", "detection_match_rule", "n_frames", "n_frames_gt",
+                "time_to_first_detection_s")
+    detection, tracking = {}, {}
+    for uid, r in sorted(per_uav.items(), key=lambda kv: int(kv[0])):
+        detection[uid] = {k: r.get(k) for k in det_keys}
+        curves = r.get("curves", {})
+        tracking[uid] = {
+            "world_rmse_m": r.get("world_rmse_m"), "continuity": r.get("continuity"),
+            "time_to_first_confirmation_s": r.get("time_to_first_confirmation_s"),
+            **{f"{name}_precision_at_20px": c.get("precision_at_20px") for name, c in curves.items()},
+            **{f"{name}_success_auc": c.get("success_auc") for name, c in curves.items()},
+        }
+    return detection, tracking
 
 
 def launch(args) -> int:
@@ -316,15 +350,20 @@ def launch(args) -> int:
         from services.gcs.search import plan_search
 
         plan_search(sc)  # an unplannable search fails here, naming the cause, before any process starts
+    if sc.tracking.enabled:
+        from services.tracker.service import cascade_path
+
+        if not cascade_path(sc).is_file():
+            raise ScenarioError(f"tracking.cascade={sc.tracking.cascade!r}: no such file ({cascade_path(sc)})")
     if sc.network.backend == NetworkBackend.NS3 and importlib.util.find_spec("ns") is None:
         raise ScenarioError("network.backend: ns3 needs ns-3's Python bindings: pip install 'cf-uavs-mtst[ns3]' "
                             "(or pip install 'ns3>=3.44,<3.45')")
-    known = {"router", "world", "netem", "gcs", "agents"}
+    known = {"router", "world", "netem", "gcs", "trackers", "agents"}
     services = set(known) if not args.only else set(args.only.split(","))
     unknown = services - known
     if unknown:
         raise ScenarioError(f"--only: unknown services {', '.join(sorted(unknown))} (router, world, netem, gcs, "
-                            "agents)")
+                            "trackers, agents)")
     if services == {"router"}:
         raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:
@@ -345,7 +384,7 @@ def launch(args) -> int:
     run_id = args.run_id or os.environ.get(ENV_RUN_ID) or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
     launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
                         args.connect or [], args.router_port, args.rerun, args.quiet, args.seed,
-                        args.agents_per_process)
+                        args.agents_per_process, args.trackers_per_process)
 
     def on_signal(signum, _frame):
         launcher.stop.set()

@@ -33,7 +33,7 @@ from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
-from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan
+from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan, TrackingPlan
 
 log = logging.getLogger("mtst.agent")
 
@@ -67,9 +67,14 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
 def mission_plan(sc: Scenario, uav_id: int):
     # 'search': the GCS flies the vehicle over MAVLink; the mission layer only watches.
     if sc.mission.kind in (MissionKind.IDLE, MissionKind.SEARCH) or uav_id in sc.mission.idle_uavs:
-        return IdlePlan()
-    mi = sc.mission
-    return SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s, hover_s=mi.hover_s)
+        plan = IdlePlan()
+    else:
+        mi = sc.mission
+        plan = SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s,
+                          hover_s=mi.hover_s)
+    if uav_id in sc.tracking.tracked(sc.uavs.count):
+        return TrackingPlan(plan)  # an onboard tracker may take the vehicle over
+    return plan
 
 
 def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
@@ -126,6 +131,9 @@ class Agent:
         self.mission: MissionLayer | None = None
         self.states: dict[int, m.UavState] = {}
         self.bundles: dict[int, m.NetBundle] = {}
+        # With an onboard tracker, tick k waits for its report of tick k - 1 (one-tick latency).
+        self.tracked = uav_id in sc.tracking.tracked(sc.uavs.count)
+        self.reports: dict[int, m.TrackerReport] = {}
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
@@ -157,9 +165,12 @@ class Agent:
         for tick in sorted(self.states):
             if self.states[tick].rx_pending and (tick - 1) not in self.bundles:
                 return
+            if self.tracked and tick > 0 and (tick - 1) not in self.reports:
+                return
             self.step(tick)
             self.states.pop(tick)
             self.bundles.pop(tick - 1, None)
+            self.reports.pop(tick - 1, None)
 
     def step(self, tick: int) -> None:
         self.steps += 1
@@ -170,6 +181,8 @@ class Agent:
             self._deliver(bundle)
         ep = self.endpoint
         ep.publish_telemetry(now)
+        if self.tracked and (tick - 1) in self.reports:
+            self.mission.tracker = self.reports[tick - 1]
         if tick % self.mission_every == 0:
             ep.send_marker(now)
             self.mission.step(now)
@@ -282,6 +295,14 @@ class AgentHost:
                 self.events.put(("bad", str(sample.key_expr), exc))
         return cb
 
+    def _on_tracker(self, uav_id: int):
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                self.events.put(("trk", uav_id, codec.decode(m.TrackerReport, sample.payload.to_bytes())))
+            except codec.DecodeError as exc:
+                self.events.put(("bad", str(sample.key_expr), exc))
+        return cb
+
     def _on_end(self, sample: zenoh.Sample) -> None:
         try:
             self.events.put(("end", codec.decode(m.RunEnd, sample.payload.to_bytes())))
@@ -307,6 +328,8 @@ class AgentHost:
                 ]
                 subs += [session.declare_subscriber(k.net_rx(a.node), self._on_rx(uid))
                          for uid, a in self.agents.items()]
+                subs += [session.declare_subscriber(k.tracker_report(uid), self._on_tracker(uid))
+                         for uid, a in self.agents.items() if a.tracked]
                 for a in self.agents.values():
                     a.attach(session, k)
                 # Registered last: the world may start the moment it sees the tokens.
@@ -336,6 +359,12 @@ class AgentHost:
                     self.agents[st.uav_id].states[st.tick] = st
             elif tag == "rx":
                 self.agents[ev[1]].bundles[ev[2].tick] = ev[2]
+            elif tag == "trk":
+                if ev[2].uav_id == ev[1]:
+                    self.agents[ev[1]].reports[ev[2].tick] = ev[2]
+                else:
+                    self.events.put(("bad", f"uav/{ev[1]}/tracker", codec.DecodeError(
+                        f"TrackerReport for UAV {ev[2].uav_id} on UAV {ev[1]}'s key")))
             elif tag == "end":
                 self.end = ev[1]
                 cpu = (time.process_time() - self.cpu0) if self.cpu0 is not None else 0.0

@@ -24,6 +24,7 @@ Also: :func:`load_qgc_wpl` / :func:`write_qgc_wpl` for QGC WPL 110 mission files
 from __future__ import annotations
 
 import logging
+import math
 import os
 import socket
 import time
@@ -304,6 +305,82 @@ class SquarePlan(Plan):
                 self._goto("done")
 
 
+class TrackingPlan(Plan):
+    """Wraps another plan: on a track from the onboard tracker, take the vehicle (GUIDED) and fly the
+    tracker's setpoints; when the tracker gives up, hand it back (AUTO resumes the search mission
+    at its current item) and let the wrapped plan go on.
+
+    ``layer.tracker`` holds the latest :class:`shared.messages.TrackerReport` (the agent sets it
+    before each exchange). Phases: the wrapped plan's, or engage / track / resume.
+    ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
+    """
+
+    SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
+    GIMBAL_STEP_RAD = math.radians(0.5)
+
+    def __init__(self, inner: Plan):
+        self.inner = inner
+        self.phase = inner.phase
+        self.finished = False
+        self.error = None
+        self.mode: str = "inner"  # inner | engage | track | resume
+        self.engagements = 0
+        self.events: list[tuple[int, str]] = []
+        self._gimbal_sent: float | None = None
+
+    def _set(self, mode: str, now_ns: int) -> None:
+        self.mode = mode
+        self.events.append((now_ns, mode))
+        self._goto(mode)
+
+    def advance(self, layer: "VehicleLink", now_ns: int) -> None:
+        rep = getattr(layer, "tracker", None)
+        want = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None
+        v = layer.vehicle
+        if self.mode == "inner":
+            if want and v.armed and (v.rel_alt_m or 0.0) > 2.0:
+                self.engagements += 1
+                self._set("engage", now_ns)
+            else:
+                self.inner.advance(layer, now_ns)
+                self.phase, self.finished, self.error = self.inner.phase, self.inner.finished, self.inner.error
+                return
+        if self.mode == "engage":
+            if not want:
+                self._set("resume", now_ns)
+            elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                    (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
+                                    lambda: v.mode == MODE_GUIDED):
+                self._set("track", now_ns)
+        elif self.mode == "track":
+            if not want or v.mode != MODE_GUIDED:
+                self._set("resume", now_ns)
+            else:
+                self._send_setpoint(layer, rep)
+        elif self.mode == "resume":
+            if want:
+                self._set("engage", now_ns)
+            elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                    (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO), lambda: v.mode == MODE_AUTO):
+                self._set("inner", now_ns)
+        self.phase = f"tracking:{self.mode}"
+
+    def _send_setpoint(self, layer: "VehicleLink", rep) -> None:
+        x, y, z = rep.setpoint_position_m
+        vx, vy, vz = rep.setpoint_velocity_m_s or (0.0, 0.0, 0.0)
+        yaw_enu = rep.setpoint_yaw_rad if rep.setpoint_yaw_rad is not None else 0.0
+        yaw_ned = math.pi / 2.0 - yaw_enu  # NED yaw is clockwise from north
+        layer.mav.set_position_target_local_ned_send(
+            0, layer.target_system, AUTOPILOT_COMPONENT, mav.MAV_FRAME_LOCAL_NED, self.SETPOINT_MASK,
+            y, x, -z, vy, vx, -vz, 0.0, 0.0, 0.0, yaw_ned, 0.0)
+        pitch = rep.gimbal_pitch_rad
+        if pitch is not None and (self._gimbal_sent is None or abs(pitch - self._gimbal_sent) > self.GIMBAL_STEP_RAD):
+            self._gimbal_sent = pitch
+            # MAV_CMD_DO_MOUNT_CONTROL param1: pitch [deg], -90 = straight down.
+            layer.command_long(mav.MAV_CMD_DO_MOUNT_CONTROL, math.degrees(pitch) - 90.0, 0, 0, 0, 0, 0,
+                               mav.MAV_MOUNT_MODE_MAVLINK_TARGETING)
+
+
 # ---------------------------------------------------------------------- the vehicle link
 class VehicleLink:
     """The controlling side of one vehicle's MAVLink: the vehicle view, commands and mission upload.
@@ -328,6 +405,7 @@ class VehicleLink:
         self._now_ns = 0
         self.mav: mav.MAVLink | None = None
         self.upload_max_tries = UPLOAD_MAX_TRIES
+        self.tracker = None  # latest TrackerReport from the onboard tracker (TrackingPlan reads it)
 
     # ----- public state -----
     @property

@@ -92,6 +92,7 @@ class WorldServer:
             # The same pure plan the GCS computes: the evaluator scores each UAV on its sub-area.
             self.search_plan = plan_search(sc)
             self.expected.add(GCS_NODE)
+        self.expected |= {f"tracker{u}" for u in sc.tracking.tracked(sc.uavs.count)}
         self.lost: dict[str, str] = {}
         self.status: dict[int, m.AgentStatus] = {}
         self.status_log: list[dict] = []

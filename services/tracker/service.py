@@ -1,0 +1,316 @@
+"""The onboard tracker process: camera images, detection, motion estimation and tracking guidance.
+
+One process carries the trackers of one or more UAVs (``--uav-id 1-5``); each
+is barrier participant ``tracker<i>`` of the UAV phase. Per tick k, once it
+holds the world's ``UavStates(k)`` and every target's ``TargetTruth(k)``:
+
+  1. for each of its UAVs whose next camera frame falls in [t_k, t_k+1): pose
+     the scene (truth is used *only* to render the camera image and to score
+     it), render that UAV's gimbal camera, run the detector, step the Kalman
+     tracker and the tracking guidance;
+  2. publish ``TrackerReport(k)`` to the UAV's agent on ``uav/<i>/tracker``
+     (onboard wiring: the agent reads it at the start of tick k+1), then
+     ``PhaseDone(k, tracker<i>)``.
+
+Frames are taken at ``tracking.search_fps`` without a track and at
+``tracking.track_fps`` (default the camera's rate) with one; the frame time
+is quantised to the tick that contains it (the pose is the tick's). Nothing
+reads the wall clock.
+
+Results: ``DIR/tracking.json`` (per UAV: the ``detection`` and ``tracking``
+metrics of :func:`services.tracker.metrics.evaluate_tracking`), the
+precision and success plots of the UAV with the most frames with the target
+in view (``DIR/precision.png``, ``DIR/success.png``), and in Rerun
+(``DIR/tracker_<ids>.rrd``, live when asked) each UAV's camera image with the
+detector's (green), predicted (blue), estimated (red) and true (white) boxes
+at ``tracking.record_hz``, and the estimated and measured target paths.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from shared import codec, messages as m
+from shared.bus import BusSettings, open_session
+from shared.keys import Keys
+from shared.lifecycle import on_stop_signals
+from shared.scenario import Scenario
+from shared.viz import Viz
+from services.tracker.detector import CascadeDetector, Detector, FrameContext
+from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
+from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
+from services.tracker.metrics import FrameRecord, evaluate_tracking, write_plots
+
+log = logging.getLogger("mtst.tracker")
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def participant(uav_id: int) -> str:
+    return f"tracker{int(uav_id)}"
+
+
+def cascade_path(sc: Scenario) -> Path:
+    p = Path(sc.tracking.cascade)
+    return p if p.is_absolute() else ROOT / p
+
+
+def make_detector(sc: Scenario) -> Detector:
+    path = cascade_path(sc)
+    if not path.is_file():
+        raise FileNotFoundError(f"tracking.cascade={sc.tracking.cascade!r}: no such file ({path})")
+    return CascadeDetector(path)
+
+
+def _yaw(q) -> float:
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class OnboardTracker:
+    """One UAV's camera pipeline: detector, Kalman tracker, guidance, and its frame records."""
+
+    def __init__(self, sc: Scenario, uav_id: int, detector: Detector):
+        self.sc = sc
+        self.uav_id = uav_id
+        self.detector = detector
+        self.camera = sc.camera.model()
+        t = sc.tracking
+        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s)))
+        self.guidance = TrackingGuidance(GuidanceConfig(
+            altitude_m=t.altitude_m or sc.mission.altitude_m, standoff_m=t.standoff_m,
+            max_speed_mps=t.max_speed_m_s, lost_after_s=t.lost_after_s))
+        self.search_period_ns = int(round(1e9 / t.search_fps))
+        self.track_period_ns = int(round(1e9 / (t.track_fps or self.camera.fps)))
+        self.next_frame_ns = 0
+        self.frames: list[FrameRecord] = []
+        self.last_out = None
+        self.setpoint = None
+        self.engaged = False  # guidance is steering the UAV
+        self.record_period_ns = int(round(1e9 / t.record_hz)) if t.record_hz > 0 else None
+        self.next_record_ns = 0
+
+    def frame(self, now_ns: int, state: m.UavState, image: np.ndarray | None, gt_box, true_xy, viz: Viz | None):
+        """Process the frame taken at ``now_ns`` (``image`` None: camera below the ground)."""
+        pos = tuple(state.position_m)
+        yaw = _yaw(state.quaternion_wxyz)
+        pitch = float(state.gimbal_pitch_rad)
+        dets = []
+        out = None
+        if image is not None and pos[2] > 0.5:
+            ctx = FrameContext(sim_time_ns=now_ns, position_enu=pos, yaw_rad=yaw, gimbal_pitch_rad=pitch,
+                               camera=self.camera)
+            dets = self.detector.detect(image, ctx)
+            out = self.tracker.step(ctx, dets)
+        self.last_out = out
+        confirmed = bool(out is not None and out.confirmed)
+        uav = UavState(position_enu=pos, velocity_enu=tuple(state.velocity_m_s), yaw_rad=yaw, gimbal_pitch_rad=pitch)
+        est = TargetEstimate.from_tracker(out) if out is not None else None
+        if est is not None or self.engaged:
+            self.setpoint = self.guidance.step(now_ns, uav, est)
+            self.engaged = self.setpoint.mode != GuidanceMode.LOST
+            if not self.engaged:
+                log.info("UAV %d: target lost for %.1f s: back to searching", self.uav_id,
+                         self.sc.tracking.lost_after_s)
+                self.guidance.reset()
+        self.frames.append(FrameRecord(
+            sim_time_ns=now_ns, gt_box_px=gt_box, detections_px=tuple(d.box_px for d in dets),
+            measured_box_px=out.measured_box_px if out else None,
+            predicted_box_px=out.predicted_box_px if out else None,
+            estimated_box_px=out.estimated_box_px if out else None, confirmed=confirmed,
+            true_position_enu=true_xy, estimated_position_enu=out.position_enu if confirmed else None))
+        period = self.track_period_ns if (confirmed or self.engaged) else self.search_period_ns
+        self.next_frame_ns = max(self.next_frame_ns + period, now_ns + 1)
+        if viz is not None and viz.enabled and self.record_period_ns and now_ns >= self.next_record_ns \
+                and image is not None:
+            self.next_record_ns = now_ns + self.record_period_ns
+            viz.at(now_ns)
+            viz.camera_frame(self.uav_id, image, [d.box_px for d in dets],
+                             out.predicted_box_px if out else None, out.estimated_box_px if out else None, gt_box)
+            if confirmed:
+                viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
+
+    def report(self, tick: int, now_ns: int) -> m.TrackerReport:
+        out, sp = self.last_out, self.setpoint
+        status = out.status.value if out is not None else TrackStatus.NONE.value
+        tracking = self.engaged and sp is not None and sp.mode != GuidanceMode.LOST
+        lost = sp is not None and sp.mode == GuidanceMode.LOST
+        pos = out.position_enu if (out is not None and out.confirmed) else None
+        vel = out.velocity_enu if (out is not None and out.confirmed) else None
+        return m.TrackerReport(
+            uav_id=self.uav_id, tick=tick, sim_time_ns=now_ns, status=status,
+            guidance="track" if tracking else ("lost" if lost else "idle"),
+            target_position_m=pos, target_velocity_m_s=vel,
+            setpoint_position_m=sp.position_enu if tracking else None,
+            setpoint_velocity_m_s=sp.velocity_enu if tracking else None,
+            setpoint_yaw_rad=sp.yaw_rad if tracking else None,
+            gimbal_pitch_rad=sp.gimbal_pitch_rad if tracking else None, frames=len(self.frames))
+
+
+class TrackerService:
+    def __init__(self, sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings, out_dir: Path | None,
+                 rerun_mode: str = "none", rerun_url: str | None = None):
+        tracked = set(sc.tracking.tracked(sc.uavs.count))
+        bad = [u for u in uav_ids if u not in tracked]
+        if bad:
+            raise ValueError(f"--uav-id {bad}: not tracked by the scenario (tracking.enabled / tracking.uavs)")
+        from services.tracker.render import SceneRenderer
+
+        self.sc = sc
+        self.keys = Keys(run_id)
+        self.bus = bus
+        self.out_dir = out_dir
+        self.uav_ids = sorted(uav_ids)
+        detector = make_detector(sc)
+        self.onboard = {u: OnboardTracker(sc, u, detector) for u in self.uav_ids}
+        self.renderer = SceneRenderer(sc)
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.states: dict[int, m.UavStates] = {}
+        self.truth: dict[int, dict[int, m.TargetTruth]] = {}
+        self.n_targets = len(sc.targets)
+        self.bad: dict[str, int] = {}
+        name = f"tracker_{self.uav_ids[0]}" + (f"-{self.uav_ids[-1]}" if len(self.uav_ids) > 1 else "")
+        self.viz = Viz(run_id, rerun_mode, rerun_url, (out_dir / f"{name}.rrd") if out_dir else None,
+                       process=name)
+        self.ticks = 0
+
+    # ----- bus callbacks -----
+    def _on_states(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("states", codec.decode(m.UavStates, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("truth", codec.decode(m.TargetTruth, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:
+            self.events.put(("bad", str(sample.key_expr), exc))
+
+    def _on_end(self, sample: zenoh.Sample) -> None:
+        self.events.put(("end",))
+
+    def _on_world(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.events.put(("world_gone",))
+
+    # ----- one tick -----
+    def _ready(self, tick: int) -> bool:
+        return tick in self.states and len(self.truth.get(tick, {})) == self.n_targets
+
+    def step(self, tick: int, pubs: dict, pub_done: dict) -> None:
+        st = self.states.pop(tick)
+        truths = [self.truth.pop(tick)[j] for j in range(1, self.n_targets + 1)]
+        now = st.sim_time_ns
+        t1 = now + self.sc.period_ns
+        posed = False
+        for uid in self.uav_ids:
+            ob = self.onboard[uid]
+            if not ob.next_frame_ns < t1:
+                continue
+            s = st.states[uid - 1]
+            if not posed:
+                self.renderer.set_state(np.array([x.position_m for x in st.states]),
+                                        np.array([x.quaternion_wxyz for x in st.states]),
+                                        np.array([x.gimbal_pitch_rad for x in st.states]), truths)
+                posed = True
+            image = self.renderer.render(uid) if s.position_m[2] > 0.5 else None
+            gt = self.renderer.gt_box(uid, 1) if self.n_targets and image is not None else None
+            true_xy = tuple(truths[0].position_m) if truths else None
+            ob.frame(now, s, image, gt, true_xy, self.viz)
+        for uid in self.uav_ids:
+            pubs[uid].put(codec.encode(self.onboard[uid].report(tick, now)))
+            pub_done[uid].put(codec.encode(m.PhaseDone(participant=participant(uid), phase=m.Phase.UAV, tick=tick,
+                                                       sim_time_ns=now)))
+        self.ticks += 1
+
+    def run(self) -> int:
+        k = self.keys
+        code = 0
+        try:
+            with open_session(self.bus) as session:
+                subs = [
+                    session.declare_subscriber(k.uav_states(), self._on_states),
+                    session.declare_subscriber(k.target_truth("*"), self._on_truth),
+                    session.declare_subscriber(k.run_end(), self._on_end),
+                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
+                ]
+                pubs = {u: session.declare_publisher(k.tracker_report(u)) for u in self.uav_ids}
+                pub_done = {u: session.declare_publisher(k.phase_done(participant(u))) for u in self.uav_ids}
+                tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, participant(u)))
+                          for u in self.uav_ids]
+                try:
+                    while True:
+                        ev = self.events.get()
+                        tag = ev[0]
+                        if tag == "states":
+                            self.states[ev[1].tick] = ev[1]
+                        elif tag == "truth":
+                            self.truth.setdefault(ev[1].tick, {})[ev[1].target_id] = ev[1]
+                        elif tag == "bad":
+                            self.bad[ev[1]] = self.bad.get(ev[1], 0) + 1
+                            if self.bad[ev[1]] == 1:
+                                log.error("malformed message on %s (further ones are only counted): %s",
+                                          ev[1], ev[2])
+                        elif tag == "world_gone":
+                            log.error("the world server went away; exiting")
+                            code = 1
+                            break
+                        elif tag in ("end", "stop"):
+                            break
+                        for t in sorted(self.states):
+                            if not self._ready(t):
+                                break
+                            self.step(t, pubs, pub_done)
+                finally:
+                    for tok in tokens:
+                        tok.undeclare()
+                    for s in subs:
+                        s.undeclare()
+        finally:
+            self.renderer.close()
+            self.write_results()
+            self.viz.close()
+        return code
+
+    # ----- results -----
+    def metrics(self) -> dict:
+        out = {}
+        for uid, ob in self.onboard.items():
+            if not ob.frames:
+                out[str(uid)] = {"frames": 0}
+                continue
+            res = evaluate_tracking(ob.frames)
+            res["frames"] = len(ob.frames)
+            res["frames_with_target"] = sum(1 for f in ob.frames if f.gt_box_px is not None)
+            out[str(uid)] = res
+        return out
+
+    def write_results(self) -> None:
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        met = self.metrics()
+        name = "tracking" + ("" if len(self.uav_ids) == self.sc.uavs.count else
+                             f"_{self.uav_ids[0]}-{self.uav_ids[-1]}")
+        (self.out_dir / f"{name}.json").write_text(json.dumps(met, indent=2, default=float))
+        best = max(self.onboard.values(), key=lambda ob: sum(1 for f in ob.frames if f.gt_box_px is not None))
+        if best.frames and any(f.gt_box_px is not None for f in best.frames):
+            try:
+                write_plots(evaluate_tracking(best.frames), self.out_dir)
+            except Exception:  # the numbers above are already on disk
+                log.exception("precision/success plots failed")
+
+
+def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings, out_dir: Path | None,
+          rerun_mode: str = "none", rerun_url: str | None = None) -> int:
+    svc = TrackerService(sc, uav_ids, run_id, bus, out_dir, rerun_mode, rerun_url)
+    on_stop_signals(lambda _name: svc.events.put(("stop",)))
+    return svc.run()
