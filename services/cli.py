@@ -66,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--uav-ids", type=_parse_ids, default=None, help="agents to start, e.g. 5-9")
     r.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="fly K UAVs per agent process (default 1: one process per UAV; more is faster on few cores)")
+    r.add_argument("--mavlink-out", action="append", type=_parse_host_port, default=[], metavar="udp:HOST:PORT",
+                   help="every UAV also streams its telemetry here (e.g. QGroundControl on udp:127.0.0.1:14550)")
+    r.add_argument("--mavlink-signing-key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing on every UAV's public port (see `mtst agent --help`)")
     r.add_argument("--trackers-per-process", type=int, default=0, metavar="K",
                    help="onboard trackers per tracker process (default 0: split over two processes)")
     r.add_argument("--run-id", default=None)

@@ -127,3 +127,40 @@ def test_search_through_the_ns3_backend(tmp_path):
     assert net["link_model"] == "ns3" and net["links"]["gcs->uav1"]["delivered"] > 0, net
     assert 0.30 < net["latency_ms_p50"] < 0.70, net
     assert met["coverage"]["fraction"] >= 0.99
+
+
+def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path):
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from tests.helpers import free_port_block
+
+    port = free_port_block(1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(0.5)
+    sc = write_scenario(tmp_path, "qgc", base="search_small")
+    r = Run(sc, tmp_path / "out", "--mavlink-out", f"udp:127.0.0.1:{port}")
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    seen: set[int] = set()
+    try:
+        while r.proc.poll() is None and len(seen) < 2:
+            try:
+                data = sock.recv(65535)
+            except socket.timeout:
+                continue
+            for msg in parser.parse_buffer(data) or []:
+                if msg.get_type() == "HEARTBEAT":
+                    seen.add(msg.get_srcSystem())
+    finally:
+        sock.close()
+    assert seen == {1, 2}  # QGroundControl on one port sees both vehicles
+    assert r.wait(300) == 0, r.output
+    bad_key = tmp_path / "key"
+    bad_key.write_text("not a key")
+    r = Run(sc, tmp_path / "bad", "--mavlink-signing-key-file", str(bad_key))
+    assert r.wait(60) == 2
+    assert "--mavlink-signing-key-file" in r.output and str(bad_key) in r.output, r.output
+    assert not (tmp_path / "bad" / "logs").exists()

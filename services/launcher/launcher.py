@@ -101,6 +101,8 @@ class Launcher:
         self.seed_override = seed_override
         self.agents_per_process = agents_per_process
         self.trackers_per_process = trackers_per_process
+        self.mavlink_out: list[tuple[str, int]] = []
+        self.mavlink_signing_key_file: str | None = None
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.progress: m.Progress | None = None
@@ -125,6 +127,14 @@ class Launcher:
         out = ["--run-id", self.run_id]
         for ep in self.connect:
             out += ["--connect", ep]
+        return out
+
+    def _mavlink_args(self) -> list[str]:
+        out: list[str] = []
+        for host, port in self.mavlink_out:
+            out += ["--mavlink-out", f"udp:{host}:{port}"]
+        if self.mavlink_signing_key_file:
+            out += ["--mavlink-signing-key-file", str(self.mavlink_signing_key_file)]
         return out
 
     def _seed_args(self) -> list[str]:
@@ -178,7 +188,7 @@ class Launcher:
                 ids = ",".join(str(i) for i in group)
                 name = f"uav{group[0]}" if len(group) == 1 else f"uav{group[0]}-{group[-1]}"
                 self._spawn(name, ["agent", self.scenario_path, "--uav-id", ids, *self._seed_args(),
-                                   *self._bus_args()])
+                                   *self._mavlink_args(), *self._bus_args()])
                 if not self.quiet:
                     for i in group:
                         print(f"UAV {i}: MAVLink udp:127.0.0.1:{self.sc.mavlink_port(i)}", flush=True)
@@ -385,6 +395,15 @@ def launch(args) -> int:
     launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
                         args.connect or [], args.router_port, args.rerun, args.quiet, args.seed,
                         args.agents_per_process, args.trackers_per_process)
+    launcher.mavlink_out = list(args.mavlink_out)
+    if args.mavlink_signing_key_file:
+        from services.uav_agent.mavlink_endpoint import load_signing_key
+
+        try:
+            load_signing_key(args.mavlink_signing_key_file)  # a bad key file fails here, before any process
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(f"--mavlink-signing-key-file: {exc}") from None
+        launcher.mavlink_signing_key_file = os.path.abspath(args.mavlink_signing_key_file)
 
     def on_signal(signum, _frame):
         launcher.stop.set()
