@@ -280,3 +280,20 @@ class TrackerReport(Message):
     setpoint_yaw_rad: float | None = Field(None, description="Commanded heading, CCW from east [rad]")
     gimbal_pitch_rad: float | None = Field(None, description="Commanded gimbal pitch from nadir [rad]")
     frames: int = Field(0, ge=0, description="Camera frames processed so far [count]")
+
+
+class DetectionReport(Message):
+    """A tracking UAV tells the GCS and its neighbours in range (broadcast, channel 'detect').
+
+    Sent when the UAV takes up a confirmed track, then once a second while it tracks
+    (with its current waypoint, paper section 5.3), and once when it gives the track up.
+    """
+
+    SCHEMA_ID: ClassVar[int] = 16
+    uav_id: int = Field(ge=1, description="Reporting UAV")
+    sim_time_ns: int = SimTime
+    status: str = Field(description="'tracking' or 'lost'")
+    uav_position_m: Vec3 = Field(description="Reporter position, world ENU [m]")
+    target_position_m: Vec3 | None = Field(None, description="Estimated target position, world ENU [m]")
+    target_velocity_m_s: Vec3 | None = Field(None, description="Estimated target velocity, world ENU [m/s]")
+    waypoint_m: Vec3 | None = Field(None, description="Reporter's current waypoint (tracking setpoint), world ENU [m]")

@@ -205,6 +205,7 @@ class GcsService:
         self.packets_out = 0
         self.stop_sent = False
         self.next_heartbeat_ns = 0
+        self.detections: list[dict] = []  # DetectionReports heard, in arrival order
         self.session = None
         self.write_missions()
 
@@ -240,9 +241,13 @@ class GcsService:
         if bundle is not None:
             for d in bundle.packets:
                 uid = self._uav_of(d.src)
-                if d.channel != "mavlink" or uid is None:
-                    continue  # neighbour beacons heard by the GCS radio: not ours to read
-                self.links[uid].feed(d.payload)
+                if uid is None:
+                    continue
+                if d.channel == "mavlink":
+                    self.links[uid].feed(d.payload)
+                elif d.channel == "detect":
+                    self._on_detection(uid, d)
+                # other channels (neighbour beacons heard by the GCS radio) are not ours to read
         sent = 0
         heartbeat = now >= self.next_heartbeat_ns
         if heartbeat:
@@ -268,6 +273,24 @@ class GcsService:
                 reason=m.EndReason.ERROR, detail="GCS: " + "; ".join(failed))))
         pub_done.put(codec.encode(m.PhaseDone(participant=NODE, phase=m.Phase.UAV, tick=tick.tick, sim_time_ns=now,
                                               net_tx=sent, finished=finished)))
+
+    def _on_detection(self, uid: int, d: m.NetDelivery) -> None:
+        try:
+            r = codec.decode(m.DetectionReport, d.payload)
+        except codec.DecodeError as exc:
+            self.bad[f"detect from uav{uid}"] = self.bad.get(f"detect from uav{uid}", 0) + 1
+            log.error("malformed detection report from UAV %d: %s", uid, exc)
+            return
+        if r.uav_id != uid:
+            self.bad[f"detect from uav{uid}"] = self.bad.get(f"detect from uav{uid}", 0) + 1
+            return
+        first = not any(e["uav_id"] == uid and e["status"] == r.status for e in self.detections[-1:])
+        if r.status == "lost" or first:
+            log.info("UAV %d reports the target %s at %s (t=%.1f s)", uid, "tracked" if r.status == "tracking"
+                     else "lost", r.target_position_m, r.sim_time_ns / 1e9)
+        self.detections.append({"uav_id": uid, "sent_s": r.sim_time_ns / 1e9, "received_s": d.delivered_ns / 1e9,
+                                "status": r.status, "target_position_m": r.target_position_m,
+                                "waypoint_m": r.waypoint_m})
 
     def _uav_of(self, node: str) -> int | None:
         if node.startswith("uav") and node[3:].isdigit():
@@ -361,6 +384,14 @@ class GcsService:
             "sim_time_s": (self.last_tick + 1) * period_s,
             "packets_out": self.packets_out,
             "malformed": dict(self.bad),
+            "detections": {
+                "reports": len(self.detections),
+                "first_s": self.detections[0]["sent_s"] if self.detections else None,
+                "by_uav": sorted({e["uav_id"] for e in self.detections}),
+                "events": [e for i, e in enumerate(self.detections)
+                           if i == 0 or (e["uav_id"], e["status"]) != (self.detections[i - 1]["uav_id"],
+                                                                      self.detections[i - 1]["status"])],
+            },
             "uavs": uavs,
         }
 

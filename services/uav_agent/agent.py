@@ -134,6 +134,9 @@ class Agent:
         # With an onboard tracker, tick k waits for its report of tick k - 1 (one-tick latency).
         self.tracked = uav_id in sc.tracking.tracked(sc.uavs.count)
         self.reports: dict[int, m.TrackerReport] = {}
+        self.tracking_since_ns: int | None = None
+        self.next_detect_ns = 0
+        self.detections_heard: dict[int, m.DetectionReport] = {}  # latest report of each other UAV
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
@@ -203,6 +206,7 @@ class Agent:
                                                      sim_time_ns=sent_ns, payload=codec.encode(beacon))))
             self.seq += 1
             sent += 1
+        sent += self._detection_report(tick, now, state)
         chunks = ep.take_radio_output(RADIO_CHUNK_BYTES)
         if chunks:
             # Second half of the tick, staggered per UAV like the beacons.
@@ -215,6 +219,34 @@ class Agent:
                 sent += 1
         self._publish_status(now)
         self.pub_done.put(done_payload(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal))
+
+    def _detection_report(self, tick: int, now: int, state: m.UavState) -> int:
+        """Broadcast a DetectionReport on taking up a track, each second while tracking, once when lost."""
+        if not self.tracked:
+            return 0
+        rep = self.reports.get(tick - 1)
+        tracking = rep is not None and rep.guidance == "track"
+        status = None
+        if tracking and (self.tracking_since_ns is None or now >= self.next_detect_ns):
+            if self.tracking_since_ns is None:
+                self.tracking_since_ns = now
+                log.info("UAV %d: tracking the target; telling the GCS and the neighbours", self.uav_id)
+            status = "tracking"
+        elif not tracking and self.tracking_since_ns is not None:
+            self.tracking_since_ns = None
+            status = "lost"
+        if status is None:
+            return 0
+        self.next_detect_ns = now + BEACON_PERIOD_NS
+        msg = m.DetectionReport(uav_id=self.uav_id, sim_time_ns=now, status=status, uav_position_m=state.position_m,
+                                target_position_m=rep.target_position_m if rep is not None else None,
+                                target_velocity_m_s=rep.target_velocity_m_s if rep is not None else None,
+                                waypoint_m=rep.setpoint_position_m if rep is not None else None)
+        sent_ns = now + (self.uav_id * BEACON_STAGGER_NS + self.sc.period_ns // 4) % (self.sc.period_ns // 2)
+        self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="*", seq=self.seq, channel="detect",
+                                                 sim_time_ns=sent_ns, payload=codec.encode(msg))))
+        self.seq += 1
+        return 1
 
     def _deliver(self, bundle: m.NetBundle) -> None:
         for d in bundle.packets:
@@ -231,6 +263,14 @@ class Agent:
                 self.beacons_heard += 1
             elif d.channel == "mavlink" and d.src == GCS_NODE:
                 self.endpoint.feed_radio(d.payload)
+            elif d.channel == "detect":
+                try:
+                    r = codec.decode(m.DetectionReport, d.payload)
+                except codec.DecodeError as exc:
+                    self.malformed += 1
+                    log.error("UAV %d: malformed detection report from %s: %s", self.uav_id, d.src, exc)
+                    continue
+                self.detections_heard[r.uav_id] = r
             else:
                 self.malformed += 1
                 log.error("UAV %d: packet on unknown channel %r from %s", self.uav_id, d.channel, d.src)
