@@ -90,6 +90,7 @@ class OnboardTracker:
         self.search_period_ns = int(round(1e9 / t.search_fps))
         self.track_period_ns = int(round(1e9 / (t.track_fps or self.camera.fps)))
         self.next_frame_ns = 0
+        self.min_altitude_m = 0.8 * min(sc.mission.altitude_m, t.altitude_m or sc.mission.altitude_m)
         self.frames: list[FrameRecord] = []
         self.last_out = None
         self.setpoint = None
@@ -104,7 +105,9 @@ class OnboardTracker:
         pitch = float(state.gimbal_pitch_rad)
         dets = []
         out = None
-        if image is not None and pos[2] > 0.5:
+        # Detection runs from the search altitude on: during take-off and landing the target
+        # (and the clutter) would be imaged at sizes the cascade was not trained for.
+        if image is not None and pos[2] >= self.min_altitude_m:
             ctx = FrameContext(sim_time_ns=now_ns, position_enu=pos, yaw_rad=yaw, gimbal_pitch_rad=pitch,
                                camera=self.camera)
             dets = self.detector.detect(image, ctx)
