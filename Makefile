@@ -24,7 +24,7 @@ install: $(PY)
 # and build network namespaces (iproute2, root) with certificates (openssl).
 SYSTEM_TOOLS := docker-compose ip openssl
 install-test: install
-	$(PY) -m pip install -e ".[test]"
+	$(PY) -m pip install -e ".[test,ns3]"  # ns3: the optional ns-3 backend is tested too
 	$(PY) -m pip install --no-deps "mavproxy>=1.8.70,<2"
 	@missing=""; for t in $(SYSTEM_TOOLS); do command -v $$t >/dev/null || missing="$$missing $$t"; done; \
 	if [ -n "$$missing" ]; then \

@@ -1,12 +1,12 @@
 """The optional ns-3 backend (services/netem/ns3_backend.py) against the ns-3.44
 reference (/work/shared/reference/ns3/): range cliff, light-load latency,
-broadcast, determinism. Skipped when the ``ns3`` extra is not installed."""
+broadcast, determinism. `make test` installs the ``ns3`` extra, so these always run."""
 
 from __future__ import annotations
 
 import pytest
 
-pytest.importorskip("ns", reason="the ns-3 backend needs the 'ns3' extra (pip install 'cf-uavs-mtst[ns3]')")
+# `make test` installs the ns3 extra: a missing ns-3 is a failure here, not a skip.
 
 from services.netem import DropReason  # noqa: E402
 from services.netem.link import BROADCAST  # noqa: E402

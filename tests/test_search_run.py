@@ -120,7 +120,6 @@ def test_concave_region_with_seven_uavs_is_covered(tmp_path):
 
 
 def test_search_through_the_ns3_backend(tmp_path):
-    pytest.importorskip("ns", reason="the optional ns-3 backend: pip install 'cf-uavs-mtst[ns3]'")
     met = run_to_end(write_scenario(tmp_path, "ns3", base="search_small", network__backend="ns3"), tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
     net = met["network"]
