@@ -63,7 +63,8 @@ if [[ ! -x "${VENV}/bin/pip" ]]; then
 fi
 # scikit-build is required so that `pip download` of the sdist can prepare
 # metadata with --no-build-isolation.
-"${VENV}/bin/pip" install -q "scikit-build" "setuptools" "wheel"
+# scikit-build 1.0 is a shim without skbuild.cmaker.CMaker, which the sdist's setup.py needs.
+"${VENV}/bin/pip" install -q "scikit-build>=0.17,<1" "setuptools" "wheel"
 if command -v cmake >/dev/null; then
   CMAKE="$(command -v cmake)"
 else
