@@ -60,6 +60,10 @@ class Keys:
     def uav_status(self, uav_id: int | str = "*") -> str:
         return f"{self.prefix}/uav/{uav_id}/status"
 
+    def coop_event(self, uav_id: int | str = "*") -> str:
+        """A UAV's cooperative-layer events (CoopEvent), recorded by the world."""
+        return f"{self.prefix}/uav/{uav_id}/coop"
+
     def tracker_report(self, uav_id: int | str = "*") -> str:
         """The onboard tracker's reports to its agent (TrackerReport)."""
         return f"{self.prefix}/uav/{uav_id}/tracker"
@@ -103,6 +107,7 @@ KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "run/stop": m.StopRequest,
     "uav/*/status": m.AgentStatus,
     "uav/*/tracker": m.TrackerReport,
+    "uav/*/coop": m.CoopEvent,
     "barrier/done/*": m.PhaseDone,
     "net/tx/*": m.NetPacket,
     "net/rx/*": m.NetBundle,

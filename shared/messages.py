@@ -297,3 +297,56 @@ class DetectionReport(Message):
     target_position_m: Vec3 | None = Field(None, description="Estimated target position, world ENU [m]")
     target_velocity_m_s: Vec3 | None = Field(None, description="Estimated target velocity, world ENU [m/s]")
     waypoint_m: Vec3 | None = Field(None, description="Reporter's current waypoint (tracking setpoint), world ENU [m]")
+
+
+class CoopMessage(Message):
+    """Assist and handover protocol between the UAVs and the GCS (channel 'assist', paper 5.3).
+
+    One request is named by (``requester``, ``request_id``). ``kind``:
+
+    - ``request``: broadcast by the tracking UAV, ``purpose`` 'assist' when it has not seen the
+      target for P s, 'handover' when its energy will not last; repeated with the same id until
+      it has a helper or gives up. The GCS re-broadcasts each request it hears once
+      (``relayed_by`` 'gcs').
+    - ``offer``: a UAV able to help answers (unicast to the requester, or through the GCS).
+    - ``assign``: the requester (or, for a request nobody answered, the GCS) picks a helper.
+    - ``ack``: the helper accepts (or refuses, ``accepted`` False, when it is busy).
+    - ``done``: the request is closed; ``outcome`` 'reacquired', 'handed_over' or 'expired'.
+
+    Receivers act on each (requester, request_id, kind) once: repeats are answered again but
+    change nothing (duplicate suppression).
+    """
+
+    SCHEMA_ID: ClassVar[int] = 17
+    kind: str = Field(pattern=r"^(request|offer|assign|ack|done)$", description="Protocol step")
+    purpose: str = Field(pattern=r"^(assist|handover)$", description="What the requester asks for")
+    request_id: int = Field(ge=1, description="Request number, per requester [count]")
+    requester: int = Field(ge=1, description="UAV that asked")
+    sender: str = Field(description="Node that sent this copy ('uav<i>' or 'gcs')")
+    sim_time_ns: int = SimTime
+    responder: int | None = Field(None, ge=1, description="offer / ack: the answering UAV; assign: the chosen one")
+    target_position_m: Vec3 | None = Field(None, description="Target estimate (request, assign), world ENU [m]")
+    target_velocity_m_s: Vec3 | None = Field(None, description="Target velocity estimate, world ENU [m/s]")
+    target_time_ns: int | None = Field(None, ge=0, description="Time the target estimate holds for [ns]")
+    distance_m: float | None = Field(None, ge=0, description="offer: responder's distance to the target estimate [m]")
+    endurance_s: float | None = Field(None, ge=0, description="offer: responder's flight time left [s]")
+    accepted: bool = Field(True, description="ack: whether the helper took the task")
+    outcome: str = Field("", description="done: reacquired, handed_over or expired")
+    relayed_by: str = Field("", description="'gcs' on a copy the GCS re-broadcast")
+
+
+class CoopEvent(Message):
+    """What a UAV's cooperative layer did, for the run's record (key uav/<id>/coop; not radio).
+
+    ``event``: role (``role`` is the new one), request_opened, request_sent, request_heard,
+    offer_sent, offer_received, assign_sent, assigned, ack_received, refused, assign_refused,
+    reacquired, handover_taken, task_closed, task_timeout, request_closed. ``detail``: the
+    event's other fields as a JSON object (request_id, requester, helper, outcome, via, ...).
+    """
+
+    SCHEMA_ID: ClassVar[int] = 18
+    uav_id: int = Field(ge=1, description="UAV whose cooperative layer logged it")
+    sim_time_ns: int = SimTime
+    event: str = Field(description="What happened")
+    role: str = Field(description="The UAV's role after it: search, track, assist, relieve or return")
+    detail: str = Field("{}", description="Other fields, a JSON object")

@@ -57,6 +57,8 @@ class Uavs(_Section):
     count: int = Field(9, ge=1, le=200, description="Number of UAVs [count]")
     layout: Layout = Field(default_factory=Layout)
     airframe: Airframe = Field(default_factory=Airframe)
+    battery_initial: tuple[float, ...] = Field(
+        (), description="Initial state of charge of UAV 1, 2, ... [fraction 0-1]; missing ones start full")
     mavlink_base_port: int = Field(
         14560, ge=1024, le=65000,
         description="UAV i listens for MAVLink (UDP) on base + i; the mission layer uses base + 1000 + i",
@@ -442,6 +444,13 @@ class Tracking(_Section):
         "services/tracker/data/target_cascade.xml",
         description="OpenCV cascade XML of the target detector, relative to the repository root or absolute",
     )
+    cascade_oblique: str | None = Field(
+        "services/tracker/data/target_cascade_oblique.xml",
+        description="Cascade used from oblique_from_deg of gimbal pitch on (the tracking view); None: "
+        "'cascade' for every view",
+    )
+    oblique_from_deg: float = Field(
+        15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
@@ -456,6 +465,31 @@ class Tracking(_Section):
         if not self.enabled:
             return ()
         return self.uavs or tuple(range(1, n_uavs + 1))
+
+
+class Cooperation(_Section):
+    """Cooperative tracking between the UAVs (services/uav_agent/coop.py): assist requests when the
+    tracking UAV loses the target for ``tracking.lost_after_s``, handover when its energy will not
+    last. Messages go over the radio (channel 'assist', through the network emulator when it runs);
+    the GCS relays the requests it hears."""
+
+    enabled: bool = Field(False, description="Run the assist and handover protocol on every tracked UAV")
+    assist: bool = Field(True, description="Ask the neighbours for help after P s without the target")
+    handover: bool = Field(True, description="Hand the track over when the flight time left will not last")
+    assist_helpers: int = Field(2, ge=1, le=20, description="Helpers chosen for an assist request [count]")
+    offer_window_s: float = Field(1.0, gt=0, le=30, description="Offers collected before choosing [s]")
+    retry_s: float = Field(1.0, gt=0, le=30, description="Repeat period of unanswered requests and assigns [s]")
+    request_retries: int = Field(3, ge=0, le=20, description="Repeats of a request or assign before giving up [count]")
+    assist_search_s: float = Field(60.0, gt=0, le=3600, description="How long helpers search the prediction [s]")
+    assist_ring_m: float = Field(8.0, gt=0, le=200, description="Radius growth per lap of the helpers' spiral [m]")
+    max_helper_distance_m: float = Field(
+        600.0, gt=0, description="Farthest a helper may be from the target estimate to offer [m]")
+    min_helper_endurance_s: float = Field(
+        240.0, ge=0, description="Flight time a helper needs left to offer [s]")
+    handover_reserve_s: float = Field(
+        90.0, ge=0, description="Hand over when flight time left minus the time home drops below this [s]")
+    relieve_climb_m: float = Field(
+        4.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m]")
 
 
 class NetworkBackend(str, Enum):
@@ -513,6 +547,7 @@ class Scenario(_Section):
     gcs: Gcs = Field(default_factory=Gcs)
     scene: Scene = Field(default_factory=Scene)
     tracking: Tracking = Field(default_factory=Tracking)
+    cooperation: Cooperation = Field(default_factory=Cooperation)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Scenario":
@@ -528,6 +563,14 @@ class Scenario(_Section):
         for uid in self.tracking.uavs:
             if not 1 <= uid <= self.uavs.count:
                 raise ValueError(f"tracking.uavs names UAV {uid}, but uavs.count is {self.uavs.count}")
+        if len(self.uavs.battery_initial) > self.uavs.count:
+            raise ValueError(f"uavs.battery_initial has {len(self.uavs.battery_initial)} entries, but uavs.count "
+                             f"is {self.uavs.count}")
+        for i, soc in enumerate(self.uavs.battery_initial, start=1):
+            if not 0.0 < soc <= 1.0:
+                raise ValueError(f"uavs.battery_initial[{i - 1}]={soc!r} (UAV {i}) must be in (0, 1]")
+        if self.cooperation.enabled and not self.tracking.enabled:
+            raise ValueError("cooperation.enabled needs tracking.enabled (only tracked UAVs cooperate)")
         last = self.uavs.mavlink_base_port + 1000 + self.uavs.count
         if last > 65535:
             raise ValueError(f"uavs.mavlink_base_port too high for {self.uavs.count} UAVs (needs up to {last})")

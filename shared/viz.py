@@ -173,6 +173,17 @@ class Viz:
         if pdr is not None:
             self.stream.log("network/pdr", rr.Scalars(pdr))
 
+    ROLE_COLORS = {"search": (90, 160, 255), "track": (230, 60, 60), "assist": (250, 170, 40),
+                   "relieve": (170, 90, 230), "return": (140, 140, 140)}
+
+    def coop_event(self, uav_id: int, role: str, text: str) -> None:
+        """A UAV's cooperative event on the mission timeline (set the time with :meth:`at` first)."""
+        if self.enabled:
+            self.stream.log(f"timeline/uav{uav_id}", self.rr.TextLog(f"[{role}] {text}"))
+            self.stream.log(f"timeline/role/uav{uav_id}",
+                            self.rr.Scalars(float(list(self.ROLE_COLORS).index(role)) if role in self.ROLE_COLORS
+                                            else -1.0))
+
     def scalar(self, path: str, value: float) -> None:
         if self.rr:
             self.stream.log(path, self.rr.Scalars(value))

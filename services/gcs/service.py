@@ -54,7 +54,9 @@ SEND_OFFSET_NS = 3_000_000  # the GCS keys its radio 3 ms into the tick (the UAV
 class Sortie(Plan):
     """One UAV's search flight, driven from the GCS: upload, GUIDED, arm, MISSION_START, follow.
 
-    Phases: wait_vehicle, upload, guided, arm, start, transit, sweep, return, done (or failed).
+    Phases: wait_vehicle, upload, guided, arm, start, transit, sweep, return, done (or failed;
+    or abandoned: it left AUTO on its own, e.g. to track or to hand a track over, and landed
+    before its sweep was done).
     ``times_ns`` records when each phase began (simulated time, as seen at the GCS).
     """
 
@@ -67,6 +69,7 @@ class Sortie(Plan):
         self.error = None
         self.times_ns: dict[str, int] = {}
         self.sweep_done = False
+        self.abandoned_from_seq: int | None = None  # mission item at which it left for good
 
     def _enter(self, phase: str, now_ns: int) -> None:
         self.times_ns.setdefault(phase, now_ns)
@@ -122,6 +125,14 @@ class Sortie(Plan):
                 self._enter("return", now_ns)
             elif ph == "transit" and "sweep" in self.times_ns:
                 self._enter("sweep", now_ns)
+            elif not v.armed and "left_auto" in self.times_ns:
+                # It left the mission on its own (a handover, low battery, geofence) and landed:
+                # the rest of its sweep is abandoned, not failed.
+                self.abandoned_from_seq = v.mission_seq
+                log.warning("UAV %d landed after leaving its %s at mission item %d: the rest of its sub-area "
+                            "is not searched", link.uav_id, ph, v.mission_seq)
+                self.finished = True
+                self._enter("abandoned", now_ns)
             elif not v.armed:
                 self.error = f"disarmed during the {ph} (mission item {v.mission_seq}), sweep not done"
                 self._enter("failed", now_ns)
@@ -206,6 +217,9 @@ class GcsService:
         self.stop_sent = False
         self.next_heartbeat_ns = 0
         self.detections: list[dict] = []  # DetectionReports heard, in arrival order
+        self.fleet: dict[int, dict] = {}  # latest beacon of each UAV heard
+        self.relayed: set[tuple] = set()
+        self.coop_relay: dict = {"heard": {}, "rebroadcast": {}, "forwarded": {}, "requests": []}
         self.session = None
         self.write_missions()
 
@@ -238,6 +252,7 @@ class GcsService:
         for link in self.links.values():
             link.begin_batch(now)
         bundle = self.bundles.pop(tick.tick - 1, None)
+        relay: list[tuple[str, m.CoopMessage]] = []
         if bundle is not None:
             for d in bundle.packets:
                 uid = self._uav_of(d.src)
@@ -247,8 +262,16 @@ class GcsService:
                     self.links[uid].feed(d.payload)
                 elif d.channel == "detect":
                     self._on_detection(uid, d)
-                # other channels (neighbour beacons heard by the GCS radio) are not ours to read
+                elif d.channel == "assist":
+                    relay.extend(self._on_assist(uid, d))
+                elif d.channel == "coop":
+                    self._on_beacon(uid, d)
         sent = 0
+        for dst, msg in relay:
+            pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=dst, seq=self.seq, channel="assist",
+                                                sim_time_ns=now + SEND_OFFSET_NS, payload=codec.encode(msg))))
+            self.seq += 1
+            sent += 1
         heartbeat = now >= self.next_heartbeat_ns
         if heartbeat:
             self.next_heartbeat_ns = now + HEARTBEAT_PERIOD_NS
@@ -291,6 +314,51 @@ class GcsService:
         self.detections.append({"uav_id": uid, "sent_s": r.sim_time_ns / 1e9, "received_s": d.delivered_ns / 1e9,
                                 "status": r.status, "target_position_m": r.target_position_m,
                                 "waypoint_m": r.waypoint_m})
+
+    def _bad(self, what: str, exc) -> None:
+        self.bad[what] = self.bad.get(what, 0) + 1
+        if self.bad[what] == 1:
+            log.error("malformed %s (further ones are only counted): %s", what, exc)
+
+    def _on_beacon(self, uid: int, d: m.NetDelivery) -> None:
+        """Fleet state: the latest beacon heard from each UAV."""
+        try:
+            b = codec.decode(m.Beacon, d.payload)
+        except codec.DecodeError as exc:
+            self._bad(f"beacon from uav{uid}", exc)
+            return
+        self.fleet[uid] = {"heard_s": d.delivered_ns / 1e9, "position_m": list(b.position_m), "mode": b.mode,
+                           "battery_remaining": b.battery_remaining}
+
+    def _on_assist(self, uid: int, d: m.NetDelivery) -> list[tuple[str, m.CoopMessage]]:
+        """Relay of the assist protocol: requests and closings are re-broadcast once (they reach the
+        UAVs in the GCS's range that the requester's radio does not); offers, assigns and acks sent
+        to the GCS (answers to a relayed copy) are forwarded to their UAV."""
+        try:
+            msg = codec.decode(m.CoopMessage, d.payload)
+        except codec.DecodeError as exc:
+            self._bad(f"assist message from uav{uid}", exc)
+            return []
+        st = self.coop_relay
+        key = (msg.requester, msg.request_id, msg.kind, msg.responder)
+        copy = msg.model_copy(update={"sender": NODE, "relayed_by": NODE})
+        if msg.kind in ("request", "done"):
+            st["heard"][msg.kind] = st["heard"].get(msg.kind, 0) + 1
+            if msg.relayed_by or key in self.relayed:
+                return []
+            self.relayed.add(key)
+            st["rebroadcast"][msg.kind] = st["rebroadcast"].get(msg.kind, 0) + 1
+            if msg.kind == "request":
+                log.info("relaying UAV %d's %s request #%d", msg.requester, msg.purpose, msg.request_id)
+                st["requests"].append({"requester": msg.requester, "request_id": msg.request_id,
+                                       "purpose": msg.purpose, "heard_s": d.delivered_ns / 1e9})
+            return [("*", copy)]
+        to = msg.responder if msg.kind == "assign" else msg.requester
+        if to not in self.links:
+            self._bad(f"assist {msg.kind} for unknown UAV {to}", ValueError(str(to)))
+            return []
+        st["forwarded"][msg.kind] = st["forwarded"].get(msg.kind, 0) + 1
+        return [(uav_node(to), copy)]
 
     def _uav_of(self, node: str) -> int | None:
         if node.startswith("uav") and node[3:].isdigit():
@@ -361,6 +429,7 @@ class GcsService:
             uavs[str(uid)] = {
                 "phase": s.phase,
                 "error": s.error,
+                "abandoned_from_item": s.abandoned_from_seq,
                 "times_s": t,
                 "sweep_time_s_seen_by_gcs": (t["sweep_done"] - t["sweep"]) if "sweep_done" in t and "sweep" in t
                 else None,
@@ -392,6 +461,8 @@ class GcsService:
                            if i == 0 or (e["uav_id"], e["status"]) != (self.detections[i - 1]["uav_id"],
                                                                       self.detections[i - 1]["status"])],
             },
+            "coop_relay": self.coop_relay,
+            "fleet": {str(k): v for k, v in sorted(self.fleet.items())},
             "uavs": uavs,
         }
 

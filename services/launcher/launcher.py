@@ -327,6 +327,13 @@ class Launcher:
             per_uav.update(json.loads(f.read_text()))
         if per_uav:
             met["detection"], met["tracking"] = split_tracking(per_uav)
+        if self.sc.cooperation.enabled:
+            try:
+                from services.world.coop_eval import evaluate as coop_evaluate
+                met["coop"] = coop_evaluate(self.sc, self.out, float(met.get("sim_time_s") or 0.0))
+            except Exception as exc:  # the evaluation must not lose the run's results
+                log.exception("cooperation evaluation failed")
+                met["coop"] = {"error": f"{type(exc).__name__}: {exc}"}
         metrics_path.write_text(json.dumps(met, indent=2))
         if not self.quiet:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
@@ -363,8 +370,10 @@ def launch(args) -> int:
     if sc.tracking.enabled:
         from services.tracker.service import cascade_path
 
-        if not cascade_path(sc).is_file():
-            raise ScenarioError(f"tracking.cascade={sc.tracking.cascade!r}: no such file ({cascade_path(sc)})")
+        for which in ("cascade", "cascade_oblique"):
+            path = cascade_path(sc, which)
+            if path is not None and not path.is_file():
+                raise ScenarioError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
     if sc.network.backend == NetworkBackend.NS3 and importlib.util.find_spec("ns") is None:
         raise ScenarioError("network.backend: ns3 needs ns-3's Python bindings: pip install 'cf-uavs-mtst[ns3]' "
                             "(or pip install 'ns3>=3.44,<3.45')")

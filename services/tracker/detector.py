@@ -128,12 +128,38 @@ class Detection:
         return x + w / 2.0, y + h / 2.0
 
 
+@dataclass(frozen=True)
+class SearchWindow:
+    """Where to look for a target already tracked: the image region ``roi_px`` (x, y, w, h) [px]
+    and the expected box ``box_px`` (x, y, w, h) [px] (its size bounds the scan)."""
+
+    roi_px: tuple[int, int, int, int]
+    box_px: Box
+
+    @staticmethod
+    def around(box_px: Box, ctx: FrameContext, margin_px: float, scale: float = 2.0) -> "SearchWindow | None":
+        """The window around an expected box: ``scale`` times its size plus ``margin_px`` on each
+        side (the prediction's uncertainty in pixels), clipped to the image; None when that leaves
+        nothing."""
+        x, y, w, h = box_px
+        cx, cy = x + w / 2.0, y + h / 2.0
+        hw, hh = scale * w / 2.0 + margin_px, scale * h / 2.0 + margin_px
+        x0, y0 = max(0, int(math.floor(cx - hw))), max(0, int(math.floor(cy - hh)))
+        x1 = min(ctx.camera.width_px, int(math.ceil(cx + hw)))
+        y1 = min(ctx.camera.height_px, int(math.ceil(cy + hh)))
+        if x1 - x0 < 4 or y1 - y0 < 4:
+            return None
+        return SearchWindow((x0, y0, x1 - x0, y1 - y0), box_px)
+
+
 class Detector(ABC):
     """Finds target candidates in one image."""
 
     @abstractmethod
-    def detect(self, image_bgr: np.ndarray, ctx: FrameContext) -> list[Detection]:
-        """Detections in ``image_bgr`` (H, W, 3) uint8 BGR (or (H, W) grey), taken at pose ``ctx``."""
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
+               ) -> list[Detection]:
+        """Detections in ``image_bgr`` (H, W, 3) uint8 BGR (or (H, W) grey), taken at pose ``ctx``;
+        with ``window``, only inside it and at the sizes its expected box allows."""
 
 
 class CascadeDetector(Detector):
@@ -208,7 +234,18 @@ class CascadeDetector(Detector):
         return ((int(math.floor(w0 * s_lo)), int(math.floor(h0 * s_lo))),
                 (int(math.ceil(w0 * s_hi)), int(math.ceil(h0 * s_hi))))
 
-    def detect(self, image_bgr: np.ndarray, ctx: FrameContext) -> list[Detection]:
+    def window_bounds(self, window: SearchWindow) -> tuple[tuple[int, int], tuple[int, int]]:
+        """(minSize, maxSize) for a search window: the expected box's smallest containing window
+        scaled by ``size_margin``."""
+        w0, h0 = self.window_size_px
+        s = max(window.box_px[2] / w0, window.box_px[3] / h0)
+        s_lo = max(s * self.size_margin[0], 1.0)
+        s_hi = max(s * self.size_margin[1], s_lo)
+        return ((int(math.floor(w0 * s_lo)), int(math.floor(h0 * s_lo))),
+                (int(math.ceil(w0 * s_hi)), int(math.ceil(h0 * s_hi))))
+
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
+               ) -> list[Detection]:
         img = np.asarray(image_bgr)
         if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
             raise ValueError(f"image_bgr must be (H, W[, 3|4]) uint8, got shape {img.shape} dtype {img.dtype}")
@@ -216,14 +253,43 @@ class CascadeDetector(Detector):
                                                        else cv2.COLOR_BGRA2GRAY)
         if self.equalize:
             grey = cv2.equalizeHist(grey)
-        bounds = self.size_bounds(ctx)
-        if bounds is None:
-            return []
-        min_size, max_size = bounds
+        ox = oy = 0
+        if window is not None:
+            min_size, max_size = self.window_bounds(window)
+            x0, y0, ww, wh = window.roi_px
+            if ww < min_size[0] or wh < min_size[1]:
+                return []
+            grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
+            ox, oy = x0, y0
+        else:
+            bounds = self.size_bounds(ctx)
+            if bounds is None:
+                return []
+            min_size, max_size = bounds
         rects, counts = self._clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
                                                     minNeighbors=self.min_neighbors,
                                                     minSize=min_size, maxSize=max_size)
-        out = [Detection((float(x), float(y), float(w), float(h)), float(n))
+        out = [Detection((float(x + ox), float(y + oy), float(w), float(h)), float(n))
                for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]
         out.sort(key=lambda d: (-d.score, d.box_px))  # deterministic order, best first
         return out
+
+
+class ViewSwitchingDetector(Detector):
+    """Two detectors, one per view: ``nadir`` below ``pitch_threshold_rad`` of gimbal pitch (the
+    search camera: the figure seen from above, in any image orientation), ``oblique`` from it on
+    (the tracking camera: the figure upright in the image, where a tall 1:2 window fits it)."""
+
+    def __init__(self, nadir: Detector, oblique: Detector, pitch_threshold_rad: float = math.radians(15.0)):
+        if not 0.0 < pitch_threshold_rad < math.pi / 2.0:
+            raise ValueError(f"pitch_threshold_rad={pitch_threshold_rad!r} must be in (0, pi/2)")
+        self.nadir = nadir
+        self.oblique = oblique
+        self.pitch_threshold_rad = float(pitch_threshold_rad)
+
+    def for_view(self, ctx: FrameContext) -> Detector:
+        return self.oblique if ctx.gimbal_pitch_rad >= self.pitch_threshold_rad else self.nadir
+
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
+               ) -> list[Detection]:
+        return self.for_view(ctx).detect(image_bgr, ctx, window)

@@ -343,6 +343,20 @@ class TargetTracker:
     def confirmed_track(self) -> Track | None:
         return next((t for t in self._tracks if t.confirmed), None)
 
+    def predicted_target(self, sim_time_ns: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(position (2,) [m], position covariance (2, 2) [m^2]) of the confirmed track predicted to
+        ``sim_time_ns`` without changing it; None without a confirmed track."""
+        conf = self.confirmed_track
+        if conf is None:
+            return None
+        dt_ns = max(0, int(sim_time_ns) - conf.time_ns)
+        if dt_ns == 0:
+            return conf.position_xy_m, conf.position_cov_m2
+        f, q = _model_matrices(self.config, dt_ns)
+        x = f @ conf.kf.x
+        p = f @ conf.kf.P @ f.T + q
+        return x[:2].copy(), p[:2, :2].copy()
+
     def reset(self) -> None:
         """Forget all tracks (track ids keep counting)."""
         self._tracks.clear()

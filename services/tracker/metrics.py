@@ -25,6 +25,7 @@ None for undefined values); :func:`write_plots` draws ``precision.png`` and
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,6 +135,8 @@ class FrameRecord:
     ``measured_box_px`` / ``predicted_box_px`` / ``estimated_box_px`` from the
     tracker. ``confirmed``: a confirmed track gave the estimate. Positions
     [m, world ENU] (x, y used): ``true_position_enu``, ``estimated_position_enu``.
+    ``status``: the tracker's status this frame (see ``TrackStatus``; "" when the
+    tracker did not run), ``track_id``: the confirmed track's id, or None.
     """
 
     sim_time_ns: int
@@ -145,6 +148,8 @@ class FrameRecord:
     confirmed: bool = False
     true_position_enu: tuple[float, ...] | None = None
     estimated_position_enu: tuple[float, ...] | None = None
+    status: str = ""
+    track_id: int | None = None
 
 
 def match_detections(detections: Sequence[Box], gt: Box | None) -> tuple[bool, int]:
@@ -249,3 +254,32 @@ def write_plots(report: dict, out_dir: str | Path) -> tuple[Path, Path]:
         fig.savefig(p)
         paths.append(p)
     return paths[0], paths[1]
+
+
+FRAME_CSV_COLUMNS = (
+    "sim_time_s", "status", "track_id", "confirmed", "n_detections",
+    "gt_x", "gt_y", "gt_w", "gt_h", "meas_x", "meas_y", "meas_w", "meas_h",
+    "pred_x", "pred_y", "pred_w", "pred_h", "est_x", "est_y", "est_w", "est_h",
+    "true_e", "true_n", "est_e", "est_n")
+
+
+def write_frames_csv(frames: Sequence[FrameRecord], path: Path) -> Path:
+    """One row per camera frame (columns :data:`FRAME_CSV_COLUMNS`; boxes [px], positions [m,
+    world ENU]; empty cells where absent), for checks and plots after the run."""
+
+    def box(b):
+        return ["" if b is None else f"{v:.2f}" for v in (b if b is not None else (None,) * 4)]
+
+    def xy(p):
+        return ["", ""] if p is None else [f"{p[0]:.3f}", f"{p[1]:.3f}"]
+
+    path = Path(path)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(FRAME_CSV_COLUMNS)
+        for f in frames:
+            w.writerow([f"{f.sim_time_ns / _NS:.3f}", f.status, "" if f.track_id is None else f.track_id,
+                        int(f.confirmed), len(f.detections_px), *box(f.gt_box_px), *box(f.measured_box_px),
+                        *box(f.predicted_box_px), *box(f.estimated_box_px), *xy(f.true_position_enu),
+                        *xy(f.estimated_position_enu)])
+    return path

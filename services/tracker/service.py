@@ -18,7 +18,9 @@ is quantised to the tick that contains it (the pose is the tick's). Nothing
 reads the wall clock.
 
 Results: ``DIR/tracking.json`` (per UAV: the ``detection`` and ``tracking``
-metrics of :func:`services.tracker.metrics.evaluate_tracking`), the
+metrics of :func:`services.tracker.metrics.evaluate_tracking`),
+``DIR/camera_frames_uav<i>.csv`` (one row per frame: status, track id, the
+true, measured, predicted and estimated boxes, true and estimated positions), the
 precision and success plots of the UAV with the most frames with the target
 in view (``DIR/precision.png``, ``DIR/success.png``), and in Rerun
 (``DIR/tracker_<ids>.rrd``, live when asked) each UAV's camera image with the
@@ -43,10 +45,10 @@ from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
 from shared.viz import Viz
-from services.tracker.detector import CascadeDetector, Detector, FrameContext
+from services.tracker.detector import CascadeDetector, Detector, FrameContext, SearchWindow, ViewSwitchingDetector
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
-from services.tracker.metrics import FrameRecord, evaluate_tracking, write_plots
+from services.tracker.metrics import FrameRecord, evaluate_tracking, write_frames_csv, write_plots
 
 log = logging.getLogger("mtst.tracker")
 
@@ -57,16 +59,30 @@ def participant(uav_id: int) -> str:
     return f"tracker{int(uav_id)}"
 
 
-def cascade_path(sc: Scenario) -> Path:
-    p = Path(sc.tracking.cascade)
+def cascade_path(sc: Scenario, which: str = "cascade") -> Path | None:
+    """The scenario's cascade file ``tracking.<which>`` ('cascade' or 'cascade_oblique'), absolute
+    (relative paths are from the repository root); None when not set."""
+    value = getattr(sc.tracking, which)
+    if not value:
+        return None
+    p = Path(value)
     return p if p.is_absolute() else ROOT / p
 
 
 def make_detector(sc: Scenario) -> Detector:
-    path = cascade_path(sc)
-    if not path.is_file():
-        raise FileNotFoundError(f"tracking.cascade={sc.tracking.cascade!r}: no such file ({path})")
-    return CascadeDetector(path)
+    """The scenario's detector: ``tracking.cascade`` alone, or with ``tracking.cascade_oblique`` the
+    pair switched by gimbal pitch (:class:`ViewSwitchingDetector`)."""
+    paths = {}
+    for which in ("cascade", "cascade_oblique"):
+        path = cascade_path(sc, which)
+        if path is not None and not path.is_file():
+            raise FileNotFoundError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
+        paths[which] = path
+    nadir = CascadeDetector(paths["cascade"])
+    if paths["cascade_oblique"] is None:
+        return nadir
+    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"]),
+                                 math.radians(sc.tracking.oblique_from_deg))
 
 
 def _yaw(q) -> float:
@@ -110,7 +126,7 @@ class OnboardTracker:
         if image is not None and pos[2] >= self.min_altitude_m:
             ctx = FrameContext(sim_time_ns=now_ns, position_enu=pos, yaw_rad=yaw, gimbal_pitch_rad=pitch,
                                camera=self.camera)
-            dets = self.detector.detect(image, ctx)
+            dets = self.detector.detect(image, ctx, self._search_window(now_ns, ctx))
             out = self.tracker.step(ctx, dets)
         self.last_out = out
         confirmed = bool(out is not None and out.confirmed)
@@ -128,7 +144,8 @@ class OnboardTracker:
             measured_box_px=out.measured_box_px if out else None,
             predicted_box_px=out.predicted_box_px if out else None,
             estimated_box_px=out.estimated_box_px if out else None, confirmed=confirmed,
-            true_position_enu=true_xy, estimated_position_enu=out.position_enu if confirmed else None))
+            true_position_enu=true_xy, estimated_position_enu=out.position_enu if confirmed else None,
+            status=out.status.value if out else "", track_id=out.track_id if confirmed else None))
         period = self.track_period_ns if (confirmed or self.engaged) else self.search_period_ns
         self.next_frame_ns = max(self.next_frame_ns + period, now_ns + 1)
         if viz is not None and viz.enabled and self.record_period_ns and now_ns >= self.next_record_ns \
@@ -139,6 +156,21 @@ class OnboardTracker:
                              out.predicted_box_px if out else None, out.estimated_box_px if out else None, gt_box)
             if confirmed:
                 viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
+
+    def _search_window(self, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
+        """With a confirmed track, detect only around its prediction: the expected box, twice its
+        size plus the 3-sigma position uncertainty in pixels (None: the whole image)."""
+        pred = self.tracker.predicted_target(now_ns)
+        if pred is None:
+            return None
+        xy, cov = pred
+        box = self.tracker.extent.box_px(xy, ctx)
+        if box is None:
+            return None
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
+        dist = math.dist((xy[0], xy[1], 0.0), ctx.position_enu)
+        fx = self.camera.width_px / 2.0 / math.tan(self.camera.hfov_rad / 2.0)
+        return SearchWindow.around(box, ctx, margin_px=3.0 * sigma * fx / max(dist, 1.0) + 8.0)
 
     def report(self, tick: int, now_ns: int) -> m.TrackerReport:
         out, sp = self.last_out, self.setpoint
@@ -304,6 +336,8 @@ class TrackerService:
         name = "tracking" + ("" if len(self.uav_ids) == self.sc.uavs.count else
                              f"_{self.uav_ids[0]}-{self.uav_ids[-1]}")
         (self.out_dir / f"{name}.json").write_text(json.dumps(met, indent=2, default=float))
+        for uid, ob in self.onboard.items():
+            write_frames_csv(ob.frames, self.out_dir / f"camera_frames_uav{uid}.csv")
         best = max(self.onboard.values(), key=lambda ob: sum(1 for f in ob.frames if f.gt_box_px is not None))
         if best.frames and any(f.gt_box_px is not None for f in best.frames):
             try:

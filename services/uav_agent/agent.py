@@ -19,7 +19,9 @@ can change its course.
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import queue
 import time
 
@@ -32,6 +34,7 @@ from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
+from services.uav_agent.coop import CoopConfig, Cooperation
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
 from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan, TrackingPlan
 
@@ -62,6 +65,17 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
     p["FENCE_ALT_MAX"] = float(sc.geofence.alt_max_m)
     p["WPNAV_SPEED"] = float(sc.mission.speed_m_s * 100.0)
     p["BATT_CAPACITY"] = float(sc.uavs.airframe.battery_capacity_wh)
+
+
+def coop_config(sc: Scenario) -> CoopConfig:
+    c, t = sc.cooperation, sc.tracking
+    return CoopConfig(
+        assist=c.assist, handover=c.handover, lost_after_s=t.lost_after_s, assist_helpers=c.assist_helpers,
+        offer_window_s=c.offer_window_s, retry_s=c.retry_s, request_retries=c.request_retries,
+        assist_search_s=c.assist_search_s, assist_ring_m=c.assist_ring_m,
+        max_helper_distance_m=c.max_helper_distance_m, min_helper_endurance_s=c.min_helper_endurance_s,
+        handover_reserve_s=c.handover_reserve_s, relieve_climb_m=c.relieve_climb_m,
+        altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s)
 
 
 def mission_plan(sc: Scenario, uav_id: int):
@@ -137,6 +151,8 @@ class Agent:
         self.tracking_since_ns: int | None = None
         self.next_detect_ns = 0
         self.detections_heard: dict[int, m.DetectionReport] = {}  # latest report of each other UAV
+        self.coop: Cooperation | None = None  # made at the first state (it needs the home position)
+        self.cooperative = self.tracked and sc.cooperation.enabled
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
@@ -161,6 +177,7 @@ class Agent:
 
     def attach(self, session, keys: Keys) -> None:
         self.pub_status = session.declare_publisher(keys.uav_status(self.uav_id))
+        self.pub_coop = session.declare_publisher(keys.coop_event(self.uav_id)) if self.cooperative else None
         self.pub_tx = session.declare_publisher(keys.net_tx(self.node))
         self.pub_done = session.declare_publisher(keys.phase_done(self.node))
 
@@ -179,13 +196,17 @@ class Agent:
         self.steps += 1
         state = self.states[tick]
         now = state.sim_time_ns
+        if self.cooperative and self.coop is None:
+            self.coop = Cooperation(self.uav_id, coop_config(self.sc), tuple(state.position_m))
         bundle = self.bundles.get(tick - 1)
         if bundle is not None:
-            self._deliver(bundle)
+            self._deliver(bundle, state)
         ep = self.endpoint
         ep.publish_telemetry(now)
         if self.tracked and (tick - 1) in self.reports:
             self.mission.tracker = self.reports[tick - 1]
+        if self.coop is not None:
+            self._cooperate(now, state)
         if tick % self.mission_every == 0:
             ep.send_marker(now)
             self.mission.step(now)
@@ -207,6 +228,7 @@ class Agent:
             self.seq += 1
             sent += 1
         sent += self._detection_report(tick, now, state)
+        sent += self._coop_output(now)
         chunks = ep.take_radio_output(RADIO_CHUNK_BYTES)
         if chunks:
             # Second half of the tick, staggered per UAV like the beacons.
@@ -248,7 +270,47 @@ class Agent:
         self.seq += 1
         return 1
 
-    def _deliver(self, bundle: m.NetBundle) -> None:
+    HOVER_POWER_W = 150.0  # for the flight time of a UAV standing on the ground (it draws nothing)
+
+    def _endurance_s(self) -> float | None:
+        """Flight time left [s]: at the present draw in flight, at hover power on the ground."""
+        t = self.autopilot.battery_time_remaining_s
+        if t is None:
+            s = self.autopilot.sensors
+            if s is None:
+                return None
+            t = s.battery_remaining * self.sc.uavs.airframe.battery_capacity_wh * 3600.0 / self.HOVER_POWER_W
+        return t
+
+    def _cooperate(self, now: int, state: m.UavState) -> None:
+        """Step the cooperative layer and hand its command to the mission layer."""
+        c = self.coop
+        home = c.home_m
+        speed = max(1.0, self.sc.mission.speed_m_s)
+        home_s = math.hypot(state.position_m[0] - home[0], state.position_m[1] - home[1]) / speed + \
+            max(0.0, state.position_m[2]) / 1.5  # horizontal leg at cruise, then the descent
+        c.step(now, tuple(state.position_m), self._endurance_s(), self.mission.tracker, home_s)
+        self.mission.coop = c.command
+        if c.events:
+            for e in c.events:
+                detail = {k: v for k, v in e.items() if k not in ("t_s", "uav_id", "event")}
+                self.pub_coop.put(codec.encode(m.CoopEvent(uav_id=self.uav_id, sim_time_ns=now, event=e["event"],
+                                                           role=c.role, detail=json.dumps(detail))))
+                log.info("UAV %d: coop %s %s", self.uav_id, e["event"], detail)
+            c.events.clear()
+
+    def _coop_output(self, now: int) -> int:
+        if self.coop is None:
+            return 0
+        out = self.coop.take_outbox()
+        sent_ns = now + (self.uav_id * BEACON_STAGGER_NS + 3 * self.sc.period_ns // 8) % (self.sc.period_ns // 2)
+        for dst, msg in out:
+            self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst=dst, seq=self.seq, channel="assist",
+                                                     sim_time_ns=sent_ns, payload=codec.encode(msg))))
+            self.seq += 1
+        return len(out)
+
+    def _deliver(self, bundle: m.NetBundle, state: m.UavState) -> None:
         for d in bundle.packets:
             if d.channel == "coop":
                 try:
@@ -271,6 +333,17 @@ class Agent:
                     log.error("UAV %d: malformed detection report from %s: %s", self.uav_id, d.src, exc)
                     continue
                 self.detections_heard[r.uav_id] = r
+                if self.coop is not None:
+                    self.coop.on_detection_report(r)
+            elif d.channel == "assist":
+                try:
+                    cm = codec.decode(m.CoopMessage, d.payload)
+                except codec.DecodeError as exc:
+                    self.malformed += 1
+                    log.error("UAV %d: malformed assist message from %s: %s", self.uav_id, d.src, exc)
+                    continue
+                if self.coop is not None:
+                    self.coop.on_message(cm, state.sim_time_ns, tuple(state.position_m), self._endurance_s())
             else:
                 self.malformed += 1
                 log.error("UAV %d: packet on unknown channel %r from %s", self.uav_id, d.channel, d.src)

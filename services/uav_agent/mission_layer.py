@@ -56,6 +56,8 @@ ALTITUDE_TOLERANCE_M = 0.3
 
 MODE_GUIDED = 4
 MODE_AUTO = 3
+MODE_RTL = 6
+MODE_LAND = 9
 
 
 class MissionLayerError(RuntimeError):
@@ -311,8 +313,11 @@ class TrackingPlan(Plan):
     at its current item) and let the wrapped plan go on.
 
     ``layer.tracker`` holds the latest :class:`shared.messages.TrackerReport` (the agent sets it
-    before each exchange). Phases: the wrapped plan's, or engage / track / resume.
-    ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
+    before each exchange), ``layer.coop`` the cooperative layer's
+    :class:`services.uav_agent.coop.Command` (or None): 'guided' (an assist search or a handover
+    approach, flown when the tracker has no track of its own) or 'rtl' (the track was handed
+    over: return home and land, for good). Phases: the wrapped plan's, or engage / track /
+    resume / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
     """
 
     SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
@@ -323,7 +328,7 @@ class TrackingPlan(Plan):
         self.phase = inner.phase
         self.finished = False
         self.error = None
-        self.mode: str = "inner"  # inner | engage | track | resume
+        self.mode: str = "inner"  # inner | engage | track | resume | home
         self.engagements = 0
         self.events: list[tuple[int, str]] = []
         self._gimbal_sent: float | None = None
@@ -335,17 +340,44 @@ class TrackingPlan(Plan):
 
     def advance(self, layer: "VehicleLink", now_ns: int) -> None:
         rep = getattr(layer, "tracker", None)
-        want = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None
+        coop = getattr(layer, "coop", None)
+        track = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None
         v = layer.vehicle
+        if coop is not None and coop.kind == "rtl" and self.mode != "home":
+            self._set("home", now_ns)
+        guided = coop is not None and coop.kind == "guided"
+        want = track or guided
         if self.mode == "inner":
             if want and v.armed and (v.rel_alt_m or 0.0) > 2.0:
                 self.engagements += 1
                 self._set("engage", now_ns)
+            elif guided and not v.armed:
+                # Landed (its search flown): take off again for the cooperative task.
+                self.engagements += 1
+                self._set("launch_mode", now_ns)
             else:
                 self.inner.advance(layer, now_ns)
                 self.phase, self.finished, self.error = self.inner.phase, self.inner.finished, self.inner.error
                 return
-        if self.mode == "engage":
+        if self.mode in ("launch_mode", "launch_arm", "launch_takeoff", "launch_climb"):
+            if not guided:
+                self._set("resume" if v.armed else "inner", now_ns)
+            elif self.mode == "launch_mode":
+                if self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                      (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
+                                      lambda: v.mode == MODE_GUIDED):
+                    self._set("launch_arm", now_ns)
+            elif self.mode == "launch_arm":
+                if self._command_step(layer, now_ns, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: v.armed):
+                    self._set("launch_takeoff", now_ns)
+            elif self.mode == "launch_takeoff":
+                alt = coop.position_m[2]
+                if self._command_step(layer, now_ns, mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt),
+                                      lambda: (v.rel_alt_m or 0.0) > 1.0):
+                    self._set("launch_climb", now_ns)
+            elif (v.rel_alt_m or 0.0) > coop.position_m[2] - 1.5:
+                self._set("track", now_ns)
+        elif self.mode == "engage":
             if not want:
                 self._set("resume", now_ns)
             elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
@@ -355,25 +387,33 @@ class TrackingPlan(Plan):
         elif self.mode == "track":
             if not want or v.mode != MODE_GUIDED:
                 self._set("resume", now_ns)
+            elif track:
+                self._send_setpoint(layer, rep.setpoint_position_m, rep.setpoint_velocity_m_s,
+                                    rep.setpoint_yaw_rad, rep.gimbal_pitch_rad)
             else:
-                self._send_setpoint(layer, rep)
+                self._send_setpoint(layer, coop.position_m, None, coop.yaw_rad, 0.0)
         elif self.mode == "resume":
             if want:
                 self._set("engage", now_ns)
             elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
                                     (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO), lambda: v.mode == MODE_AUTO):
                 self._set("inner", now_ns)
+        elif self.mode == "home":
+            if v.mode not in (MODE_RTL, MODE_LAND) and v.armed:
+                self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
+                                   lambda: v.mode in (MODE_RTL, MODE_LAND))
+            elif not v.armed and (v.rel_alt_m or 0.0) < 1.0:
+                self.finished = True
         self.phase = f"tracking:{self.mode}"
 
-    def _send_setpoint(self, layer: "VehicleLink", rep) -> None:
-        x, y, z = rep.setpoint_position_m
-        vx, vy, vz = rep.setpoint_velocity_m_s or (0.0, 0.0, 0.0)
-        yaw_enu = rep.setpoint_yaw_rad if rep.setpoint_yaw_rad is not None else 0.0
+    def _send_setpoint(self, layer: "VehicleLink", position_m, velocity_m_s, yaw_rad, pitch) -> None:
+        x, y, z = position_m
+        vx, vy, vz = velocity_m_s or (0.0, 0.0, 0.0)
+        yaw_enu = yaw_rad if yaw_rad is not None else 0.0
         yaw_ned = math.pi / 2.0 - yaw_enu  # NED yaw is clockwise from north
         layer.mav.set_position_target_local_ned_send(
             0, layer.target_system, AUTOPILOT_COMPONENT, mav.MAV_FRAME_LOCAL_NED, self.SETPOINT_MASK,
             y, x, -z, vy, vx, -vz, 0.0, 0.0, 0.0, yaw_ned, 0.0)
-        pitch = rep.gimbal_pitch_rad
         if pitch is not None and (self._gimbal_sent is None or abs(pitch - self._gimbal_sent) > self.GIMBAL_STEP_RAD):
             self._gimbal_sent = pitch
             # MAV_CMD_DO_MOUNT_CONTROL param1: pitch [deg], -90 = straight down.
@@ -406,6 +446,7 @@ class VehicleLink:
         self.mav: mav.MAVLink | None = None
         self.upload_max_tries = UPLOAD_MAX_TRIES
         self.tracker = None  # latest TrackerReport from the onboard tracker (TrackingPlan reads it)
+        self.coop = None  # the cooperative layer's Command of this tick (TrackingPlan reads it)
 
     # ----- public state -----
     @property

@@ -192,8 +192,10 @@ class Physics:
         self.capacity_j = af.battery_capacity_wh * 3600.0
         self.cells = af.battery_cells
         self.energy_j = np.full(self.n, self.capacity_j)
+        for i, soc in enumerate(sc.uavs.battery_initial[:self.n]):
+            self.energy_j[i] = soc * self.capacity_j
         self.current_a = np.zeros(self.n)
-        self.voltage_v = np.array([self.cells * cell_open_circuit_v(1.0)] * self.n)
+        self.voltage_v = np.array([self.cells * cell_open_circuit_v(e / self.capacity_j) for e in self.energy_j])
         self.gimbal = np.zeros(self.n)
         self.gimbal_cmd = np.zeros(self.n)
         self.lost = np.zeros(self.n, dtype=bool)

@@ -96,6 +96,7 @@ class WorldServer:
         self.lost: dict[str, str] = {}
         self.status: dict[int, m.AgentStatus] = {}
         self.status_log: list[dict] = []
+        self.coop_log: list[dict] = []  # CoopEvents in arrival order (sorted by time when written)
         self.digest = hashlib.sha256()
         self.tick_wall_s: list[float] = []
         # Wall-time split of each tick (for the benchmark): publish, UAV phase, physics, network phase.
@@ -108,6 +109,7 @@ class WorldServer:
         self.traj_quat: list[np.ndarray] = []
         self.traj_target: list[np.ndarray] = []
         self.traj_gimbal: list[np.ndarray] = []
+        self.traj_soc: list[np.ndarray] = []
         self.net_passthrough = {"sent": 0, "delivered": 0}
         self.stop_requested: m.StopRequest | None = None
         self.tick = 0
@@ -183,6 +185,20 @@ class WorldServer:
             st: m.AgentStatus = ev[1]
             self.status[st.uav_id] = st
             self.status_log.append(st.model_dump(mode="json"))
+        elif tag == "coop":
+            e: m.CoopEvent = ev[1]
+            try:
+                detail = json.loads(e.detail)
+                if not isinstance(detail, dict):
+                    raise ValueError("not a JSON object")
+            except ValueError as exc:
+                self.counters.bad(self.keys.coop_event(e.uav_id), exc)
+                detail = {"detail_unparsed": e.detail}
+            self.coop_log.append({**detail, "t_s": e.sim_time_ns / 1e9, "uav_id": e.uav_id, "event": e.event,
+                                  "role": e.role})
+            if self.viz.enabled:
+                self.viz.at(e.sim_time_ns)
+                self.viz.coop_event(e.uav_id, e.role, f"{e.event} {e.detail}")
         elif tag == "stop":
             self.stop_requested = ev[1]
         elif tag == "bad":
@@ -285,6 +301,7 @@ class WorldServer:
                 session.declare_subscriber(k.phase_done(), self._on_report(m.PhaseDone, "done")),
                 session.declare_subscriber(k.net_tx(), self._on_report(m.NetPacket, "tx")),
                 session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
+                session.declare_subscriber(k.coop_event(), self._on(m.CoopEvent, "coop")),
                 session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
                 session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
             ]
@@ -437,6 +454,7 @@ class WorldServer:
         self.traj_quat.append(quat)
         self.traj_target.append(ph.target_pos.copy())
         self.traj_gimbal.append(ph.gimbal.copy())
+        self.traj_soc.append(ph.energy_j / ph.capacity_j)
         chunk_ticks = viz_every * 20
         if self.viz.enabled and tick and tick % chunk_ticks == 0:
             # Visual log in chunks of 20 samples: columns cost one Rerun call per
@@ -501,10 +519,14 @@ class WorldServer:
         # Write what is certain first, so that a failure below loses nothing.
         (out / "metrics.json").write_text(json.dumps(met, indent=2))
         (out / "status_log.json").write_text(json.dumps(self.status_log, indent=1))
+        if self.sc.cooperation.enabled:
+            log_sorted = sorted(self.coop_log, key=lambda e: (e["t_s"], e["uav_id"]))
+            (out / "coop_log.json").write_text(json.dumps(log_sorted, indent=1))
         if self.traj_t:
             np.savez_compressed(out / "trajectory.npz", t_ns=np.array(self.traj_t, dtype=np.int64),
                                 uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
-                                target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal))
+                                target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal),
+                                battery_soc=np.array(self.traj_soc))
         try:
             from services.world.evaluate import flight_metrics
             met["flight"] = flight_metrics(self.sc, out)

@@ -45,7 +45,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shared.camera import Camera  # noqa: E402
-from services.tracker.detector import CascadeDetector, FrameContext  # noqa: E402
+from services.tracker.detector import CascadeDetector, FrameContext, ViewSwitchingDetector  # noqa: E402
 from services.tracker.metrics import DETECTION_MATCH_IOU, iou, match_detections  # noqa: E402
 
 DEFAULT_CASCADE = ROOT / "services/tracker/data/target_cascade.xml"
@@ -66,12 +66,18 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 
 def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_neighbors: int = 3,
-             subsets: tuple[str, ...] | None = None, limit: int | None = None) -> dict:
+             subsets: tuple[str, ...] | None = None, limit: int | None = None,
+             cascade_oblique: Path | None = None, oblique_from_deg: float = 15.0,
+             min_neighbors_oblique: int | None = None) -> dict:
     meta = json.loads((heldout_dir / "heldout.json").read_text())
     cam_kw = meta.get("camera", {})
     cam = Camera(hfov_rad=cam_kw.get("hfov_rad", 2.0), width_px=cam_kw.get("width_px", 640),
                  height_px=cam_kw.get("height_px", 480))
     det = CascadeDetector(cascade, scale_factor, min_neighbors)
+    if cascade_oblique is not None:  # as the tracker builds it (services.tracker.service.make_detector)
+        mn = min_neighbors if min_neighbors_oblique is None else min_neighbors_oblique
+        det = ViewSwitchingDetector(det, CascadeDetector(cascade_oblique, scale_factor, mn),
+                                    math.radians(oblique_from_deg))
     frames = [f for f in meta["frames"] if subsets is None or f["subset"] in subsets]
     if limit:
         frames = frames[:limit]
@@ -98,9 +104,15 @@ def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_ne
             row["forward_m"] = f.get("target_forward_m")
             row["right_m"] = f.get("target_right_m")
         rows.append(row)
-    report = {"cascade": str(cascade), "heldout": str(heldout_dir), "heldout_seed": meta.get("seed"),
+    nadir = det.nadir if isinstance(det, ViewSwitchingDetector) else det
+    report = {"cascade": str(cascade), "cascade_oblique": str(cascade_oblique) if cascade_oblique else None,
+              "heldout": str(heldout_dir), "heldout_seed": meta.get("seed"),
               "detector": {"scale_factor": scale_factor, "min_neighbors": min_neighbors,
-                           "window_px": list(det.window_size_px), "size_margin": list(det.size_margin)},
+                           "window_px": list(nadir.window_size_px), "size_margin": list(nadir.size_margin),
+                           **({"oblique_window_px": list(det.oblique.window_size_px),
+                               "oblique_from_deg": oblique_from_deg,
+                               "min_neighbors_oblique": det.oblique.min_neighbors}
+                              if isinstance(det, ViewSwitchingDetector) else {})},
               "match_rule": f"IoU >= {DETECTION_MATCH_IOU}", "subsets": {}}
     names = sorted({r["subset"] for r in rows}, key=lambda n: ["mixed", "nadir10", "track10"].index(n)
                    if n in ("mixed", "nadir10", "track10") else 9)
@@ -217,6 +229,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("heldout", type=Path, help="held-out directory (make_dataset.py --split heldout)")
     ap.add_argument("--cascade", type=Path, default=DEFAULT_CASCADE)
+    ap.add_argument("--cascade-oblique", type=Path, default=None,
+                    help="cascade for gimbal pitch >= --oblique-from-deg (the tracker's pair)")
+    ap.add_argument("--oblique-from-deg", type=float, default=15.0)
+    ap.add_argument("--min-neighbors-oblique", type=int, default=None)
     ap.add_argument("--scale-factor", type=float, default=1.1)
     ap.add_argument("--min-neighbors", type=int, default=3)
     ap.add_argument("--subset", action="append", help="only these subsets (repeatable)")
@@ -225,7 +241,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)  # time one core, as each onboard tracker gets
     rep = evaluate(a.heldout, a.cascade, a.scale_factor, a.min_neighbors,
-                   tuple(a.subset) if a.subset else None, a.limit)
+                   tuple(a.subset) if a.subset else None, a.limit, a.cascade_oblique, a.oblique_from_deg,
+                   a.min_neighbors_oblique)
     print_report(rep)
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)

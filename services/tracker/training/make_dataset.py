@@ -231,6 +231,26 @@ def box_inside(box, w: int, h: int, border: float = 1.0) -> bool:
     return x >= border and y >= border and x + bw <= w - border and y + bh <= h - border
 
 
+def crop_window(box, aspect: float) -> tuple[float, float, float, float]:
+    """(centre u, centre v, width, height) [px] of the positive window around a true box, with the
+    window's width/height ``aspect``: a square (aspect 1) of side ``CROP_SCALE * sqrt(w * h)``, or a
+    rectangle ``CROP_SCALE`` times the box height tall (the upright figure of an oblique view)."""
+    if aspect == 1.0:
+        cu, cv, side = crop_square(box)
+        return cu, cv, side, side
+    x, y, w, h = box
+    wh = CROP_SCALE * h
+    return x + w / 2.0, y + h / 2.0, aspect * wh, wh
+
+
+# View families: name -> (altitude range [m], gimbal pitch range [deg] or None for the mixed
+# default, target distance ahead [m] or None for anywhere in the image, window aspect w/h).
+VIEWS = {
+    "all": ((8.0, 15.0), None, None, 1.0),
+    "oblique": ((8.0, 15.0), (20.0, 60.0), (3.0, 12.0), 0.5),
+}
+
+
 def crop_square(box, scale: float = CROP_SCALE) -> tuple[float, float, float]:
     """(centre u, centre v, side) [px] of the positive crop around a true box."""
     x, y, w, h = box
@@ -316,7 +336,7 @@ def _scene_seeds(seed: int, n: int) -> list[int]:
 
 
 def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_frame: int = 3,
-               mirror: bool = True, log=print) -> dict:
+               mirror: bool = True, log=print, view_family: str = "all") -> dict:
     """Training crops and background frames (see the module notes). Each view shows up to
     ``per_frame`` targets at once (crops that would hold part of another target are dropped), and
     the same view with the targets moved away is a background frame (while backgrounds are due).
@@ -328,6 +348,7 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
     info, bg, mirrored, bg_files = [], [], [], []
     stats = {"views": 0, "rejected_small": 0, "rejected_aspect": 0, "rejected_edge": 0, "rejected_overlap": 0,
              "rejected_occluded": 0}
+    altitude, pitch_deg, target_range, aspect = VIEWS[view_family]
     pos_per_scene = math.ceil(n_pos / n_scenes)
     bg_per_scene = math.ceil(n_bg / n_scenes)
     t0 = time.time()
@@ -349,9 +370,10 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
         pos_goal, bg_goal = min(n_pos, (k + 1) * pos_per_scene), min(n_bg, (k + 1) * bg_per_scene)
         try:
             while len(info) < pos_goal:
-                view = sample_view(s, rng)
+                view = sample_view(s, rng, altitude, pitch_deg)
                 ids = rng.permutation(s.r.n_targets)[:per_frame] + 1
-                truths = [t for t in (sample_target(s, rng, view, int(j)) for j in ids) if t is not None]
+                truths = [t for t in (sample_target(s, rng, view, int(j), target_range) for j in ids)
+                          if t is not None]
                 p = Pose(*view, truths=tuple(truths))
                 s.set_pose(p)
                 boxes = {t.target_id: s.r.gt_box(1, t.target_id) for t in truths}
@@ -361,12 +383,14 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
                     if box is None or not box_inside(box, W, H):
                         stats["rejected_edge"] += 1
                         continue
-                    cu, cv, side = crop_square(box)
-                    if side < MIN_CROP_PX:
+                    cu, cv, ww, wh = crop_window(box, aspect)
+                    side = max(ww, wh)
+                    if min(ww, wh) < MIN_CROP_PX * min(aspect, 1.0):
                         stats["rejected_small"] += 1
                         continue
-                    if max(box[2], box[3]) / max(min(box[2], box[3]), 1e-6) > MAX_ASPECT:
-                        stats["rejected_aspect"] += 1
+                    if (aspect == 1.0 and max(box[2], box[3]) / max(min(box[2], box[3]), 1e-6) > MAX_ASPECT) or \
+                            (aspect != 1.0 and box[2] > 1.2 * ww):
+                        stats["rejected_aspect"] += 1  # no window of this shape holds the figure
                         continue
                     # Context square (clipped to the image) holding the jittered windows.
                     half = CONTEXT_SCALE * side / 2.0
@@ -374,11 +398,12 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
                     cx1, cy1 = min(W, int(math.ceil(cu + half))), min(H, int(math.ceil(cv + half)))
                     wins = []
                     for _ in range(CROPS_PER_TARGET):
-                        n = int(round(side * (1.0 + rng.uniform(-CROP_JITTER_SIZE, CROP_JITTER_SIZE))))
-                        x0 = int(round(cu + rng.uniform(-CROP_JITTER, CROP_JITTER) * side - n / 2.0))
-                        y0 = int(round(cv + rng.uniform(-CROP_JITTER, CROP_JITTER) * side - n / 2.0))
-                        if x0 >= cx0 and y0 >= cy0 and x0 + n <= cx1 and y0 + n <= cy1:
-                            wins.append((x0 - cx0, y0 - cy0, n))
+                        f = 1.0 + rng.uniform(-CROP_JITTER_SIZE, CROP_JITTER_SIZE)
+                        nw, nh = int(round(ww * f)), int(round(wh * f))
+                        x0 = int(round(cu + rng.uniform(-CROP_JITTER, CROP_JITTER) * ww - nw / 2.0))
+                        y0 = int(round(cv + rng.uniform(-CROP_JITTER, CROP_JITTER) * wh - nh / 2.0))
+                        if x0 >= cx0 and y0 >= cy0 and x0 + nw <= cx1 and y0 + nh <= cy1:
+                            wins.append((x0 - cx0, y0 - cy0, nw, nh))
                     if not wins:
                         stats["rejected_edge"] += 1
                         continue
@@ -398,16 +423,16 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
                     name = f"pos/{len(info):05d}.png"
                     crop = grey[cy0:cy0 + ch, cx0:cx0 + cw]
                     cv2.imwrite(str(out / name), crop)
-                    info.append(f"{name} {len(wins)} " + " ".join(f"{x} {y} {n} {n}" for x, y, n in wins))
+                    info.append(f"{name} {len(wins)} " + " ".join(f"{x} {y} {w} {h}" for x, y, w, h in wins))
                     if mirror:  # the mirror image: another plausible figure (the light is nearly frontal)
                         cv2.imwrite(str(out / name.replace(".png", "m.png")), crop[:, ::-1])
                         mirrored.append(f"{name.replace('.png', 'm.png')} {len(wins)} "
-                                        + " ".join(f"{cw - x - n} {y} {n} {n}" for x, y, n in wins))
+                                        + " ".join(f"{cw - x - w} {y} {w} {h}" for x, y, w, h in wins))
                 if len(bg) < bg_goal:  # the same view without the targets: its own distractors
                     s.set_pose(Pose(*view))
                     write_bg(s.r.render(1))
             while len(bg) < bg_goal:
-                s.set_pose(Pose(*sample_view(s, rng)))
+                s.set_pose(Pose(*sample_view(s, rng, altitude, pitch_deg)))
                 write_bg(s.r.render(1))
         finally:
             s.close()
@@ -419,14 +444,16 @@ def make_train(out: Path, seed: int, n_pos: int, n_bg: int, n_scenes: int, per_f
     (out / "info.dat").write_text("\n".join(lines) + "\n")
     bg_files = [bg_files[i] for i in rng.permutation(len(bg_files))]
     (out / "bg.txt").write_text("\n".join(bg_files) + "\n")
-    meta = {"split": "train", "seed": seed, "n_positives": n_windows, "n_rendered_positives": len(info),
+    meta = {"split": "train", "seed": seed, "view": view_family, "window_aspect": aspect, "n_positives": n_windows, "n_rendered_positives": len(info),
             "mirrored": bool(mirror), "n_backgrounds": len(bg), "background_scales": list(BG_SCALES),
             "n_background_images": len(bg_files),
             "n_scenes": n_scenes, "targets_per_scene": TARGETS_PER_SCENE, "targets_per_view": per_frame,
             "scene_seeds": _scene_seeds(seed, n_scenes), "crop_scale": CROP_SCALE,
             "crop_jitter": CROP_JITTER, "crop_jitter_size": CROP_JITTER_SIZE,
             "windows_per_target": CROPS_PER_TARGET, "min_crop_px": MIN_CROP_PX, "max_aspect": MAX_ASPECT,
-            "min_visible": MIN_VISIBLE, "altitude_m": [8.0, 15.0], "pitch_deg": "0 (1/3) or U(0, 50)",
+            "min_visible": MIN_VISIBLE, "altitude_m": list(altitude),
+            "pitch_deg": list(pitch_deg) if pitch_deg else "0 (1/3) or U(0, 50)",
+            "target_ahead_m": list(target_range) if target_range else "anywhere in the image",
             "max_range_m": MAX_RANGE_M,
             "render": "SceneRenderer(sc) defaults (fast), 640x480, grey + equalizeHist",
             "seconds": round(time.time() - t0, 1), **stats}
@@ -505,10 +532,14 @@ def main(argv=None) -> int:
     ap.add_argument("--backgrounds", type=int, default=1200, help="train: target-free frames")
     ap.add_argument("--scenes", type=int, default=None, help="scenes (default: train 20, held-out 10)")
     ap.add_argument("--per-view", type=int, default=3, help="train: targets shown per view (1..4)")
+    ap.add_argument("--view", choices=sorted(VIEWS), default="all",
+                    help="train: 'all' (nadir and tilted, target anywhere, square windows) or 'oblique' "
+                         "(gimbal 20-60 deg, target 3-12 m ahead, upright 1:2 windows: the tracking view)")
     ap.add_argument("--heldout-scale", type=float, default=1.0, help="held-out: scale the subset sizes")
     a = ap.parse_args(argv)
     if a.split == "train":
-        meta = make_train(a.out, a.seed, a.positives, a.backgrounds, a.scenes or 20, a.per_view, not a.no_mirror)
+        meta = make_train(a.out, a.seed, a.positives, a.backgrounds, a.scenes or 20, a.per_view, not a.no_mirror,
+                          view_family=a.view)
     else:
         meta = make_heldout(a.out, a.seed, a.scenes or 10, a.heldout_scale)
         meta = {k: v for k, v in meta.items() if k != "frames"}

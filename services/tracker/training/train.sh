@@ -14,6 +14,10 @@
 #   5. evaluate.py on the held-out set -> $CASCADE_DIR/eval.json (EVAL=0: skip)
 #
 # Parameters (environment; defaults are the shipped cascade's):
+#   VIEW=all|oblique                 make_dataset.py --view: every view with square windows (the nadir
+#                                    cascade), or the tracking view with upright 1:2 windows
+#                                    (WIN_W=12 WIN_H=24, DEST=.../target_cascade_oblique.xml)
+#   WIN_W, WIN_H                     window size (default WIN x WIN)
 #   FEATURE=HAAR MODE=BASIC WIN=16   Haar-like features, upright only, square 16 x 16 window (the
 #                                    target is seen from above in every orientation; a square window
 #                                    suits the nadir search camera, and the crops are square)
@@ -33,6 +37,9 @@ OUT="${OUT:-${REPO}/build/cascade}"
 FEATURE="${FEATURE:-HAAR}"
 MODE="${MODE:-BASIC}"
 WIN="${WIN:-16}"
+WIN_W="${WIN_W:-${WIN}}"
+WIN_H="${WIN_H:-${WIN}}"
+VIEW="${VIEW:-all}"
 POSITIVES="${POSITIVES:-2200}"
 BACKGROUNDS="${BACKGROUNDS:-1200}"
 NUM_POS="${NUM_POS:-1900}"
@@ -67,7 +74,7 @@ if [[ "${REGEN:-0}" == 1 || "$(seed_of "${OUT}/train/meta.json")" != "${TRAIN_SE
   rm -rf "${OUT}/train"
   log "rendering the training set (seed ${TRAIN_SEED}: ${POSITIVES} positives, ${BACKGROUNDS} backgrounds)"
   "${NICE[@]}" "${PY}" "${SCRIPT_DIR}/make_dataset.py" --split train --seed "${TRAIN_SEED}" --out "${OUT}/train" \
-    --positives "${POSITIVES}" --backgrounds "${BACKGROUNDS}" > "${OUT}/train_meta.log"
+    --positives "${POSITIVES}" --backgrounds "${BACKGROUNDS}" --view "${VIEW}" > "${OUT}/train_meta.log"
 fi
 if [[ "${EVAL:-1}" == 1 ]] && [[ "${REGEN:-0}" == 1 || "$(seed_of "${OUT}/heldout/heldout.json")" != "${HELDOUT_SEED}" ]]; then
   rm -rf "${OUT}/heldout"
@@ -80,14 +87,14 @@ T1=$(date +%s)
 # 2. samples
 NVEC=$(awk '{n += $2} END {print n}' "${OUT}/train/info.dat")  # "file count x y w h ..." lines
 (( NUM_POS <= NVEC )) || { log "NUM_POS=${NUM_POS} > ${NVEC} positives"; exit 1; }
-log "opencv_createsamples: ${NVEC} positives -> ${WIN}x${WIN}"
+log "opencv_createsamples: ${NVEC} positives -> ${WIN_W}x${WIN_H}"
 (cd "${OUT}/train" && "${NICE[@]}" "${BIN}/opencv_createsamples" -info info.dat -vec pos.vec -num "${NVEC}" \
-  -w "${WIN}" -h "${WIN}" > "${OUT}/createsamples.log" 2>&1)
+  -w "${WIN_W}" -h "${WIN_H}" > "${OUT}/createsamples.log" 2>&1)
 
 # 3. cascade
 rm -rf "${CASCADE_DIR}" && mkdir -p "${CASCADE_DIR}" && CASCADE_DIR="$(cd "${CASCADE_DIR}" && pwd)"
 ARGS=(-data "${CASCADE_DIR}" -vec "${OUT}/train/pos.vec" -bg "${OUT}/train/bg.txt"
-      -numPos "${NUM_POS}" -numNeg "${NUM_NEG}" -numStages "${STAGES}" -w "${WIN}" -h "${WIN}"
+      -numPos "${NUM_POS}" -numNeg "${NUM_NEG}" -numStages "${STAGES}" -w "${WIN_W}" -h "${WIN_H}"
       -featureType "${FEATURE}" -minHitRate "${MIN_HIT}" -maxFalseAlarmRate "${MAX_FA}"
       -precalcValBufSize "${BUF_MB}" -precalcIdxBufSize "${BUF_MB}" -numThreads "${THREADS}")
 [[ "${FEATURE}" == HAAR ]] && ARGS+=(-mode "${MODE}")

@@ -1,0 +1,26 @@
+# Issue 6's handover: UAV 1 starts with 36 % charge. It finds the walking target and tracks it;
+# when its flight time left, less the way home, drops under cooperation.handover_reserve_s it
+# asks for a handover over the radio (through the network emulator); UAV 2 (full battery)
+# offers, is assigned, flies to the target estimate and takes the track once its own tracker
+# has the target; UAV 1 returns home and lands with charge left.
+name: coop_handover
+seed: 31
+uavs:
+  count: 2
+  layout: {kind: line, spacing_m: 6.0, origin_m: [0.0, -10.0]}
+  mavlink_base_port: 14990
+  battery_initial: [0.36]
+timing: {duration_s: 200}
+mission: {kind: search, altitude_m: 10, speed_m_s: 6}
+search:
+  region_m: [[0, 0], [120, 0], [120, 60], [0, 60]]
+network: {backend: netem}
+tracking: {enabled: true, search_fps: 5, lost_after_s: 4, standoff_m: 5}
+cooperation: {enabled: true, handover_reserve_s: 240, min_helper_endurance_s: 300}
+targets:
+  - {motion: random_waypoints, start_m: [25.0, 30.0], speed_m_s: 1.3, area_m: [[10.0, 10.0], [50.0, 50.0]]}
+scene:
+  random_trees: 6
+  area_m: [[-20.0, -20.0], [140.0, 80.0]]
+  tree_height_m: [4.0, 7.0]
+geofence: {enabled: true, radius_m: 500, alt_max_m: 60}

@@ -1,0 +1,495 @@
+"""Cooperative tracking on board one UAV: assist requests and low-battery handover (paper 5.3).
+
+:class:`Cooperation` is the agent's cooperative layer: pure, deterministic
+logic stepped once per tick, after the tracker's report and the delivered
+radio packets are in. It decides what the UAV does beside its own search and
+tracking, and which :class:`shared.messages.CoopMessage` it sends; the agent
+puts those on the radio (channel 'assist', through the network emulator) and
+hands :attr:`Cooperation.command` to the mission layer, which flies it over
+MAVLink (GUIDED position targets, or RTL).
+
+Roles (``role``, also published for the timeline):
+
+- ``search``: flying its search mission (or idle).
+- ``track``: its tracker holds the target (the tracker's guidance flies it).
+- ``assist``: helping another UAV's request: flies to the predicted target
+  position, then circles it on widening rings, camera down, until its own
+  tracker takes the target (then ``track``), the request is closed, or
+  ``assist_search_s`` runs out (then back to ``search``).
+- ``relieve``: the chosen helper of a handover: flies to the tracking UAV's
+  latest target estimate (its detection reports, each second), 4 m above the
+  tracking altitude, until its own tracker has the target (``track``).
+- ``return``: handed its track over (or nobody could take it and the battery
+  is low): returns home and lands (RTL).
+
+Protocol (one request = (requester, request_id)):
+
+1. The requester broadcasts ``request`` (assist: after P s without the
+   target, with the prediction; handover: when its flight time left, less the
+   time home, falls under ``handover_reserve_s``), again every ``retry_s``
+   until it has assigned a helper, at most ``request_retries`` + 1 times.
+2. A UAV that hears it and can help (not tracking, not busy with another
+   request, within ``max_helper_distance_m`` of the estimate, with at least
+   ``min_helper_endurance_s`` of flight left) sends ``offer``.
+3. ``offer_window_s`` after the first request, the requester assigns the
+   best offers (nearest first; at most ``assist_helpers``, one for a
+   handover) with ``assign``; the helper answers ``ack`` (accepted, or not
+   when it became busy meanwhile) and starts. An assign without an ack is
+   repeated every ``retry_s``, and after ``request_retries`` repeats the next
+   offer is tried.
+4. The request is closed with ``done``: ``reacquired`` (the requester or a
+   helper has the target again), ``handed_over`` (the helper's tracker has
+   the target; the requester then returns home) or ``expired`` (nobody
+   answered, or the helpers did not find it within ``assist_search_s``).
+
+Duplicates (the GCS's relayed copies, repeated requests and assigns) are
+answered again but change nothing: each receiver keeps the set of
+(requester, request_id, kind) it has acted on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
+
+_NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class CoopConfig:
+    """Tuning of :class:`Cooperation` (scenario section ``cooperation``; see the module notes)."""
+
+    assist: bool = True
+    handover: bool = True
+    lost_after_s: float = 3.0
+    assist_helpers: int = 2
+    offer_window_s: float = 1.0
+    retry_s: float = 1.0
+    request_retries: int = 3
+    assist_search_s: float = 60.0
+    assist_ring_m: float = 8.0
+    max_helper_distance_m: float = 600.0
+    min_helper_endurance_s: float = 240.0
+    handover_reserve_s: float = 90.0
+    relieve_climb_m: float = 4.0
+    altitude_m: float = 10.0
+    speed_m_s: float = 8.0
+    target_max_speed_m_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the mission layer should fly: ``kind`` 'guided' (position target ``position_m`` [m,
+    world ENU], heading ``yaw_rad`` [rad, CCW from east], nadir camera) or 'rtl'."""
+
+    kind: str
+    position_m: Vec3 | None = None
+    yaw_rad: float | None = None
+
+
+@dataclass
+class _Request:
+    """A request this UAV made."""
+
+    purpose: str
+    request_id: int
+    opened_ns: int
+    target_position_m: Vec3
+    target_velocity_m_s: Vec3
+    target_time_ns: int
+    sends: int = 0
+    next_send_ns: int = 0
+    offers: dict[int, float] = field(default_factory=dict)  # responder -> distance [m]
+    via: dict[int, str] = field(default_factory=dict)  # responder -> node its offer came through
+    assigned: dict[int, tuple[int, int]] = field(default_factory=dict)  # helper -> (sends, next send ns)
+    acked: set[int] = field(default_factory=set)
+    refused: set[int] = field(default_factory=set)
+    assign_started_ns: int | None = None
+
+
+@dataclass
+class _Task:
+    """A request this UAV helps with."""
+
+    purpose: str
+    requester: int
+    request_id: int
+    started_ns: int
+    target_position_m: Vec3
+    target_velocity_m_s: Vec3
+    target_time_ns: int
+
+
+def _dist2d(a, b) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def _clip_speed(v: Vec3, vmax: float) -> Vec3:
+    s = math.hypot(v[0], v[1])
+    if s <= vmax or s == 0.0:
+        return (float(v[0]), float(v[1]), 0.0)
+    return (v[0] * vmax / s, v[1] * vmax / s, 0.0)
+
+
+def predict(position_m: Vec3, velocity_m_s: Vec3, at_ns: int, now_ns: int, max_speed_m_s: float) -> Vec3:
+    """Constant-velocity prediction of a target estimate from ``at_ns`` to ``now_ns``, the speed
+    capped at ``max_speed_m_s`` (a pedestrian does not keep a filter's transient speed) [m]."""
+    v = _clip_speed(velocity_m_s, max_speed_m_s)
+    dt = max(0, now_ns - at_ns) / _NS
+    return (position_m[0] + v[0] * dt, position_m[1] + v[1] * dt, 0.0)
+
+
+class Cooperation:
+    """One UAV's cooperative layer (see the module notes)."""
+
+    def __init__(self, uav_id: int, config: CoopConfig, home_m: Vec3):
+        self.uav_id = uav_id
+        self.node = f"uav{uav_id}"
+        self.cfg = config
+        self.home_m = home_m
+        self.role = "search"
+        self.command: Command | None = None
+        self.outbox: list[tuple[str, CoopMessage]] = []  # (destination node or '*', message)
+        self.events: list[dict] = []  # what happened, for the run's coop log
+        self._next_id = 1
+        self._request: _Request | None = None
+        self._task: _Task | None = None
+        self._seen: set[tuple[int, int, str, int | None]] = set()
+        self._closed: set[tuple[int, int]] = set()
+        self._last_estimate: tuple[Vec3, Vec3, int] | None = None  # own tracker's: position, velocity, time
+        self._tracking = False
+        self._lost_since_ns: int | None = None
+        self._handed_over = False
+        self._peer_reports: dict[int, DetectionReport] = {}
+        self._ring_s: float | None = None  # task time [s] at which the assist spiral began
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, now_ns: int, what: str, **kw) -> None:
+        self.events.append({"t_s": now_ns / _NS, "uav_id": self.uav_id, "event": what, **kw})
+
+    def _send(self, dst: str, now_ns: int, kind: str, purpose: str, requester: int, request_id: int, **kw) -> None:
+        self.outbox.append((dst, CoopMessage(kind=kind, purpose=purpose, request_id=request_id, requester=requester,
+                                             sender=self.node, sim_time_ns=now_ns, **kw)))
+
+    def _set_role(self, now_ns: int, role: str, **kw) -> None:
+        if role != self.role:
+            self._event(now_ns, "role", role=role, previous=self.role, **kw)
+            self.role = role
+
+    def take_outbox(self) -> list[tuple[str, CoopMessage]]:
+        out, self.outbox = self.outbox, []
+        return out
+
+    # ------------------------------------------------------------------ inputs
+    def on_detection_report(self, r: DetectionReport) -> None:
+        if r.uav_id != self.uav_id:
+            self._peer_reports[r.uav_id] = r
+
+    def on_message(self, msg: CoopMessage, now_ns: int, position_m: Vec3, endurance_s: float | None) -> None:
+        """A CoopMessage delivered by the radio (from a UAV, or a copy the GCS relayed)."""
+        key = (msg.requester, msg.request_id, msg.kind, msg.responder)
+        first = key not in self._seen
+        self._seen.add(key)
+        if msg.kind == "request":
+            self._on_request(msg, now_ns, position_m, endurance_s, first)
+        elif msg.kind == "offer" and msg.requester == self.uav_id:
+            req = self._request
+            if req is not None and req.request_id == msg.request_id and msg.responder is not None:
+                if msg.responder not in req.offers:
+                    self._event(now_ns, "offer_received", request_id=msg.request_id, responder=msg.responder,
+                                distance_m=msg.distance_m, via=msg.relayed_by or "direct")
+                req.offers[msg.responder] = float(msg.distance_m if msg.distance_m is not None else 1e9)
+                req.via.setdefault(msg.responder, "gcs" if msg.relayed_by else f"uav{msg.responder}")
+        elif msg.kind == "assign" and msg.responder == self.uav_id:
+            self._on_assign(msg, now_ns, first)
+        elif msg.kind == "ack" and msg.requester == self.uav_id:
+            req = self._request
+            if req is not None and req.request_id == msg.request_id and msg.responder in req.assigned:
+                if msg.accepted and msg.responder not in req.acked:
+                    req.acked.add(msg.responder)
+                    self._event(now_ns, "ack_received", request_id=msg.request_id, responder=msg.responder)
+                elif not msg.accepted and msg.responder not in req.refused:
+                    req.refused.add(msg.responder)
+                    self._event(now_ns, "refused", request_id=msg.request_id, responder=msg.responder)
+        elif msg.kind == "done":
+            self._on_done(msg, now_ns, first)
+
+    def _can_help(self, target_m: Vec3, position_m: Vec3, endurance_s: float | None) -> bool:
+        return (not self._tracking and self._task is None and self._request is None and not self._handed_over
+                and self.role == "search"
+                and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
+                and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
+
+    def _on_request(self, msg: CoopMessage, now_ns: int, position_m: Vec3, endurance_s, first: bool) -> None:
+        if msg.requester == self.uav_id or (msg.requester, msg.request_id) in self._closed:
+            return
+        if first:
+            self._event(now_ns, "request_heard", requester=msg.requester, request_id=msg.request_id,
+                        purpose=msg.purpose, via=msg.relayed_by or "direct")
+        if msg.target_position_m is None:
+            return
+        target = predict(msg.target_position_m, msg.target_velocity_m_s or (0.0, 0.0, 0.0),
+                         msg.target_time_ns or msg.sim_time_ns, now_ns, self.cfg.target_max_speed_m_s)
+        task = self._task
+        if task is not None and (task.requester, task.request_id) == (msg.requester, msg.request_id):
+            return  # already helping with it
+        if not self._can_help(target, position_m, endurance_s):
+            return
+        dist = _dist2d(position_m, target)
+        if (msg.requester, msg.request_id, "offer_sent", None) not in self._seen:
+            self._seen.add((msg.requester, msg.request_id, "offer_sent", None))
+            self._event(now_ns, "offer_sent", requester=msg.requester, request_id=msg.request_id,
+                        distance_m=round(dist, 1))
+        # An answer to the GCS's relayed copy goes back through the GCS.
+        self._send("gcs" if msg.relayed_by else f"uav{msg.requester}", now_ns, "offer", msg.purpose, msg.requester,
+                   msg.request_id, responder=self.uav_id, distance_m=dist, endurance_s=endurance_s)
+
+    def _on_assign(self, msg: CoopMessage, now_ns: int, first: bool) -> None:
+        task = self._task
+        mine = task is not None and (task.requester, task.request_id) == (msg.requester, msg.request_id)
+        back = "gcs" if msg.relayed_by else f"uav{msg.requester}"
+        if mine:  # a repeat: the ack was lost
+            self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
+                       responder=self.uav_id, accepted=True)
+            return
+        busy = (self._tracking or task is not None or self._request is not None or self._handed_over
+                or (msg.requester, msg.request_id) in self._closed or msg.target_position_m is None)
+        self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
+                   responder=self.uav_id, accepted=not busy)
+        if busy:
+            if first:
+                self._event(now_ns, "assign_refused", requester=msg.requester, request_id=msg.request_id)
+            return
+        self._ring_s = None
+        self._task = _Task(msg.purpose, msg.requester, msg.request_id, now_ns, msg.target_position_m,
+                           msg.target_velocity_m_s or (0.0, 0.0, 0.0), msg.target_time_ns or msg.sim_time_ns)
+        self._event(now_ns, "assigned", requester=msg.requester, request_id=msg.request_id, purpose=msg.purpose,
+                    by=msg.sender)
+        self._set_role(now_ns, "assist" if msg.purpose == "assist" else "relieve")
+
+    def _on_done(self, msg: CoopMessage, now_ns: int, first: bool) -> None:
+        rid = (msg.requester, msg.request_id)
+        req = self._request
+        if msg.requester == self.uav_id:
+            # A helper closes our request: its tracker has the target (handed over / reacquired).
+            if req is not None and req.request_id == msg.request_id:
+                self._close(now_ns, msg.outcome, by=msg.responder)
+            return
+        if rid in self._closed:
+            return
+        self._closed.add(rid)
+        task = self._task
+        if task is not None and (task.requester, task.request_id) == rid:
+            self._event(now_ns, "task_closed", requester=msg.requester, request_id=msg.request_id,
+                        outcome=msg.outcome)
+            self._task = None
+            if not self._tracking:
+                self._set_role(now_ns, "search")
+
+    # ------------------------------------------------------------------ the requester side
+    def _open(self, now_ns: int, purpose: str, est: tuple[Vec3, Vec3, int]) -> None:
+        req = _Request(purpose, self._next_id, now_ns, est[0], est[1], est[2], next_send_ns=now_ns)
+        self._next_id += 1
+        self._request = req
+        self._event(now_ns, "request_opened", request_id=req.request_id, purpose=purpose)
+
+    def _close(self, now_ns: int, outcome: str, by: int | None = None) -> None:
+        req = self._request
+        if req is None:
+            return
+        self._request = None
+        self._closed.add((self.uav_id, req.request_id))
+        self._event(now_ns, "request_closed", request_id=req.request_id, purpose=req.purpose, outcome=outcome,
+                    offers=sorted(req.offers), helpers=sorted(req.acked), by=by,
+                    duration_s=round((now_ns - req.opened_ns) / _NS, 3))
+        self._send("*", now_ns, "done", req.purpose, self.uav_id, req.request_id, outcome=outcome, responder=by)
+        if req.purpose == "handover" and outcome == "handed_over":
+            self._handed_over = True
+
+    def _service_request(self, now_ns: int) -> None:
+        req, cfg = self._request, self.cfg
+        if req is None:
+            return
+        est_now = predict(req.target_position_m, req.target_velocity_m_s, req.target_time_ns, now_ns,
+                          cfg.target_max_speed_m_s)
+        if req.purpose == "handover" and self._last_estimate is not None:
+            req.target_position_m, req.target_velocity_m_s, req.target_time_ns = self._last_estimate
+        window_over = now_ns >= req.opened_ns + int(cfg.offer_window_s * _NS)
+        want = 1 if req.purpose == "handover" else cfg.assist_helpers
+        # Assign the best offers once the window is over.
+        if window_over:
+            live = [h for h in req.assigned if h not in req.refused]
+            exhausted = [h for h, (n, _) in req.assigned.items()
+                         if h not in req.acked and n > cfg.request_retries]
+            for h in exhausted:
+                req.refused.add(h)
+            live = [h for h in req.assigned if h not in req.refused]
+            if len(live) < want:
+                for h in sorted(req.offers, key=lambda r: (req.offers[r], r)):
+                    if len(live) >= want:
+                        break
+                    if h not in req.assigned:
+                        req.assigned[h] = (0, now_ns)
+                        live.append(h)
+                        if req.assign_started_ns is None:
+                            req.assign_started_ns = now_ns
+                        self._event(now_ns, "assign_sent", request_id=req.request_id, helper=h)
+            for h in live:
+                n, nxt = req.assigned[h]
+                if h in req.acked or now_ns < nxt:
+                    continue
+                self._send(req.via.get(h, f"uav{h}"), now_ns, "assign", req.purpose, self.uav_id, req.request_id,
+                           responder=h,
+                           target_position_m=est_now, target_velocity_m_s=req.target_velocity_m_s,
+                           target_time_ns=now_ns)
+                req.assigned[h] = (n + 1, now_ns + int(cfg.retry_s * _NS))
+        # Repeat the request while nobody has been assigned.
+        if not req.assigned and now_ns >= req.next_send_ns:
+            if req.sends > cfg.request_retries:
+                if window_over:
+                    self._close(now_ns, "expired")
+                return
+            self._send("*", now_ns, "request", req.purpose, self.uav_id, req.request_id,
+                       target_position_m=est_now, target_velocity_m_s=req.target_velocity_m_s, target_time_ns=now_ns)
+            req.sends += 1
+            req.next_send_ns = now_ns + int(cfg.retry_s * _NS)
+            if req.sends == 1:
+                self._event(now_ns, "request_sent", request_id=req.request_id, purpose=req.purpose)
+        # Helpers that refused or never answered, and no offers left: give up.
+        if req.assigned and all(h in req.refused for h in req.assigned) and \
+                all(h in req.assigned for h in req.offers):
+            self._close(now_ns, "expired")
+            return
+        # Assist: the helpers search for assist_search_s.
+        if req.purpose == "assist" and now_ns - req.opened_ns > int(cfg.assist_search_s * _NS):
+            self._close(now_ns, "expired")
+
+    # ------------------------------------------------------------------ the helper side
+    def _service_task(self, now_ns: int, position_m: Vec3) -> None:
+        task, cfg = self._task, self.cfg
+        if task is None:
+            return
+        if self._tracking:
+            if task.purpose == "handover":
+                # The helper's tracker has the target: the handover is complete.
+                self._event(now_ns, "handover_taken", requester=task.requester, request_id=task.request_id)
+                self._send("*", now_ns, "done", "handover", task.requester, task.request_id,
+                           outcome="handed_over", responder=self.uav_id)
+            else:
+                self._event(now_ns, "reacquired", requester=task.requester, request_id=task.request_id)
+                self._send("*", now_ns, "done", "assist", task.requester, task.request_id,
+                           outcome="reacquired", responder=self.uav_id)
+            self._closed.add((task.requester, task.request_id))
+            self._task = None
+            return
+        if now_ns - task.started_ns > int(cfg.assist_search_s * _NS):
+            self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id)
+            self._task = None
+            self._set_role(now_ns, "search")
+            return
+        if task.purpose == "handover":
+            rep = self._peer_reports.get(task.requester)
+            if rep is not None and rep.target_position_m is not None and rep.sim_time_ns >= task.target_time_ns:
+                task.target_position_m = rep.target_position_m
+                task.target_velocity_m_s = rep.target_velocity_m_s or (0.0, 0.0, 0.0)
+                task.target_time_ns = rep.sim_time_ns
+        goal = predict(task.target_position_m, task.target_velocity_m_s, task.target_time_ns, now_ns,
+                       cfg.target_max_speed_m_s)
+        if task.purpose == "handover":
+            alt = cfg.altitude_m + cfg.relieve_climb_m
+            yaw = math.atan2(goal[1] - position_m[1], goal[0] - position_m[0])
+            self.command = Command("guided", (goal[0], goal[1], alt), yaw)
+            return
+        # Assist: go to the prediction, then widening rings around it (a ring every assist_ring_m,
+        # one lap per ring at the cruise speed).
+        d = _dist2d(position_m, goal)
+        since = (now_ns - task.started_ns) / _NS
+        if d > cfg.assist_ring_m * 1.5 and self._ring_s is None:
+            yaw = math.atan2(goal[1] - position_m[1], goal[0] - position_m[0])
+            self.command = Command("guided", (goal[0], goal[1], cfg.altitude_m), yaw)
+            return
+        if self._ring_s is None:
+            self._ring_s = since
+        t = since - self._ring_s
+        r, theta = self._spiral(t)
+        px, py = goal[0] + r * math.cos(theta), goal[1] + r * math.sin(theta)
+        self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi / 2.0)
+
+    def _spiral(self, t_s: float) -> tuple[float, float]:
+        """(radius [m], angle [rad]) of an Archimedean spiral from the centre outward: the radius grows
+        by ``assist_ring_m`` per lap, flown at about the cruise speed."""
+        ring = self.cfg.assist_ring_m
+        v = max(1.0, self.cfg.speed_m_s * 0.6)
+        # Arc length of r = a theta is about a theta^2 / 2 for theta >> 1: theta = sqrt(2 s / a).
+        a = ring / (2.0 * math.pi)
+        theta = math.sqrt(2.0 * v * t_s / a) + 2.0 * math.pi
+        return a * theta, theta
+
+    # ------------------------------------------------------------------ one tick
+    def step(self, now_ns: int, position_m: Vec3, endurance_s: float | None, report: TrackerReport | None,
+             home_time_s: float) -> None:
+        """Advance by one tick. ``report``: the onboard tracker's latest report (None without a tracker);
+        ``endurance_s``: flight time left at the present draw [s]; ``home_time_s``: time to fly home [s]."""
+        cfg = self.cfg
+        self.command = None
+        tracking = report is not None and report.guidance == "track" and report.target_position_m is not None
+        if report is not None and report.target_position_m is not None:
+            self._last_estimate = (report.target_position_m, report.target_velocity_m_s or (0.0, 0.0, 0.0),
+                                   report.sim_time_ns)
+        was = self._tracking
+        self._tracking = tracking
+        if self._handed_over:
+            self._set_role(now_ns, "return")
+            self.command = Command("rtl")
+            self._service_request(now_ns)
+            return
+        if tracking:
+            self._lost_since_ns = None
+            if self._task is not None:
+                self._service_task(now_ns, position_m)
+            self._set_role(now_ns, "track")
+            req = self._request
+            if req is not None and req.purpose == "assist":
+                self._close(now_ns, "reacquired", by=self.uav_id)
+            if (cfg.handover and self._request is None and endurance_s is not None
+                    and endurance_s - home_time_s < cfg.handover_reserve_s):
+                self._open(now_ns, "handover", self._last_estimate)
+        elif was and not tracking:
+            # The tracker gave the target up after P s unseen.
+            if self._request is not None and self._request.purpose == "handover":
+                self._close(now_ns, "expired")
+            if cfg.assist and self._last_estimate is not None and self._request is None:
+                self._open(now_ns, "assist", self._last_estimate)
+                # The requester searches around the prediction too, as its own helper.
+                rid = self._request.request_id
+                p, v, t = self._last_estimate
+                self._task = _Task("assist", self.uav_id, rid, now_ns, p, v, t)
+                self._ring_s = None
+                self._set_role(now_ns, "assist")
+            else:
+                self._set_role(now_ns, "search")
+        # A helper's reports: an assist request is answered when a helper tracks the target.
+        req = self._request
+        if req is not None and req.purpose == "assist":
+            for h in sorted(req.acked):
+                r = self._peer_reports.get(h)
+                if r is not None and r.status == "tracking" and r.sim_time_ns >= req.opened_ns:
+                    self._close(now_ns, "reacquired", by=h)
+                    if self._task is not None and self._task.requester == self.uav_id:
+                        self._task = None
+                        self._set_role(now_ns, "search")
+                    break
+        if self._task is not None and not tracking:
+            if self._task.requester == self.uav_id and self._request is None:
+                self._task = None
+                self._set_role(now_ns, "search")
+            else:
+                prev = self._task
+                self._service_task(now_ns, position_m)
+                if self._task is None and prev.requester == self.uav_id:
+                    self._set_role(now_ns, "search")
+        self._service_request(now_ns)
+        if self._task is None and not tracking and self.role in ("assist", "relieve"):
+            self._set_role(now_ns, "search")

@@ -1,0 +1,167 @@
+"""The cooperative layer (services/uav_agent/coop.py) between several UAVs on an ideal radio.
+
+The radio here is a list: every message sent in tick k reaches its destination (a
+node, '*' for all, 'gcs' for nobody: no GCS in these tests) at tick k + 1, except
+where a test cuts a link. Tracker reports are built by hand: these tests are about
+the protocol, the whole runs in tests/test_coop_run.py use the real tracker.
+"""
+
+from __future__ import annotations
+
+from shared.messages import CoopMessage, DetectionReport, TrackerReport
+from services.uav_agent.coop import CoopConfig, Cooperation, predict
+
+TICK_NS = 20_000_000
+
+
+def report(uid: int, t_ns: int, tracking: bool, pos=(50.0, 50.0, 0.0), vel=(1.0, 0.0, 0.0)) -> TrackerReport:
+    return TrackerReport(uav_id=uid, tick=t_ns // TICK_NS, sim_time_ns=t_ns,
+                         status="tracking" if tracking else "searching", guidance="track" if tracking else "idle",
+                         target_position_m=pos if tracking else None, target_velocity_m_s=vel if tracking else None,
+                         setpoint_position_m=(pos[0] - 5, pos[1], 10.0) if tracking else None)
+
+
+class Fleet:
+    """UAVs with a cooperative layer each, stepped in lockstep on a list radio."""
+
+    def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=CoopConfig(), cut=()):
+        self.coops = {u: Cooperation(u, cfg, (0.0, 0.0, 0.0)) for u in positions}
+        self.pos = dict(positions)
+        self.endurance = dict(endurance)
+        self.reports: dict[int, TrackerReport | None] = {u: None for u in positions}
+        self.in_flight: list[tuple[str, str, CoopMessage]] = []
+        self.cut = {frozenset(c) for c in cut}  # pairs of UAVs out of range of each other
+        self.sent: list[tuple[str, str, CoopMessage]] = []
+        self.t_ns = 0
+
+    def step(self) -> None:
+        now = self.t_ns
+        deliver, self.in_flight = self.in_flight, []
+        for src, dst, msg in deliver:
+            for u, c in self.coops.items():
+                if f"uav{u}" == src or (dst != "*" and dst != f"uav{u}"):
+                    continue
+                if frozenset((int(src[3:]), u)) in self.cut:
+                    continue
+                c.on_message(msg, now, self.pos[u], self.endurance[u])
+        for u, c in self.coops.items():
+            c.step(now, self.pos[u], self.endurance[u], self.reports[u], 10.0)
+            for dst, msg in c.take_outbox():
+                self.in_flight.append((f"uav{u}", dst, msg))
+                self.sent.append((f"uav{u}", dst, msg))
+        # Detection reports of tracking UAVs (the agent sends them each second; here each tick).
+        for u, rep in self.reports.items():
+            if rep is not None and rep.guidance == "track":
+                dr = DetectionReport(uav_id=u, sim_time_ns=now, status="tracking", uav_position_m=self.pos[u],
+                                     target_position_m=rep.target_position_m,
+                                     target_velocity_m_s=rep.target_velocity_m_s)
+                for v, c in self.coops.items():
+                    if v != u and frozenset((u, v)) not in self.cut:
+                        c.on_detection_report(dr)
+        self.t_ns += TICK_NS
+
+    def run(self, seconds: float, each=None) -> None:
+        for _ in range(int(seconds * 1e9 / TICK_NS)):
+            if each is not None:
+                each(self)
+            self.step()
+
+    def events(self, uid: int, what: str) -> list[dict]:
+        return [e for e in self.coops[uid].events if e["event"] == what]
+
+    def kinds(self, src: str, kind: str) -> list[CoopMessage]:
+        return [msg for s, _, msg in self.sent if s == src and msg.kind == kind]
+
+
+def test_prediction_caps_the_speed():
+    p = predict((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), 0, 2_000_000_000, 3.0)
+    assert p == (6.0, 0.0, 0.0)
+
+
+def test_handover_on_low_energy():
+    # UAV 1 tracks with 200 s of flight left (reserve 240 s): it asks for a handover. UAV 2
+    # (near, 800 s left) is chosen over UAV 3 (far); once UAV 2's tracker has the target the
+    # handover is done and UAV 1 returns home.
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0), 3: (400.0, 400.0, 10.0)},
+              {1: 200.0, 2: 800.0, 3: 800.0}, CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0))
+    f.reports[1] = report(1, 0, True)
+    f.run(3.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    c1, c2, c3 = f.coops[1], f.coops[2], f.coops[3]
+    assert [e["purpose"] for e in f.events(1, "request_opened")] == ["handover"]
+    assert {e["responder"] for e in f.events(1, "offer_received")} == {2, 3}
+    assert [e["helper"] for e in f.events(1, "assign_sent")] == [2]  # the nearest one
+    assert f.events(1, "ack_received") and c2.role == "relieve" and c3.role == "search"
+    # The relieving UAV flies to the target estimate, above the tracking altitude.
+    assert c2.command is not None and c2.command.kind == "guided"
+    assert abs(c2.command.position_m[2] - 14.0) < 1e-9
+    assert abs(c2.command.position_m[0] - 50.0) < 4.0
+    # UAV 2's tracker takes the target: handed over, UAV 1 goes home.
+    f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
+                                fl.reports.__setitem__(2, report(2, fl.t_ns, True))))
+    assert f.events(2, "handover_taken")
+    closed = f.events(1, "request_closed")
+    assert [(e["outcome"], e["by"]) for e in closed] == [("handed_over", 2)]
+    assert c1.role == "return" and c1.command.kind == "rtl"
+    assert c2.role == "track"
+    # One request message is enough when the offers come in; no duplicate assigns were acted on.
+    assert len(f.events(2, "assigned")) == 1
+
+
+def test_assist_after_loss_and_reacquisition_by_a_helper():
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0), 3: (60.0, 20.0, 10.0)},
+              {1: 800.0, 2: 800.0, 3: 800.0}, CoopConfig(assist_helpers=2))
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    f.reports[1] = report(1, f.t_ns, False)  # the tracker gave up (P s unseen)
+    f.run(3.0)
+    assert [e["purpose"] for e in f.events(1, "request_opened")] == ["assist"]
+    assert f.coops[1].role == "assist"  # the requester searches too
+    assert {e["helper"] for e in f.events(1, "assign_sent")} == {2, 3}
+    assert f.coops[2].role == "assist" and f.coops[3].role == "assist"
+    # The helpers fly towards the prediction (the target walked on at 1 m/s), then spiral.
+    cmd = f.coops[2].command
+    assert cmd is not None and cmd.kind == "guided" and cmd.position_m[2] == 10.0
+    # Helper 3's tracker finds it.
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(3, report(3, fl.t_ns, True, pos=(56.0, 50.0, 0.0))))
+    closed = f.events(1, "request_closed")
+    assert [(e["outcome"], e["by"]) for e in closed] == [("reacquired", 3)]
+    assert f.coops[2].role == "search" and f.coops[1].role == "search" and f.coops[3].role == "track"
+
+
+def test_out_of_range_request_expires_and_duplicates_change_nothing():
+    cfg = CoopConfig(request_retries=2, retry_s=0.5)
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (600.0, 600.0, 10.0)}, {1: 800.0, 2: 800.0}, cfg, cut=[(1, 2)])
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    f.reports[1] = report(1, f.t_ns, False)
+    f.run(4.0)
+    assert len(f.kinds("uav1", "request")) == cfg.request_retries + 1  # sent, repeated, then given up
+    assert not f.events(2, "request_heard")
+    assert [e["outcome"] for e in f.events(1, "request_closed")] == ["expired"]
+    # A duplicated request (e.g. the GCS's relayed copy after the direct one) is answered, not re-acted on.
+    c = Cooperation(5, CoopConfig(), (0.0, 0.0, 0.0))
+    req = CoopMessage(kind="request", purpose="assist", request_id=1, requester=1, sender="uav1", sim_time_ns=0,
+                      target_position_m=(10.0, 0.0, 0.0), target_velocity_m_s=(0.0, 0.0, 0.0), target_time_ns=0)
+    c.on_message(req, 0, (0.0, 0.0, 10.0), 800.0)
+    c.on_message(req.model_copy(update={"sender": "gcs", "relayed_by": "gcs"}), 0, (0.0, 0.0, 10.0), 800.0)
+    offers = [msg for dst, msg in c.take_outbox() if msg.kind == "offer"]
+    assert len(offers) == 2 and len([e for e in c.events if e["event"] == "offer_sent"]) == 1
+    assign = CoopMessage(kind="assign", purpose="assist", request_id=1, requester=1, sender="uav1", sim_time_ns=0,
+                         responder=5, target_position_m=(10.0, 0.0, 0.0), target_velocity_m_s=(0.0, 0.0, 0.0),
+                         target_time_ns=0)
+    c.on_message(assign, 0, (0.0, 0.0, 10.0), 800.0)
+    c.on_message(assign, 0, (0.0, 0.0, 10.0), 800.0)
+    acks = [(dst, msg) for dst, msg in c.take_outbox() if msg.kind == "ack"]
+    assert len(acks) == 2 and all(msg.accepted for _, msg in acks)
+    assert len([e for e in c.events if e["event"] == "assigned"]) == 1 and c.role == "assist"
+    # A second requester's assign while busy is refused.
+    other = assign.model_copy(update={"requester": 2, "sender": "uav2"})
+    c.on_message(other, 0, (0.0, 0.0, 10.0), 800.0)
+    (dst, ack), = [(d, msg) for d, msg in c.take_outbox() if msg.kind == "ack"]
+    assert dst == "uav2" and not ack.accepted
+
+
+def test_a_helper_without_energy_does_not_offer():
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0)}, {1: 800.0, 2: 100.0}, CoopConfig())
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    f.reports[1] = report(1, f.t_ns, False)
+    f.run(2.0)
+    assert f.events(2, "request_heard") and not f.events(2, "offer_sent")
