@@ -163,3 +163,20 @@ def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path
     assert r.wait(60) == 2
     assert "--mavlink-signing-key-file" in r.output and str(bad_key) in r.output, r.output
     assert not (tmp_path / "bad" / "logs").exists()
+
+
+def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
+    # UAV 1 starts at 21.5 % charge: the low-battery failsafe (BATT_LOW 20 %) sends it home early
+    # and it lands with its sweep unflown. The GCS gives the rest of that sweep to UAV 2 once UAV 2
+    # has flown its own and landed, and the region is still covered.
+    sc_path = write_scenario(tmp_path, "r", base="search_small", uavs__battery_initial=[0.215],
+                             timing__duration_s=400)
+    met = run_to_end(sc_path, tmp_path / "out", timeout=900)
+    assert met["end_reason"] == "completed", met["_output"]
+    gcs = met["gcs"]
+    assert gcs["uavs"]["1"]["phase"] == "abandoned" and gcs["uavs"]["1"]["error"] is None, gcs["uavs"]["1"]
+    (rp,) = gcs["replans"]
+    assert rp["from_uav"] == 1 and rp["to_uav"] == 2 and rp["waypoints"] >= 2, rp
+    assert "sweep_done" in gcs["uavs"]["2"]["times_s"], gcs["uavs"]["2"]  # the re-planned sweep
+    assert (tmp_path / "out" / "missions" / "uav2_replan1.waypoints").exists()
+    assert met["coverage"]["fraction"] >= 0.99, met["coverage"]

@@ -11,6 +11,8 @@ starts and ends (:attr:`UavMission.sweep_first_seq` / ``sweep_last_seq``).
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass
 
@@ -117,4 +119,21 @@ def mission_items(sc: Scenario, plan: SearchPlan, uav_id: int) -> UavMission:
     last = len(items) - 1
     items.append(MissionItem(seq=len(items), frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
                              command=MAV_CMD_NAV_RETURN_TO_LAUNCH, x=0, y=0, z=0.0))
+    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last)
+
+
+def remainder_mission(sc: Scenario, old: UavMission, from_seq: int, uav_id: int) -> UavMission:
+    """UAV ``uav_id``'s mission for the part of ``old``'s sweep not flown: its own start position as
+    item 0, the same take-off, speed and camera items, ``old``'s waypoints from item ``from_seq``
+    to the end of its sweep, then RTL (re-planning an abandoned sub-area)."""
+    if not old.sweep_first_seq <= from_seq <= old.sweep_last_seq:
+        raise ValueError(f"from_seq={from_seq} is outside the sweep items {old.sweep_first_seq}..{old.sweep_last_seq}")
+    sx, sy = sc.start_positions()[uav_id - 1]
+    hx, hy = _global(sc, sx, sy)
+    items = [dataclasses.replace(old.items[0], x=hx, y=hy)]
+    items += [dataclasses.replace(it, seq=len(items) + k) for k, it in enumerate(old.items[1:FIRST_WAYPOINT_SEQ])]
+    for it in old.items[from_seq:old.sweep_last_seq + 1]:
+        items.append(dataclasses.replace(it, seq=len(items)))
+    last = len(items) - 1
+    items.append(dataclasses.replace(old.items[-1], seq=len(items)))
     return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last)

@@ -35,7 +35,7 @@ from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
-from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search
+from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search, remainder_mission
 from services.uav_agent.mission_layer import MODE_AUTO, MODE_GUIDED, Plan, VehicleLink, write_qgc_wpl
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -80,9 +80,13 @@ class Sortie(Plan):
         mi = self.mission
         # Progress from MISSION_ITEM_REACHED, or (when that was lost, e.g. out of radio range)
         # from the current item that MISSION_CURRENT keeps repeating.
-        if "sweep" not in self.times_ns and (mi.sweep_first_seq in v.reached or v.mission_seq > mi.sweep_first_seq):
+        # (Only once this sortie's mission runs: a re-planned sortie starts on a vehicle that has
+        # flown another mission.)
+        started = "transit" in self.times_ns
+        if started and "sweep" not in self.times_ns and (mi.sweep_first_seq in v.reached
+                                                         or v.mission_seq > mi.sweep_first_seq):
             self.times_ns["sweep"] = now_ns
-        if not self.sweep_done and (mi.sweep_last_seq in v.reached or v.mission_seq > mi.sweep_last_seq):
+        if started and not self.sweep_done and (mi.sweep_last_seq in v.reached or v.mission_seq > mi.sweep_last_seq):
             self.sweep_done = True
             self.times_ns["sweep_done"] = now_ns
             if self.end_after_sweep:
@@ -218,6 +222,9 @@ class GcsService:
         self.next_heartbeat_ns = 0
         self.detections: list[dict] = []  # DetectionReports heard, in arrival order
         self.fleet: dict[int, dict] = {}  # latest beacon of each UAV heard
+        self.abandoned: set[int] = set()  # UAVs whose sweeps were abandoned
+        self.orphans: list[dict] = []  # unflown rests of abandoned sweeps, waiting for a UAV
+        self.replans: list[dict] = []
         self.relayed: set[tuple] = set()
         self.coop_relay: dict = {"heard": {}, "rebroadcast": {}, "forwarded": {}, "requests": []}
         self.session = None
@@ -286,7 +293,9 @@ class GcsService:
                 sent += 1
         self.packets_out += sent
         self.last_tick = tick.tick
-        finished = all(link.finished for link in self.links.values())
+        self._replan(now)
+        # An abandoned sweep waiting for a UAV keeps the search open.
+        finished = all(link.finished for link in self.links.values()) and not self.orphans
         failed = [f"UAV {uid}: {link.error}" for uid, link in self.links.items() if link.error is not None]
         if failed and not self.stop_sent and all(link.finished or link.error for link in self.links.values()):
             # Nothing more will happen: end the run now, saying why, instead of running into the time limit.
@@ -314,6 +323,44 @@ class GcsService:
         self.detections.append({"uav_id": uid, "sent_s": r.sim_time_ns / 1e9, "received_s": d.delivered_ns / 1e9,
                                 "status": r.status, "target_position_m": r.target_position_m,
                                 "waypoint_m": r.waypoint_m})
+
+    REPLAN_MIN_BATTERY = 0.5  # a UAV takes over an abandoned sweep only with this charge [fraction]
+
+    def _replan(self, now_ns: int) -> None:
+        """Re-planning: the unflown rest of a sweep abandoned by a UAV that landed early (after a
+        handover, a failsafe, tracking) goes to a UAV that has flown its own sweep, landed and has
+        charge left (its latest beacon says); the GCS uploads it and starts it as a new sortie."""
+        for uid, link in self.links.items():
+            s = link.plan
+            if s.phase == "abandoned" and uid not in self.abandoned:
+                self.abandoned.add(uid)
+                first = max(s.abandoned_from_seq or s.mission.sweep_first_seq, s.mission.sweep_first_seq)
+                if first <= s.mission.sweep_last_seq:
+                    self.orphans.append({"from_uav": uid, "from_item": first, "mission": s.mission,
+                                         "abandoned_s": now_ns / 1e9})
+        for orphan in list(self.orphans):
+            free = [u for u, lk in self.links.items()
+                    if getattr(lk.plan, "sweep_done", False) and not lk.vehicle.armed
+                    and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and u not in self.abandoned
+                    and self.fleet.get(u, {}).get("battery_remaining", 0.0) >= self.REPLAN_MIN_BATTERY]
+            if not free:
+                continue
+            u = free[0]
+            new = remainder_mission(self.sc, orphan["mission"], orphan["from_item"], u)
+            lk = self.links[u]
+            lk.vehicle.reached.clear()
+            lk.vehicle.mission_seq = 0
+            lk.plan = Sortie(new, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
+            self.orphans.remove(orphan)
+            n_wp = new.sweep_last_seq - new.sweep_first_seq + 1
+            self.replans.append({"from_uav": orphan["from_uav"], "to_uav": u, "from_item": orphan["from_item"],
+                                 "waypoints": n_wp, "abandoned_s": orphan["abandoned_s"], "assigned_s": now_ns / 1e9})
+            log.info("re-planning: UAV %d's unflown sweep (%d waypoints from item %d) goes to UAV %d",
+                     orphan["from_uav"], n_wp, orphan["from_item"], u)
+            if self.out_dir:
+                (self.out_dir / "missions").mkdir(parents=True, exist_ok=True)
+                write_qgc_wpl(self.out_dir / "missions" / f"uav{u}_replan{len(self.replans)}.waypoints",
+                              list(new.items))
 
     def _bad(self, what: str, exc) -> None:
         self.bad[what] = self.bad.get(what, 0) + 1
@@ -462,6 +509,8 @@ class GcsService:
                                                                       self.detections[i - 1]["status"])],
             },
             "coop_relay": self.coop_relay,
+            "replans": self.replans,
+            "unassigned_sweeps": [{k: v for k, v in o.items() if k != "mission"} for o in self.orphans],
             "fleet": {str(k): v for k, v in sorted(self.fleet.items())},
             "uavs": uavs,
         }

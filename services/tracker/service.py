@@ -13,7 +13,9 @@ holds the world's ``UavStates(k)`` and every target's ``TargetTruth(k)``:
      ``PhaseDone(k, tracker<i>)``.
 
 Frames are taken at ``tracking.search_fps`` without a track and at
-``tracking.track_fps`` (default the camera's rate) with one; the frame time
+``tracking.track_fps`` (default the camera's rate) with one or with a
+candidate (a tentative track) to confirm; with a confirmed track the detector
+looks only inside a window around its prediction. The frame time
 is quantised to the tick that contains it (the pose is the tick's). Nothing
 reads the wall clock.
 
@@ -146,7 +148,10 @@ class OnboardTracker:
             estimated_box_px=out.estimated_box_px if out else None, confirmed=confirmed,
             true_position_enu=true_xy, estimated_position_enu=out.position_enu if confirmed else None,
             status=out.status.value if out else "", track_id=out.track_id if confirmed else None))
-        period = self.track_period_ns if (confirmed or self.engaged) else self.search_period_ns
+        # A candidate (tentative track) is looked at at the full rate, so that it is confirmed or
+        # dropped within a fraction of a second while it is still in view of the moving camera.
+        candidate = out is not None and out.n_candidates > 0
+        period = self.track_period_ns if (confirmed or self.engaged or candidate) else self.search_period_ns
         self.next_frame_ns = max(self.next_frame_ns + period, now_ns + 1)
         if viz is not None and viz.enabled and self.record_period_ns and now_ns >= self.next_record_ns \
                 and image is not None:

@@ -345,6 +345,9 @@ class TrackingPlan(Plan):
         v = layer.vehicle
         if coop is not None and coop.kind == "rtl" and self.mode != "home":
             self._set("home", now_ns)
+        elif self.mode in ("engage", "track", "resume") and v.mode in (MODE_RTL, MODE_LAND):
+            # The autopilot went home on its own (battery failsafe, geofence): do not fight it.
+            self._set("home", now_ns)
         guided = coop is not None and coop.kind == "guided"
         want = track or guided
         if self.mode == "inner":

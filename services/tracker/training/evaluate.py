@@ -45,7 +45,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shared.camera import Camera  # noqa: E402
-from services.tracker.detector import CascadeDetector, FrameContext, ViewSwitchingDetector  # noqa: E402
+from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, TargetExtent, ViewSwitchingDetector  # noqa: E402
 from services.tracker.metrics import DETECTION_MATCH_IOU, iou, match_detections  # noqa: E402
 
 DEFAULT_CASCADE = ROOT / "services/tracker/data/target_cascade.xml"
@@ -68,7 +68,7 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_neighbors: int = 3,
              subsets: tuple[str, ...] | None = None, limit: int | None = None,
              cascade_oblique: Path | None = None, oblique_from_deg: float = 15.0,
-             min_neighbors_oblique: int | None = None) -> dict:
+             min_neighbors_oblique: int | None = None, tracking_window_m: float | None = None) -> dict:
     meta = json.loads((heldout_dir / "heldout.json").read_text())
     cam_kw = meta.get("camera", {})
     cam = Camera(hfov_rad=cam_kw.get("hfov_rad", 2.0), width_px=cam_kw.get("width_px", 640),
@@ -87,8 +87,18 @@ def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_ne
         if img is None:
             raise FileNotFoundError(heldout_dir / f["file"])
         ctx = FrameContext(0, tuple(f["uav_position_enu"]), f["yaw_rad"], f["gimbal_pitch_rad"], cam)
+        window = None
+        if tracking_window_m is not None and f.get("target_position_enu"):
+            # Tracking mode: the search window the tracker uses around a prediction, here the true
+            # position with a 3-sigma uncertainty of tracking_window_m (services.tracker.service).
+            xy = f["target_position_enu"][:2]
+            box = TargetExtent().box_px(xy, ctx)
+            if box is not None:
+                dist = math.dist((xy[0], xy[1], 0.0), ctx.position_enu)
+                fx = cam.width_px / 2.0 / math.tan(cam.hfov_rad / 2.0)
+                window = SearchWindow.around(box, ctx, margin_px=tracking_window_m * fx / max(dist, 1.0) + 8.0)
         t = time.perf_counter()
-        dets = det.detect(img, ctx)
+        dets = det.detect(img, ctx, window)
         ms = (time.perf_counter() - t) * 1e3
         gt = tuple(f["gt_box_px"]) if f["gt_box_px"] else None
         boxes = [d.box_px for d in dets]
@@ -106,7 +116,7 @@ def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_ne
         rows.append(row)
     nadir = det.nadir if isinstance(det, ViewSwitchingDetector) else det
     report = {"cascade": str(cascade), "cascade_oblique": str(cascade_oblique) if cascade_oblique else None,
-              "heldout": str(heldout_dir), "heldout_seed": meta.get("seed"),
+              "heldout": str(heldout_dir), "heldout_seed": meta.get("seed"), "tracking_window_m": tracking_window_m,
               "detector": {"scale_factor": scale_factor, "min_neighbors": min_neighbors,
                            "window_px": list(nadir.window_size_px), "size_margin": list(nadir.size_margin),
                            **({"oblique_window_px": list(det.oblique.window_size_px),
@@ -233,6 +243,9 @@ def main(argv=None) -> int:
                     help="cascade for gimbal pitch >= --oblique-from-deg (the tracker's pair)")
     ap.add_argument("--oblique-from-deg", type=float, default=15.0)
     ap.add_argument("--min-neighbors-oblique", type=int, default=None)
+    ap.add_argument("--tracking-window", type=float, default=None, metavar="SIGMA3_M",
+                    help="tracking mode: detect only in the tracker's search window around the true target "
+                         "position with this 3-sigma uncertainty [m] (frames with the target only)")
     ap.add_argument("--scale-factor", type=float, default=1.1)
     ap.add_argument("--min-neighbors", type=int, default=3)
     ap.add_argument("--subset", action="append", help="only these subsets (repeatable)")
@@ -242,7 +255,7 @@ def main(argv=None) -> int:
     cv2.setNumThreads(1)  # time one core, as each onboard tracker gets
     rep = evaluate(a.heldout, a.cascade, a.scale_factor, a.min_neighbors,
                    tuple(a.subset) if a.subset else None, a.limit, a.cascade_oblique, a.oblique_from_deg,
-                   a.min_neighbors_oblique)
+                   a.min_neighbors_oblique, a.tracking_window)
     print_report(rep)
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
