@@ -209,6 +209,9 @@ class Search(_Section):
         "'paper': the paper's lawnmower, eqs. (5)-(10)",
     )
     overlap: float = Field(0.08, ge=0, lt=0.9, description="Side overlap of neighbouring lanes (coverage planner)")
+    plan_band_m: tuple[float, float, float] | None = Field(
+        None, description="Coverage planner: plan lanes for this band of ground instead of the camera footprint: "
+        "(near, far, width) [m], near and far ahead of the UAV (e.g. where the detector finds the target)")
     lateral_accel_m_s2: float = Field(2.5, gt=0, le=20, description="Lateral acceleration bound in turns [m/s^2]")
     turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m]")
     cell_m: float = Field(0.5, gt=0, le=0.5, description="Cell size of the coverage raster [m]")
@@ -440,15 +443,18 @@ class Tracking(_Section):
 
     enabled: bool = Field(False, description="Run the onboard trackers")
     uavs: tuple[int, ...] = Field((), description="UAVs that carry a tracker (empty: every UAV)")
-    cascade: str = Field(
+    cascade: str | None = Field(
         "services/tracker/data/target_cascade.xml",
-        description="OpenCV cascade XML of the target detector, relative to the repository root or absolute",
+        description="OpenCV cascade XML of the target detector (below oblique_from_deg of gimbal pitch when "
+        "cascade_oblique is set), relative to the repository root or absolute; None: no detection there",
     )
     cascade_oblique: str | None = Field(
         "services/tracker/data/target_cascade_oblique.xml",
         description="Cascade used from oblique_from_deg of gimbal pitch on (the tracking view); None: "
         "'cascade' for every view",
     )
+    min_neighbors: int = Field(
+        2, ge=0, le=20, description="Cascade detectMultiScale minNeighbors: raw windows a detection needs [count]")
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")
@@ -558,6 +564,9 @@ class Scenario(_Section):
             raise ValueError(
                 f"mission.altitude_m={self.mission.altitude_m} is above geofence.alt_max_m={self.geofence.alt_max_m}"
             )
+        band = self.search.plan_band_m
+        if band is not None and not (band[1] > band[0] and band[2] > 0):
+            raise ValueError(f"search.plan_band_m={band!r}: needs far > near and a positive width [m]")
         if self.mission.kind == MissionKind.SEARCH:
             _check_search(self)
         for uid in self.tracking.uavs:
@@ -569,6 +578,8 @@ class Scenario(_Section):
         for i, soc in enumerate(self.uavs.battery_initial, start=1):
             if not 0.0 < soc <= 1.0:
                 raise ValueError(f"uavs.battery_initial[{i - 1}]={soc!r} (UAV {i}) must be in (0, 1]")
+        if self.tracking.enabled and self.tracking.cascade is None and self.tracking.cascade_oblique is None:
+            raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         if self.cooperation.enabled and not self.tracking.enabled:
             raise ValueError("cooperation.enabled needs tracking.enabled (only tracked UAVs cooperate)")
         last = self.uavs.mavlink_base_port + 1000 + self.uavs.count

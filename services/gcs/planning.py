@@ -24,7 +24,7 @@ from shapely import affinity
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
-from shared.camera import Camera, footprint_extent
+from shared.camera import Camera, FootprintExtent, footprint_extent
 
 log = logging.getLogger(__name__)
 
@@ -247,12 +247,17 @@ class CoveragePlanner(Planner):
     * turns are half circles of diameter equal to the lane spacing outside the
       area; ``margin_m`` bounds how far outside they may go;
     * the time estimate flies turns at sqrt(a_lat * r) at most.
+
+    ``band``: plan for this footprint instead of the camera's (e.g. the part of
+    the image where the detector finds the target: the lanes then make that
+    band, not the whole image, sweep the area).
     """
 
     name = "coverage"
 
     def __init__(self, overlap: float = 0.08, lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
-                 margin_m: float = 30.0, sweep_angle_rad: float | None = None) -> None:
+                 margin_m: float = 30.0, sweep_angle_rad: float | None = None,
+                 band: FootprintExtent | None = None) -> None:
         if not 0.0 <= overlap < 0.9:
             raise PlanningError(f"overlap={overlap!r} must be in [0, 0.9)")
         if not lateral_accel_m_s2 > 0:
@@ -261,12 +266,13 @@ class CoveragePlanner(Planner):
         self.a_lat = lateral_accel_m_s2
         self.margin_m = margin_m
         self.sweep_angle_rad = sweep_angle_rad
+        self.band = band
 
     def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
              speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
         validate_area(area)
         _check_common(altitude_m, speed_m_s)
-        ext = footprint_extent(camera, altitude_m, gimbal_pitch_from_nadir_rad)
+        ext = self.band or footprint_extent(camera, altitude_m, gimbal_pitch_from_nadir_rad)
         if self.sweep_angle_rad is not None:
             return self._plan_at(area, start_xy, ext, altitude_m, speed_m_s, self.sweep_angle_rad)
         # Minimum-width direction first; for concave polygons another hull-edge

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from shapely.geometry import Polygon
 
 from shared import geometry
-from shared.camera import Camera
+from shared.camera import Camera, FootprintExtent
 from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
 from services.gcs.decomposition import UavTask, plan_mission
 from services.gcs.planning import CoveragePlanner, PaperPlanner, Planner, PlanningError
@@ -67,7 +67,12 @@ def make_planner(sc: Scenario) -> Planner:
     s = sc.search
     if s.planner == PlannerKind.PAPER:
         return PaperPlanner()
-    return CoveragePlanner(overlap=s.overlap, lateral_accel_m_s2=s.lateral_accel_m_s2, margin_m=s.turn_margin_m)
+    band = None
+    if s.plan_band_m is not None:
+        near, far, width = s.plan_band_m
+        band = FootprintExtent(near_m=near, far_m=far, near_width_m=width, far_width_m=width)
+    return CoveragePlanner(overlap=s.overlap, lateral_accel_m_s2=s.lateral_accel_m_s2, margin_m=s.turn_margin_m,
+                           band=band)
 
 
 def plan_search(sc: Scenario) -> SearchPlan:

@@ -278,9 +278,10 @@ class CascadeDetector(Detector):
 class ViewSwitchingDetector(Detector):
     """Two detectors, one per view: ``nadir`` below ``pitch_threshold_rad`` of gimbal pitch (the
     search camera: the figure seen from above, in any image orientation), ``oblique`` from it on
-    (the tracking camera: the figure upright in the image, where a tall 1:2 window fits it)."""
+    (the tracking camera: the figure upright in the image, where a tall 1:2 window fits it).
+    ``nadir`` None: nothing is detected in nadir views."""
 
-    def __init__(self, nadir: Detector, oblique: Detector, pitch_threshold_rad: float = math.radians(15.0)):
+    def __init__(self, nadir: Detector | None, oblique: Detector, pitch_threshold_rad: float = math.radians(15.0)):
         if not 0.0 < pitch_threshold_rad < math.pi / 2.0:
             raise ValueError(f"pitch_threshold_rad={pitch_threshold_rad!r} must be in (0, pi/2)")
         self.nadir = nadir
@@ -292,4 +293,5 @@ class ViewSwitchingDetector(Detector):
 
     def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
                ) -> list[Detection]:
-        return self.for_view(ctx).detect(image_bgr, ctx, window)
+        det = self.for_view(ctx)
+        return [] if det is None else det.detect(image_bgr, ctx, window)

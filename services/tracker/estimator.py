@@ -31,7 +31,10 @@ position (chi-square, 2 degrees of freedom, probability ``gate_probability``;
 in-gate measurement with the smallest d^2. The other measurements go, nearest
 first, to tentative tracks or start new ones (not inside the confirmed track's
 gate: duplicates of the target). A tentative track is confirmed after
-``confirm_hits`` (M) hits in its last ``confirm_window`` (N) frames while no
+``confirm_hits`` (M) hits in its last ``confirm_window`` (N) frames, once it is
+``confirm_min_age_s`` old (at 30 frames/s, M-of-N alone takes a third of a
+second, which a patch of clutter can pass; detections whose size does not fit
+a target at their ground point are not measurements at all), while no
 confirmed track exists, and deleted as soon as it can no longer reach M in
 the window (more than N - M misses in it). The confirmed track coasts on
 prediction through missed frames and is deleted after ``max_coast_s`` without
@@ -90,6 +93,8 @@ class EstimatorConfig:
     max_coast_s: float = 5.0
     max_position_std_m: float = 8.0
     max_tentative: int = 16
+    size_ratio: tuple[float, float] = (0.5, 2.0)
+    confirm_min_age_s: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "motion_model", MotionModel(self.motion_model))
@@ -200,11 +205,20 @@ def ground_from_box(box_px: Box, ctx: FrameContext, extent: TargetExtent = Targe
 
 def measurement_from_detection(det: Detection, ctx: FrameContext, config: EstimatorConfig,
                                extent: TargetExtent = TargetExtent()) -> Measurement | None:
-    """Ground measurement of ``det`` with its covariance (module docstring), or None."""
+    """Ground measurement of ``det`` with its covariance (module docstring), or None; also None when
+    the box's size does not fit a target standing at that ground point (its longer side outside
+    ``config.size_ratio`` times the longer side of the target's projected box there): a window
+    much larger or smaller than the target would look there is clutter."""
     r = ground_from_box(det.box_px, ctx, extent)
     if r is None:
         return None
     g, jac = r
+    expected = extent.box_px(g, ctx)
+    if expected is None:
+        return None
+    ratio = max(det.box_px[2], det.box_px[3]) / max(expected[2], expected[3], 1e-6)
+    if not config.size_ratio[0] <= ratio <= config.size_ratio[1]:
+        return None
     try:
         jinv = np.linalg.inv(jac)
     except np.linalg.LinAlgError:
@@ -429,7 +443,8 @@ class TargetTracker:
             conf = None
         # Confirmation (not in the frame that lost the previous target).
         if conf is None and lost_id is None:
-            ready = [t for t in self._tracks if sum(t.hits) >= cfg.confirm_hits]
+            min_age = int(cfg.confirm_min_age_s * _NS)
+            ready = [t for t in self._tracks if sum(t.hits) >= cfg.confirm_hits and t_ns - t.born_ns >= min_age]
             if ready:
                 conf = min(ready, key=lambda t: (-sum(t.hits), t.born_ns, t.track_id))
                 conf.confirmed = True

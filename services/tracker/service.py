@@ -80,10 +80,13 @@ def make_detector(sc: Scenario) -> Detector:
         if path is not None and not path.is_file():
             raise FileNotFoundError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
         paths[which] = path
-    nadir = CascadeDetector(paths["cascade"])
+    mn = sc.tracking.min_neighbors
+    nadir = CascadeDetector(paths["cascade"], min_neighbors=mn) if paths["cascade"] is not None else None
     if paths["cascade_oblique"] is None:
+        if nadir is None:
+            raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         return nadir
-    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"]),
+    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"], min_neighbors=mn),
                                  math.radians(sc.tracking.oblique_from_deg))
 
 
@@ -134,7 +137,9 @@ class OnboardTracker:
         confirmed = bool(out is not None and out.confirmed)
         uav = UavState(position_enu=pos, velocity_enu=tuple(state.velocity_m_s), yaw_rad=yaw, gimbal_pitch_rad=pitch)
         est = TargetEstimate.from_tracker(out) if out is not None else None
-        if est is not None or self.engaged:
+        # After giving up, a coasting track does not take the UAV back: only a fresh update does.
+        fresh = est is not None and (now_ns - est.last_update_ns) <= self.sc.tracking.lost_after_s * 1e9
+        if self.engaged or fresh:
             self.setpoint = self.guidance.step(now_ns, uav, est)
             self.engaged = self.setpoint.mode != GuidanceMode.LOST
             if not self.engaged:

@@ -1,7 +1,7 @@
 """Evaluate a target cascade on the held-out renders of :mod:`make_dataset` (``--split heldout``).
 
 The detector is :class:`services.tracker.detector.CascadeDetector` as the
-tracker builds it (defaults: scale factor 1.1, 3 neighbours, size bounds
+tracker builds it (defaults: scale factor 1.1, 2 neighbours (tracking.min_neighbors), size bounds
 from the frame's altitude and gimbal pitch through :class:`FrameContext`,
 equalised grey image). A frame's target is found when one detection overlaps
 its true box at IoU >= 0.3 (:func:`services.tracker.metrics.match_detections`);
@@ -65,7 +65,7 @@ def _fmt(v: float | None, digits: int = 2) -> str:
     return "  -  " if v is None else f"{v:.{digits}f}"
 
 
-def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_neighbors: int = 3,
+def evaluate(heldout_dir: Path, cascade: Path, scale_factor: float = 1.1, min_neighbors: int = 2,
              subsets: tuple[str, ...] | None = None, limit: int | None = None,
              cascade_oblique: Path | None = None, oblique_from_deg: float = 15.0,
              min_neighbors_oblique: int | None = None, tracking_window_m: float | None = None) -> dict:
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
                     help="tracking mode: detect only in the tracker's search window around the true target "
                          "position with this 3-sigma uncertainty [m] (frames with the target only)")
     ap.add_argument("--scale-factor", type=float, default=1.1)
-    ap.add_argument("--min-neighbors", type=int, default=3)
+    ap.add_argument("--min-neighbors", type=int, default=2)
     ap.add_argument("--subset", action="append", help="only these subsets (repeatable)")
     ap.add_argument("--limit", type=int, default=None, help="first N frames only")
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
