@@ -2,7 +2,9 @@
 
 A UAV flies a straight line at 10 m over the track_small scene with the target
 walking under it; each frame is rendered (fast settings), run through the
-cascade, the Kalman tracker and the guidance, as `mtst tracker` does.
+detector (the scenario's pair: the oblique cascade at this 26 degree gimbal; inside the
+search window around the prediction once a track is confirmed), the Kalman tracker
+and the guidance, as `mtst tracker` does.
 
     python benchmarks/bench_camera_pipeline.py [--frames 300] [--cascade PATH] [--scenario PATH]
 """
@@ -28,23 +30,25 @@ from services.tracker.detector import CascadeDetector, FrameContext  # noqa: E40
 from services.tracker.estimator import TargetTracker  # noqa: E402
 from services.tracker.guidance import TargetEstimate, TrackingGuidance, UavState  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
-from services.tracker.service import cascade_path  # noqa: E402
+from services.tracker.service import make_detector, search_window  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "track_small.yaml"))
-    ap.add_argument("--cascade", default=None, help="cascade XML (default: the scenario's tracking.cascade)")
+    ap.add_argument("--cascade", default=None, help="one cascade XML for every view (default: the scenario's pair)")
     a = ap.parse_args()
     sc = load_scenario(a.scenario)
-    xml = Path(a.cascade) if a.cascade else cascade_path(sc)
     renderer = SceneRenderer(sc)
-    det = CascadeDetector(xml)
+    det = CascadeDetector(Path(a.cascade), min_neighbors=sc.tracking.min_neighbors) if a.cascade \
+        else make_detector(sc)
+    xml = a.cascade or f"{sc.tracking.cascade} / {sc.tracking.cascade_oblique}"
     trk = TargetTracker()
     gd = TrackingGuidance()
     cam = renderer.camera
     t_render, t_det, t_filt, cpu = [], [], [], time.process_time()
+    n_conf = 0
     wall0 = time.perf_counter()
     n = sc.uavs.count
     for k in range(a.frames):
@@ -61,9 +65,10 @@ def main() -> None:
         t1 = time.perf_counter()
         ctx = FrameContext(sim_time_ns=t_ns, position_enu=tuple(pos[0]), yaw_rad=0.0, gimbal_pitch_rad=0.46,
                            camera=cam)
-        dets = det.detect(img, ctx)
+        dets = det.detect(img, ctx, search_window(trk, t_ns, ctx))
         t2 = time.perf_counter()
         out = trk.step(ctx, dets)
+        n_conf += out.confirmed
         est = TargetEstimate.from_tracker(out)
         gd.step(t_ns, UavState(position_enu=tuple(pos[0])), est)
         t3 = time.perf_counter()
@@ -78,6 +83,7 @@ def main() -> None:
     print(f"render {med(t_render):.2f} ms | detect {med(t_det):.2f} ms | filter+guidance {med(t_filt):.3f} ms "
           f"(medians, wall)")
     total = med(t_render) + med(t_det) + med(t_filt)
+    print(f"confirmed in {n_conf} of {a.frames} frames")
     print(f"pipeline {total:.2f} ms/frame wall; {1e3 * cpu / a.frames:.2f} ms CPU/frame -> "
           f"{a.frames / cpu:.1f} frames/s per core ({a.frames / wall:.1f} frames/s wall)")
 

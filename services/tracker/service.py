@@ -90,6 +90,23 @@ def make_detector(sc: Scenario) -> Detector:
                                  math.radians(sc.tracking.oblique_from_deg))
 
 
+def search_window(tracker: TargetTracker, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
+    """With a confirmed track, where to detect: around its prediction, the expected box twice its
+    size plus the 3-sigma position uncertainty in pixels (None without one: the whole image)."""
+    pred = tracker.predicted_target(now_ns)
+    if pred is None:
+        return None
+    xy, cov = pred
+    box = tracker.extent.box_px(xy, ctx)
+    if box is None:
+        return None
+    sigma = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
+    dist = math.dist((xy[0], xy[1], 0.0), ctx.position_enu)
+    cam = ctx.camera
+    fx = cam.width_px / 2.0 / math.tan(cam.hfov_rad / 2.0)
+    return SearchWindow.around(box, ctx, margin_px=3.0 * sigma * fx / max(dist, 1.0) + 8.0)
+
+
 def _yaw(q) -> float:
     w, x, y, z = q
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -168,19 +185,7 @@ class OnboardTracker:
                 viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
 
     def _search_window(self, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
-        """With a confirmed track, detect only around its prediction: the expected box, twice its
-        size plus the 3-sigma position uncertainty in pixels (None: the whole image)."""
-        pred = self.tracker.predicted_target(now_ns)
-        if pred is None:
-            return None
-        xy, cov = pred
-        box = self.tracker.extent.box_px(xy, ctx)
-        if box is None:
-            return None
-        sigma = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
-        dist = math.dist((xy[0], xy[1], 0.0), ctx.position_enu)
-        fx = self.camera.width_px / 2.0 / math.tan(self.camera.hfov_rad / 2.0)
-        return SearchWindow.around(box, ctx, margin_px=3.0 * sigma * fx / max(dist, 1.0) + 8.0)
+        return search_window(self.tracker, now_ns, ctx)
 
     def report(self, tick: int, now_ns: int) -> m.TrackerReport:
         out, sp = self.last_out, self.setpoint

@@ -1,0 +1,158 @@
+"""The shipped target cascades (services/tracker/data/) on fresh renders.
+
+The frames come from a scene the cascades were not trained on (scenario seed 7;
+training scenes are seeds 1000-1019 and 3000-3019, the held-out set 2000-2009):
+the default pedestrian at 10 m under a nadir camera and under the oblique
+tracking gimbal, and target-free views of trees and buildings. The detector is
+the tracker's pair (tracking.cascade below 15 degrees of gimbal pitch,
+tracking.cascade_oblique from there on) with tracking.min_neighbors 2. A frame
+counts as detected when one detection overlaps the true box at IoU >= 0.3
+(services.tracker.metrics.match_detections). Rendering runs headless
+(MUJOCO_GL=egl, set before mujoco is imported).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import math  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from shared.messages import TargetTruth  # noqa: E402
+from shared.scenario import parse_scenario  # noqa: E402
+from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
+from services.tracker.metrics import match_detections  # noqa: E402
+from services.tracker.render import SceneRenderer  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "services/tracker/data"
+XML = DATA / "target_cascade.xml"
+XML_OBLIQUE = DATA / "target_cascade_oblique.xml"
+PARK = (500.0, 500.0)
+
+SCENE = {
+    "seed": 7,
+    "uavs": {"count": 1, "layout": {"origin_m": [-300.0, -300.0]}},
+    "targets": [{"motion": "still", "start_m": list(PARK)}],
+    "scene": {
+        "trees": [{"position_m": [6.0, 5.0], "height_m": 9.0, "crown_radius_m": 2.5},
+                  {"position_m": [-7.0, -4.0], "height_m": 7.0, "crown_radius_m": 2.0},
+                  {"position_m": [30.0, 8.0], "height_m": 11.0, "crown_radius_m": 3.0},
+                  {"position_m": [14.0, -9.0], "height_m": 8.0, "crown_radius_m": 2.2}],
+        "buildings": [{"position_m": [-14.0, 8.0], "size_m": [8.0, 6.0, 5.0], "yaw_rad": 0.4},
+                      {"position_m": [22.0, -20.0], "size_m": [10.0, 7.0, 7.0], "yaw_rad": -0.2}],
+        "random_trees": 12, "random_buildings": 2, "area_m": [[-60.0, -60.0], [60.0, 60.0]],
+        "clear_radius_m": 0.0, "ground_marks": 400,
+    },
+}
+
+# (UAV x, y, z [m], yaw [rad], gimbal pitch [deg], target x, y [m], target heading [rad], gait phase)
+NADIR = [
+    ((0.0, 0.0, 10.0), 0.0, 0.0, (1.0, 0.5), 0.3, 0.1),
+    ((0.0, 0.0, 10.0), 0.7, 0.0, (-2.5, 1.5), 2.0, 0.4),
+    ((2.0, -3.0, 10.0), -1.2, 0.0, (4.0, -1.0), -0.8, 0.7),
+    ((2.0, -3.0, 10.0), 2.5, 0.0, (0.5, -5.5), 1.2, 0.25),
+]
+
+
+def _ahead(uav, yaw, fwd, right):
+    """Ground point ``fwd`` m ahead of the UAV along ``yaw`` and ``right`` m to its right."""
+    return (uav[0] + fwd * math.cos(yaw) + right * math.sin(yaw), uav[1] + fwd * math.sin(yaw) - right * math.cos(yaw))
+
+
+# The tracking view: gimbal 25-50 deg, the target 4-9 m ahead (the standoff geometry).
+_OBL = [((0.0, 0.0, 10.0), -1.57, 35.0, 6.0, 0.5, 2.8, 0.15), ((0.0, -4.0, 10.0), 1.57, 45.0, 7.5, -0.5, -1.0, 0.6),
+        ((-5.0, -5.0, 10.0), 0.8, 30.0, 5.0, 0.3, 0.5, 0.35), ((-20.0, 15.0, 10.0), -2.0, 45.0, 8.0, 0.4, 1.6, 0.8),
+        ((-12.0, 3.0, 10.0), -0.4, 28.0, 4.5, -0.8, 0.9, 0.05), ((8.0, -8.0, 10.0), 2.2, 40.0, 6.5, 1.0, -2.5, 0.5),
+        ((0.0, 12.0, 10.0), -1.9, 33.0, 5.5, 0.0, 0.2, 0.9), ((-3.0, -14.0, 10.0), 1.1, 38.0, 7.0, -1.2, 2.2, 0.7)]
+OBLIQUE = [(pos, yaw, pitch, _ahead(pos, yaw, fwd, right), heading, phase)
+           for pos, yaw, pitch, fwd, right, heading, phase in _OBL]
+WITH_TARGET = NADIR + OBLIQUE
+TARGET_FREE = [
+    ((0.0, 0.0, 10.0), 0.0, 0.0), ((5.0, 0.0, 10.0), 1.0, 0.0), ((-8.0, 4.0, 10.0), -2.0, 0.0),
+    ((12.0, -5.0, 10.0), 0.5, 0.0), ((0.0, 0.0, 10.0), 0.3, 40.0), ((-2.0, 10.0, 10.0), -1.5, 45.0),
+    ((10.0, 0.0, 10.0), 2.9, 30.0), ((0.0, -10.0, 10.0), 1.2, 55.0),
+]
+
+
+def _truth(xy, heading: float, phase: float, speed: float = 1.3) -> TargetTruth:
+    return TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(xy[0], xy[1], 0.0),
+                       velocity_m_s=(speed * math.cos(heading), speed * math.sin(heading), 0.0),
+                       heading_rad=heading, gait_phase=phase)
+
+
+def _quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    """(detector, [(image, ctx, true box or None)] for every frame above, visible fraction of the
+    target in each OBLIQUE frame)."""
+    det = ViewSwitchingDetector(CascadeDetector(XML, min_neighbors=2), CascadeDetector(XML_OBLIQUE, min_neighbors=2),
+                                math.radians(15.0))
+    sc = parse_scenario(SCENE, "cascade test")
+    frames, vis = [], []
+    with SceneRenderer(sc) as r:
+        for k, (pos, yaw, pitch, txy, heading, phase) in enumerate(WITH_TARGET):
+            r.set_state([pos], [_quat(yaw)], [math.radians(pitch)], [_truth(txy, heading, phase)])
+            frames.append((r.render(1).copy(), FrameContext(0, pos, yaw, math.radians(pitch), r.camera),
+                           r.gt_box(1, 1)))
+            if k >= len(NADIR):
+                vis.append(r.visible_fraction(1, 1) or 0.0)
+        for pos, yaw, pitch in TARGET_FREE:
+            r.set_state([pos], [_quat(yaw)], [math.radians(pitch)], [_truth(PARK, 0.0, 0.0, 0.0)])
+            frames.append((r.render(1).copy(), FrameContext(0, pos, yaw, math.radians(pitch), r.camera), None))
+    return det, frames, vis
+
+
+def test_shipped_cascades_load():
+    det = CascadeDetector(XML)
+    assert det.window_size_px == (16, 16)
+    ctx = FrameContext(0, (0.0, 0.0, 10.0), 0.0, 0.0)
+    lo, hi = det.size_bounds(ctx)
+    assert lo[0] >= 16 and hi[0] <= 160  # the known altitude bounds the scan
+    assert CascadeDetector(XML_OBLIQUE).window_size_px == (12, 24)  # upright figures of the tracking view
+
+
+def _hits(det, frames, poses, window: bool):
+    hits = []
+    for (img, ctx, gt), _pose in zip(frames, poses):
+        win = None
+        if window:  # the tracker's search window around a prediction 1 m off the truth
+            win = SearchWindow.around(gt, ctx, margin_px=20.0)
+        hits.append(match_detections([d.box_px for d in det.detect(img, ctx, win)], gt)[0])
+    return hits
+
+
+def test_oblique_cascade_finds_the_target_in_the_tracking_view(rendered):
+    det, frames, rendered_visible = rendered
+    obl = frames[len(NADIR):len(WITH_TARGET)]
+    assert all(gt is not None for _, _, gt in obl)  # every target is inside its image
+    assert all(v >= 0.9 for v in rendered_visible), rendered_visible  # the poses leave it unoccluded
+    full = _hits(det, obl, OBLIQUE, window=False)
+    tracked = _hits(det, obl, OBLIQUE, window=True)
+    # Held-out figures for this cascade (evaluate.py, track10, 150 frames): recall 0.72 in the search
+    # window. Eight frames here: a regression guard at half of them (the tracker needs a fraction of
+    # its 30 frames/s, tests/test_tracking_run.py checks the tracking that results).
+    assert sum(tracked) >= 4, f"found in {sum(tracked)} of {len(tracked)} tracking-window frames: {tracked}"
+    assert sum(full) >= 3, f"found in {sum(full)} of {len(full)} whole frames: {full}"
+
+
+def test_cascades_few_false_positives_without_target(rendered):
+    det, frames, rendered_visible = rendered
+    free = frames[len(WITH_TARGET):]
+    fps = [len(det.detect(img, ctx)) for img, ctx, gt in free]
+    assert len(fps) == len(TARGET_FREE)
+    assert sum(fps) / len(fps) <= 0.5, f"false positives per target-free frame: {fps}"
+
+
+def test_nadir_cascade_false_positives_stay_rare(rendered):
+    # The nadir cascade finds few targets yet (README: Detection) but must not flood the tracker.
+    det, frames, rendered_visible = rendered
+    nadir = frames[:len(NADIR)] + [f for f, p in zip(frames[len(WITH_TARGET):], TARGET_FREE) if p[2] == 0.0]
+    fps = [match_detections([d.box_px for d in det.detect(img, ctx)], gt)[1] for img, ctx, gt in nadir]
+    assert sum(fps) <= len(nadir), fps

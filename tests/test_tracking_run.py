@@ -1,0 +1,89 @@
+"""Whole tracking runs: search, detection with the shipped cascade, Kalman tracking, guidance over MAVLink."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+import pytest
+
+from tests.test_run import run_to_end, write_scenario
+
+pytestmark = pytest.mark.slow
+
+
+def test_one_uav_finds_and_tracks_a_walking_target(tmp_path):
+    met = run_to_end(write_scenario(tmp_path, "t", base="track_small"), tmp_path / "out", timeout=1500)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    det, trk = met["detection"]["1"], met["tracking"]["1"]
+    assert det["time_to_first_detection_s"] is not None, det
+    assert det["detector_recall"] >= 0.8, det
+    assert trk["time_to_first_confirmation_s"] is not None, trk
+    assert trk["estimated_vs_gt_precision_at_20px"] >= 0.9, trk
+    assert trk["estimated_vs_gt_success_auc"] >= 0.6, trk
+    assert trk["continuity"] >= 0.95, trk
+    assert trk["world_rmse_m"] <= 1.5, trk
+    # The mission layer took the UAV over (GUIDED) and the GCS heard the detection report.
+    status = json.loads((tmp_path / "out" / "status_log.json").read_text())
+    assert any(s["mission_phase"].startswith("tracking:track") for s in status), status[-5:]
+    assert met["gcs"]["detections"]["reports"] >= 1 and met["gcs"]["detections"]["by_uav"] == [1]
+    for f in ("precision.png", "success.png"):
+        assert (tmp_path / "out" / f).stat().st_size > 1000
+
+
+def _frames(path):
+    import csv
+
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
+    """scenarios/track_occlusion.yaml: the target walks a lap with a 90 and a ~150 degree corner,
+    stops now and then, and passes under a tree crown (radius 2.5 m at (32, 20)) that hides it
+    from above for about 3 s. The confirmed track must coast through the crown on its prediction
+    (no new track, no loss) and take measurements again on the other side."""
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "t", base="track_occlusion"), out, timeout=1500)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    rows = _frames(out / "camera_frames_uav1.csv")
+    traj = np.load(out / "trajectory.npz")
+    t_traj = traj["t_ns"] / 1e9
+    target = traj["target_pos"][:, 0, :2]
+    crown, radius = np.array([32.0, 20.0]), 2.5
+
+    def under_crown(t):
+        i = min(int(np.searchsorted(t_traj, t)), len(t_traj) - 1)
+        return float(np.hypot(*(target[i] - crown))) < radius - 0.3
+
+    # Passes under the crown while a confirmed track existed before it.
+    passes, cur = [], None
+    for r in rows:
+        t = float(r["sim_time_s"])
+        if under_crown(t):
+            cur = cur or {"t0": t, "rows": []}
+            cur["rows"].append(r)
+        elif cur is not None:
+            cur["t1"] = t
+            passes.append(cur)
+            cur = None
+    tracked = []
+    for p in passes:
+        before = [r for r in rows if p["t0"] - 1.0 <= float(r["sim_time_s"]) < p["t0"]]
+        after = [r for r in rows if p["t1"] <= float(r["sim_time_s"]) < p["t1"] + 3.0]
+        if before and all(r["confirmed"] == "1" for r in before):
+            tracked.append((p, before, after))
+    assert tracked, f"the target never passed under the crown while tracked: {[(p['t0'], p['t1']) for p in passes]}"
+    for p, before, after in tracked:
+        ids = {r["track_id"] for r in before + p["rows"] + after if r["track_id"]}
+        assert len(ids) == 1, f"the track changed under the crown at {p['t0']:.1f} s: ids {ids}"
+        # Hidden: (almost) no measurement under the crown; the track coasted and stayed confirmed.
+        measured = sum(1 for r in p["rows"] if r["meas_x"])
+        assert measured <= 0.2 * len(p["rows"]), (p["t0"], measured, len(p["rows"]))
+        assert all(r["confirmed"] == "1" for r in p["rows"]), p["t0"]
+        assert any(r["status"] == "coasting" for r in p["rows"]), p["t0"]
+        # Re-acquired: measurements again within 3 s of leaving the crown.
+        assert any(r["meas_x"] for r in after), f"no measurement within 3 s after the crown at {p['t1']:.1f} s"
+    trk = met["tracking"]["1"]
+    assert trk["continuity"] >= 0.9, trk
