@@ -221,3 +221,42 @@ def pixel_to_ground(uv, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_ra
     out = o + t[:, None] * rays
     out[~(t > 0)] = np.nan
     return out
+
+
+# ----- an upright target in the image -----
+# The target is modelled as an upright cylinder standing on the ground (z = 0): two rings of
+# CYLINDER_AZIMUTHS points, at the foot and at the head. Its image box is the bounding box of
+# their projections; the tracker scores against it and the coverage evaluator asks where a
+# target's box would be large enough to detect.
+
+CYLINDER_AZIMUTHS = 8
+_MIN_DEPTH_M = 0.05  # a target point closer to the image plane than this gives no box
+
+
+def cylinder_outline(height_m: float, width_m: float) -> np.ndarray:
+    """Outline offsets (m, 3) [m] of an upright cylinder from its ground point: two rings."""
+    a = np.arange(CYLINDER_AZIMUTHS) * (2.0 * math.pi / CYLINDER_AZIMUTHS)
+    r = width_m / 2.0
+    ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    return np.concatenate([np.column_stack([ring, np.zeros(len(a))]),
+                           np.column_stack([ring, np.full(len(a), height_m)])])
+
+
+def cylinder_boxes_px(ground_xy, height_m: float, width_m: float, position_enu, yaw_rad: float,
+                      gimbal_pitch_from_nadir_rad: float, camera: Camera) -> np.ndarray:
+    """Image boxes (k, 4) ``(x, y, w, h)`` [px] of upright cylinders standing at ground points
+    (k, 2) [m, world ENU]; NaN rows where part of one is behind (or within 5 cm of) the camera.
+    Not clipped to the image."""
+    g = np.atleast_2d(np.asarray(ground_xy, dtype=float))
+    out_m = cylinder_outline(height_m, width_m)
+    pts = np.repeat(out_m[None, :, :], len(g), axis=0)
+    pts[:, :, :2] += g[:, None, :2]
+    k, m, _ = pts.shape
+    uv, depth = project(pts.reshape(-1, 3), position_enu, yaw_rad, gimbal_pitch_from_nadir_rad, camera)
+    uv = uv.reshape(k, m, 2)
+    bad = (depth.reshape(k, m) <= _MIN_DEPTH_M).any(axis=1)
+    lo = uv.min(axis=1)
+    hi = uv.max(axis=1)
+    out = np.column_stack([lo, hi - lo])
+    out[bad] = np.nan
+    return out

@@ -212,6 +212,10 @@ class Search(_Section):
     plan_band_m: tuple[float, float, float] | None = Field(
         None, description="Coverage planner: plan lanes for this band of ground instead of the camera footprint: "
         "(near, far, width) [m], near and far ahead of the UAV (e.g. where the detector finds the target)")
+    detect_min_px: float | None = Field(
+        30.0, gt=0, description="Coverage evaluator: also count coverage only where the target would be "
+        "detectable: its image box (an upright cylinder of the first target's size) wholly in the image "
+        "and its longer side at least this many pixels [px]; null: not evaluated")
     lateral_accel_m_s2: float = Field(2.5, gt=0, le=20, description="Lateral acceleration bound in turns [m/s^2]")
     turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m]")
     cell_m: float = Field(0.5, gt=0, le=0.5, description="Cell size of the coverage raster [m]")

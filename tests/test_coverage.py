@@ -1,5 +1,5 @@
 import pytest
-from shapely.geometry import box
+from shapely.geometry import Polygon, box
 
 from shared.camera import Camera, footprint_corners
 from services.world.coverage import CoverageGrid, evaluate_coverage, sample_path
@@ -31,3 +31,45 @@ def test_per_subarea_and_rejected_samples():
 def test_cell_size_bound():
     with pytest.raises(ValueError, match="cell_m"):
         CoverageGrid(box(0, 0, 1, 1), 1.0)
+
+
+def test_detectable_footprint_is_a_ring_at_nadir_and_follows_the_pose():
+    """Straight below, a standing figure is seen from above (a few pixels across): the part of the
+    footprint where its box reaches 30 px is a ring, inside the footprint, moved with the UAV."""
+    import math
+
+    from shapely.geometry import box
+
+    from shared.camera import Camera, cylinder_boxes_px, footprint_corners
+    from services.world.coverage import CoverageGrid, DetectableFootprint
+
+    cam = Camera()
+    d = DetectableFootprint(cam, 30.0)
+    _, area = d.local(10.0, 0.0)
+    foot = Polygon(footprint_corners((0.0, 0.0, 10.0), 0.0, 0.0, cam)).area
+    assert 0.3 * foot < area < 0.8 * foot, (area, foot)
+
+    def cells(pos, yaw, pitch=0.0):
+        g = CoverageGrid(box(-80, -80, 80, 80), 0.5)
+        g.add_edges(d.edges_world(pos, yaw, pitch))
+        return g
+
+    g = cells((10.0, 20.0, 10.0), 0.0)
+    assert abs(g.covered.sum() * 0.25 - area) < 0.05 * area
+
+    def seen(g, x, y):
+        return bool(g.covered[int((y - g.y0) / g.cell_m), int((x - g.x0) / g.cell_m)])
+
+    assert not seen(g, 10.0, 20.0)  # straight below: not detectable
+    assert seen(g, 16.0, 20.0)  # 6 m ahead: in the ring
+    box_ahead = cylinder_boxes_px([(6.0, 0.0)], 1.75, 0.5, (0.0, 0.0, 10.0), 0.0, 0.0, cam)[0]
+    assert max(box_ahead[2], box_ahead[3]) >= 30.0
+    assert not seen(g, 40.0, 20.0)  # outside the footprint
+    g90 = cells((10.0, 20.0, 10.0), math.pi / 2)  # turned left: "ahead" is now north
+    assert seen(g90, 10.0, 26.0) and not seen(g90, 10.0, 20.0)
+    # A smaller minimum size widens it; one no target reaches leaves nothing.
+    assert DetectableFootprint(cam, 20.0).local(10.0, 0.0)[1] > area
+    assert DetectableFootprint(cam, 500.0).local(10.0, 0.0)[1] == 0.0
+    g0 = CoverageGrid(box(-80, -80, 80, 80), 0.5)
+    g0.add_edges(DetectableFootprint(cam, 500.0).edges_world((0.0, 0.0, 10.0), 0.0, 0.0))
+    assert not g0.covered.any()

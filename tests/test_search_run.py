@@ -39,6 +39,11 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path)
         # The sweep was flown near cruise speed along the planned path.
         assert planned / sc.mission.speed_m_s < t < 2.0 * cov["planned_time_s"][uid], cov
         assert 0.9 * planned < cov["flown_length_m"][uid] < 1.2 * planned, cov
+    # Counted only where a 1.75 m figure would have been at least 30 px: less than the footprint
+    # coverage, more than nothing (the nadir camera's detectable part is a ring, see test_coverage).
+    det = cov["detectable"]
+    assert det["min_px"] == 30.0 and 0.2 < det["fraction"] < cov["fraction"], det
+    assert 0.3 * det["footprint_area_m2"] < det["frame_area_m2"] < det["footprint_area_m2"], det
     # About 30 frames/s per UAV over the whole run.
     assert cov["camera_frames"] == pytest.approx(2 * 30 * a["sim_time_s"], rel=0.02)
     # The GCS saw the same sweeps through MAVLink (MISSION_ITEM_REACHED), one network hop late.

@@ -223,7 +223,7 @@ def test_time_must_not_go_back_and_config_errors_name_parameter():
 
 def test_step_measurements_without_camera():
     tr = TargetTracker()
-    for k in range(10):
+    for k in range(20):  # confirmation needs confirm_hits and a track age of confirm_min_age_s
         out = tr.step_measurements(k * DT_NS, [Measurement(np.array([1.0, 2.0]), 0.01 * np.eye(2))])
     assert out.status is TrackStatus.TRACKING and out.estimated_box_px is None
     assert out.position_enu[:2] == pytest.approx((1.0, 2.0), abs=1e-3)

@@ -22,12 +22,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from shared.camera import Camera, pixel_to_ground, project
+from shared.camera import Camera, cylinder_boxes_px, cylinder_outline, pixel_to_ground
 
 Box = tuple[float, float, float, float]  # (x, y, w, h) [px], top-left corner, OpenCV image frame
 
-_RING_AZIMUTHS = 8  # points per ring of the target cylinder
-_MIN_DEPTH_M = 0.05  # a target point closer to the image plane than this gives no box
 
 
 @dataclass(frozen=True)
@@ -64,11 +62,7 @@ class FrameContext:
 @functools.lru_cache(maxsize=16)
 def _outline(height_m: float, width_m: float) -> np.ndarray:
     """Outline offsets (m, 3) [m] of the cylinder from its ground point: two rings."""
-    a = np.arange(_RING_AZIMUTHS) * (2.0 * math.pi / _RING_AZIMUTHS)
-    r = width_m / 2.0
-    ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
-    out = np.concatenate([np.column_stack([ring, np.zeros(len(a))]),
-                          np.column_stack([ring, np.full(len(a), height_m)])])
+    out = cylinder_outline(height_m, width_m)
     out.flags.writeable = False
     return out
 
@@ -96,16 +90,8 @@ class TargetExtent:
     def boxes_px(self, ground_xy, ctx: FrameContext) -> np.ndarray:
         """Image boxes (k, 4) [px] of targets at ground points (k, 2); NaN rows where part of the
         target is behind (or within 5 cm of) the camera. Not clipped to the image."""
-        pts = self.points_enu(ground_xy)
-        k, m, _ = pts.shape
-        uv, depth = project(pts.reshape(-1, 3), ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera)
-        uv = uv.reshape(k, m, 2)
-        bad = (depth.reshape(k, m) <= _MIN_DEPTH_M).any(axis=1)
-        lo = uv.min(axis=1)
-        hi = uv.max(axis=1)
-        out = np.column_stack([lo, hi - lo])
-        out[bad] = np.nan
-        return out
+        return cylinder_boxes_px(ground_xy, self.height_m, self.width_m, ctx.position_enu, ctx.yaw_rad,
+                                 ctx.gimbal_pitch_rad, ctx.camera)
 
     def box_px(self, ground_xy, ctx: FrameContext) -> Box | None:
         """Image box (x, y, w, h) [px] of the target standing at ``ground_xy`` [m], or None."""

@@ -4,6 +4,13 @@ The region is rasterised into square cells (``cell_m`` <= 0.5 m); a cell is
 covered when its centre lies inside at least one camera footprint. Footprints
 are convex (rectangles or trapezoids, see :mod:`shared.camera`), so each is
 rasterised with half-plane tests on the cells of its bounding box (numpy).
+
+:class:`DetectableFootprint` is the part of a footprint where a target would be
+detectable: where the image box of an upright target (:func:`shared.camera.cylinder_boxes_px`)
+lies wholly inside the image and its longer side is at least ``min_px``. It is not
+convex (at nadir it is a ring: straight below, a figure seen from above is a few
+pixels across), so it is kept as polygon edges (outer boundaries and holes) and
+rasterised with the even-odd rule.
 Frames: world ENU [m].
 """
 
@@ -18,7 +25,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from shared.camera import Camera, CameraGeometryError, footprint_corners
+from shared.camera import Camera, CameraGeometryError, cylinder_boxes_px, footprint_corners
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +101,34 @@ class CoverageGrid:
         mask = (xs >= lo[:, None]) & (xs <= hi[:, None])
         self.covered[j0:j1 + 1, i0:i1 + 1] |= mask
 
+    def add_edges(self, edges: np.ndarray) -> None:
+        """Mark cells whose centre is inside the region bounded by ``edges`` (e, 2, 2) [m] (every
+        boundary of a polygon with holes, or of several polygons), by the even-odd rule."""
+        e = np.asarray(edges, dtype=float)
+        if not len(e):
+            return
+        cs = self.cell_m
+        pts = e.reshape(-1, 2)
+        j0 = max(int(math.floor((pts[:, 1].min() - self.y0) / cs - 0.5)), 0)
+        j1 = min(int(math.ceil((pts[:, 1].max() - self.y0) / cs - 0.5)), self.ny - 1)
+        i0 = max(int(math.floor((pts[:, 0].min() - self.x0) / cs - 0.5)), 0)
+        i1 = min(int(math.ceil((pts[:, 0].max() - self.x0) / cs - 0.5)), self.nx - 1)
+        if i0 > i1 or j0 > j1:
+            return
+        ys = self.yc[j0:j1 + 1][:, None]
+        a, b = e[:, 0], e[:, 1]
+        crosses = (a[:, 1] <= ys) != (b[:, 1] <= ys)  # half-open: a vertex on the row counts once
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = a[:, 0] + (ys - a[:, 1]) / (b[:, 1] - a[:, 1]) * (b[:, 0] - a[:, 0])
+        xs = np.sort(np.where(crosses, x, np.inf), axis=1)
+        n = int(crosses.sum(axis=1).max()) // 2
+        cols = self.xc[i0:i1 + 1][None, :]
+        mask = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
+        for k in range(n):
+            lo, hi = xs[:, 2 * k][:, None], xs[:, 2 * k + 1][:, None]
+            mask |= (cols >= lo) & (cols <= hi)
+        self.covered[j0:j1 + 1, i0:i1 + 1] |= mask
+
     def add_sample(self, position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float,
                    camera: Camera) -> bool:
         """Add one camera frame; returns False (and counts it) when the camera
@@ -156,3 +191,86 @@ def sample_path(waypoints_xy: Sequence[tuple[float, float]], altitude_m: float, 
     if len(pts) >= 2:
         d = pts[-1] - pts[-2]
         yield (float(pts[-1, 0]), float(pts[-1, 1]), altitude_m), math.atan2(d[1], d[0]), gimbal_pitch_from_nadir_rad
+
+
+class DetectableFootprint:
+    """Where, around a camera, a target standing on the ground would be detectable.
+
+    A ground point counts when the image box of an upright cylinder ``height_m`` tall and
+    ``width_m`` across standing there lies wholly inside the image and its longer side is at
+    least ``min_px`` (a cascade's smallest reliable size; the issue's measured cascades find
+    targets from about 30 px). The region is computed on a ``step_m`` grid in the camera's
+    heading frame (x forward, y left; origin under the camera) once per altitude (to
+    ``ALT_STEP_M``) and gimbal pitch (to ``PITCH_STEP_DEG``), traced into polygon edges with
+    OpenCV, then moved to each frame's pose.
+    """
+
+    ALT_STEP_M = 0.5
+    PITCH_STEP_DEG = 1.0
+    MIN_ALT_M = 1.0
+
+    def __init__(self, camera: Camera, min_px: float, height_m: float = 1.75, width_m: float = 0.5,
+                 step_m: float = 0.3) -> None:
+        if not min_px > 0:
+            raise ValueError(f"min_px={min_px!r} must be positive [px]")
+        self.camera, self.min_px = camera, float(min_px)
+        self.height_m, self.width_m, self.step_m = float(height_m), float(width_m), float(step_m)
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
+
+    def local(self, altitude_m: float, pitch_rad: float) -> tuple[np.ndarray, float]:
+        """(edges (e, 2, 2) [m] in the heading frame, area [m^2]) at this altitude and pitch."""
+        key = (int(round(altitude_m / self.ALT_STEP_M)), int(round(math.degrees(pitch_rad) / self.PITCH_STEP_DEG)))
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self._trace(key[0] * self.ALT_STEP_M, math.radians(key[1] * self.PITCH_STEP_DEG))
+        return hit
+
+    def _trace(self, alt: float, pitch: float) -> tuple[np.ndarray, float]:
+        import cv2
+
+        if alt < self.MIN_ALT_M:
+            return np.zeros((0, 2, 2)), 0.0
+        try:
+            corners = footprint_corners((0.0, 0.0, alt), 0.0, pitch, self.camera)
+        except CameraGeometryError:
+            return np.zeros((0, 2, 2)), 0.0
+        s = self.step_m
+        lo = corners.min(axis=0) - 2 * s
+        hi = corners.max(axis=0) + 2 * s
+        xs = np.arange(lo[0], hi[0] + s, s)
+        ys = np.arange(lo[1], hi[1] + s, s)
+        gx, gy = np.meshgrid(xs, ys)
+        g = np.column_stack([gx.ravel(), gy.ravel()])
+        b = cylinder_boxes_px(g, self.height_m, self.width_m, (0.0, 0.0, alt), 0.0, pitch, self.camera)
+        w, h = self.camera.width_px, self.camera.height_px
+        with np.errstate(invalid="ignore"):
+            ok = ((b[:, 0] >= 0) & (b[:, 1] >= 0) & (b[:, 0] + b[:, 2] <= w) & (b[:, 1] + b[:, 3] <= h)
+                  & (np.maximum(b[:, 2], b[:, 3]) >= self.min_px))
+        mask = ok.reshape(gx.shape)
+        area = float(mask.sum()) * s * s
+        if not mask.any():
+            return np.zeros((0, 2, 2)), 0.0
+        # Trace the boundaries (outer and holes) of the cell mask upsampled 2x: the contour
+        # of the upsampled mask runs along the original cells' outer edges.
+        m2 = np.kron(mask.astype(np.uint8), np.ones((2, 2), np.uint8))
+        m2 = np.pad(m2, 1)
+        contours, _ = cv2.findContours(m2, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        edges = []
+        for c in contours:
+            c = cv2.approxPolyDP(c, 1.0, True)[:, 0, :].astype(float)  # within half a cell
+            if len(c) < 3:
+                continue
+            # upsampled pixel (u, v) -> metres: original cell (u - 1) / 2, centred, corner at -s/2
+            pts = np.column_stack([xs[0] + ((c[:, 0] - 1) / 2.0) * s, ys[0] + ((c[:, 1] - 1) / 2.0) * s])
+            pts -= s / 4.0
+            edges.append(np.stack([pts, np.roll(pts, -1, axis=0)], axis=1))
+        return (np.concatenate(edges) if edges else np.zeros((0, 2, 2))), area
+
+    def edges_world(self, position_enu, yaw_rad: float, pitch_rad: float) -> np.ndarray:
+        """The detectable region's edges (e, 2, 2) [m, world ENU] for one camera pose."""
+        e, _ = self.local(float(position_enu[2]), pitch_rad)
+        if not len(e):
+            return e
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        rot = np.array([[c, s], [-s, c]])  # row vectors: p @ rot = R(yaw) p
+        return e @ rot + np.asarray(position_enu[:2], dtype=float)

@@ -23,9 +23,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+from shapely.geometry import Polygon
 
+from shared.camera import footprint_corners
 from services.gcs.search import SearchPlan
-from services.world.coverage import CoverageGrid
+from services.world.coverage import CoverageGrid, DetectableFootprint
 
 log = logging.getLogger(__name__)
 
@@ -65,12 +67,32 @@ def sweep_windows(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> list[t
     return out
 
 
+def detectable_footprint(sc, camera) -> DetectableFootprint | None:
+    """The scenario's detectable-footprint model (``search.detect_min_px``), sized for its first
+    target (a pedestrian: ``height_m`` tall, 0.5 m across; a vehicle: 1.5 m tall, 4.5 m long)."""
+    if sc.search.detect_min_px is None:
+        return None
+    height, width = 1.75, 0.5
+    if sc.targets:
+        t = sc.targets[0]
+        if t.kind.value == "vehicle":
+            height, width = 1.5, 4.5
+        else:
+            height = t.height_m
+    return DetectableFootprint(camera, sc.search.detect_min_px,
+                               height, width)
+
+
 class SearchEvaluation:
     """Accumulates camera frames over the run's true trajectory and reports coverage."""
 
-    def __init__(self, plan: SearchPlan, cell_m: float):
+    def __init__(self, plan: SearchPlan, cell_m: float, detectable: DetectableFootprint | None = None):
         self.plan = plan
         self.grid = CoverageGrid(plan.region, cell_m, [t.subarea for t in plan.tasks])
+        # Coverage counted only where a target would have been detectable (None: not evaluated).
+        self.detectable = detectable
+        self.detect_grid = (CoverageGrid(plan.region, cell_m, [t.subarea for t in plan.tasks])
+                            if detectable is not None else None)
         self.snapshots: list[tuple[int, np.ndarray]] = []  # (sim_time_ns, covered & inside)
 
     def run(self, t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray, gimbal: np.ndarray,
@@ -93,6 +115,8 @@ class SearchEvaluation:
             g = gimbal[i]
             for u in range(pos.shape[1]):
                 self.grid.add_sample(p[u], float(y[u]), float(g[u]), cam)
+                if self.detect_grid is not None:
+                    self.detect_grid.add_edges(self.detectable.edges_world(p[u], float(y[u]), float(g[u])))
             if frame_ns[f] >= next_snap:
                 self.snapshots.append((int(frame_ns[f]), self.grid.covered & self.grid.inside))
                 next_snap += snapshot_every_s * 1e9
@@ -129,6 +153,26 @@ class SearchEvaluation:
             "camera_frames": res.samples,
             "frames_without_footprint": res.rejected_samples,
             "region_m2": self.plan.region.area,
+            "detectable": self._detectable_metrics(),
+        }
+
+    def _detectable_metrics(self) -> dict | None:
+        """Coverage counted only where the target would have been detectable, and the detectable
+        part of one frame at the mission altitude and search gimbal pitch beside the footprint."""
+        if self.detect_grid is None:
+            return None
+        d, res = self.detectable, self.detect_grid.result()
+        plan = self.plan
+        _, area = d.local(plan.altitude_m, plan.gimbal_pitch_rad)
+        return {
+            "fraction": res.total,
+            "per_uav": {str(i + 1): f for i, f in enumerate(res.per_subarea)},
+            "min_px": d.min_px,
+            "target_height_m": d.height_m,
+            "target_width_m": d.width_m,
+            "frame_area_m2": area,
+            "footprint_area_m2": float(Polygon(footprint_corners((0.0, 0.0, plan.altitude_m), 0.0,
+                                                                  plan.gimbal_pitch_rad, plan.camera)).area),
         }
 
     # ----- pictures -----

@@ -543,18 +543,21 @@ class WorldServer:
             (out / "metrics.json").write_text(json.dumps(met, indent=2))
 
     def _evaluate_search(self, out: Path) -> dict:
-        from services.world.search_eval import SearchEvaluation
+        from services.world.search_eval import SearchEvaluation, detectable_footprint
 
         t0 = time.perf_counter()
         t = np.array(self.traj_t, dtype=np.int64)
         pos = np.array(self.traj_pos)
-        ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m)
+        ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m, detectable_footprint(self.sc, self.search_plan.camera))
         ev.run(t, pos, np.array(self.traj_quat), np.array(self.traj_gimbal))
         res = ev.metrics(t, pos)
         ev.write_png(out / "coverage.png", pos)
         ev.log_rerun(self.viz)
         log.info("coverage %.2f %% of %.0f m^2 (%d camera frames, evaluated in %.1f s)", 100 * res["fraction"],
                  res["region_m2"], res["camera_frames"], time.perf_counter() - t0)
+        if res["detectable"] is not None:
+            log.info("coverage where a target would be detectable (>= %.0f px): %.2f %%",
+                     res["detectable"]["min_px"], 100 * res["detectable"]["fraction"])
         return res
 
 
