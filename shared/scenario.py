@@ -499,7 +499,8 @@ class Cooperation(_Section):
     handover_reserve_s: float = Field(
         90.0, ge=0, description="Hand over when flight time left minus the time home drops below this [s]")
     relieve_climb_m: float = Field(
-        4.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m]")
+        2.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m] "
+        "(clear of the tracking UAV; higher, a forward-looking camera sees the figure smaller)")
 
 
 class NetworkBackend(str, Enum):

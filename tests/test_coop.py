@@ -8,6 +8,10 @@ the protocol, the whole runs in tests/test_coop_run.py use the real tracker.
 
 from __future__ import annotations
 
+import math
+
+import pytest
+
 from shared.messages import CoopMessage, DetectionReport, TrackerReport
 from services.uav_agent.coop import CoopConfig, Cooperation, predict
 
@@ -83,7 +87,8 @@ def test_handover_on_low_energy():
     # (near, 800 s left) is chosen over UAV 3 (far); once UAV 2's tracker has the target the
     # handover is done and UAV 1 returns home.
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0), 3: (400.0, 400.0, 10.0)},
-              {1: 200.0, 2: 800.0, 3: 800.0}, CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0))
+              {1: 200.0, 2: 800.0, 3: 800.0}, CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0,
+                                                        camera_pitch_rad=math.radians(30.0)))
     f.reports[1] = report(1, 0, True)
     f.run(3.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
     c1, c2, c3 = f.coops[1], f.coops[2], f.coops[3]
@@ -91,10 +96,16 @@ def test_handover_on_low_energy():
     assert {e["responder"] for e in f.events(1, "offer_received")} == {2, 3}
     assert [e["helper"] for e in f.events(1, "assign_sent")] == [2]  # the nearest one
     assert f.events(1, "ack_received") and c2.role == "relieve" and c3.role == "search"
-    # The relieving UAV flies to the target estimate, above the tracking altitude.
-    assert c2.command is not None and c2.command.kind == "guided"
-    assert abs(c2.command.position_m[2] - 14.0) < 1e-9
-    assert abs(c2.command.position_m[0] - 50.0) < 4.0
+    # The relieving UAV flies to where its forward-looking camera (30 degrees) has the target
+    # estimate (50, 50) at the image centre: 12 m up (2 m above the tracking altitude), 12 tan 30 m
+    # short of it on its own side, facing it, gimbal at the search pitch.
+    cmd = c2.command
+    assert cmd is not None and cmd.kind == "guided"
+    assert abs(cmd.position_m[2] - 12.0) < 1e-9 and cmd.gimbal_pitch_rad == math.radians(30.0)
+    dx, dy = 50.0 - cmd.position_m[0], 50.0 - cmd.position_m[1]
+    assert math.hypot(dx, dy) == pytest.approx(12.0 * math.tan(math.radians(30.0)), abs=0.3)
+    assert cmd.position_m[1] > 50.0  # UAV 2 came from the north-east
+    assert abs((math.atan2(dy, dx) - cmd.yaw_rad + math.pi) % (2 * math.pi) - math.pi) < 0.05
     # UAV 2's tracker takes the target: handed over, UAV 1 goes home.
     f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
                                 fl.reports.__setitem__(2, report(2, fl.t_ns, True))))

@@ -105,6 +105,7 @@ def test_gap_of_3s_is_bridged_and_reacquired_in_gate():
     rng = np.random.default_rng(2)
     tr = TargetTracker()
     gap = range(5 * FPS, 8 * FPS)
+    m_hits = tr.config.confirm_hits
     statuses = []
     for k in range(12 * FPS):
         ctx, p = ctx_at(k), straight(k)
@@ -121,11 +122,45 @@ def test_gap_of_3s_is_bridged_and_reacquired_in_gate():
             assert out.predicted_box_px is not None
         elif k >= FPS:
             assert out.track_id == 1, k
-            statuses.append(out.status)
-        if k == gap.stop:
-            assert out.status is TrackStatus.TRACKING
+            if k >= gap.stop + m_hits:
+                statuses.append(out.status)
+        # After a 3 s coast one detection is not enough: re-acquired on M hits, same track.
+        if gap.stop <= k < gap.stop + m_hits - 1:
+            assert out.status is TrackStatus.COASTING, k
+        if k == gap.stop + m_hits - 1:
+            assert out.status is TrackStatus.TRACKING and out.measured_box_px is not None
     assert_followed(statuses)
     assert np.hypot(*(np.array(out.position_enu[:2]) - p)) < 0.5
+
+
+def test_clutter_in_the_gate_of_a_coasting_track_neither_moves_it_nor_keeps_it():
+    """The target vanishes; a static false detection 2 m off its prediction fires once a second.
+    The wide gate of the coasting track holds it, but single hits do not update the track, so the
+    estimate stays on the prediction and the track is deleted after max_coast_s."""
+    rng = np.random.default_rng(12)
+    tr = TargetTracker()
+    last = 4 * FPS
+    for k in range(last):
+        ctx = ctx_at(k)
+        out = tr.step(ctx, [noisy_det(straight(k), ctx, rng)])
+    assert out.status is TrackStatus.TRACKING
+    clutter = straight(last + 2 * FPS) + (0.0, 2.0)
+    statuses = []
+    for k in range(last, last + 10 * FPS):
+        ctx = ctx_at(k)
+        fire = k >= last + 2 * FPS and (k - last) % FPS == 0
+        pred = tr.predicted_target(ctx.sim_time_ns)
+        out = tr.step(ctx, [Detection(person_box(clutter, ctx))] if fire else [])
+        statuses.append(out.status)
+        if out.confirmed and fire:
+            m = Measurement(clutter, 0.01 * np.eye(2))
+            assert tr.confirmed_track.mahalanobis2(m) <= tr.config.gate_d2  # the gate would take it
+            assert np.hypot(*(np.array(out.position_enu[:2]) - pred[0])) < 1e-6, k  # but it does not
+        if out.status is TrackStatus.LOST:
+            break
+    assert TrackStatus.TRACKING not in statuses
+    assert out.status is TrackStatus.LOST
+    assert (k - last + 1) / FPS == pytest.approx(tr.config.max_coast_s, abs=2.0 / FPS)
 
 
 def test_outlier_is_gated_out():

@@ -39,6 +39,16 @@ confirmed track exists, and deleted as soon as it can no longer reach M in
 the window (more than N - M misses in it). The confirmed track coasts on
 prediction through missed frames and is deleted after ``max_coast_s`` without
 an update or when the larger position std exceeds ``max_position_std_m``.
+
+Re-acquisition: once the confirmed track has coasted for more than
+``reacquire_after_s``, its gate has grown wide and a single detection in it
+(clutter: a trunk, a crown's edge) would drag the estimate away and, every few
+seconds, keep a track on nothing alive. So a long-coasting track takes no
+single measurement: the measurements in its gate feed tentative tracks instead,
+and the first of those to reach ``confirm_hits`` in its window while inside the
+confirmed track's gate is taken over by it (its filter state, the confirmed
+track's id): the target has been re-acquired on the same evidence that
+confirms a new track.
 """
 
 from __future__ import annotations
@@ -95,11 +105,12 @@ class EstimatorConfig:
     max_tentative: int = 16
     size_ratio: tuple[float, float] = (0.5, 2.0)
     confirm_min_age_s: float = 0.5
+    reacquire_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "motion_model", MotionModel(self.motion_model))
         for name in ("accel_std_mps2", "accel_time_s", "pixel_std_px", "init_speed_std_mps",
-                     "max_coast_s", "max_position_std_m"):
+                     "max_coast_s", "max_position_std_m", "reacquire_after_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name}={v!r} must be positive and finite")
@@ -402,10 +413,14 @@ class TargetTracker:
         assigned: dict[int, int] = {}  # track id -> index of the measurement that updated it
         conf = self.confirmed_track
         in_conf_gate = [False] * len(meas)
+        # A confirmed track that has coasted long takes no single measurement (module docstring).
+        reacquiring = conf is not None and (t_ns - conf.last_update_ns) / _NS > cfg.reacquire_after_s
         if conf is not None:
             d2 = [conf.mahalanobis2(m) for m in meas]
             in_conf_gate = [d <= gate for d in d2]
-            best = min((i for i in range(len(meas)) if in_conf_gate[i]), key=lambda i: (d2[i], i), default=None)
+            best = None
+            if not reacquiring:
+                best = min((i for i in range(len(meas)) if in_conf_gate[i]), key=lambda i: (d2[i], i), default=None)
             if best is not None:
                 conf.update(meas[best])
                 assigned[conf.track_id] = best
@@ -426,10 +441,23 @@ class TargetTracker:
             tr.hits.append(tr.track_id in assigned)
         # Leftover measurements start candidates (not duplicates of the target).
         for i, m in enumerate(meas):
-            if i not in used and not in_conf_gate[i]:
+            if i not in used and (reacquiring or not in_conf_gate[i]):
                 self._tracks.append(Track(self._next_id, m, t_ns, cfg))
                 assigned[self._next_id] = i
                 self._next_id += 1
+        # Re-acquisition: a tentative track in the coasting track's gate that has reached M hits.
+        if reacquiring:
+            ready = [t for t in self._tracks if not t.confirmed and sum(t.hits) >= cfg.confirm_hits
+                     and t.track_id in assigned
+                     and conf.mahalanobis2(Measurement(t.position_xy_m, t.position_cov_m2)) <= gate]
+            if ready:
+                new = min(ready, key=lambda t: (-sum(t.hits), t.born_ns, t.track_id))
+                conf.kf = new.kf
+                conf.last_update_ns = t_ns
+                conf.n_updates += new.n_updates
+                conf.hits = new.hits
+                assigned[conf.track_id] = assigned.pop(new.track_id)
+                self._tracks.remove(new)
         # Tentative deletion: can no longer reach M hits in the window.
         max_miss = cfg.confirm_window - cfg.confirm_hits
         self._tracks = [t for t in self._tracks

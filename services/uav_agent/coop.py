@@ -73,7 +73,8 @@ class CoopConfig:
     max_helper_distance_m: float = 600.0
     min_helper_endurance_s: float = 240.0
     handover_reserve_s: float = 90.0
-    relieve_climb_m: float = 4.0
+    relieve_climb_m: float = 2.0
+    camera_pitch_rad: float = 0.0
     altitude_m: float = 10.0
     speed_m_s: float = 8.0
     target_max_speed_m_s: float = 3.0
@@ -82,11 +83,13 @@ class CoopConfig:
 @dataclass(frozen=True)
 class Command:
     """What the mission layer should fly: ``kind`` 'guided' (position target ``position_m`` [m,
-    world ENU], heading ``yaw_rad`` [rad, CCW from east], nadir camera) or 'rtl'."""
+    world ENU], heading ``yaw_rad`` [rad, CCW from east], camera pitched ``gimbal_pitch_rad`` from
+    nadir [rad]) or 'rtl'."""
 
     kind: str
     position_m: Vec3 | None = None
     yaw_rad: float | None = None
+    gimbal_pitch_rad: float = 0.0
 
 
 @dataclass
@@ -397,25 +400,41 @@ class Cooperation:
                 task.target_time_ns = rep.sim_time_ns
         goal = predict(task.target_position_m, task.target_velocity_m_s, task.target_time_ns, now_ns,
                        cfg.target_max_speed_m_s)
+        # The camera looks ahead (the search gimbal pitch): fly to where the goal lies at the
+        # image centre, look_m short of it, facing it; a camera pitched forward finds a standing
+        # figure far better than one looking straight down at it (README, Detection).
         if task.purpose == "handover":
             alt = cfg.altitude_m + cfg.relieve_climb_m
-            yaw = math.atan2(goal[1] - position_m[1], goal[0] - position_m[0])
-            self.command = Command("guided", (goal[0], goal[1], alt), yaw)
+            self.command = self._look_at(goal, position_m, alt)
             return
         # Assist: go to the prediction, then widening rings around it (a ring every assist_ring_m,
-        # one lap per ring at the cruise speed).
+        # one lap per ring at the cruise speed), looking inward at the ring's own radius.
+        look = self._look_m(cfg.altitude_m)
         d = _dist2d(position_m, goal)
         since = (now_ns - task.started_ns) / _NS
-        if d > cfg.assist_ring_m * 1.5 and self._ring_s is None:
-            yaw = math.atan2(goal[1] - position_m[1], goal[0] - position_m[0])
-            self.command = Command("guided", (goal[0], goal[1], cfg.altitude_m), yaw)
+        if d > cfg.assist_ring_m * 1.5 + look and self._ring_s is None:
+            self.command = self._look_at(goal, position_m, cfg.altitude_m)
             return
         if self._ring_s is None:
             self._ring_s = since
         t = since - self._ring_s
         r, theta = self._spiral(t)
-        px, py = goal[0] + r * math.cos(theta), goal[1] + r * math.sin(theta)
-        self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi / 2.0)
+        px, py = goal[0] + (r + look) * math.cos(theta), goal[1] + (r + look) * math.sin(theta)
+        self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi, cfg.camera_pitch_rad)
+
+    def _look_m(self, altitude_m: float) -> float:
+        """How far ahead of the UAV the optical axis meets the ground [m]."""
+        return altitude_m * math.tan(min(max(self.cfg.camera_pitch_rad, 0.0), math.radians(80.0)))
+
+    def _look_at(self, goal: Vec3, position_m: Vec3, altitude_m: float) -> Command:
+        """Fly to look_m short of ``goal`` on the side the UAV comes from, facing it."""
+        look = self._look_m(altitude_m)
+        dx, dy = goal[0] - position_m[0], goal[1] - position_m[1]
+        d = math.hypot(dx, dy)
+        yaw = math.atan2(dy, dx) if d > 1e-6 else 0.0
+        ux, uy = (dx / d, dy / d) if d > 1e-6 else (1.0, 0.0)
+        return Command("guided", (goal[0] - look * ux, goal[1] - look * uy, altitude_m), yaw,
+                       self.cfg.camera_pitch_rad)
 
     def _spiral(self, t_s: float) -> tuple[float, float]:
         """(radius [m], angle [rad]) of an Archimedean spiral from the centre outward: the radius grows

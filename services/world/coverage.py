@@ -200,17 +200,18 @@ class DetectableFootprint:
     ``width_m`` across standing there lies wholly inside the image and its longer side is at
     least ``min_px`` (a cascade's smallest reliable size; the issue's measured cascades find
     targets from about 30 px). The region is computed on a ``step_m`` grid in the camera's
-    heading frame (x forward, y left; origin under the camera) once per altitude (to
-    ``ALT_STEP_M``) and gimbal pitch (to ``PITCH_STEP_DEG``), traced into polygon edges with
-    OpenCV, then moved to each frame's pose.
+    heading frame (x forward, y left; origin under the camera) once per altitude (rounded to
+    ``ALT_STEP_M``) and gimbal pitch (rounded to ``PITCH_STEP_DEG``: the tracking guidance moves
+    the gimbal continuously), traced into polygon edges with OpenCV, then moved to each frame's
+    pose.
     """
 
-    ALT_STEP_M = 0.5
-    PITCH_STEP_DEG = 1.0
+    ALT_STEP_M = 1.0
+    PITCH_STEP_DEG = 2.0
     MIN_ALT_M = 1.0
 
     def __init__(self, camera: Camera, min_px: float, height_m: float = 1.75, width_m: float = 0.5,
-                 step_m: float = 0.3) -> None:
+                 step_m: float = 0.5) -> None:
         if not min_px > 0:
             raise ValueError(f"min_px={min_px!r} must be positive [px]")
         self.camera, self.min_px = camera, float(min_px)
@@ -241,11 +242,14 @@ class DetectableFootprint:
         ys = np.arange(lo[1], hi[1] + s, s)
         gx, gy = np.meshgrid(xs, ys)
         g = np.column_stack([gx.ravel(), gy.ravel()])
-        b = cylinder_boxes_px(g, self.height_m, self.width_m, (0.0, 0.0, alt), 0.0, pitch, self.camera)
+        # Only ground points inside the footprint can have their box wholly in the image.
+        inside = shapely.contains_xy(Polygon(corners), g[:, 0], g[:, 1])
+        b = cylinder_boxes_px(g[inside], self.height_m, self.width_m, (0.0, 0.0, alt), 0.0, pitch, self.camera)
         w, h = self.camera.width_px, self.camera.height_px
+        ok = np.zeros(len(g), dtype=bool)
         with np.errstate(invalid="ignore"):
-            ok = ((b[:, 0] >= 0) & (b[:, 1] >= 0) & (b[:, 0] + b[:, 2] <= w) & (b[:, 1] + b[:, 3] <= h)
-                  & (np.maximum(b[:, 2], b[:, 3]) >= self.min_px))
+            ok[inside] = ((b[:, 0] >= 0) & (b[:, 1] >= 0) & (b[:, 0] + b[:, 2] <= w) & (b[:, 1] + b[:, 3] <= h)
+                          & (np.maximum(b[:, 2], b[:, 3]) >= self.min_px))
         mask = ok.reshape(gx.shape)
         area = float(mask.sum()) * s * s
         if not mask.any():
