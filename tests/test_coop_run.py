@@ -38,3 +38,52 @@ def test_low_battery_handover_during_a_chase(tmp_path):
     log = json.loads((out / "coop_log.json").read_text())
     assert any(e["event"] == "assigned" and e["uav_id"] == 2 for e in log)
     assert (out / "timeline.png").stat().st_size > 1000
+
+
+def _track_errors_after(out, uid, t0, t1):
+    """Distances [m] between UAV uid's confirmed estimate and the true target over [t0, t1) s."""
+    import csv
+
+    import numpy as np
+
+    traj = np.load(out / "trajectory.npz")
+    t, target = traj["t_ns"] / 1e9, traj["target_pos"][:, 0, :2]
+    errs = []
+    with open(out / f"camera_frames_uav{uid}.csv") as fh:
+        for r in csv.DictReader(fh):
+            ts = float(r["sim_time_s"])
+            if t0 <= ts < t1 and r["confirmed"] == "1" and r["est_e"]:
+                i = min(int(np.searchsorted(t, ts)), len(t) - 1)
+                errs.append(float(np.hypot(float(r["est_e"]) - target[i, 0], float(r["est_n"]) - target[i, 1])))
+    return errs
+
+
+def test_assist_when_the_target_hides_longer_than_p(tmp_path):
+    """scenarios/coop_assist.yaml: the target walks through a building (x 45..55, y 25..35) and is
+    hidden for about 7 s, longer than tracking.lost_after_s (4 s). The UAV tracking it asks for
+    help over the emulated radio; its neighbour offers, is assigned, and the target is re-acquired
+    (on the true target, not on clutter)."""
+    import numpy as np
+
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "a", base="coop_assist"), out, timeout=1500)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    traj = np.load(out / "trajectory.npz")
+    t, target = traj["t_ns"] / 1e9, traj["target_pos"][:, 0, :2]
+    inside = (np.abs(target[:, 0] - 50.0) < 5.0) & (np.abs(target[:, 1] - 30.0) < 5.0)
+
+    def hidden_between(t0, t1):
+        return bool(inside[(t >= t0) & (t <= t1)].any())
+
+    coop = met["coop"]
+    answered = [r for r in coop["requests"] if r["purpose"] == "assist" and r["offers"] and r["helpers"]]
+    assert answered, json.dumps(coop["requests"], indent=1)
+    ok = [r for r in answered if r["outcome"] == "reacquired"
+          and hidden_between(r["opened_s"] - 4.5, r["opened_s"])]  # lost because it was inside
+    assert ok, json.dumps(answered, indent=1)
+    r = ok[0]
+    assert r["heard_by"][str(r["helpers"][0])] == "direct"
+    errs = _track_errors_after(out, r["by"], r["closed_s"], r["closed_s"] + 10.0)
+    assert len(errs) > 100 and float(np.median(errs)) < 1.5, (r, errs[:20])
+    assert coop["assist"]["sent"] >= 1 and coop["assist"]["answered"] >= 1 and coop["assist"]["successful"] >= 1
+    assert met["network"]["sent"] > 0
