@@ -72,6 +72,16 @@ class CoverageGrid:
         self.samples = 0
         self.rejected = 0
 
+    def _cell_span(self, pts: np.ndarray) -> tuple[int, int, int, int] | None:
+        """(i0, i1, j0, j1): the cell columns and rows whose centres the bounding box of the points
+        (k, 2) [m] can contain, clipped to the grid; None when it misses the grid."""
+        cs = self.cell_m
+        j0 = max(int(math.floor((pts[:, 1].min() - self.y0) / cs - 0.5)), 0)
+        j1 = min(int(math.ceil((pts[:, 1].max() - self.y0) / cs - 0.5)), self.ny - 1)
+        i0 = max(int(math.floor((pts[:, 0].min() - self.x0) / cs - 0.5)), 0)
+        i1 = min(int(math.ceil((pts[:, 0].max() - self.x0) / cs - 0.5)), self.nx - 1)
+        return None if i0 > i1 or j0 > j1 else (i0, i1, j0, j1)
+
     def add_polygon(self, corners: np.ndarray) -> None:
         """Mark cells whose centre is inside the convex polygon ``corners`` (k, 2), either orientation.
 
@@ -80,13 +90,10 @@ class CoverageGrid:
         columns; about 4x cheaper than one half-plane test per edge.
         """
         c = np.asarray(corners, dtype=float)
-        cs = self.cell_m
-        j0 = max(int(math.floor((c[:, 1].min() - self.y0) / cs - 0.5)), 0)
-        j1 = min(int(math.ceil((c[:, 1].max() - self.y0) / cs - 0.5)), self.ny - 1)
-        i0 = max(int(math.floor((c[:, 0].min() - self.x0) / cs - 0.5)), 0)
-        i1 = min(int(math.ceil((c[:, 0].max() - self.x0) / cs - 0.5)), self.nx - 1)
-        if i0 > i1 or j0 > j1:
+        span = self._cell_span(c)
+        if span is None:
             return
+        i0, i1, j0, j1 = span
         ys = self.yc[j0:j1 + 1][:, None]
         a = c
         b = np.roll(c, -1, axis=0)
@@ -107,14 +114,10 @@ class CoverageGrid:
         e = np.asarray(edges, dtype=float)
         if not len(e):
             return
-        cs = self.cell_m
-        pts = e.reshape(-1, 2)
-        j0 = max(int(math.floor((pts[:, 1].min() - self.y0) / cs - 0.5)), 0)
-        j1 = min(int(math.ceil((pts[:, 1].max() - self.y0) / cs - 0.5)), self.ny - 1)
-        i0 = max(int(math.floor((pts[:, 0].min() - self.x0) / cs - 0.5)), 0)
-        i1 = min(int(math.ceil((pts[:, 0].max() - self.x0) / cs - 0.5)), self.nx - 1)
-        if i0 > i1 or j0 > j1:
+        span = self._cell_span(e.reshape(-1, 2))
+        if span is None:
             return
+        i0, i1, j0, j1 = span
         ys = self.yc[j0:j1 + 1][:, None]
         a, b = e[:, 0], e[:, 1]
         crosses = (a[:, 1] <= ys) != (b[:, 1] <= ys)  # half-open: a vertex on the row counts once
