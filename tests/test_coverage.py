@@ -67,6 +67,14 @@ def test_detectable_footprint_is_a_ring_at_nadir_and_follows_the_pose():
     assert not seen(g, 40.0, 20.0)  # outside the footprint
     g90 = cells((10.0, 20.0, 10.0), math.pi / 2)  # turned left: "ahead" is now north
     assert seen(g90, 10.0, 26.0) and not seen(g90, 10.0, 20.0)
+    # Beyond max_reach_m no box reaches 30 px, whatever the view (a steep gimbal sees far away).
+    reach = d.max_reach_m()
+    for pitch_deg in (0.0, 30.0, 55.0):
+        for ahead in (reach, reach + 5.0):
+            for side in (0.0, 0.3 * reach):
+                b = cylinder_boxes_px([(ahead, side)], 1.75, 0.5, (0.0, 0.0, 10.0), 0.0,
+                                      math.radians(pitch_deg), cam)[0]
+                assert max(b[2], b[3]) < 30.0, (pitch_deg, ahead, side, b)
     # A smaller minimum size widens it; one no target reaches leaves nothing.
     assert DetectableFootprint(cam, 20.0).local(10.0, 0.0)[1] > area
     assert DetectableFootprint(cam, 500.0).local(10.0, 0.0)[1] == 0.0

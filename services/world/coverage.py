@@ -239,14 +239,18 @@ class DetectableFootprint:
         except CameraGeometryError:
             return np.zeros((0, 2, 2)), 0.0
         s = self.step_m
-        lo = corners.min(axis=0) - 2 * s
-        hi = corners.max(axis=0) + 2 * s
+        reach = self.max_reach_m()
+        lo = np.maximum(corners.min(axis=0) - 2 * s, -reach)
+        hi = np.minimum(corners.max(axis=0) + 2 * s, reach)
+        if np.any(hi <= lo):
+            return np.zeros((0, 2, 2)), 0.0
         xs = np.arange(lo[0], hi[0] + s, s)
         ys = np.arange(lo[1], hi[1] + s, s)
         gx, gy = np.meshgrid(xs, ys)
         g = np.column_stack([gx.ravel(), gy.ravel()])
-        # Only ground points inside the footprint can have their box wholly in the image.
-        inside = shapely.contains_xy(Polygon(corners), g[:, 0], g[:, 1])
+        # Only ground points inside the footprint, and within reach, can have a box wholly in the
+        # image and large enough.
+        inside = shapely.contains_xy(Polygon(corners), g[:, 0], g[:, 1]) & (np.hypot(g[:, 0], g[:, 1]) <= reach)
         b = cylinder_boxes_px(g[inside], self.height_m, self.width_m, (0.0, 0.0, alt), 0.0, pitch, self.camera)
         w, h = self.camera.width_px, self.camera.height_px
         ok = np.zeros(len(g), dtype=bool)
@@ -272,6 +276,22 @@ class DetectableFootprint:
             pts -= s / 4.0
             edges.append(np.stack([pts, np.roll(pts, -1, axis=0)], axis=1))
         return (np.concatenate(edges) if edges else np.zeros((0, 2, 2))), area
+
+    def max_reach_m(self) -> float:
+        """Horizontal distance [m] beyond which no target's box can reach ``min_px``.
+
+        For u = f x / z the gradient of a pixel coordinate has norm f sqrt(1 + (x/z)^2) / z, and
+        |x/z| <= tan(hfov/2) for a point in the image: a target of extent D (the cylinder's
+        diagonal) at depth >= z spans at most f D / (z cos(hfov/2)) pixels (likewise vertically).
+        So its depth is at most z_max = max(fx / cos(hfov/2), fy / cos(vfov/2)) D / min_px, its
+        distance at most z_max / cos(half the diagonal field of view), and its ground point one
+        D further."""
+        cam = self.camera
+        th, tv = math.tan(cam.hfov_rad / 2.0), math.tan(cam.vfov_rad / 2.0)
+        fx, fy = cam.width_px / 2.0 / th, cam.height_px / 2.0 / tv
+        d = math.hypot(self.height_m, self.width_m)
+        z_max = max(fx * math.sqrt(1.0 + th * th), fy * math.sqrt(1.0 + tv * tv)) * d / self.min_px
+        return z_max * math.sqrt(1.0 + th * th + tv * tv) + d
 
     def edges_world(self, position_enu, yaw_rad: float, pitch_rad: float) -> np.ndarray:
         """The detectable region's edges (e, 2, 2) [m, world ENU] for one camera pose."""
