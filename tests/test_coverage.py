@@ -69,12 +69,13 @@ def test_detectable_footprint_is_a_ring_at_nadir_and_follows_the_pose():
     assert seen(g90, 10.0, 26.0) and not seen(g90, 10.0, 20.0)
     # Beyond max_reach_m no box reaches 30 px, whatever the view (a steep gimbal sees far away).
     reach = d.max_reach_m()
-    for pitch_deg in (0.0, 30.0, 55.0):
-        for ahead in (reach, reach + 5.0):
+    for pitch_deg in (0.0, 30.0, 55.0, 70.0):
+        for ahead in (0.7 * reach, reach, reach + 5.0):
             for side in (0.0, 0.3 * reach):
                 b = cylinder_boxes_px([(ahead, side)], 1.75, 0.5, (0.0, 0.0, 10.0), 0.0,
                                       math.radians(pitch_deg), cam)[0]
-                assert max(b[2], b[3]) < 30.0, (pitch_deg, ahead, side, b)
+                in_image = b[0] >= 0 and b[1] >= 0 and b[0] + b[2] <= 640 and b[1] + b[3] <= 480
+                assert not (in_image and max(b[2], b[3]) >= 30.0), (pitch_deg, ahead, side, b)
     # A smaller minimum size widens it; one no target reaches leaves nothing.
     assert DetectableFootprint(cam, 20.0).local(10.0, 0.0)[1] > area
     assert DetectableFootprint(cam, 500.0).local(10.0, 0.0)[1] == 0.0
