@@ -39,11 +39,28 @@ def _frames(path):
         return list(csv.DictReader(fh))
 
 
+def _hidden_by_crown(cam, target_xy, centre, radius, height):
+    """True when the crown ellipsoid (radii r, r, 0.9 r, top at ``height``) cuts the lines of
+    sight from the camera to the target's feet, waist and shoulders (0.3, 0.9 and 1.5 m)."""
+    rad = np.array([radius, radius, 0.9 * radius])
+    c = np.array([centre[0], centre[1], height - rad[2]])
+    s = np.linspace(0.0, 1.0, 80)[:, None]
+    for z in (0.3, 0.9, 1.5):
+        seg = cam + (np.array([target_xy[0], target_xy[1], z]) - cam) * s
+        if (((seg - c) / rad) ** 2).sum(axis=1).min() >= 1.0:
+            return False
+    return True
+
+
 def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     """scenarios/track_occlusion.yaml: the target walks a lap with a 90 and a ~150 degree corner,
-    stops now and then, and passes under a tree crown (radius 2.5 m at (32, 20)) that hides it
-    from above for about 3 s. The confirmed track must coast through the crown on its prediction
-    (no new track, no loss) and take measurements again on the other side."""
+    stops now and then, and passes under a tree crown (radius 2.5 m at (32, 20), 5 m tall) that
+    hides it for about 3 s, from above and from the tracking UAV behind it. Each time the crown
+    hides it (line of sight from the camera, from the true trajectories) for at most 5 s while it
+    was tracked, the confirmed track must coast through on its prediction (same track, no loss)
+    and take measurements again within 3 s of the target coming back into sight. A stand that
+    keeps it hidden longer than tracking.lost_after_s is the cooperative case (assist requests,
+    tests/test_coop_run.py), not counted here."""
     out = tmp_path / "out"
     met = run_to_end(write_scenario(tmp_path, "t", base="track_occlusion"), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
@@ -51,17 +68,16 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     traj = np.load(out / "trajectory.npz")
     t_traj = traj["t_ns"] / 1e9
     target = traj["target_pos"][:, 0, :2]
-    crown, radius = np.array([32.0, 20.0]), 2.5
+    cam = traj["uav_pos"][:, 0, :]
 
-    def under_crown(t):
+    def hidden(t):
         i = min(int(np.searchsorted(t_traj, t)), len(t_traj) - 1)
-        return float(np.hypot(*(target[i] - crown))) < radius - 0.3
+        return _hidden_by_crown(cam[i], target[i], (32.0, 20.0), 2.5, 5.0)
 
-    # Passes under the crown while a confirmed track existed before it.
     passes, cur = [], None
     for r in rows:
         t = float(r["sim_time_s"])
-        if under_crown(t):
+        if hidden(t):
             cur = cur or {"t0": t, "rows": []}
             cur["rows"].append(r)
         elif cur is not None:
@@ -72,18 +88,20 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     for p in passes:
         before = [r for r in rows if p["t0"] - 1.0 <= float(r["sim_time_s"]) < p["t0"]]
         after = [r for r in rows if p["t1"] <= float(r["sim_time_s"]) < p["t1"] + 3.0]
-        if before and all(r["confirmed"] == "1" for r in before):
+        if before and all(r["confirmed"] == "1" for r in before) and p["t1"] - p["t0"] <= 5.0:
             tracked.append((p, before, after))
-    assert tracked, f"the target never passed under the crown while tracked: {[(p['t0'], p['t1']) for p in passes]}"
+    assert tracked, f"the crown never hid the target for <= 5 s while tracked: {[(p['t0'], p['t1']) for p in passes]}"
     for p, before, after in tracked:
+        assert p["t1"] - p["t0"] >= 2.5, (p["t0"], p["t1"])  # a real occlusion
         ids = {r["track_id"] for r in before + p["rows"] + after if r["track_id"]}
-        assert len(ids) == 1, f"the track changed under the crown at {p['t0']:.1f} s: ids {ids}"
-        # Hidden: (almost) no measurement under the crown; the track coasted and stayed confirmed.
+        assert len(ids) == 1, f"the track changed behind the crown at {p['t0']:.1f} s: ids {ids}"
+        # Hidden: (almost) no measurement; the track coasted and stayed confirmed.
         measured = sum(1 for r in p["rows"] if r["meas_x"])
         assert measured <= 0.2 * len(p["rows"]), (p["t0"], measured, len(p["rows"]))
         assert all(r["confirmed"] == "1" for r in p["rows"]), p["t0"]
         assert any(r["status"] == "coasting" for r in p["rows"]), p["t0"]
-        # Re-acquired: measurements again within 3 s of leaving the crown.
+        # Re-acquired: measurements again within 3 s of coming back into sight.
         assert any(r["meas_x"] for r in after), f"no measurement within 3 s after the crown at {p['t1']:.1f} s"
     trk = met["tracking"]["1"]
     assert trk["continuity"] >= 0.9, trk
+    assert trk["world_rmse_m"] <= 1.5, trk
