@@ -21,7 +21,7 @@ def test_low_battery_handover_during_a_chase(tmp_path):
     coop = met["coop"]
     ho = coop["handover"]
     assert ho["attempted"] >= 1 and ho["succeeded"] >= 1, json.dumps(coop["requests"], indent=1)
-    first = next(r for r in coop["requests"] if r["purpose"] == "handover" and r["outcome"] == "handed_over")
+    first = next(h for h in ho["list"] if h["outcome"] == "handed_over")
     assert first["requester"] == 1 and first["by"] == 2, first
     assert first["gap_s"] <= 5.0, first
     # Tracking went on with UAV 2 after the handover.
@@ -31,8 +31,11 @@ def test_low_battery_handover_during_a_chase(tmp_path):
     last1 = [s for s in status if s["uav_id"] == 1][-1]
     assert not last1["armed"], last1
     assert coop["energy"]["1"]["soc_final"] > 0.10, coop["energy"]
-    home = met["flight"]["per_uav"]["1"]
-    assert home["landing_offset_m"] < 3.0, home
+    import numpy as np
+
+    with np.load(out / "trajectory.npz") as z:
+        start, end = z["uav_pos"][0, 0], z["uav_pos"][-1, 0]
+    assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (start, end)  # on the ground at home
     # The protocol ran over the emulated radio: its packets are in the network statistics.
     assert met["network"]["sent"] > 0
     log = json.loads((out / "coop_log.json").read_text())

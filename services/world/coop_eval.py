@@ -13,7 +13,7 @@ Definitions:
   track; a frame stands for the time until that UAV's next frame (at most 1 s).
   ``fleet_in_view_fraction``: the share of the time from the first confirmed
   track to the end of the run during which at least one UAV had it in view.
-* ``handover.gap_s``: for each handover, the longest stretch without any UAV
+* ``handover.gaps_s`` (and ``handover.list``, each request with its ``gap_s``): for each handover, the longest stretch without any UAV
   having the target in view between the request and 30 s after it closed.
 * Requests (one per (requester, request_id)): ``answered`` when at least one
   offer reached the requester, ``successful`` when closed ``reacquired``
@@ -168,7 +168,7 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
                    "expired": sum(1 for r in assists if r["outcome"] == "expired")},
         "handover": {"attempted": len(handovers), "succeeded": sum(1 for h in handovers
                                                                   if h["outcome"] == "handed_over"),
-                     "gaps_s": [h["gap_s"] for h in handovers]},
+                     "gaps_s": [h["gap_s"] for h in handovers], "list": handovers},
         "offers_via_gcs": sum(r["offers_via_gcs"] for r in reqs),
         "fleet_first_in_view_s": first,
         "fleet_in_view_s": round(in_view_s, 3),
