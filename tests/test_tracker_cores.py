@@ -216,6 +216,20 @@ def test_sporadic_false_detections_never_confirm():
         assert out.status in (TrackStatus.NONE, TrackStatus.CANDIDATE), k
 
 
+def test_a_blob_of_clutter_shorter_than_the_minimum_age_never_confirms():
+    """Clutter that fires in every frame for 0.4 s (more than M of N) and then stops is not
+    confirmed when its candidate comes of age (0.5 s) on a miss; the same for 0.6 s is."""
+    for seconds, confirmed in ((0.4, False), (0.6, True)):
+        tr = TargetTracker()
+        blob = np.array([3.0, -2.0])
+        seen = []
+        for k in range(2 * FPS):
+            ctx = ctx_at(k)
+            out = tr.step(ctx, [Detection(person_box(blob, ctx))] if k < seconds * FPS else [])
+            seen.append(out.confirmed)
+        assert any(seen) is confirmed, seconds
+
+
 def test_false_detections_do_not_steal_the_track():
     rng = np.random.default_rng(6)
     tr = TargetTracker()

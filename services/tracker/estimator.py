@@ -34,7 +34,9 @@ gate: duplicates of the target). A tentative track is confirmed after
 ``confirm_hits`` (M) hits in its last ``confirm_window`` (N) frames, once it is
 ``confirm_min_age_s`` old (at 30 frames/s, M-of-N alone takes a third of a
 second, which a patch of clutter can pass; detections whose size does not fit
-a target at their ground point are not measurements at all), while no
+a target at their ground point are not measurements at all), in a frame in
+which it took a measurement (so a blob that fired for under that age and
+went is never confirmed), while no
 confirmed track exists, and deleted as soon as it can no longer reach M in
 the window (more than N - M misses in it). The confirmed track coasts on
 prediction through missed frames and is deleted after ``max_coast_s`` without
@@ -472,7 +474,10 @@ class TargetTracker:
         # Confirmation (not in the frame that lost the previous target).
         if conf is None and lost_id is None:
             min_age = int(cfg.confirm_min_age_s * _NS)
-            ready = [t for t in self._tracks if sum(t.hits) >= cfg.confirm_hits and t_ns - t.born_ns >= min_age]
+            # Confirmed on a detection (updated this frame), not on a miss: a blob of clutter that
+            # fired for a few frames and went is not confirmed when it comes of age.
+            ready = [t for t in self._tracks if sum(t.hits) >= cfg.confirm_hits and t_ns - t.born_ns >= min_age
+                     and t.track_id in assigned]
             if ready:
                 conf = min(ready, key=lambda t: (-sum(t.hits), t.born_ns, t.track_id))
                 conf.confirmed = True
