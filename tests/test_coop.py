@@ -1,8 +1,9 @@
 """The cooperative layer (services/uav_agent/coop.py) between several UAVs on an ideal radio.
 
 The radio here is a list: every message sent in tick k reaches its destination (a
-node, '*' for all, 'gcs' for nobody: no GCS in these tests) at tick k + 1, except
-where a test cuts a link. Tracker reports are built by hand: these tests are about
+node, or '*' for all) at tick k + 1, except where a test cuts a link between two
+UAVs; with ``gcs=True`` the GCS's relay (services.gcs.service.AssistRelay) hears
+every UAV and every UAV hears it, otherwise 'gcs' reaches nobody. Tracker reports are built by hand: these tests are about
 the protocol, the whole runs in tests/test_coop_run.py use the real tracker.
 """
 
@@ -13,6 +14,7 @@ import math
 import pytest
 
 from shared.messages import CoopMessage, DetectionReport, TrackerReport
+from services.gcs.service import AssistRelay
 from services.uav_agent.coop import CoopConfig, Cooperation, predict
 
 TICK_NS = 20_000_000
@@ -28,8 +30,11 @@ def report(uid: int, t_ns: int, tracking: bool, pos=(50.0, 50.0, 0.0), vel=(1.0,
 class Fleet:
     """UAVs with a cooperative layer each, stepped in lockstep on a list radio."""
 
-    def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=CoopConfig(), cut=()):
+    def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=CoopConfig(), cut=(),
+                 gcs: bool = False):
         self.coops = {u: Cooperation(u, cfg, (0.0, 0.0, 0.0)) for u in positions}
+        self.relay = AssistRelay(set(positions)) if gcs else None  # in range of every UAV
+        self.delivered: list[tuple[str, int, CoopMessage]] = []  # (src, receiving UAV, message)
         self.pos = dict(positions)
         self.endurance = dict(endurance)
         self.reports: dict[int, TrackerReport | None] = {u: None for u in positions}
@@ -42,11 +47,15 @@ class Fleet:
         now = self.t_ns
         deliver, self.in_flight = self.in_flight, []
         for src, dst, msg in deliver:
+            if self.relay is not None and src != "gcs" and dst in ("*", "gcs"):
+                for out_dst, out in self.relay.handle(msg, now):
+                    self.in_flight.append(("gcs", out_dst, out))
             for u, c in self.coops.items():
                 if f"uav{u}" == src or (dst != "*" and dst != f"uav{u}"):
                     continue
-                if frozenset((int(src[3:]), u)) in self.cut:
+                if src != "gcs" and frozenset((int(src[3:]), u)) in self.cut:
                     continue
+                self.delivered.append((src, u, msg))
                 c.on_message(msg, now, self.pos[u], self.endurance[u])
         for u, c in self.coops.items():
             c.step(now, self.pos[u], self.endurance[u], self.reports[u], 10.0)
@@ -168,6 +177,37 @@ def test_out_of_range_request_expires_and_duplicates_change_nothing():
     c.on_message(other, 0, (0.0, 0.0, 10.0), 800.0)
     (dst, ack), = [(d, msg) for d, msg in c.take_outbox() if msg.kind == "ack"]
     assert dst == "uav2" and not ack.accepted
+
+
+def test_out_of_range_neighbours_meet_through_the_gcs_relay():
+    """UAVs 1 and 2 cannot hear each other; both hear the GCS. The request reaches UAV 2 only as
+    the GCS's copy, its offer and ack go back through the GCS, the assign comes the same way, and
+    the request is answered and closed; the metrics see 'gcs', not 'direct'."""
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (330.0, 60.0, 10.0)}, {1: 800.0, 2: 800.0}, CoopConfig(), cut=[(1, 2)],
+              gcs=True)
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    f.reports[1] = report(1, f.t_ns, False)
+    f.run(4.0)
+    # Nothing of UAV 1's reached UAV 2 directly, and the reverse.
+    assert not [(s, u) for s, u, _ in f.delivered if {s, f"uav{u}"} == {"uav1", "uav2"}]
+    (heard,) = f.events(2, "request_heard")
+    assert heard["via"] == "gcs"
+    (offer,) = f.events(1, "offer_received")
+    assert offer["responder"] == 2 and offer["via"] == "gcs"
+    assert [e["helper"] for e in f.events(1, "assign_sent")] == [2]
+    assert f.events(1, "ack_received") and f.coops[2].role == "assist"
+    st = f.relay.stats
+    assert st["rebroadcast"]["request"] == 1 and st["forwarded"]["offer"] >= 1
+    assert st["forwarded"]["assign"] >= 1 and st["forwarded"]["ack"] >= 1
+    # UAV 2 finds the target: the closing goes round the same way.
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(2, report(2, fl.t_ns, True, pos=(60.0, 50.0, 0.0))))
+    assert [(e["outcome"], e["by"]) for e in f.events(1, "request_closed")] == [("reacquired", 2)]
+    # An answer for a UAV that is not in the fleet is refused with its number.
+    bad = CoopMessage(kind="offer", purpose="assist", request_id=1, requester=9, sender="uav2", sim_time_ns=0,
+                      responder=2, target_position_m=(0.0, 0.0, 0.0), target_velocity_m_s=(0.0, 0.0, 0.0),
+                      target_time_ns=0)
+    with pytest.raises(ValueError, match="no UAV 9"):
+        f.relay.handle(bad, 0)
 
 
 def test_a_helper_without_energy_does_not_offer():

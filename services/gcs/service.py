@@ -51,6 +51,45 @@ HEARTBEAT_PERIOD_NS = 1_000_000_000
 SEND_OFFSET_NS = 3_000_000  # the GCS keys its radio 3 ms into the tick (the UAVs use other moments)
 
 
+
+class AssistRelay:
+    """The GCS's part in the assist protocol (services/uav_agent/coop.py).
+
+    Requests and closings ('done') are re-broadcast once, as a copy marked ``relayed_by='gcs'``:
+    they reach the UAVs in the GCS's range that the requester's radio does not. Offers, assigns
+    and acks sent to the GCS (answers to a relayed copy) are forwarded to their UAV. ``stats``:
+    what was heard, re-broadcast and forwarded, and each relayed request (into gcs.json).
+    """
+
+    def __init__(self, uav_ids: set[int]):
+        self.uav_ids = set(uav_ids)
+        self.relayed: set[tuple] = set()
+        self.stats: dict = {"heard": {}, "rebroadcast": {}, "forwarded": {}, "requests": []}
+
+    def handle(self, msg: m.CoopMessage, now_ns: int) -> list[tuple[str, m.CoopMessage]]:
+        """(destination node, message) pairs to send for one message the GCS received; raises
+        ValueError for an answer addressed to a UAV that is not in the fleet."""
+        st = self.stats
+        key = (msg.requester, msg.request_id, msg.kind, msg.responder)
+        copy = msg.model_copy(update={"sender": NODE, "relayed_by": NODE})
+        if msg.kind in ("request", "done"):
+            st["heard"][msg.kind] = st["heard"].get(msg.kind, 0) + 1
+            if msg.relayed_by or key in self.relayed:
+                return []
+            self.relayed.add(key)
+            st["rebroadcast"][msg.kind] = st["rebroadcast"].get(msg.kind, 0) + 1
+            if msg.kind == "request":
+                log.info("relaying UAV %d's %s request #%d", msg.requester, msg.purpose, msg.request_id)
+                st["requests"].append({"requester": msg.requester, "request_id": msg.request_id,
+                                       "purpose": msg.purpose, "heard_s": now_ns / 1e9})
+            return [("*", copy)]
+        to = msg.responder if msg.kind == "assign" else msg.requester
+        if to not in self.uav_ids:
+            raise ValueError(f"no UAV {to} in the fleet")
+        st["forwarded"][msg.kind] = st["forwarded"].get(msg.kind, 0) + 1
+        return [(uav_node(to), copy)]
+
+
 class Sortie(Plan):
     """One UAV's search flight, driven from the GCS: upload, GUIDED, arm, MISSION_START, follow.
 
@@ -225,8 +264,7 @@ class GcsService:
         self.abandoned: set[int] = set()  # UAVs whose sweeps were abandoned
         self.orphans: list[dict] = []  # unflown rests of abandoned sweeps, waiting for a UAV
         self.replans: list[dict] = []
-        self.relayed: set[tuple] = set()
-        self.coop_relay: dict = {"heard": {}, "rebroadcast": {}, "forwarded": {}, "requests": []}
+        self.relay = AssistRelay(set(self.links))
         self.session = None
         self.write_missions()
 
@@ -378,34 +416,17 @@ class GcsService:
                            "battery_remaining": b.battery_remaining}
 
     def _on_assist(self, uid: int, d: m.NetDelivery) -> list[tuple[str, m.CoopMessage]]:
-        """Relay of the assist protocol: requests and closings are re-broadcast once (they reach the
-        UAVs in the GCS's range that the requester's radio does not); offers, assigns and acks sent
-        to the GCS (answers to a relayed copy) are forwarded to their UAV."""
+        """The assist protocol through the GCS (:class:`AssistRelay`)."""
         try:
             msg = codec.decode(m.CoopMessage, d.payload)
         except codec.DecodeError as exc:
             self._bad(f"assist message from uav{uid}", exc)
             return []
-        st = self.coop_relay
-        key = (msg.requester, msg.request_id, msg.kind, msg.responder)
-        copy = msg.model_copy(update={"sender": NODE, "relayed_by": NODE})
-        if msg.kind in ("request", "done"):
-            st["heard"][msg.kind] = st["heard"].get(msg.kind, 0) + 1
-            if msg.relayed_by or key in self.relayed:
-                return []
-            self.relayed.add(key)
-            st["rebroadcast"][msg.kind] = st["rebroadcast"].get(msg.kind, 0) + 1
-            if msg.kind == "request":
-                log.info("relaying UAV %d's %s request #%d", msg.requester, msg.purpose, msg.request_id)
-                st["requests"].append({"requester": msg.requester, "request_id": msg.request_id,
-                                       "purpose": msg.purpose, "heard_s": d.delivered_ns / 1e9})
-            return [("*", copy)]
-        to = msg.responder if msg.kind == "assign" else msg.requester
-        if to not in self.links:
-            self._bad(f"assist {msg.kind} for unknown UAV {to}", ValueError(str(to)))
+        try:
+            return self.relay.handle(msg, d.delivered_ns)
+        except ValueError as exc:
+            self._bad(f"assist {msg.kind} from uav{uid}", exc)
             return []
-        st["forwarded"][msg.kind] = st["forwarded"].get(msg.kind, 0) + 1
-        return [(uav_node(to), copy)]
 
     def _uav_of(self, node: str) -> int | None:
         if node.startswith("uav") and node[3:].isdigit():
@@ -508,7 +529,7 @@ class GcsService:
                            if i == 0 or (e["uav_id"], e["status"]) != (self.detections[i - 1]["uav_id"],
                                                                       self.detections[i - 1]["status"])],
             },
-            "coop_relay": self.coop_relay,
+            "coop_relay": self.relay.stats,
             "replans": self.replans,
             "unassigned_sweeps": [{k: v for k, v in o.items() if k != "mission"} for o in self.orphans],
             "fleet": {str(k): v for k, v in sorted(self.fleet.items())},
