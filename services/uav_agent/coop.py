@@ -12,13 +12,15 @@ Roles (``role``, also published for the timeline):
 
 - ``search``: flying its search mission (or idle).
 - ``track``: its tracker holds the target (the tracker's guidance flies it).
-- ``assist``: helping another UAV's request: flies to the predicted target
-  position, then circles it on widening rings, camera down, until its own
-  tracker takes the target (then ``track``), the request is closed, or
-  ``assist_search_s`` runs out (then back to ``search``).
-- ``relieve``: the chosen helper of a handover: flies to the tracking UAV's
-  latest target estimate (its detection reports, each second), 4 m above the
-  tracking altitude, until its own tracker has the target (``track``).
+- ``assist``: helping another UAV's request: flies towards the predicted
+  target position, then circles it on widening rings facing inward, with the
+  search camera's forward pitch (the goal at the image centre, ``look_m``
+  short of it), until its own tracker takes the target (then ``track``), the
+  request is closed, or ``assist_search_s`` runs out (then back to ``search``).
+- ``relieve``: the chosen helper of a handover: flies to where its camera has
+  the tracking UAV's latest target estimate (its detection reports, each
+  second) at the image centre, ``relieve_climb_m`` above the tracking altitude,
+  facing it, until its own tracker has the target (``track``).
 - ``return``: handed its track over (or nobody could take it and the battery
   is low): returns home and lands (RTL).
 
