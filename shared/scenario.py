@@ -501,6 +501,9 @@ class Cooperation(_Section):
     relieve_climb_m: float = Field(
         2.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m] "
         "(clear of the tracking UAV; higher, a forward-looking camera sees the figure smaller)")
+    target_max_speed_m_s: float = Field(
+        3.0, gt=0, le=60, description="Speed cap on a lost target's predicted motion (assist and handover goals) "
+        "[m/s]; raise it for vehicles and runners")
 
 
 class NetworkBackend(str, Enum):

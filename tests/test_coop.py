@@ -216,3 +216,17 @@ def test_a_helper_without_energy_does_not_offer():
     f.reports[1] = report(1, f.t_ns, False)
     f.run(2.0)
     assert f.events(2, "request_heard") and not f.events(2, "offer_sent")
+
+
+def test_scenario_values_reach_the_cooperative_layer():
+    from shared.scenario import load_scenario
+    from services.uav_agent.agent import coop_config
+
+    sc = load_scenario("scenarios/coop_assist.yaml")
+    sc = sc.model_copy(update={"cooperation": sc.cooperation.model_copy(update={"target_max_speed_m_s": 12.0})})
+    cfg = coop_config(sc)
+    assert cfg.camera_pitch_rad == math.radians(30.0) and cfg.target_max_speed_m_s == 12.0
+    assert cfg.lost_after_s == 4.0 and cfg.relieve_climb_m == 2.0
+    # The prediction of a fast target is capped at the configured speed, not at 3 m/s.
+    p = predict((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), 0, 2_000_000_000, cfg.target_max_speed_m_s)
+    assert p[0] == 20.0
