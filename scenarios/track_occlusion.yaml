@@ -3,7 +3,7 @@
 # camera for about 3 s on every lap. The track must coast on its prediction through the
 # crown and pick the target up again on the other side (tests/test_tracking_run.py).
 name: track_occlusion
-seed: 20  # its stop-and-go stands fall outside the crown passes (68, 134, 199 s: 3.1 s each)
+seed: 18  # no stand within 1 s before to 6 s after a crown pass (75, 142, 206 s: 3.5 s under the crown each)
 uavs:
   count: 1
   layout: {kind: line, spacing_m: 6.0, origin_m: [0.0, -10.0]}
