@@ -1,7 +1,8 @@
-"""Helpers shared by the tests: real MAVProxy driven on stdin, free ports, process trees."""
+"""Helpers shared by the tests: real MAVProxy driven on stdin, free ports, process trees, render states."""
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import socket
@@ -108,3 +109,19 @@ class MavProxy:
         self._reader.join(5)
 
 
+
+
+# ----------------------------------------------------------------------------- render states
+def truth(target_id=1, pos=(0.0, 0.0, 0.0), heading=0.0, speed=0.0, phase=0.0):
+    """A target's true state (TargetTruth) at tick 0: position [m, ENU], heading [rad], speed [m/s],
+    gait phase [0..1)."""
+    from shared.messages import TargetTruth
+
+    return TargetTruth(target_id=target_id, tick=0, sim_time_ns=0, position_m=pos,
+                       velocity_m_s=(speed * math.cos(heading), speed * math.sin(heading), 0.0),
+                       heading_rad=heading, gait_phase=phase)
+
+
+def quat_yaw(yaw: float) -> list[float]:
+    """(w, x, y, z) of a rotation by ``yaw`` [rad] about the vertical."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]

@@ -22,11 +22,11 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
-from shared.messages import TargetTruth  # noqa: E402
 from shared.scenario import parse_scenario  # noqa: E402
 from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
 from services.tracker.metrics import match_detections  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
+from tests.helpers import quat_yaw, truth  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "services/tracker/data"
 XML = DATA / "target_cascade.xml"
@@ -78,16 +78,6 @@ TARGET_FREE = [
 ]
 
 
-def _truth(xy, heading: float, phase: float, speed: float = 1.3) -> TargetTruth:
-    return TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(xy[0], xy[1], 0.0),
-                       velocity_m_s=(speed * math.cos(heading), speed * math.sin(heading), 0.0),
-                       heading_rad=heading, gait_phase=phase)
-
-
-def _quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
 @pytest.fixture(scope="module")
 def rendered():
     """(detector, [(image, ctx, true box or None)] for every frame above, visible fraction of the
@@ -98,13 +88,14 @@ def rendered():
     frames, vis = [], []
     with SceneRenderer(sc) as r:
         for k, (pos, yaw, pitch, txy, heading, phase) in enumerate(WITH_TARGET):
-            r.set_state([pos], [_quat(yaw)], [math.radians(pitch)], [_truth(txy, heading, phase)])
+            r.set_state([pos], [quat_yaw(yaw)], [math.radians(pitch)],
+                        [truth(pos=(txy[0], txy[1], 0.0), heading=heading, speed=1.3, phase=phase)])
             frames.append((r.render(1).copy(), FrameContext(0, pos, yaw, math.radians(pitch), r.camera),
                            r.gt_box(1, 1)))
             if k >= len(NADIR):
                 vis.append(r.visible_fraction(1, 1) or 0.0)
         for pos, yaw, pitch in TARGET_FREE:
-            r.set_state([pos], [_quat(yaw)], [math.radians(pitch)], [_truth(PARK, 0.0, 0.0, 0.0)])
+            r.set_state([pos], [quat_yaw(yaw)], [math.radians(pitch)], [truth(pos=(PARK[0], PARK[1], 0.0))])
             frames.append((r.render(1).copy(), FrameContext(0, pos, yaw, math.radians(pitch), r.camera), None))
     return det, frames, vis
 

@@ -23,6 +23,7 @@ from shared.scenario import ScenarioError, parse_scenario  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
 from services.world.model import build_mjcf, gait_pose, ground_texture, scene_objects  # noqa: E402
 from services.world.physics import Physics  # noqa: E402
+from tests.helpers import quat_yaw, truth  # noqa: E402
 
 W, H = 640, 480
 
@@ -38,16 +39,6 @@ SCENE = {
         "ground_marks": 50,
     },
 }
-
-
-def truth(target_id=1, pos=(0.0, 0.0, 0.0), heading=0.0, speed=0.0, phase=0.0) -> TargetTruth:
-    return TargetTruth(target_id=target_id, tick=0, sim_time_ns=0, position_m=pos,
-                       velocity_m_s=(speed * math.cos(heading), speed * math.sin(heading), 0.0),
-                       heading_rad=heading, gait_phase=phase)
-
-
-def quat_yaw(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
 @pytest.fixture(scope="module")
