@@ -18,6 +18,7 @@ Two ways to get footprint sizes:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -233,13 +234,17 @@ CYLINDER_AZIMUTHS = 8
 _MIN_DEPTH_M = 0.05  # a target point closer to the image plane than this gives no box
 
 
+@functools.lru_cache(maxsize=16)
 def cylinder_outline(height_m: float, width_m: float) -> np.ndarray:
-    """Outline offsets (m, 3) [m] of an upright cylinder from its ground point: two rings."""
+    """Outline offsets (m, 3) [m] of an upright cylinder from its ground point: two rings
+    (read-only: cached per size, it is on the tracker's per-frame path)."""
     a = np.arange(CYLINDER_AZIMUTHS) * (2.0 * math.pi / CYLINDER_AZIMUTHS)
     r = width_m / 2.0
     ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
-    return np.concatenate([np.column_stack([ring, np.zeros(len(a))]),
-                           np.column_stack([ring, np.full(len(a), height_m)])])
+    out = np.concatenate([np.column_stack([ring, np.zeros(len(a))]),
+                          np.column_stack([ring, np.full(len(a), height_m)])])
+    out.flags.writeable = False
+    return out
 
 
 def cylinder_boxes_px(ground_xy, height_m: float, width_m: float, position_enu, yaw_rad: float,

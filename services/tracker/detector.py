@@ -13,7 +13,6 @@ upright cylinder standing on the ground) and projects it into the image.
 
 from __future__ import annotations
 
-import functools
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -22,10 +21,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from shared.camera import Camera, cylinder_boxes_px, cylinder_outline, pixel_to_ground
+from shared.camera import Camera, cylinder_boxes_px, pixel_to_ground
 
 Box = tuple[float, float, float, float]  # (x, y, w, h) [px], top-left corner, OpenCV image frame
-
 
 
 @dataclass(frozen=True)
@@ -59,14 +57,6 @@ class FrameContext:
         return self.position_enu[2]
 
 
-@functools.lru_cache(maxsize=16)
-def _outline(height_m: float, width_m: float) -> np.ndarray:
-    """Outline offsets (m, 3) [m] of the cylinder from its ground point: two rings."""
-    out = cylinder_outline(height_m, width_m)
-    out.flags.writeable = False
-    return out
-
-
 @dataclass(frozen=True)
 class TargetExtent:
     """The target as an upright cylinder on z = 0: ``height_m`` tall, ``width_m`` in diameter [m]."""
@@ -79,13 +69,6 @@ class TargetExtent:
             raise ValueError(f"height_m={self.height_m!r} must be positive [m]")
         if not self.width_m > 0.0:
             raise ValueError(f"width_m={self.width_m!r} must be positive [m]")
-
-    def points_enu(self, ground_xy) -> np.ndarray:
-        """Outline points (k, m, 3) [m, world ENU] of targets standing at ground points (k, 2)."""
-        g = np.atleast_2d(np.asarray(ground_xy, dtype=float))
-        pts = np.repeat(_outline(self.height_m, self.width_m)[None, :, :], len(g), axis=0)
-        pts[:, :, :2] += g[:, None, :]
-        return pts
 
     def boxes_px(self, ground_xy, ctx: FrameContext) -> np.ndarray:
         """Image boxes (k, 4) [px] of targets at ground points (k, 2); NaN rows where part of the

@@ -23,9 +23,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-from shapely.geometry import Polygon
 
-from shared.camera import footprint_corners
+from shared.camera import ground_footprint
 from services.gcs.search import SearchPlan
 from services.world.coverage import CoverageGrid, DetectableFootprint
 
@@ -79,8 +78,7 @@ def detectable_footprint(sc, camera) -> DetectableFootprint | None:
             height, width = 1.5, 4.5
         else:
             height = t.height_m
-    return DetectableFootprint(camera, sc.search.detect_min_px,
-                               height, width)
+    return DetectableFootprint(camera, sc.search.detect_min_px, height, width)
 
 
 class SearchEvaluation:
@@ -171,8 +169,8 @@ class SearchEvaluation:
             "target_height_m": d.height_m,
             "target_width_m": d.width_m,
             "frame_area_m2": area,
-            "footprint_area_m2": float(Polygon(footprint_corners((0.0, 0.0, plan.altitude_m), 0.0,
-                                                                  plan.gimbal_pitch_rad, plan.camera)).area),
+            "footprint_area_m2": float(ground_footprint((0.0, 0.0, plan.altitude_m), 0.0, plan.gimbal_pitch_rad,
+                                                        plan.camera).area),
         }
 
     # ----- pictures -----
