@@ -354,6 +354,16 @@ class Target(_Section):
             raise ValueError("waypoints_m: motion 'waypoints' needs at least one waypoint")
         return self
 
+    @property
+    def extent_m(self) -> tuple[float, float]:
+        """(height, width) [m] of the upright cylinder that stands for this target in every camera
+        model (the detector's size bounds, the tracker's box-to-ground projection, the detectable
+        footprint): a pedestrian is ``height_m`` tall and 0.5 m across, a vehicle 1.5 m tall and
+        4.5 m long."""
+        if self.kind == TargetKind.VEHICLE:
+            return 1.5, 4.5
+        return self.height_m, 0.5
+
 
 class Tree(_Section):
     """A tree: a cylindrical trunk under an ellipsoid crown (radii r, r, 0.9 r)."""

@@ -472,3 +472,34 @@ def test_guidance_lost_after_p_seconds():
     # re-detection: tracking restarts from the UAV's state
     sp = g.step(9 * FPS * DT_NS, uav, TargetEstimate((1.0, 1.0), (0.0, 0.0), 9 * FPS * DT_NS))
     assert sp.mode is GuidanceMode.TRACKING and sp.position_enu == pytest.approx(uav.position_enu)
+
+
+def test_the_scenario_target_size_reaches_detector_tracker_and_detectable_model():
+    """One target size (shared.scenario.Target.extent_m) for every camera model: a taller figure
+    gives taller expected boxes in the detector, the tracker's projections and the detectable footprint."""
+    from services.tracker.service import OnboardTracker, make_detector
+    from services.world.search_eval import detectable_footprint
+    from shared.camera import Camera as Cam
+    from shared.scenario import parse_scenario
+
+    def built(height):
+        sc = parse_scenario({"name": "x", "uavs": {"count": 1}, "mission": {"kind": "search"},
+                             "search": {"region_m": [[0, 0], [50, 0], [50, 50], [0, 50]]},
+                             "tracking": {"enabled": True},
+                             "targets": [{"motion": "still", "height_m": height}]})
+        det = make_detector(sc)
+        ob = OnboardTracker(sc, 1, det)
+        return det, ob, detectable_footprint(sc, Cam())
+
+    ctx = FrameContext(0, (0.0, 0.0, 10.0), 0.0, math.radians(30.0), CAM)
+    (d1, t1, f1), (d2, t2, f2) = built(1.6), built(2.0)
+    assert t1.tracker.extent.height_m == 1.6 and t2.tracker.extent.height_m == 2.0
+    assert f1.height_m == 1.6 and f2.height_m == 2.0
+    for d, t in ((d1, t1), (d2, t2)):
+        oblique = d.oblique if hasattr(d, "oblique") else d
+        assert oblique.extent == t.tracker.extent
+    b1, b2 = t1.tracker.extent.box_px((6.0, 0.0), ctx), t2.tracker.extent.box_px((6.0, 0.0), ctx)
+    assert b2[3] > b1[3] * 1.15
+    vehicle = parse_scenario({"name": "v", "uavs": {"count": 1},
+                              "targets": [{"motion": "still", "kind": "vehicle"}]}).targets[0]
+    assert vehicle.extent_m == (1.5, 4.5)

@@ -45,9 +45,10 @@ from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
-from shared.scenario import Scenario
+from shared.scenario import Scenario, Target
 from shared.viz import Viz
-from services.tracker.detector import CascadeDetector, Detector, FrameContext, SearchWindow, ViewSwitchingDetector
+from services.tracker.detector import (CascadeDetector, Detector, FrameContext, SearchWindow, TargetExtent,
+                                       ViewSwitchingDetector)
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
 from services.tracker.metrics import FrameRecord, evaluate_tracking, write_frames_csv, write_plots
@@ -71,9 +72,17 @@ def cascade_path(sc: Scenario, which: str = "cascade") -> Path | None:
     return p if p.is_absolute() else ROOT / p
 
 
+def target_extent(sc: Scenario) -> TargetExtent:
+    """The tracked target's shape (the scenario's first target, :attr:`shared.scenario.Target.extent_m`):
+    the one size the detector's scale bounds, the box-to-ground projection and the ground-truth
+    metrics all use."""
+    t = sc.targets[0] if sc.targets else Target()
+    return TargetExtent(*t.extent_m)
+
+
 def make_detector(sc: Scenario) -> Detector:
     """The scenario's detector: ``tracking.cascade`` alone, or with ``tracking.cascade_oblique`` the
-    pair switched by gimbal pitch (:class:`ViewSwitchingDetector`)."""
+    pair switched by gimbal pitch (:class:`ViewSwitchingDetector`), sized for :func:`target_extent`."""
     paths = {}
     for which in ("cascade", "cascade_oblique"):
         path = cascade_path(sc, which)
@@ -81,12 +90,13 @@ def make_detector(sc: Scenario) -> Detector:
             raise FileNotFoundError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
         paths[which] = path
     mn = sc.tracking.min_neighbors
-    nadir = CascadeDetector(paths["cascade"], min_neighbors=mn) if paths["cascade"] is not None else None
+    ext = target_extent(sc)
+    nadir = CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext) if paths["cascade"] is not None else None
     if paths["cascade_oblique"] is None:
         if nadir is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         return nadir
-    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"], min_neighbors=mn),
+    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext),
                                  math.radians(sc.tracking.oblique_from_deg))
 
 
@@ -121,7 +131,7 @@ class OnboardTracker:
         self.detector = detector
         self.camera = sc.camera.model()
         t = sc.tracking
-        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s)))
+        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s)), target_extent(sc))
         self.guidance = TrackingGuidance(GuidanceConfig(
             altitude_m=t.altitude_m or sc.mission.altitude_m, standoff_m=t.standoff_m,
             max_speed_mps=t.max_speed_m_s, lost_after_s=t.lost_after_s))

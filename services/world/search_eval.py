@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.camera import ground_footprint
+from shared.scenario import Target
 from services.gcs.search import SearchPlan
 from services.world.coverage import CoverageGrid, DetectableFootprint
 
@@ -68,16 +69,10 @@ def sweep_windows(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> list[t
 
 def detectable_footprint(sc, camera) -> DetectableFootprint | None:
     """The scenario's detectable-footprint model (``search.detect_min_px``), sized for its first
-    target (a pedestrian: ``height_m`` tall, 0.5 m across; a vehicle: 1.5 m tall, 4.5 m long)."""
+    target (:attr:`shared.scenario.Target.extent_m`)."""
     if sc.search.detect_min_px is None:
         return None
-    height, width = 1.75, 0.5
-    if sc.targets:
-        t = sc.targets[0]
-        if t.kind.value == "vehicle":
-            height, width = 1.5, 4.5
-        else:
-            height = t.height_m
+    height, width = sc.targets[0].extent_m if sc.targets else Target().extent_m
     return DetectableFootprint(camera, sc.search.detect_min_px, height, width)
 
 
