@@ -297,6 +297,9 @@ class DetectionReport(Message):
     target_position_m: Vec3 | None = Field(None, description="Estimated target position, world ENU [m]")
     target_velocity_m_s: Vec3 | None = Field(None, description="Estimated target velocity, world ENU [m/s]")
     waypoint_m: Vec3 | None = Field(None, description="Reporter's current waypoint (tracking setpoint), world ENU [m]")
+    tracking_since_ns: int | None = Field(
+        None, ge=0, description="Simulation time at which the reporter's present hold on the target began [ns] "
+        "(who tracked first keeps a target two UAVs found; services/uav_agent/coop.py)")
 
 
 class CoopMessage(Message):
@@ -305,7 +308,8 @@ class CoopMessage(Message):
     One request is named by (``requester``, ``request_id``). ``kind``:
 
     - ``request``: broadcast by the tracking UAV, ``purpose`` 'assist' when it has not seen the
-      target for P s, 'handover' when its energy will not last; repeated with the same id until
+      target for P s, 'handover' when its energy will not last, 'outrun' when the target is
+      faster than it can fly (a UAV ahead on the target's path takes it on); repeated with the same id until
       it has a helper or gives up. The GCS re-broadcasts each request it hears once
       (``relayed_by`` 'gcs').
     - ``offer``: a UAV able to help answers (unicast to the requester, or through the GCS).
@@ -319,7 +323,7 @@ class CoopMessage(Message):
 
     SCHEMA_ID: ClassVar[int] = 17
     kind: str = Field(pattern=r"^(request|offer|assign|ack|done)$", description="Protocol step")
-    purpose: str = Field(pattern=r"^(assist|handover)$", description="What the requester asks for")
+    purpose: str = Field(pattern=r"^(assist|handover|outrun)$", description="What the requester asks for")
     request_id: int = Field(ge=1, description="Request number, per requester [count]")
     requester: int = Field(ge=1, description="UAV that asked")
     sender: str = Field(description="Node that sent this copy ('uav<i>' or 'gcs')")

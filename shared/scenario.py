@@ -314,6 +314,7 @@ class Target(_Section):
     )
     start_m: tuple[float, float] = Field((30.0, 30.0), description="Start position, world ENU x, y [m]")
     speed_m_s: float = Field(1.4, ge=0, le=40, description="Walking speed [m/s]")
+    start_s: float = Field(0.0, ge=0, description="Stands at start_m until this simulated time, then moves [s]")
     speed_range_m_s: tuple[float, float] | None = Field(
         None, description="(min, max) speed drawn per leg / walk phase, overrides speed_m_s [m/s]"
     )
@@ -490,8 +491,9 @@ class Tracking(_Section):
 class Cooperation(_Section):
     """Cooperative tracking between the UAVs (services/uav_agent/coop.py): assist requests when the
     tracking UAV loses the target for ``tracking.lost_after_s``, handover when its energy will not
-    last. Messages go over the radio (channel 'assist', through the network emulator when it runs);
-    the GCS relays the requests it hears."""
+    last, hand-along when the target is faster than the UAVs, and deconfliction of two UAVs on one
+    target. Messages go over the radio (channel 'assist', through the network emulator when it
+    runs); the GCS relays the requests it hears."""
 
     enabled: bool = Field(False, description="Run the assist and handover protocol on every tracked UAV")
     assist: bool = Field(True, description="Ask the neighbours for help after P s without the target")
@@ -514,6 +516,15 @@ class Cooperation(_Section):
     target_max_speed_m_s: float = Field(
         3.0, gt=0, le=60, description="Speed cap on a lost target's predicted motion (assist and handover goals) "
         "[m/s]; raise it for vehicles and runners")
+    outrun: bool = Field(
+        True, description="Hand a target that outruns its tracker along to a UAV ahead on its path")
+    outrun_ratio: float = Field(
+        0.9, gt=0, le=2, description="Hand along when the estimated target speed reaches this fraction of "
+        "tracking.max_speed_m_s ...")
+    outrun_after_s: float = Field(2.0, ge=0, le=60, description="... for this long [s]")
+    dedup_radius_m: float = Field(
+        20.0, gt=0, le=500, description="Two UAVs' target estimates this close are the same target: only one "
+        "follows it, the other goes back to its search [m]")
 
 
 class NetworkBackend(str, Enum):

@@ -63,11 +63,13 @@ class Fleet:
                 self.in_flight.append((f"uav{u}", dst, msg))
                 self.sent.append((f"uav{u}", dst, msg))
         # Detection reports of tracking UAVs (the agent sends them each second; here each tick).
+        # As the agent: only the UAV holding the target reports it (a yielding one does not).
         for u, rep in self.reports.items():
-            if rep is not None and rep.guidance == "track":
+            if rep is not None and rep.guidance == "track" and self.coops[u].holding:
                 dr = DetectionReport(uav_id=u, sim_time_ns=now, status="tracking", uav_position_m=self.pos[u],
                                      target_position_m=rep.target_position_m,
-                                     target_velocity_m_s=rep.target_velocity_m_s)
+                                     target_velocity_m_s=rep.target_velocity_m_s,
+                                     tracking_since_ns=self.coops[u].tracking_since_ns)
                 for v, c in self.coops.items():
                     if v != u and frozenset((u, v)) not in self.cut:
                         c.on_detection_report(dr)
@@ -230,3 +232,98 @@ def test_scenario_values_reach_the_cooperative_layer():
     # The prediction of a fast target is capped at the configured speed, not at 3 m/s.
     p = predict((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), 0, 2_000_000_000, cfg.target_max_speed_m_s)
     assert p[0] == 20.0
+
+
+def _runner(t_ns: int, t0_ns: int = 0) -> tuple[tuple, tuple]:
+    """A runner going east along y = 50 at 5 m/s from x = 50 at t0 (position, velocity)."""
+    return (50.0 + 5.0 * (t_ns - t0_ns) / 1e9, 50.0, 0.0), (5.0, 0.0, 0.0)
+
+
+def test_hand_along_when_the_target_outruns_its_tracker():
+    # UAV 1 (4 m/s) tracks a 5 m/s runner: after outrun_after_s it asks for a hand-along. UAV 2,
+    # 100 m ahead on the runner's path, offers; UAV 3, behind it, does not (it could never catch
+    # up). UAV 2 waits ahead on the path facing along it; when its tracker has the runner, UAV 1
+    # leaves it to UAV 2 and goes back to its search.
+    cfg = CoopConfig(track_speed_m_s=4.0, target_max_speed_m_s=8.0, speed_m_s=4.0,
+                     camera_pitch_rad=math.radians(30.0))
+    f = Fleet({1: (40.0, 50.0, 10.0), 2: (150.0, 53.0, 10.0), 3: (0.0, 50.0, 10.0)},
+              {1: 800.0, 2: 800.0, 3: 800.0}, cfg)
+
+    def chase(fl):
+        pos, vel = _runner(fl.t_ns)
+        fl.reports[1] = report(1, fl.t_ns, True, pos=pos, vel=vel)
+    f.run(3.5, each=chase)
+    assert [e["purpose"] for e in f.events(1, "request_opened")] == ["outrun"]
+    assert f.events(1, "request_opened")[0]["t_s"] == pytest.approx(2.0, abs=0.05)
+    assert {e["responder"] for e in f.events(1, "offer_received")} == {2}
+    assert f.coops[2].role == "relieve" and f.coops[3].role == "search"
+    # UAV 2's goal: look_m + 2 s of the runner's travel ahead of its prediction, facing east.
+    cmd = f.coops[2].command
+    runner_x = _runner(f.t_ns - TICK_NS)[0][0]
+    look = 12.0 * math.tan(math.radians(30.0))
+    assert cmd.kind == "guided" and abs(cmd.yaw_rad) < 1e-6 and cmd.position_m[1] == pytest.approx(50.0)
+    assert cmd.position_m[0] - runner_x == pytest.approx(look + 10.0, abs=0.5)
+    # UAV 2's tracker has the runner: handed over; UAV 1 yields and searches again.
+    def both(fl):
+        chase(fl)
+        pos, vel = _runner(fl.t_ns)
+        fl.reports[2] = report(2, fl.t_ns, True, pos=pos, vel=vel)
+    f.run(0.5, each=both)
+    assert [(e["outcome"], e["by"]) for e in f.events(1, "request_closed")] == [("handed_over", 2)]
+    assert f.events(1, "yield") and f.events(1, "yield")[0]["to"] == 2
+    c1 = f.coops[1]
+    assert c1.role == "search" and c1.command.kind == "search" and not c1.holding
+    assert f.coops[2].role == "track" and f.coops[2].holding
+
+
+def test_hand_along_helper_gives_up_when_the_target_gets_past():
+    cfg = CoopConfig(track_speed_m_s=4.0, target_max_speed_m_s=8.0, speed_m_s=4.0, outrun_pass_m=10.0)
+    f = Fleet({1: (40.0, 50.0, 10.0), 2: (120.0, 50.0, 10.0)}, {1: 800.0, 2: 800.0}, cfg)
+
+    def chase(fl):
+        pos, vel = _runner(fl.t_ns)
+        fl.reports[1] = report(1, fl.t_ns, True, pos=pos, vel=vel)
+    f.run(3.5, each=chase)
+    assert f.coops[2].role == "relieve"
+    f.pos[2] = (120.0, 50.0, 10.0)  # it never moves: the runner passes it (x = 120 at 14 s)
+    f.run(14.0, each=chase)
+    assert [e["reason"] for e in f.events(2, "task_timeout")] == ["target passed"]
+    assert f.coops[2].role == "search"
+    closed = f.events(1, "request_closed")
+    assert closed and closed[0]["outcome"] == "expired"
+    # UAV 2 is behind the runner now: the next hand-along request gets no offer from it.
+    assert not [e for e in f.events(1, "offer_received") if e["request_id"] > 1]
+
+
+def test_two_uavs_on_one_target_the_later_one_yields_and_helps():
+    # UAV 1 took the target up first; UAV 2's tracker confirms it a second later: UAV 2 leaves it
+    # to UAV 1 (back to search, no 'tracking' reports), so it stays free. When UAV 1 loses it,
+    # UAV 2 (whose tracker still has it) takes it up.
+    f = Fleet({1: (40.0, 50.0, 10.0), 2: (60.0, 40.0, 10.0)}, {1: 800.0, 2: 800.0})
+    f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+
+    def both(fl):
+        fl.reports[1] = report(1, fl.t_ns, True)
+        fl.reports[2] = report(2, fl.t_ns, True, pos=(51.0, 50.5, 0.0))
+    f.run(2.0, each=both)
+    c1, c2 = f.coops[1], f.coops[2]
+    assert c1.role == "track" and c1.holding
+    assert c2.role == "search" and not c2.holding and c2.command.kind == "search"
+    assert [e["to"] for e in f.events(2, "yield")] == [1]
+    # A target 30 m away is another target: both follow their own.
+    f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
+                                fl.reports.__setitem__(2, report(2, fl.t_ns, True, pos=(80.0, 50.0, 0.0)))))
+    assert c2.holding and c2.role == "track"
+    f.run(1.0, each=both)
+    assert not c2.holding
+    # UAV 1 loses it; UAV 2 still sees it and takes it up (its reports stop being stale in 2.5 s).
+    f.reports[1] = report(1, f.t_ns, False)
+    f.run(3.0, each=lambda fl: fl.reports.__setitem__(2, report(2, fl.t_ns, True, pos=(51.0, 50.5, 0.0))))
+    assert c2.holding and c2.role == "track"
+
+
+def test_equal_start_the_lower_id_keeps_the_target():
+    f = Fleet({1: (40.0, 50.0, 10.0), 2: (60.0, 40.0, 10.0)}, {1: 800.0, 2: 800.0})
+    f.run(2.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
+                                fl.reports.__setitem__(2, report(2, fl.t_ns, True))))
+    assert f.coops[1].holding and not f.coops[2].holding

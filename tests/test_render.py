@@ -337,6 +337,15 @@ def test_waypoint_walk_visits_in_order_and_stops():
     assert truth_msg.gait_phase == pytest.approx(walked / 1.4 % 1.0)
 
 
+def test_start_s_holds_the_target_then_it_moves():
+    # 20 ms ticks: it stands for the first 50 (1 s), then walks east at 5 m/s.
+    _, pos, vel = run_targets([{"motion": "waypoints", "start_m": [0, 0], "waypoints_m": [[100.0, 0.0]],
+                                "speed_m_s": 5.0, "loop": False, "start_s": 1.0}], 100)
+    p = pos[:, 0, :2]
+    assert np.allclose(p[:50], 0.0) and np.allclose(vel[:50], 0.0)
+    assert p[-1, 0] == pytest.approx(5.0 * 50 * 0.02, abs=0.11) and vel[-1, 0, 0] == pytest.approx(5.0)
+
+
 def test_random_turns_stay_in_area_and_turn():
     area = [[-10.0, -10.0], [10.0, 10.0]]
     _, pos, vel = run_targets([{"motion": "random_turns", "start_m": [0, 0], "area_m": area, "speed_m_s": 3.0,

@@ -76,7 +76,9 @@ def coop_config(sc: Scenario) -> CoopConfig:
         max_helper_distance_m=c.max_helper_distance_m, min_helper_endurance_s=c.min_helper_endurance_s,
         handover_reserve_s=c.handover_reserve_s, relieve_climb_m=c.relieve_climb_m,
         camera_pitch_rad=math.radians(sc.camera.gimbal_pitch_deg), target_max_speed_m_s=c.target_max_speed_m_s,
-        altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s)
+        altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
+        outrun=c.outrun, track_speed_m_s=t.max_speed_m_s, outrun_ratio=c.outrun_ratio,
+        outrun_after_s=c.outrun_after_s, dedup_radius_m=c.dedup_radius_m)
 
 
 def mission_plan(sc: Scenario, uav_id: int):
@@ -244,11 +246,12 @@ class Agent:
         self.pub_done.put(done_payload(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal))
 
     def _detection_report(self, tick: int, now: int, state: m.UavState) -> int:
-        """Broadcast a DetectionReport on taking up a track, each second while tracking, once when lost."""
+        """Broadcast a DetectionReport on taking up a track, each second while tracking, once when lost
+        (or when the cooperative layer leaves the target to another UAV)."""
         if not self.tracked:
             return 0
         rep = self.reports.get(tick - 1)
-        tracking = rep is not None and rep.guidance == "track"
+        tracking = rep is not None and rep.guidance == "track" and (self.coop is None or self.coop.holding)
         status = None
         if tracking and (self.tracking_since_ns is None or now >= self.next_detect_ns):
             if self.tracking_since_ns is None:
@@ -264,7 +267,8 @@ class Agent:
         msg = m.DetectionReport(uav_id=self.uav_id, sim_time_ns=now, status=status, uav_position_m=state.position_m,
                                 target_position_m=rep.target_position_m if rep is not None else None,
                                 target_velocity_m_s=rep.target_velocity_m_s if rep is not None else None,
-                                waypoint_m=rep.setpoint_position_m if rep is not None else None)
+                                waypoint_m=rep.setpoint_position_m if rep is not None else None,
+                                tracking_since_ns=self.tracking_since_ns)
         sent_ns = now + (self.uav_id * BEACON_STAGGER_NS + self.sc.period_ns // 4) % (self.sc.period_ns // 2)
         self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="*", seq=self.seq, channel="detect",
                                                  sim_time_ns=sent_ns, payload=codec.encode(msg))))

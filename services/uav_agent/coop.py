@@ -21,8 +21,29 @@ Roles (``role``, also published for the timeline):
   the tracking UAV's latest target estimate (its detection reports, each
   second) at the image centre, ``relieve_climb_m`` above the tracking altitude,
   facing it, until its own tracker has the target (``track``).
+- ``relieve`` also names the chosen helper of a hand-along ('outrun'): it
+  flies to a point ``2 s`` of target travel plus ``look_m`` ahead of the
+  predicted target on its path, facing along it, so that it meets the target
+  coming and is already running with it when the target overtakes it into the
+  camera's view; it gives up (``done`` expired) once the target is
+  ``outrun_pass_m`` beyond its view.
 - ``return``: handed its track over (or nobody could take it and the battery
   is low): returns home and lands (RTL).
+
+Hand-along (the paper's stated limitation, a target faster than the UAVs):
+while tracking, when the estimated target speed stays at or above
+``outrun_ratio`` x ``track_speed_m_s`` for ``outrun_after_s``, the tracking UAV
+asks for an 'outrun' handover. Only UAVs ahead of the target on its path, able
+to reach it before it passes, offer (nearest ahead first). When the helper
+has the target, the requester goes back to its search.
+
+Deconfliction: two UAVs whose trackers hold the same target (estimates within
+``dedup_radius_m``) do not both follow it. The one that took it up later yields
+(ties: the lower UAV id keeps it), unless it took it over from the other
+(handover, hand-along) or is helping the other's request; the one that handed a
+target over yields to its taker. A yielding UAV goes back to its search
+(command 'search': the mission layer ignores its tracker's setpoints), sends no
+'tracking' reports and is free to help, so a lost target always has helpers.
 
 Protocol (one request = (requester, request_id)):
 
@@ -41,8 +62,9 @@ Protocol (one request = (requester, request_id)):
    offer is tried.
 4. The request is closed with ``done``: ``reacquired`` (the requester or a
    helper has the target again), ``handed_over`` (the helper's tracker has
-   the target; the requester then returns home) or ``expired`` (nobody
-   answered, or the helpers did not find it within ``assist_search_s``).
+   the target; the requester then returns home, or after a hand-along goes
+   back to its search) or ``expired`` (nobody answered, or the helpers did not
+   find it within ``assist_search_s``, or a hand-along helper saw it pass).
 
 Duplicates (the GCS's relayed copies, repeated requests and assigns) are
 answered again but change nothing: each receiver keeps the set of
@@ -80,13 +102,21 @@ class CoopConfig:
     altitude_m: float = 10.0
     speed_m_s: float = 8.0
     target_max_speed_m_s: float = 3.0
+    outrun: bool = True
+    track_speed_m_s: float = 8.0
+    outrun_ratio: float = 0.9
+    outrun_after_s: float = 2.0
+    outrun_pass_m: float = 15.0
+    dedup_radius_m: float = 20.0
+    report_fresh_s: float = 2.5
 
 
 @dataclass(frozen=True)
 class Command:
     """What the mission layer should fly: ``kind`` 'guided' (position target ``position_m`` [m,
     world ENU], heading ``yaw_rad`` [rad, CCW from east], camera pitched ``gimbal_pitch_rad`` from
-    nadir [rad]) or 'rtl'."""
+    nadir [rad]), 'rtl', or 'search' (go on with the search; do not follow the tracker: another
+    UAV has the target)."""
 
     kind: str
     position_m: Vec3 | None = None
@@ -138,6 +168,17 @@ def _clip_speed(v: Vec3, vmax: float) -> Vec3:
     return (v[0] * vmax / s, v[1] * vmax / s, 0.0)
 
 
+def path_coordinates(target_m: Vec3, velocity_m_s: Vec3, position_m: Vec3) -> tuple[float, float] | None:
+    """(along, across) [m] of ``position_m`` relative to a target moving with ``velocity_m_s``: how far
+    ahead of it on its path (negative: behind) and how far to the side; None when it hardly moves."""
+    s = math.hypot(velocity_m_s[0], velocity_m_s[1])
+    if s < 0.5:
+        return None
+    ux, uy = velocity_m_s[0] / s, velocity_m_s[1] / s
+    dx, dy = position_m[0] - target_m[0], position_m[1] - target_m[1]
+    return dx * ux + dy * uy, abs(dy * ux - dx * uy)
+
+
 def predict(position_m: Vec3, velocity_m_s: Vec3, at_ns: int, now_ns: int, max_speed_m_s: float) -> Vec3:
     """Constant-velocity prediction of a target estimate from ``at_ns`` to ``now_ns``, the speed
     capped at ``max_speed_m_s`` (a pedestrian does not keep a filter's transient speed) [m]."""
@@ -169,6 +210,12 @@ class Cooperation:
         self._handed_over = False
         self._peer_reports: dict[int, DetectionReport] = {}
         self._ring_s: float | None = None  # task time [s] at which the assist spiral began
+        self.tracking_since_ns: int | None = None  # start of the present hold on the target (None: none)
+        self.yielding_to: int | None = None  # the peer this UAV leaves its target to
+        self._yield_to: set[int] = set()  # took a target from us (hand-along): theirs while we see it
+        self._took_from: set[int] = set()  # we took it from them: ours while we see it
+        self._fast_since_ns: int | None = None
+        self._next_outrun_ns = 0
 
     # ------------------------------------------------------------------ helpers
     def _event(self, now_ns: int, what: str, **kw) -> None:
@@ -182,6 +229,11 @@ class Cooperation:
         if role != self.role:
             self._event(now_ns, "role", role=role, previous=self.role, **kw)
             self.role = role
+
+    @property
+    def holding(self) -> bool:
+        """Whether this UAV tracks the target as its holder (its tracker has it and it does not yield)."""
+        return self._tracking
 
     def take_outbox(self) -> list[tuple[str, CoopMessage]]:
         out, self.outbox = self.outbox, []
@@ -227,6 +279,19 @@ class Cooperation:
                 and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
                 and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
 
+    def _outrun_distance(self, target_m: Vec3, velocity_m_s: Vec3, position_m: Vec3) -> float | None:
+        """How far ahead of the target on its path this UAV is [m], when it can get onto the path
+        (across at cruise speed) before the target comes within the meeting lead; else None."""
+        pc = path_coordinates(target_m, _clip_speed(velocity_m_s, self.cfg.target_max_speed_m_s), position_m)
+        if pc is None:
+            return None
+        along, across = pc
+        v = math.hypot(*_clip_speed(velocity_m_s, self.cfg.target_max_speed_m_s)[:2])
+        lead = self._outrun_lead_m(v)
+        if along <= lead or across / max(self.cfg.speed_m_s, 0.5) >= (along - lead) / v:
+            return None
+        return along
+
     def _on_request(self, msg: CoopMessage, now_ns: int, position_m: Vec3, endurance_s, first: bool) -> None:
         if msg.requester == self.uav_id or (msg.requester, msg.request_id) in self._closed:
             return
@@ -243,6 +308,11 @@ class Cooperation:
         if not self._can_help(target, position_m, endurance_s):
             return
         dist = _dist2d(position_m, target)
+        if msg.purpose == "outrun":
+            ahead = self._outrun_distance(target, msg.target_velocity_m_s or (0.0, 0.0, 0.0), position_m)
+            if ahead is None:
+                return  # behind the target, or too far to the side: a slower UAV cannot meet it
+            dist = ahead
         if (msg.requester, msg.request_id, "offer_sent", None) not in self._seen:
             self._seen.add((msg.requester, msg.request_id, "offer_sent", None))
             self._event(now_ns, "offer_sent", requester=msg.requester, request_id=msg.request_id,
@@ -312,6 +382,10 @@ class Cooperation:
         self._send("*", now_ns, "done", req.purpose, self.uav_id, req.request_id, outcome=outcome, responder=by)
         if req.purpose == "handover" and outcome == "handed_over":
             self._handed_over = True
+        if req.purpose == "outrun":
+            self._next_outrun_ns = now_ns + int(self.cfg.retry_s * _NS)
+            if outcome == "handed_over" and by is not None:
+                self._yield_to.add(by)
 
     def _service_request(self, now_ns: int) -> None:
         req, cfg = self._request, self.cfg
@@ -319,10 +393,10 @@ class Cooperation:
             return
         est_now = predict(req.target_position_m, req.target_velocity_m_s, req.target_time_ns, now_ns,
                           cfg.target_max_speed_m_s)
-        if req.purpose == "handover" and self._last_estimate is not None:
+        if req.purpose in ("handover", "outrun") and self._last_estimate is not None:
             req.target_position_m, req.target_velocity_m_s, req.target_time_ns = self._last_estimate
         window_over = now_ns >= req.opened_ns + int(cfg.offer_window_s * _NS)
-        want = 1 if req.purpose == "handover" else cfg.assist_helpers
+        want = cfg.assist_helpers if req.purpose == "assist" else 1
         # Assign the best offers once the window is over.
         if window_over:
             live = [h for h in req.assigned if h not in req.refused]
@@ -367,8 +441,8 @@ class Cooperation:
                 all(h in req.assigned for h in req.offers):
             self._close(now_ns, "expired")
             return
-        # Assist: the helpers search for assist_search_s.
-        if req.purpose == "assist" and now_ns - req.opened_ns > int(cfg.assist_search_s * _NS):
+        # Assist: the helpers search for assist_search_s (a hand-along helper has as long).
+        if req.purpose in ("assist", "outrun") and now_ns - req.opened_ns > int(cfg.assist_search_s * _NS):
             self._close(now_ns, "expired")
 
     # ------------------------------------------------------------------ the helper side
@@ -377,11 +451,13 @@ class Cooperation:
         if task is None:
             return
         if self._tracking:
-            if task.purpose == "handover":
+            if task.purpose in ("handover", "outrun"):
                 # The helper's tracker has the target: the handover is complete.
-                self._event(now_ns, "handover_taken", requester=task.requester, request_id=task.request_id)
-                self._send("*", now_ns, "done", "handover", task.requester, task.request_id,
+                self._event(now_ns, "handover_taken", requester=task.requester, request_id=task.request_id,
+                            purpose=task.purpose)
+                self._send("*", now_ns, "done", task.purpose, task.requester, task.request_id,
                            outcome="handed_over", responder=self.uav_id)
+                self._took_from.add(task.requester)
             else:
                 self._event(now_ns, "reacquired", requester=task.requester, request_id=task.request_id)
                 self._send("*", now_ns, "done", "assist", task.requester, task.request_id,
@@ -394,7 +470,7 @@ class Cooperation:
             self._task = None
             self._set_role(now_ns, "search")
             return
-        if task.purpose == "handover":
+        if task.purpose in ("handover", "outrun"):
             rep = self._peer_reports.get(task.requester)
             if rep is not None and rep.target_position_m is not None and rep.sim_time_ns >= task.target_time_ns:
                 task.target_position_m = rep.target_position_m
@@ -408,6 +484,9 @@ class Cooperation:
         if task.purpose == "handover":
             alt = cfg.altitude_m + cfg.relieve_climb_m
             self.command = self._look_at(goal, position_m, alt)
+            return
+        if task.purpose == "outrun":
+            self._meet(now_ns, task, goal, position_m)
             return
         # Assist: go to the prediction, then widening rings around it (a ring every assist_ring_m,
         # one lap per ring at the cruise speed), looking inward at the ring's own radius.
@@ -423,6 +502,38 @@ class Cooperation:
         r, theta = self._spiral(t)
         px, py = goal[0] + (r + look) * math.cos(theta), goal[1] + (r + look) * math.sin(theta)
         self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi, cfg.camera_pitch_rad)
+
+    def _outrun_lead_m(self, target_speed_m_s: float) -> float:
+        """How far ahead of a fast target a hand-along helper waits [m]: where its camera looks, plus
+        2 s of the target's travel (the time to turn round and get up to speed)."""
+        return self._look_m(self.cfg.altitude_m + self.cfg.relieve_climb_m) + 2.0 * target_speed_m_s
+
+    def _meet(self, now_ns: int, task: _Task, goal: Vec3, position_m: Vec3) -> None:
+        """Hand-along helper: hold a point ``_outrun_lead_m`` ahead of the predicted target on its
+        path, facing along it; the point runs away at the target's speed, so the helper comes back
+        to meet it, then runs with it (slower) while the target overtakes it into the camera's view."""
+        cfg = self.cfg
+        v = _clip_speed(task.target_velocity_m_s, cfg.target_max_speed_m_s)
+        s = math.hypot(v[0], v[1])
+        alt = cfg.altitude_m + cfg.relieve_climb_m
+        if s < 0.5:  # the target stopped: an ordinary approach
+            self.command = self._look_at(goal, position_m, alt)
+            return
+        ux, uy = v[0] / s, v[1] / s
+        along = (position_m[0] - goal[0]) * ux + (position_m[1] - goal[1]) * uy
+        if along < -(self._look_m(alt) + cfg.outrun_pass_m):
+            # It got past and away before this UAV's tracker had it.
+            self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id,
+                        reason="target passed")
+            self._send("*", now_ns, "done", task.purpose, task.requester, task.request_id, outcome="expired",
+                       responder=self.uav_id)
+            self._closed.add((task.requester, task.request_id))
+            self._task = None
+            self._set_role(now_ns, "search")
+            return
+        lead = self._outrun_lead_m(s)
+        self.command = Command("guided", (goal[0] + ux * lead, goal[1] + uy * lead, alt), math.atan2(uy, ux),
+                               cfg.camera_pitch_rad)
 
     def _look_m(self, altitude_m: float) -> float:
         """How far ahead of the UAV the optical axis meets the ground [m]."""
@@ -448,6 +559,51 @@ class Cooperation:
         theta = math.sqrt(2.0 * v * t_s / a) + 2.0 * math.pi
         return a * theta, theta
 
+    def _check_outrun(self, now_ns: int) -> None:
+        """Ask for a hand-along when the tracked target has been faster than this UAV can follow
+        (``outrun_ratio`` x ``track_speed_m_s``) for ``outrun_after_s``."""
+        cfg = self.cfg
+        v = self._last_estimate[1] if self._last_estimate is not None else (0.0, 0.0, 0.0)
+        if not cfg.outrun or math.hypot(v[0], v[1]) < cfg.outrun_ratio * cfg.track_speed_m_s:
+            self._fast_since_ns = None
+            return
+        if self._fast_since_ns is None:
+            self._fast_since_ns = now_ns
+        if (self._request is None and now_ns - self._fast_since_ns >= int(cfg.outrun_after_s * _NS)
+                and now_ns >= self._next_outrun_ns):
+            self._open(now_ns, "outrun", self._last_estimate)
+
+    def _yield_target(self, now_ns: int) -> int | None:
+        """The peer this UAV should leave its target to (module notes, Deconfliction), or None."""
+        cfg = self.cfg
+        est = self._last_estimate
+        if est is None:
+            return None
+        mine = self.tracking_since_ns if self._tracking else now_ns
+        req = self._request
+        helpers = set(req.assigned) if req is not None else set()
+        for p in sorted(self._peer_reports):
+            r = self._peer_reports[p]
+            if r.status != "tracking" or r.target_position_m is None:
+                continue
+            if now_ns - r.sim_time_ns > int(cfg.report_fresh_s * _NS):
+                continue
+            theirs = predict(r.target_position_m, r.target_velocity_m_s or (0.0, 0.0, 0.0), r.sim_time_ns, now_ns,
+                             cfg.target_max_speed_m_s)
+            ours = predict(est[0], est[1], est[2], now_ns, cfg.target_max_speed_m_s)
+            if _dist2d(theirs, ours) > cfg.dedup_radius_m:
+                continue  # another target
+            if p in self._took_from or p in helpers:
+                continue
+            if self._task is not None and self._task.requester == p:
+                continue  # helping p: taking the target is the point
+            if p in self._yield_to:
+                return p
+            since = r.tracking_since_ns
+            if since is not None and (since, p) < (mine, self.uav_id):
+                return p
+        return None
+
     # ------------------------------------------------------------------ one tick
     def step(self, now_ns: int, position_m: Vec3, endurance_s: float | None, report: TrackerReport | None,
              home_time_s: float) -> None:
@@ -455,12 +611,36 @@ class Cooperation:
         ``endurance_s``: flight time left at the present draw [s]; ``home_time_s``: time to fly home [s]."""
         cfg = self.cfg
         self.command = None
-        tracking = report is not None and report.guidance == "track" and report.target_position_m is not None
+        seen = report is not None and report.guidance == "track" and report.target_position_m is not None
         if report is not None and report.target_position_m is not None:
             self._last_estimate = (report.target_position_m, report.target_velocity_m_s or (0.0, 0.0, 0.0),
                                    report.sim_time_ns)
+        if not seen:
+            self._yield_to.clear()
+            self._took_from.clear()
+        to = self._yield_target(now_ns) if seen and not self._handed_over else None
+        if to != self.yielding_to:
+            if to is not None:
+                self._event(now_ns, "yield", to=to)
+            self.yielding_to = to
+        tracking = seen and to is None
         was = self._tracking
         self._tracking = tracking
+        if tracking and not was:
+            self.tracking_since_ns = now_ns
+        elif not tracking:
+            self.tracking_since_ns = None
+        if to is not None:
+            # Another UAV holds this target: back to the search, free to help.
+            self._lost_since_ns = None
+            self._fast_since_ns = None
+            if self._task is None:
+                self._set_role(now_ns, "search")
+                self.command = Command("search")
+            else:
+                self._service_task(now_ns, position_m)
+            self._service_request(now_ns)
+            return
         if self._handed_over:
             self._set_role(now_ns, "return")
             self.command = Command("rtl")
@@ -477,8 +657,11 @@ class Cooperation:
             if (cfg.handover and self._request is None and endurance_s is not None
                     and endurance_s - home_time_s < cfg.handover_reserve_s):
                 self._open(now_ns, "handover", self._last_estimate)
+            self._check_outrun(now_ns)
         elif was and not tracking:
-            # The tracker gave the target up after P s unseen.
+            # The tracker gave the target up after P s unseen (an open hand-along goes on: its
+            # helper is heading for the prediction).
+            self._fast_since_ns = None
             if self._request is not None and self._request.purpose == "handover":
                 self._close(now_ns, "expired")
             if cfg.assist and self._last_estimate is not None and self._request is None:

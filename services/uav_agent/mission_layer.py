@@ -315,8 +315,9 @@ class TrackingPlan(Plan):
     ``layer.tracker`` holds the latest :class:`shared.messages.TrackerReport` (the agent sets it
     before each exchange), ``layer.coop`` the cooperative layer's
     :class:`services.uav_agent.coop.Command` (or None): 'guided' (an assist search or a handover
-    approach, flown when the tracker has no track of its own) or 'rtl' (the track was handed
-    over: return home and land, for good). Phases: the wrapped plan's, or engage / track /
+    approach, flown when the tracker has no track of its own), 'rtl' (the track was handed
+    over: return home and land, for good) or 'search' (another UAV holds the target: ignore the
+    tracker's setpoints and search on). Phases: the wrapped plan's, or engage / track /
     resume / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
     """
 
@@ -341,7 +342,9 @@ class TrackingPlan(Plan):
     def advance(self, layer: "VehicleLink", now_ns: int) -> None:
         rep = getattr(layer, "tracker", None)
         coop = getattr(layer, "coop", None)
-        track = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None
+        # 'search': another UAV holds the target this tracker sees; do not follow it.
+        release = coop is not None and coop.kind == "search"
+        track = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None and not release
         v = layer.vehicle
         if coop is not None and coop.kind == "rtl" and self.mode != "home":
             self._set("home", now_ns)

@@ -13,8 +13,11 @@ Definitions:
   track; a frame stands for the time until that UAV's next frame (at most 1 s).
   ``fleet_in_view_fraction``: the share of the time from the first confirmed
   track to the end of the run during which at least one UAV had it in view.
-* ``handover.gaps_s`` (and ``handover.list``, each request with its ``gap_s``): for each handover, the longest stretch without any UAV
-  having the target in view between the request and 30 s after it closed.
+* ``handover.gaps_s`` (and ``handover.list``, each request with its ``gap_s``): for each handover
+  (low battery, and hand-along of a target too fast for its tracker: ``purpose`` 'outrun',
+  counted again in ``hand_along``), the longest stretch without any UAV having the target in view
+  between the request and 30 s after it closed.
+* ``yields``: how often a UAV left a target it saw to another UAV that held it (deconfliction).
 * Requests (one per (requester, request_id)): ``answered`` when at least one
   offer reached the requester, ``successful`` when closed ``reacquired``
   (assist) or ``handed_over`` (handover); ``via_gcs`` counts offers that came
@@ -144,7 +147,7 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
     reqs = requests(coop_log)
     handovers = []
     for r in reqs:
-        if r["purpose"] != "handover":
+        if r["purpose"] not in ("handover", "outrun"):
             continue
         t1 = (r["closed_s"] if r["closed_s"] is not None else end_s) + GAP_AFTER_S
         h = dict(r, gap_s=round(longest_gap(fleet, r["opened_s"], min(t1, end_s)), 3))
@@ -169,6 +172,11 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
         "handover": {"attempted": len(handovers), "succeeded": sum(1 for h in handovers
                                                                   if h["outcome"] == "handed_over"),
                      "gaps_s": [h["gap_s"] for h in handovers], "list": handovers},
+        "hand_along": {"attempted": sum(1 for h in handovers if h["purpose"] == "outrun"),
+                       "succeeded": sum(1 for h in handovers if h["purpose"] == "outrun"
+                                        and h["outcome"] == "handed_over"),
+                       "gaps_s": [h["gap_s"] for h in handovers if h["purpose"] == "outrun"]},
+        "yields": sum(1 for e in coop_log if e["event"] == "yield"),
         "offers_via_gcs": sum(r["offers_via_gcs"] for r in reqs),
         "fleet_first_in_view_s": first,
         "fleet_in_view_s": round(in_view_s, 3),
@@ -189,7 +197,7 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
 
 def write_timeline(roles, in_view, reqs, path: Path, end_s: float) -> Path:
     """Mission timeline: one row per UAV, its role over time, a black line while it has the target in
-    view; requests marked where they were opened (A assist, H handover) and closed."""
+    view; requests marked where they were opened (A assist, H handover, O hand-along) and closed."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
@@ -204,7 +212,7 @@ def write_timeline(roles, in_view, reqs, path: Path, end_s: float) -> Path:
         for a, b in in_view.get(uid, []):
             ax.plot([a, b], [uid + 0.38, uid + 0.38], color="black", lw=2)
     for r in reqs:
-        mark = "A" if r["purpose"] == "assist" else "H"
+        mark = {"assist": "A", "outrun": "O"}.get(r["purpose"], "H")
         ax.annotate(mark, (r["opened_s"], r["requester"] - 0.42), ha="center", fontsize=8)
         if r["closed_s"] is not None:
             ax.annotate(f"{mark}:{(r['outcome'] or '')[:4]}", (r["closed_s"], r["requester"] - 0.42), ha="left",

@@ -70,6 +70,7 @@ class TargetMover:
         self.phase_left_s = self._draw(t.walk_s) if t.motion == TargetMotion.STOP_AND_GO else math.inf
         self.speed = self._leg_speed()
         self.goal = self._first_goal()
+        self.waited_s = 0.0
 
     def _draw(self, lo_hi: tuple[float, float]) -> float:
         return float(self.rng.uniform(*lo_hi))
@@ -117,6 +118,9 @@ class TargetMover:
         t = self.t
         zero = np.zeros(3)
         if t.motion == TargetMotion.STILL or (t.speed_m_s == 0 and t.speed_range_m_s is None):
+            return pos, zero, heading
+        if self.waited_s < t.start_s:
+            self.waited_s += dt
             return pos, zero, heading
         if t.motion == TargetMotion.RANDOM_TURNS:
             return self._turn_step(pos, heading, dt)
