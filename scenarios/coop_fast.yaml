@@ -1,7 +1,7 @@
 # Issue 6's fast target, the paper's stated limitation: a runner at 5 m/s, faster than the
 # UAVs' 4 m/s (cruise and tracking). Three UAVs search a 300 x 40 m strip (one 100 m sector
-# each). The target waits at the west end until UAV 1 has it, then runs east along the strip
-# and back. No UAV can keep up: the tracking UAV, seeing its target outrun it, asks for a
+# each). The target waits at the west end, on UAV 1's first lane, until UAV 1 has it, then
+# runs east along the strip and back. No UAV can keep up: the tracking UAV, seeing its target outrun it, asks for a
 # hand-along ('outrun' request over the radio, through the network emulator); a UAV ahead
 # on the target's path offers, waits on the path and runs with the target as it comes by
 # until its own tracker has it; the UAV left behind goes back to its search. Reported:
@@ -22,9 +22,9 @@ tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standof
 cooperation: {enabled: true, target_max_speed_m_s: 8}
 targets:
   - motion: waypoints
-    start_m: [25.0, 20.0]
-    start_s: 45
-    waypoints_m: [[285.0, 20.0], [25.0, 20.0]]
+    start_m: [35.0, 6.0]
+    start_s: 32
+    waypoints_m: [[285.0, 6.0], [35.0, 6.0]]
     speed_m_s: 5.0
 scene:
   random_trees: 8

@@ -79,6 +79,7 @@ from dataclasses import dataclass, field
 from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
 
 _NS = 1_000_000_000
+OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
 
 
 @dataclass(frozen=True)
@@ -115,13 +116,15 @@ class CoopConfig:
 class Command:
     """What the mission layer should fly: ``kind`` 'guided' (position target ``position_m`` [m,
     world ENU], heading ``yaw_rad`` [rad, CCW from east], camera pitched ``gimbal_pitch_rad`` from
-    nadir [rad]), 'rtl', or 'search' (go on with the search; do not follow the tracker: another
-    UAV has the target)."""
+    nadir [rad]; with ``velocity_m_s`` [m/s, world ENU] a velocity flown from ``position_m``, the
+    UAV's own position), 'rtl', or 'search' (go on with the search; do not follow the tracker:
+    another UAV has the target)."""
 
     kind: str
     position_m: Vec3 | None = None
     yaw_rad: float | None = None
     gimbal_pitch_rad: float = 0.0
+    velocity_m_s: Vec3 | None = None  # 'guided' with a velocity: fly it from position_m (the UAV's own)
 
 
 @dataclass
@@ -383,7 +386,9 @@ class Cooperation:
         if req.purpose == "handover" and outcome == "handed_over":
             self._handed_over = True
         if req.purpose == "outrun":
-            self._next_outrun_ns = now_ns + int(self.cfg.retry_s * _NS)
+            # After a failed hand-along (nobody ahead), wait before asking again.
+            wait_s = self.cfg.retry_s if outcome == "handed_over" else OUTRUN_RETRY_S
+            self._next_outrun_ns = now_ns + int(wait_s * _NS)
             if outcome == "handed_over" and by is not None:
                 self._yield_to.add(by)
 
@@ -509,9 +514,12 @@ class Cooperation:
         return self._look_m(self.cfg.altitude_m + self.cfg.relieve_climb_m) + 2.0 * target_speed_m_s
 
     def _meet(self, now_ns: int, task: _Task, goal: Vec3, position_m: Vec3) -> None:
-        """Hand-along helper: hold a point ``_outrun_lead_m`` ahead of the predicted target on its
+        """Hand-along helper: make for a point ``_outrun_lead_m`` ahead of the predicted target on its
         path, facing along it; the point runs away at the target's speed, so the helper comes back
-        to meet it, then runs with it (slower) while the target overtakes it into the camera's view."""
+        to meet it, then runs with it (slower) while the target overtakes it into the camera's view.
+        Flown as a velocity (the target's, capped, plus 0.5/s of the distance to the point) capped at
+        the cruise speed: a position target far ahead would let the autopilot's position
+        controller run faster than the cruise speed, which this UAV is not to exceed."""
         cfg = self.cfg
         v = _clip_speed(task.target_velocity_m_s, cfg.target_max_speed_m_s)
         s = math.hypot(v[0], v[1])
@@ -532,8 +540,13 @@ class Cooperation:
             self._set_role(now_ns, "search")
             return
         lead = self._outrun_lead_m(s)
-        self.command = Command("guided", (goal[0] + ux * lead, goal[1] + uy * lead, alt), math.atan2(uy, ux),
-                               cfg.camera_pitch_rad)
+        vmax = max(0.5, cfg.speed_m_s)
+        ff = min(s, vmax)
+        vx = ux * ff + 0.5 * (goal[0] + ux * lead - position_m[0])
+        vy = uy * ff + 0.5 * (goal[1] + uy * lead - position_m[1])
+        vx, vy, _ = _clip_speed((vx, vy, 0.0), vmax)
+        self.command = Command("guided", (position_m[0], position_m[1], alt), math.atan2(uy, ux),
+                               cfg.camera_pitch_rad, velocity_m_s=(vx, vy, 0.0))
 
     def _look_m(self, altitude_m: float) -> float:
         """How far ahead of the UAV the optical axis meets the ground [m]."""

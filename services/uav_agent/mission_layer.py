@@ -397,7 +397,7 @@ class TrackingPlan(Plan):
                 self._send_setpoint(layer, rep.setpoint_position_m, rep.setpoint_velocity_m_s,
                                     rep.setpoint_yaw_rad, rep.gimbal_pitch_rad)
             else:
-                self._send_setpoint(layer, coop.position_m, None, coop.yaw_rad, coop.gimbal_pitch_rad)
+                self._send_setpoint(layer, coop.position_m, coop.velocity_m_s, coop.yaw_rad, coop.gimbal_pitch_rad)
         elif self.mode == "resume":
             if want:
                 self._set("engage", now_ns)
