@@ -257,19 +257,19 @@ def test_hand_along_when_the_target_outruns_its_tracker():
     assert f.events(1, "request_opened")[0]["t_s"] == pytest.approx(2.0, abs=0.05)
     assert {e["responder"] for e in f.events(1, "offer_received")} == {2}
     assert f.coops[2].role == "relieve" and f.coops[3].role == "search"
-    # UAV 2 makes for look_m + 2 s of the runner's travel ahead of its prediction, facing east,
-    # never faster than the cruise speed: now (far ahead) back west towards the runner.
+    # UAV 2, far ahead, comes back along the path towards the runner at its cruise speed (4 m/s),
+    # facing east (along the path) and closing in on the path (y = 50) from y = 53.
     cmd = f.coops[2].command
     assert cmd.kind == "guided" and abs(cmd.yaw_rad) < 1e-6 and cmd.position_m == (150.0, 53.0, 12.0)
     vx, vy, _ = cmd.velocity_m_s
-    assert math.hypot(vx, vy) == pytest.approx(4.0) and vx < -3.9
-    # At that point it runs east with the runner, at its own cruise speed (slower: overtaken).
-    look = 12.0 * math.tan(math.radians(30.0))
-    runner_x = _runner(f.t_ns)[0][0]
-    f.pos[2] = (runner_x + look + 10.0, 50.0, 12.0)
-    f.run(0.02, each=chase)
-    vx, vy, _ = f.coops[2].command.velocity_m_s
-    assert vx == pytest.approx(4.0, abs=0.1) and abs(vy) < 0.1
+    assert math.hypot(vx, vy) == pytest.approx(4.0) and vx < -3.5 and vy < 0.0
+    # Nearer, it waits; just before the runner reaches it, it runs east at 4 m/s (and is overtaken).
+    go, stop = f.coops[2]._outrun_distances(5.0)
+    for ahead, want in ((stop - 1.0, 0.0), (go - 1.0, 4.0), (-5.0, 4.0)):
+        f.pos[2] = (_runner(f.t_ns)[0][0] + ahead, 50.0, 12.0)
+        f.run(0.02, each=chase)
+        vx, vy, _ = f.coops[2].command.velocity_m_s
+        assert vx == pytest.approx(want, abs=0.15) and abs(vy) < 0.1, (ahead, vx, vy)
     # UAV 2's tracker has the runner: handed over; UAV 1 yields and searches again.
     def both(fl):
         chase(fl)

@@ -90,3 +90,77 @@ def test_assist_when_the_target_hides_longer_than_p(tmp_path):
     assert len(errs) > 100 and float(np.median(errs)) < 1.5, (r, errs[:20])
     assert coop["assist"]["sent"] >= 1 and coop["assist"]["answered"] >= 1 and coop["assist"]["successful"] >= 1
     assert met["network"]["sent"] > 0
+
+
+RADIO_RANGE_M = 250.4  # the emulator's 802.11b 11 Mb/s reception cliff (services/netem/radio.py)
+
+
+def _request_hearing_by_distance(out):
+    """For every request a UAV heard: (requester, request_id, hearer, via, distance [m] between requester
+    and hearer when it was heard), from coop_log.json and the true trajectory."""
+    import numpy as np
+
+    z = np.load(out / "trajectory.npz")
+    t, pos = z["t_ns"] / 1e9, z["uav_pos"]
+    rows = []
+    for e in json.loads((out / "coop_log.json").read_text()):
+        if e["event"] != "request_heard":
+            continue
+        i = min(int(np.searchsorted(t, e["t_s"])), len(t) - 1)
+        d = float(np.linalg.norm(pos[i, e["requester"] - 1] - pos[i, e["uav_id"] - 1]))
+        rows.append((e["requester"], e["request_id"], e["uav_id"], e["via"], d))
+    return rows
+
+
+def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path):
+    """scenarios/coop_fast.yaml: a 5 m/s runner, three 4 m/s UAVs along a 300 m strip. The tracking
+    UAV falls behind and asks for a hand-along; a UAV ahead on the path takes the target over; the
+    one left behind goes back to its search. Continuity (fleet time with the target in view) is
+    reported; two UAVs never both follow the target for long; no request crosses more than the
+    radio range directly."""
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "f", base="coop_fast"), out, timeout=2400)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    coop = met["coop"]
+    ha = coop["hand_along"]
+    done = [h for h in coop["handover"]["list"] if h["purpose"] == "outrun" and h["outcome"] == "handed_over"]
+    assert ha["succeeded"] == len(done) >= 1, json.dumps(coop["requests"], indent=1)
+    log = json.loads((out / "coop_log.json").read_text())
+    for h in done:
+        # The taker was ahead of the requester on the runner's path, and the requester went back to
+        # its search (it yields the target it may still see).
+        assert h["by"] != h["requester"]
+        back = [e for e in log if e["uav_id"] == h["requester"] and e["event"] == "role"
+                and e["role"] == "search" and h["opened_s"] <= e["t_s"] <= h["closed_s"] + 5.0]
+        assert back, h
+    frac = coop["fleet_in_view_fraction"]
+    assert frac is not None and 0.0 < frac <= 1.0
+    # Deconfliction: the 'track' roles of different UAVs overlap only around the hand-overs.
+    spans = {}
+    for e in log:
+        if e["event"] == "role":
+            spans.setdefault(e["uav_id"], []).append((e["t_s"], e["role"]))
+    end = met["sim_time_s"]
+
+    def tracking(uid):
+        ch, out_iv, start = spans.get(uid, []), [], None
+        for ts, role in ch:
+            if role == "track" and start is None:
+                start = ts
+            elif role != "track" and start is not None:
+                out_iv.append((start, ts))
+                start = None
+        if start is not None:
+            out_iv.append((start, end))
+        return out_iv
+
+    ivs = {u: tracking(u) for u in range(1, 4)}
+    overlap = sum(max(0.0, min(b1, b2) - max(a1, a2)) for u in ivs for v in ivs if u < v
+                  for a1, b1 in ivs[u] for a2, b2 in ivs[v])
+    assert overlap <= 5.0 * max(1, len(done)) + 5.0, ivs
+    # The radio: a request heard directly came from within range.
+    for req, rid, who, via, d in _request_hearing_by_distance(out):
+        if via == "direct":
+            assert d <= RADIO_RANGE_M + 2.0, (req, rid, who, d)
+    assert met["network"]["sent"] > 0
+    assert (out / "timeline.png").stat().st_size > 1000

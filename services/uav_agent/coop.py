@@ -21,12 +21,12 @@ Roles (``role``, also published for the timeline):
   the tracking UAV's latest target estimate (its detection reports, each
   second) at the image centre, ``relieve_climb_m`` above the tracking altitude,
   facing it, until its own tracker has the target (``track``).
-- ``relieve`` also names the chosen helper of a hand-along ('outrun'): it
-  flies to a point ``2 s`` of target travel plus ``look_m`` ahead of the
-  predicted target on its path, facing along it, so that it meets the target
-  coming and is already running with it when the target overtakes it into the
-  camera's view; it gives up (``done`` expired) once the target is
-  ``outrun_pass_m`` beyond its view.
+- ``relieve`` also names the chosen helper of a hand-along ('outrun'): facing
+  along the target's path, it comes back along the path towards the
+  prediction, stops, and starts running with the target (slower) just before
+  it passes, so that the target overtakes it into the camera's view slowly;
+  it gives up (``done`` expired) once the target is ``outrun_pass_m`` beyond
+  its view.
 - ``return``: handed its track over (or nobody could take it and the battery
   is low): returns home and lands (RTL).
 
@@ -39,9 +39,9 @@ has the target, the requester goes back to its search.
 
 Deconfliction: two UAVs whose trackers hold the same target (estimates within
 ``dedup_radius_m``) do not both follow it. The one that took it up later yields
-(ties: the lower UAV id keeps it), unless it took it over from the other
-(handover, hand-along) or is helping the other's request; the one that handed a
-target over yields to its taker. A yielding UAV goes back to its search
+(ties: the lower UAV id keeps it), unless it took it over from the other, or
+was sent for it (a handover or hand-along helper; an assist helper keeps it
+from its requester only); the one that handed a target over yields to its taker. A yielding UAV goes back to its search
 (command 'search': the mission layer ignores its tracker's setpoints), sends no
 'tracking' reports and is free to help, so a lost target always has helpers.
 
@@ -80,6 +80,7 @@ from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
 
 _NS = 1_000_000_000
 OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
+HELPER_ACCEL_M_S2 = 2.5  # a hand-along helper's planned acceleration (the autopilot's WPNAV_ACCEL) [m/s^2]
 
 
 @dataclass(frozen=True)
@@ -290,7 +291,7 @@ class Cooperation:
             return None
         along, across = pc
         v = math.hypot(*_clip_speed(velocity_m_s, self.cfg.target_max_speed_m_s)[:2])
-        lead = self._outrun_lead_m(v)
+        lead = self._outrun_distances(v)[1]
         if along <= lead or across / max(self.cfg.speed_m_s, 0.5) >= (along - lead) / v:
             return None
         return along
@@ -508,18 +509,23 @@ class Cooperation:
         px, py = goal[0] + (r + look) * math.cos(theta), goal[1] + (r + look) * math.sin(theta)
         self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi, cfg.camera_pitch_rad)
 
-    def _outrun_lead_m(self, target_speed_m_s: float) -> float:
-        """How far ahead of a fast target a hand-along helper waits [m]: where its camera looks, plus
-        2 s of the target's travel (the time to turn round and get up to speed)."""
-        return self._look_m(self.cfg.altitude_m + self.cfg.relieve_climb_m) + 2.0 * target_speed_m_s
+    def _outrun_distances(self, target_speed_m_s: float) -> tuple[float, float]:
+        """(go, stop) [m]: a hand-along helper ahead of a target coming at ``target_speed_m_s`` starts
+        running with it once the target is ``go`` behind, so that it is at its cruise speed as the
+        target passes under it; it stops coming back towards it at ``stop``, so that it is at rest by
+        ``go`` (braking and accelerating at HELPER_ACCEL_M_S2)."""
+        vmax = max(0.5, self.cfg.speed_m_s)
+        t_b = vmax / HELPER_ACCEL_M_S2
+        go = max(3.0, target_speed_m_s * t_b - 0.5 * vmax * t_b) + 2.0
+        return go, go + (target_speed_m_s + 0.5 * vmax) * t_b
 
     def _meet(self, now_ns: int, task: _Task, goal: Vec3, position_m: Vec3) -> None:
-        """Hand-along helper: make for a point ``_outrun_lead_m`` ahead of the predicted target on its
-        path, facing along it; the point runs away at the target's speed, so the helper comes back
-        to meet it, then runs with it (slower) while the target overtakes it into the camera's view.
-        Flown as a velocity (the target's, capped, plus 0.5/s of the distance to the point) capped at
-        the cruise speed: a position target far ahead would let the autopilot's position
-        controller run faster than the cruise speed, which this UAV is not to exceed."""
+        """Hand-along helper, facing along the target's path: it comes back along the path towards
+        the predicted target at its cruise speed, stops, and starts running with it (at its cruise
+        speed, slower than the target) just before the target passes under it, so that the target
+        then overtakes it into the forward-looking camera's view slowly. Flown as velocities (and
+        0.5/s of the distance to the path, across it), never above the cruise speed: a position
+        target far ahead would let the autopilot's position controller run faster."""
         cfg = self.cfg
         v = _clip_speed(task.target_velocity_m_s, cfg.target_max_speed_m_s)
         s = math.hypot(v[0], v[1])
@@ -528,7 +534,9 @@ class Cooperation:
             self.command = self._look_at(goal, position_m, alt)
             return
         ux, uy = v[0] / s, v[1] / s
-        along = (position_m[0] - goal[0]) * ux + (position_m[1] - goal[1]) * uy
+        dx, dy = position_m[0] - goal[0], position_m[1] - goal[1]
+        along = dx * ux + dy * uy
+        across = dy * ux - dx * uy  # left of the path positive
         if along < -(self._look_m(alt) + cfg.outrun_pass_m):
             # It got past and away before this UAV's tracker had it.
             self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id,
@@ -539,11 +547,11 @@ class Cooperation:
             self._task = None
             self._set_role(now_ns, "search")
             return
-        lead = self._outrun_lead_m(s)
         vmax = max(0.5, cfg.speed_m_s)
-        ff = min(s, vmax)
-        vx = ux * ff + 0.5 * (goal[0] + ux * lead - position_m[0])
-        vy = uy * ff + 0.5 * (goal[1] + uy * lead - position_m[1])
+        go, stop = self._outrun_distances(s)
+        v_along = -vmax if along > stop else (0.0 if along > go else vmax)
+        v_across = max(-vmax, min(vmax, -0.5 * across))
+        vx, vy = ux * v_along - uy * v_across, uy * v_along + ux * v_across
         vx, vy, _ = _clip_speed((vx, vy, 0.0), vmax)
         self.command = Command("guided", (position_m[0], position_m[1], alt), math.atan2(uy, ux),
                                cfg.camera_pitch_rad, velocity_m_s=(vx, vy, 0.0))
@@ -608,8 +616,8 @@ class Cooperation:
                 continue  # another target
             if p in self._took_from or p in helpers:
                 continue
-            if self._task is not None and self._task.requester == p:
-                continue  # helping p: taking the target is the point
+            if self._task is not None and (self._task.purpose != "assist" or self._task.requester == p):
+                continue  # sent for this target (handover, hand-along, p's assist): taking it is the point
             if p in self._yield_to:
                 return p
             since = r.tracking_since_ns
