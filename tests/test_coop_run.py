@@ -124,7 +124,9 @@ def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path):
     coop = met["coop"]
     ha = coop["hand_along"]
     done = [h for h in coop["handover"]["list"] if h["purpose"] == "outrun" and h["outcome"] == "handed_over"]
-    assert ha["succeeded"] == len(done) >= 1, json.dumps(coop["requests"], indent=1)
+    # Handed along more than once, to more than one UAV (1 -> 2 -> 3 along the strip).
+    assert ha["succeeded"] == len(done) >= 2, json.dumps(coop["requests"], indent=1)
+    assert len({h["by"] for h in done}) >= 2, done
     log = json.loads((out / "coop_log.json").read_text())
     for h in done:
         # The taker was ahead of the requester on the runner's path, and the requester went back to
@@ -133,8 +135,10 @@ def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path):
         back = [e for e in log if e["uav_id"] == h["requester"] and e["event"] == "role"
                 and e["role"] == "search" and h["opened_s"] <= e["t_s"] <= h["closed_s"] + 5.0]
         assert back, h
+    # Continuity: the fleet had the runner in view most of the time after the first sighting
+    # (0.79 when this test was written; a single 4 m/s UAV loses a 5 m/s runner within seconds).
     frac = coop["fleet_in_view_fraction"]
-    assert frac is not None and 0.0 < frac <= 1.0
+    assert frac is not None and 0.5 <= frac <= 1.0, coop["in_view_s_by_uav"]
     # Deconfliction: the 'track' roles of different UAVs overlap only around the hand-overs.
     spans = {}
     for e in log:
@@ -158,9 +162,14 @@ def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path):
     overlap = sum(max(0.0, min(b1, b2) - max(a1, a2)) for u in ivs for v in ivs if u < v
                   for a1, b1 in ivs[u] for a2, b2 in ivs[v])
     assert overlap <= 5.0 * max(1, len(done)) + 5.0, ivs
-    # The radio: a request heard directly came from within range.
-    for req, rid, who, via, d in _request_hearing_by_distance(out):
+    # The radio: a request heard directly came from within range; the ends of the strip are out
+    # of each other's range, and what reached them there came through the GCS's relay.
+    heard = _request_hearing_by_distance(out)
+    for req, rid, who, via, d in heard:
         if via == "direct":
             assert d <= RADIO_RANGE_M + 2.0, (req, rid, who, d)
+    far = [h for h in heard if h[4] > RADIO_RANGE_M + 2.0]
+    assert far and all(h[3] == "gcs" for h in far), heard
+    assert coop["offers_via_gcs"] >= 1
     assert met["network"]["sent"] > 0
     assert (out / "timeline.png").stat().st_size > 1000
