@@ -41,9 +41,10 @@ Deconfliction: two UAVs whose trackers hold the same target (estimates within
 ``dedup_radius_m``) do not both follow it. The one that took it up later yields
 (ties: the lower UAV id keeps it), unless it took it over from the other, or
 was sent for it (a handover or hand-along helper; an assist helper keeps it
-from its requester only); the one that handed a target over yields to its taker. A yielding UAV goes back to its search
-(command 'search': the mission layer ignores its tracker's setpoints), sends no
-'tracking' reports and is free to help, so a lost target always has helpers.
+from its requester only); the one that handed a target over yields to its
+taker. A yielding UAV goes back to its search (command 'search': the mission
+layer ignores its tracker's setpoints), sends no 'tracking' reports and is
+free to help, so a lost target always has helpers.
 
 Protocol (one request = (requester, request_id)):
 
