@@ -188,3 +188,49 @@ def test_mission_layer_step_without_an_autopilot_times_out():
     with MissionLayer(1, port, IdlePlan(), timeout_s=0.2) as ml:
         with pytest.raises(MissionLayerError, match=f"127.0.0.1:{port}"):
             ml.step(0)
+
+
+def test_tracking_plan_obeys_the_cooperative_layer():
+    """A tracked UAV's mission layer (TrackingPlan) against the real autopilot: with the cooperative
+    command 'search' it ignores its tracker's 'track' setpoints (another UAV holds the target) and
+    keeps searching in AUTO; a 'guided' velocity command (a hand-along helper's) is flown in GUIDED
+    at that velocity, not faster."""
+    from services.uav_agent.coop import Command
+    from services.uav_agent.mission_layer import TrackingPlan
+    from shared.messages import TrackerReport
+
+    sc = parse_scenario({"uavs": {"count": 1}, "seed": 3, "tracking": {"enabled": True},
+                         "mission": {"kind": "square", "altitude_m": 8.0, "square_side_m": 60.0, "speed_m_s": 4.0,
+                                     "hover_s": 1.0}})
+    s = Sitl(sc, ports=ports(), bind_host="127.0.0.1")
+    with s:
+        ml, ap = s.missions[1], s.autopilots[1]
+        plan = ml.plan
+        assert isinstance(plan, TrackingPlan)
+        assert s.run(lambda s: ml.phase == "mission", max_sim_s=60)
+
+        def report(s):
+            p = ap.sensors.position_m
+            ml.tracker = TrackerReport(
+                uav_id=1, tick=s.tick, sim_time_ns=s.sim_time_ns, status="tracking", guidance="track",
+                target_position_m=(p[0] + 8, p[1], 0.0), target_velocity_m_s=(0.0, 0.0, 0.0),
+                setpoint_position_m=(p[0] + 3, p[1], 8.0))
+            ml.coop = Command("search")
+            return False
+
+        s.run(report, max_sim_s=3.0)
+        assert plan.mode == "inner" and ap.mode == Mode.AUTO and plan.engagements == 0
+        speeds = []
+
+        def helper(s):
+            p = ap.sensors.position_m
+            ml.tracker = None
+            ml.coop = Command("guided", (float(p[0]), float(p[1]), 8.0), 0.0, 0.0, velocity_m_s=(3.0, 0.0, 0.0))
+            if plan.mode == "track":
+                speeds.append(math.hypot(*ap.sensors.velocity_m_s[:2]))
+            return False
+
+        s.run(helper, max_sim_s=10.0)
+        assert plan.engagements == 1 and ap.mode == Mode.GUIDED
+        steady = speeds[len(speeds) // 2:]
+        assert len(steady) > 100 and max(steady) < 3.4 and min(steady) > 2.6, (min(steady), max(steady))
