@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -47,11 +48,27 @@ def scenario(tmp: Path, n: int, duration: float, base_port: int) -> Path:
     return p
 
 
+CPU_LINE = re.compile(r"process CPU ([0-9.]+) us per tick")
+
+
+def cpu_per_tick_ms(out: Path) -> dict[str, float]:
+    """Process CPU [ms] per tick of each service, from the line each one logs at the end of the run
+    (world.log, uav<i>.log)."""
+    res = {}
+    for log in sorted((out / "logs").glob("*.log")):
+        m = CPU_LINE.findall(log.read_text(errors="replace"))
+        if m:
+            res[log.stem] = float(m[-1]) / 1e3
+    return res
+
+
 def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
     subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
                     "--agents-per-process", str(per_process)],
                    cwd=ROOT, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
-    return json.loads((out / "metrics.json").read_text())
+    met = json.loads((out / "metrics.json").read_text())
+    met["_cpu_ms"] = cpu_per_tick_ms(out)
+    return met
 
 
 def null_run(sc: Path, out: Path, n: int) -> dict:
@@ -114,6 +131,20 @@ def main() -> None:
               f"| {null['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
               f"{overhead / rtt50:>10.2f}x  {real['end_reason']}")
     print("\nbarrier/RTT: (state publish + UAV-phase wait) per tick with null agents, over the raw round trip p50")
+    cores = os.cpu_count() or 1
+    print(f"\nCPU per tick (each process's own figure), one agent process per UAV; {cores} cores:")
+    print(f"{'UAVs':>4} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} {'x tick wall / cores':>20}")
+    for n, real, _null, _k, _g in rows:
+        c = real.get("_cpu_ms", {})
+        agents = [v for k, v in c.items() if k.startswith("uav")]
+        world = c.get("world", float("nan"))
+        total = world + sum(agents)
+        wall = real["barrier"]["tick_wall_ms_p50"]
+        mean = sum(agents) / len(agents) if agents else float("nan")
+        print(f"{n:>4} {world:>6.2f}ms {mean:>8.2f}ms {sum(agents):>6.2f}ms {total:>6.2f}ms "
+              f"{total / (wall * cores):>19.2f}x")
+    print("(total CPU per tick over the cores' time per tick: near 1 means the run is CPU-bound; "
+          "RTF 10 at a 20 ms tick needs the total under 2 ms x cores)")
     print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9}  same digest as one per process")
     for n, real, _null, k, g in rows:
         b = g["barrier"]
