@@ -109,14 +109,24 @@ def test_handover_on_low_energy():
     assert f.events(1, "ack_received") and c2.role == "relieve" and c3.role == "search"
     # The relieving UAV flies to where its forward-looking camera (30 degrees) has the target
     # estimate (50, 50) at the image centre: 12 m up (2 m above the tracking altitude), 12 tan 30 m
-    # short of it on its own side, facing it, gimbal at the search pitch.
+    # short of it on its own side, facing it, gimbal at the search pitch; at its cruise speed
+    # (8 m/s), never faster (a velocity from where it is).
     cmd = c2.command
     assert cmd is not None and cmd.kind == "guided"
-    assert abs(cmd.position_m[2] - 12.0) < 1e-9 and cmd.gimbal_pitch_rad == math.radians(30.0)
-    dx, dy = 50.0 - cmd.position_m[0], 50.0 - cmd.position_m[1]
-    assert math.hypot(dx, dy) == pytest.approx(12.0 * math.tan(math.radians(30.0)), abs=0.3)
-    assert cmd.position_m[1] > 50.0  # UAV 2 came from the north-east
-    assert abs((math.atan2(dy, dx) - cmd.yaw_rad + math.pi) % (2 * math.pi) - math.pi) < 0.05
+    assert cmd.position_m == (100.0, 80.0, 12.0) and cmd.gimbal_pitch_rad == math.radians(30.0)
+    ex, ey = 50.0 - 100.0, 50.0 - 80.0
+    look = 12.0 * math.tan(math.radians(30.0))
+    goal = (50.0 - look * ex / math.hypot(ex, ey), 50.0 - look * ey / math.hypot(ex, ey))
+    vx, vy, _ = cmd.velocity_m_s
+    assert math.hypot(vx, vy) == pytest.approx(8.0)
+    # (towards the estimate predicted on at its 1 m/s: a little east of (50, 50))
+    assert math.atan2(vy, vx) == pytest.approx(math.atan2(goal[1] - 80.0, goal[0] - 100.0), abs=0.01)
+    assert abs((math.atan2(ey, ex) - cmd.yaw_rad + math.pi) % (2 * math.pi) - math.pi) < 0.05  # facing it
+    # Near that point it slows down: 0.8/s of the distance to go.
+    f.pos[2] = (goal[0] + 1.0, goal[1] + 0.5, 12.0)
+    f.run(0.02, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    vx, vy, _ = c2.command.velocity_m_s
+    assert math.hypot(vx, vy) == pytest.approx(0.8 * math.hypot(1.0, 0.5), rel=0.02)
     # UAV 2's tracker takes the target: handed over, UAV 1 goes home.
     f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
                                 fl.reports.__setitem__(2, report(2, fl.t_ns, True))))

@@ -81,6 +81,7 @@ from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
 
 _NS = 1_000_000_000
 OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
+FLY_TO_GAIN_PER_S = 0.8  # helpers' approach: velocity per metre to go [1/s] (capped at the cruise speed)
 HELPER_ACCEL_M_S2 = 2.5  # a hand-along helper's planned acceleration (the autopilot's WPNAV_ACCEL) [m/s^2]
 
 
@@ -508,7 +509,7 @@ class Cooperation:
         t = since - self._ring_s
         r, theta = self._spiral(t)
         px, py = goal[0] + (r + look) * math.cos(theta), goal[1] + (r + look) * math.sin(theta)
-        self.command = Command("guided", (px, py, cfg.altitude_m), theta + math.pi, cfg.camera_pitch_rad)
+        self.command = self._fly_to((px, py, cfg.altitude_m), position_m, theta + math.pi)
 
     def _outrun_distances(self, target_speed_m_s: float) -> tuple[float, float]:
         """(go, stop) [m]: a hand-along helper ahead of a target coming at ``target_speed_m_s`` starts
@@ -568,8 +569,18 @@ class Cooperation:
         d = math.hypot(dx, dy)
         yaw = math.atan2(dy, dx) if d > 1e-6 else 0.0
         ux, uy = (dx / d, dy / d) if d > 1e-6 else (1.0, 0.0)
-        return Command("guided", (goal[0] - look * ux, goal[1] - look * uy, altitude_m), yaw,
-                       self.cfg.camera_pitch_rad)
+        return self._fly_to((goal[0] - look * ux, goal[1] - look * uy, altitude_m), position_m, yaw)
+
+    def _fly_to(self, point: Vec3, position_m: Vec3, yaw_rad: float) -> Command:
+        """A 'guided' command towards ``point`` (its altitude as the height target) as a horizontal
+        velocity, FLY_TO_GAIN_PER_S of the distance, capped at the cruise speed (a position target
+        far away would let the autopilot's position controller fly faster than the cruise speed),
+        heading ``yaw_rad``, the camera at the search pitch."""
+        vmax = max(0.5, self.cfg.speed_m_s)
+        v = _clip_speed((FLY_TO_GAIN_PER_S * (point[0] - position_m[0]),
+                         FLY_TO_GAIN_PER_S * (point[1] - position_m[1]), 0.0), vmax)
+        return Command("guided", (position_m[0], position_m[1], point[2]), yaw_rad, self.cfg.camera_pitch_rad,
+                       velocity_m_s=v)
 
     def _spiral(self, t_s: float) -> tuple[float, float]:
         """(radius [m], angle [rad]) of an Archimedean spiral from the centre outward: the radius grows
