@@ -176,13 +176,14 @@ def _clip_speed(v: Vec3, vmax: float) -> Vec3:
 
 def path_coordinates(target_m: Vec3, velocity_m_s: Vec3, position_m: Vec3) -> tuple[float, float] | None:
     """(along, across) [m] of ``position_m`` relative to a target moving with ``velocity_m_s``: how far
-    ahead of it on its path (negative: behind) and how far to the side; None when it hardly moves."""
+    ahead of it on its path (negative: behind) and how far to the side (left positive); None when it
+    hardly moves."""
     s = math.hypot(velocity_m_s[0], velocity_m_s[1])
     if s < 0.5:
         return None
     ux, uy = velocity_m_s[0] / s, velocity_m_s[1] / s
     dx, dy = position_m[0] - target_m[0], position_m[1] - target_m[1]
-    return dx * ux + dy * uy, abs(dy * ux - dx * uy)
+    return dx * ux + dy * uy, dy * ux - dx * uy
 
 
 def predict(position_m: Vec3, velocity_m_s: Vec3, at_ns: int, now_ns: int, max_speed_m_s: float) -> Vec3:
@@ -291,7 +292,7 @@ class Cooperation:
         pc = path_coordinates(target_m, _clip_speed(velocity_m_s, self.cfg.target_max_speed_m_s), position_m)
         if pc is None:
             return None
-        along, across = pc
+        along, across = pc[0], abs(pc[1])
         v = math.hypot(*_clip_speed(velocity_m_s, self.cfg.target_max_speed_m_s)[:2])
         lead = self._outrun_distances(v)[1]
         if along <= lead or across / max(self.cfg.speed_m_s, 0.5) >= (along - lead) / v:
@@ -536,9 +537,7 @@ class Cooperation:
             self.command = self._look_at(goal, position_m, alt)
             return
         ux, uy = v[0] / s, v[1] / s
-        dx, dy = position_m[0] - goal[0], position_m[1] - goal[1]
-        along = dx * ux + dy * uy
-        across = dy * ux - dx * uy  # left of the path positive
+        along, across = path_coordinates(goal, v, position_m)
         if along < -(self._look_m(alt) + cfg.outrun_pass_m):
             # It got past and away before this UAV's tracker had it.
             self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id,
