@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 SCENARIO ?= scenarios/paper.yaml
 OUT ?= runs/default
 
-.PHONY: run test install install-test bench clean
+.PHONY: run test test-paper install install-test bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,10 @@ run: install
 
 test: install-test
 	MUJOCO_GL=egl $(PY) -m pytest -q
+
+# The paper scenario with every service on (about 50 min on 2 cores), outside the default run.
+test-paper: install-test
+	MUJOCO_GL=egl MTST_PAPER_RUN=1 $(PY) -m pytest -q tests/test_paper_run.py
 
 bench: install
 	$(PY) benchmarks/bench_lockstep.py

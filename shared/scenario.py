@@ -473,6 +473,10 @@ class Tracking(_Section):
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")
+    search_range_m: float = Field(
+        12.0, gt=0, le=500, description="Farthest ground range from the UAV at which a whole-frame scan (no "
+        "track yet) looks for the target and accepts a detection [m]; the shipped oblique cascade was trained on "
+        "targets 3-12 m ahead, and beyond that it fires on ground texture")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
     )

@@ -138,9 +138,17 @@ class Viz:
         true (white) boxes, (x, y, w, h) [px] (paper Fig. 8)."""
         if not self.rr:
             return
+        import cv2  # the tracker's dependency; this sink is used by other services too
+
         rr = self.rr
         base = f"camera/uav{uav_id}"
-        self.stream.log(f"{base}/image", rr.Image(np.ascontiguousarray(image_bgr[..., ::-1])))
+        # JPEG: a raw 640 x 480 frame is 0.9 MB, so nine cameras at 2 Hz filled 10 MB per simulated
+        # second; encoded it is about 30 KB (1 ms with OpenCV).
+        ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(image_bgr), [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if ok:
+            self.stream.log(f"{base}/image", rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
+        else:
+            self.stream.log(f"{base}/image", rr.Image(np.ascontiguousarray(image_bgr[..., ::-1])))
         for name, boxes, color in (("measured", list(detections), (40, 220, 40)),
                                    ("predicted", [predicted] if predicted else [], (60, 120, 255)),
                                    ("estimated", [estimated] if estimated else [], (230, 40, 40)),

@@ -20,6 +20,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import math  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from shared.scenario import parse_scenario  # noqa: E402
@@ -147,3 +148,27 @@ def test_nadir_cascade_false_positives_stay_rare(rendered):
     nadir = frames[:len(NADIR)] + [f for f, p in zip(frames[len(WITH_TARGET):], TARGET_FREE) if p[2] == 0.0]
     fps = [match_detections([d.box_px for d in det.detect(img, ctx)], gt)[1] for img, ctx, gt in nadir]
     assert sum(fps) <= len(nadir), fps
+
+
+def _feet_range_m(d, ctx):
+    from shared.camera import pixel_to_ground
+
+    x, y, w, h = d.box_px
+    g = pixel_to_ground(np.array([(x + w / 2.0, y + h)]), ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad,
+                        ctx.camera, 0.0)[0]
+    return float(np.hypot(g[0] - ctx.position_enu[0], g[1] - ctx.position_enu[1]))
+
+
+def test_whole_frame_scan_keeps_only_detections_within_the_search_range(rendered):
+    # tracking.search_range_m: the oblique targets stand 4.5-8 m ahead. Within 12 m they are found
+    # as before; a 3 m range drops them, and nothing a scan keeps stands beyond its range.
+    _, frames, _ = rendered
+    obl = frames[len(NADIR):len(WITH_TARGET)]
+    near = CascadeDetector(XML_OBLIQUE, min_neighbors=2, max_range_m=12.0)
+    short = CascadeDetector(XML_OBLIQUE, min_neighbors=2, max_range_m=3.0)
+    found = [match_detections([d.box_px for d in near.detect(img, ctx)], gt)[0] for img, ctx, gt in obl]
+    assert sum(found) >= 3, found
+    assert not any(match_detections([d.box_px for d in short.detect(img, ctx)], gt)[0] for img, ctx, gt in obl)
+    for det, limit in ((near, 12.0), (short, 3.0)):
+        for img, ctx, _ in frames[len(NADIR):]:
+            assert all(_feet_range_m(d, ctx) <= limit + 1e-6 for d in det.detect(img, ctx)), limit

@@ -140,7 +140,8 @@ class CascadeDetector(Detector):
     window scales whose window could just contain one of those boxes, widened
     by ``size_margin`` = (low, high) factors. Ground points farther than
     ``max_range_m`` horizontally (near the horizon of a tilted camera) are left
-    out. The image is converted to grey and, if ``equalize``, histogram-
+    out; a whole-frame scan looks only at the image rows that can hold a target
+    within that range and keeps only the detections standing within it. The image is converted to grey and, if ``equalize``, histogram-
     equalised. ``score`` is the number of raw windows merged into a detection
     (OpenCV's ``numDetections``).
     """
@@ -196,12 +197,41 @@ class CascadeDetector(Detector):
         boxes = self.expected_boxes_px(ctx)
         if not len(boxes):
             return None
+        return self._bounds(boxes)
+
+    def scan_region(self, ctx: FrameContext) -> tuple[tuple[int, int, int, int], tuple[tuple[int, int],
+                                                                                   tuple[int, int]]] | None:
+        """Where and at which sizes a whole-frame scan looks: the image rows (x, y, w, h) [px] that
+        can hold a target standing within ``max_range_m`` (the expected boxes under the sample grid,
+        widened by one grid row each way, so nothing at the range limit is cut) and the
+        :meth:`size_bounds`; None when no ground is in view within range."""
+        boxes = self.expected_boxes_px(ctx)
+        if not len(boxes):
+            return None
+        cam = ctx.camera
+        step = cam.height_px / self.grid[1]
+        y0 = max(0, int(math.floor(float(boxes[:, 1].min()) - step)))
+        y1 = min(cam.height_px, int(math.ceil(float((boxes[:, 1] + boxes[:, 3]).max()) + step)))
+        if y1 - y0 < 4:
+            return None
+        return (0, y0, cam.width_px, y1 - y0), self._bounds(boxes)
+
+    def _bounds(self, boxes: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
         w0, h0 = self.window_size_px
         scale = np.maximum(boxes[:, 2] / w0, boxes[:, 3] / h0)  # smallest window containing the box
         s_lo = max(float(scale.min()) * self.size_margin[0], 1.0)
         s_hi = max(float(scale.max()) * self.size_margin[1], s_lo)
         return ((int(math.floor(w0 * s_lo)), int(math.floor(h0 * s_lo))),
                 (int(math.ceil(w0 * s_hi)), int(math.ceil(h0 * s_hi))))
+
+    def _within_range(self, dets: list[Detection], ctx: FrameContext) -> list[Detection]:
+        """The whole-frame detections whose feet (the box's bottom centre) stand on the ground
+        within ``max_range_m`` of the camera: beyond it a cascade trained on nearer views fires on
+        ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead)."""
+        feet = np.array([(d.box_px[0] + d.box_px[2] / 2.0, d.box_px[1] + d.box_px[3]) for d in dets])
+        g = pixel_to_ground(feet, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera, 0.0)
+        rng = np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1])
+        return [d for d, r in zip(dets, rng) if np.isfinite(r) and r <= self.max_range_m]
 
     def window_bounds(self, window: SearchWindow) -> tuple[tuple[int, int], tuple[int, int]]:
         """(minSize, maxSize) for a search window: the expected box's smallest containing window
@@ -231,15 +261,19 @@ class CascadeDetector(Detector):
             grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
             ox, oy = x0, y0
         else:
-            bounds = self.size_bounds(ctx)
-            if bounds is None:
+            region = self.scan_region(ctx)
+            if region is None:
                 return []
-            min_size, max_size = bounds
+            (x0, y0, ww, wh), (min_size, max_size) = region
+            grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
+            ox, oy = x0, y0
         rects, counts = self._clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
                                                     minNeighbors=self.min_neighbors,
                                                     minSize=min_size, maxSize=max_size)
         out = [Detection((float(x + ox), float(y + oy), float(w), float(h)), float(n))
                for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]
+        if window is None and out:
+            out = self._within_range(out, ctx)
         out.sort(key=lambda d: (-d.score, d.box_px))  # deterministic order, best first
         return out
 

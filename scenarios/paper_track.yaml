@@ -1,0 +1,42 @@
+# The paper's scenario with everything on (issues 5 and 6): 9 UAVs sweep a 1000 x 1000 m region
+# at 10 m and 8 m/s with the paper's camera (640 x 480, 2.0 rad, 30 frames/s) while a pedestrian
+# walks in a park where three sub-areas meet; every UAV carries a tracker, every message goes
+# through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
+# that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
+# 58 % charge, so after about two minutes of tracking its flight time left, less the way home,
+# falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
+# takes the track over, and it returns home and lands with charge left. The run ends at
+# timing.duration_s, before the sweeps do (the trackers make it compute-bound: README, Tracking).
+name: paper_track
+seed: 7
+home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+uavs:
+  count: 9
+  layout: {kind: grid, spacing_m: 8.0, origin_m: [0.0, 0.0]}
+  mavlink_base_port: 14560
+  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.58]
+timing:
+  sync_period_ms: 20
+  physics_rate_hz: 500
+  mission_rate_hz: 10
+  duration_s: 420
+mission:
+  kind: search
+  altitude_m: 10
+  speed_m_s: 8
+# The search camera looks 30 degrees forward: the shipped cascades find the upright figure of an
+# oblique view far better than the figure seen from straight above (README, Detection).
+camera: {hfov_rad: 2.0, width_px: 640, height_px: 480, fps: 30, gimbal_pitch_deg: 30}
+search:
+  region_m: [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]
+  planner: coverage
+  overlap: 0.08
+network: {backend: netem}
+tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5}
+cooperation: {enabled: true, handover_reserve_s: 150}
+geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
+targets:
+  - motion: random_waypoints
+    start_m: [325.0, 360.0]
+    speed_m_s: 1.4
+    area_m: [[290.0, 330.0], [360.0, 430.0]]

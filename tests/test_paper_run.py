@@ -1,0 +1,93 @@
+"""The paper's scenario with every service on (scenarios/paper_track.yaml): search, detection,
+tracking for two minutes and a forced low-battery handover among 9 UAVs over the emulated radio.
+
+It takes about 50 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so it
+runs only when asked for: ``MTST_PAPER_RUN=1 pytest tests/test_paper_run.py`` (``make test-paper``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from tests.test_run import run_to_end, write_scenario
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
+    os.environ.get("MTST_PAPER_RUN") != "1",
+    reason="the paper run takes about 50 min on 2 cores: MTST_PAPER_RUN=1 (make test-paper) runs it")]
+
+FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 58 % charge
+FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
+
+
+def _frames(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def _box(r, which):
+    return None if not r[f"{which}_x"] else tuple(float(r[f"{which}_{k}"]) for k in "xywh")
+
+
+def _iou(a, b) -> float:
+    if a is None or b is None:
+        return 0.0
+    w = min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0])
+    h = min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1])
+    inter = max(0.0, w) * max(0.0, h)
+    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def test_paper_scenario_search_track_and_hand_over(tmp_path):
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "paper", base="paper_track"), out, timeout=3600)
+    check_paper_run(met, out)
+
+
+def check_paper_run(met: dict, out) -> None:
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    assert met["uavs"] == 9
+    det, trk = met["detection"][str(FINDER)], met["tracking"][str(FINDER)]
+    # Detected during the search (the first detection, while the UAV still flew its lanes).
+    assert det["time_to_first_detection_s"] is not None, det
+    assert trk["time_to_first_confirmation_s"] is not None, trk
+    coop = met["coop"]
+    ho = coop["handover"]
+    assert ho["attempted"] >= 1 and ho["succeeded"] >= 1, json.dumps(coop["requests"], indent=1)
+    first = next(h for h in ho["list"] if h["outcome"] == "handed_over")
+    assert first["requester"] == FINDER and first["gap_s"] <= 5.0, first
+    # The finder tracked the target for at least 120 s before it handed it over, and the track met
+    # issue 5's figures against the ground truth over that time.
+    rows = _frames(out / f"camera_frames_uav{FINDER}.csv")
+    hits = [r for r in rows if _iou(_box(r, "meas"), _box(r, "gt")) >= 0.5]
+    assert hits, "the finder never detected the target"
+    t_det = float(hits[0]["sim_time_s"])
+    t_hand = float(first["closed_s"])
+    assert t_hand - t_det >= 120.0, (t_det, t_hand)
+    # Continuity as metrics.json counts it (target in view and the track confirmed), from the
+    # first detection to the handover.
+    span = [r for r in rows if t_det <= float(r["sim_time_s"]) <= t_hand]
+    continuity = sum(1 for r in span if r["gt_x"] and r["confirmed"] == "1") / len(span)
+    assert continuity >= 0.95, continuity
+    assert trk["estimated_vs_gt_precision_at_20px"] >= 0.9, trk
+    assert trk["estimated_vs_gt_success_auc"] >= 0.6, trk
+    assert trk["world_rmse_m"] <= 1.5, trk
+    # No false track anywhere in the fleet: every confirmed estimate lies on the target.
+    for uid in range(1, 10):
+        for r in _frames(out / f"camera_frames_uav{uid}.csv"):
+            if r["confirmed"] == "1" and r["est_e"] and r["true_e"]:
+                d = np.hypot(float(r["est_e"]) - float(r["true_e"]), float(r["est_n"]) - float(r["true_n"]))
+                assert d <= FALSE_TRACK_M, (uid, r)
+    # Tracking went on with the relieving UAV; the finder landed at home with charge left.
+    assert coop["in_view_s_by_uav"][str(first["by"])] >= 20.0, coop["in_view_s_by_uav"]
+    assert coop["energy"][str(FINDER)]["soc_final"] > 0.10, coop["energy"]
+    with np.load(out / "trajectory.npz") as z:
+        start, end = z["uav_pos"][0, FINDER - 1], z["uav_pos"][-1, FINDER - 1]
+    assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (start, end)
+    # Everything went through the emulated radio; the GCS heard the detection.
+    assert met["network"]["sent"] > 0
+    assert met["gcs"]["detections"]["reports"] >= 1
