@@ -3,7 +3,7 @@
 # walks in a park where three sub-areas meet; every UAV carries a tracker, every message goes
 # through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
 # that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
-# 58 % charge, so after about two minutes of tracking its flight time left, less the way home,
+# 60 % charge, so after about two minutes of tracking its flight time left, less the way home,
 # falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
 # takes the track over, and it returns home and lands with charge left. The run ends at
 # timing.duration_s, before the sweeps do (the trackers make it compute-bound: README, Tracking).
@@ -14,7 +14,7 @@ uavs:
   count: 9
   layout: {kind: grid, spacing_m: 8.0, origin_m: [0.0, 0.0]}
   mavlink_base_port: 14560
-  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.58]
+  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.60]
 timing:
   sync_period_ms: 20
   physics_rate_hz: 500
@@ -32,7 +32,10 @@ search:
   planner: coverage
   overlap: 0.08
 network: {backend: netem}
-tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5}
+# At 8 m/s the walking figure stays detectable for well under a second of a pass (measured: UAV 5
+# found it in 11 of 14 frames over 0.38 s, 12-9 m ahead, then lost it as the view steepened), so a
+# candidate is confirmed from 0.3 s on instead of 0.5 s.
+tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3}
 cooperation: {enabled: true, handover_reserve_s: 150}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:

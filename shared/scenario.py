@@ -473,6 +473,10 @@ class Tracking(_Section):
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")
+    confirm_min_age_s: float = Field(
+        0.5, gt=0, le=10, description="A candidate (tentative track) is confirmed only once this old, besides its "
+        "M-of-N hits [s]: clutter can pass M-of-N at 30 frames/s within a third of a second; a fast UAV sees a "
+        "target in its search view for little longer")
     search_range_m: float = Field(
         12.0, gt=0, le=500, description="Farthest ground range from the UAV at which a whole-frame scan (no "
         "track yet) looks for the target and accepts a detection [m]; the shipped oblique cascade was trained on "

@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     os.environ.get("MTST_PAPER_RUN") != "1",
     reason="the paper run takes about 50 min on 2 cores: MTST_PAPER_RUN=1 (make test-paper) runs it")]
 
-FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 58 % charge
+FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 60 % charge
 FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
 
 

@@ -133,7 +133,8 @@ class OnboardTracker:
         self.detector = detector
         self.camera = sc.camera.model()
         t = sc.tracking
-        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s)), target_extent(sc))
+        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s),
+                                                     confirm_min_age_s=t.confirm_min_age_s), target_extent(sc))
         self.guidance = TrackingGuidance(GuidanceConfig(
             altitude_m=t.altitude_m or sc.mission.altitude_m, standoff_m=t.standoff_m,
             max_speed_mps=t.max_speed_m_s, lost_after_s=t.lost_after_s))
