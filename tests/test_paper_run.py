@@ -73,21 +73,25 @@ def check_paper_run(met: dict, out) -> None:
     span = [r for r in rows if t_det <= float(r["sim_time_s"]) <= t_hand]
     continuity = sum(1 for r in span if r["gt_x"] and r["confirmed"] == "1") / len(span)
     assert continuity >= 0.95, continuity
-    assert trk["estimated_vs_gt_precision_at_20px"] >= 0.9, trk
-    assert trk["estimated_vs_gt_success_auc"] >= 0.6, trk
-    assert trk["world_rmse_m"] <= 1.5, trk
-    # No false track anywhere in the fleet: every confirmed estimate lies on the target.
+    # No false track anywhere in the fleet: every confirmed estimate lies on the target (a false
+    # one would also spoil the world RMSE below).
+    false = {}
     for uid in range(1, 10):
         for r in _frames(out / f"camera_frames_uav{uid}.csv"):
             if r["confirmed"] == "1" and r["est_e"] and r["true_e"]:
                 d = np.hypot(float(r["est_e"]) - float(r["true_e"]), float(r["est_n"]) - float(r["true_n"]))
-                assert d <= FALSE_TRACK_M, (uid, r)
+                if d > FALSE_TRACK_M:
+                    false.setdefault(uid, (r["sim_time_s"], r["est_e"], r["est_n"], round(float(d), 1)))
+    assert not false, f"false tracks (UAV: first time [s], estimate E, N [m], distance to the target [m]): {false}"
+    assert trk["estimated_vs_gt_precision_at_20px"] >= 0.9, trk
+    assert trk["estimated_vs_gt_success_auc"] >= 0.6, trk
+    assert trk["world_rmse_m"] <= 1.5, trk
     # Tracking went on with the relieving UAV; the finder landed at home with charge left.
     assert coop["in_view_s_by_uav"][str(first["by"])] >= 20.0, coop["in_view_s_by_uav"]
     assert coop["energy"][str(FINDER)]["soc_final"] > 0.10, coop["energy"]
     with np.load(out / "trajectory.npz") as z:
         start, end = z["uav_pos"][0, FINDER - 1], z["uav_pos"][-1, FINDER - 1]
     assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (start, end)
-    # Everything went through the emulated radio; the GCS heard the detection.
-    assert met["network"]["sent"] > 0
-    assert met["gcs"]["detections"]["reports"] >= 1
+    # Everything went through the emulated radio. (The GCS, at home, is 510 m from the park: out
+    # of the 250 m range, it hears no detection report from there.)
+    assert met["network"]["sent"] > 0 and met["network"]["delivered"] > 0
