@@ -39,7 +39,7 @@ run: install
 test: install-test
 	MUJOCO_GL=egl $(PY) -m pytest -q
 
-# The paper scenario with every service on (about 50 min on 2 cores), outside the default run.
+# The paper scenario with every service on (about 40 min on 2 cores), outside the default run.
 test-paper: install-test
 	MUJOCO_GL=egl MTST_PAPER_RUN=1 $(PY) -m pytest -q tests/test_paper_run.py
 

@@ -6,7 +6,7 @@
 # 60 % charge, so after about two minutes of tracking its flight time left, less the way home,
 # falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
 # takes the track over, and it returns home and lands with charge left. The run ends at
-# timing.duration_s, before the sweeps do (the trackers make it compute-bound: README, Tracking).
+# timing.duration_s, before the sweeps do (nine cameras make it compute-bound: README, Detection and tracking).
 name: paper_track
 seed: 7
 home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
