@@ -35,7 +35,10 @@ network: {backend: netem}
 # At 8 m/s the walking figure stays detectable for well under a second of a pass (measured: UAV 5
 # found it in 11 of 14 frames over 0.38 s, 12-9 m ahead, then lost it as the view steepened), so a
 # candidate is confirmed from 0.3 s on instead of 0.5 s.
-tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3}
+# Without a track the detector looks only within 12 m (the oblique cascade's training band): farther
+# out on this open grass it confirmed two false tracks, 13 and 17 m ahead.
+tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
+           search_range_m: 12}
 cooperation: {enabled: true, handover_reserve_s: 150}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:

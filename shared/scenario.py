@@ -477,10 +477,11 @@ class Tracking(_Section):
         0.5, gt=0, le=10, description="A candidate (tentative track) is confirmed only once this old, besides its "
         "M-of-N hits [s]: clutter can pass M-of-N at 30 frames/s within a third of a second; a fast UAV sees a "
         "target in its search view for little longer")
-    search_range_m: float = Field(
-        12.0, gt=0, le=500, description="Farthest ground range from the UAV at which a whole-frame scan (no "
-        "track yet) looks for the target and accepts a detection [m]; the shipped oblique cascade was trained on "
-        "targets 3-12 m ahead, and beyond that it fires on ground texture")
+    search_range_m: float | None = Field(
+        None, gt=0, le=500, description="Farthest ground range from the UAV at which a whole-frame scan (no "
+        "track yet) looks for the target and accepts a detection [m]; None: the whole image. The shipped oblique "
+        "cascade was trained on targets 3-12 m ahead; beyond that it can fire on open ground texture (the paper "
+        "scenario), but near the top of the wide image it also finds real targets 20-45 m away (coop_handover)")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
     )

@@ -164,8 +164,8 @@ def test_whole_frame_scan_keeps_only_detections_within_the_search_range(rendered
     # as before; a 3 m range drops them, and nothing a scan keeps stands beyond its range.
     _, frames, _ = rendered
     obl = frames[len(NADIR):len(WITH_TARGET)]
-    near = CascadeDetector(XML_OBLIQUE, min_neighbors=2, max_range_m=12.0)
-    short = CascadeDetector(XML_OBLIQUE, min_neighbors=2, max_range_m=3.0)
+    near = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0)
+    short = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=3.0)
     found = [match_detections([d.box_px for d in near.detect(img, ctx)], gt)[0] for img, ctx, gt in obl]
     assert sum(found) >= 3, found
     assert not any(match_detections([d.box_px for d in short.detect(img, ctx)], gt)[0] for img, ctx, gt in obl)

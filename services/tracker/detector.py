@@ -140,15 +140,17 @@ class CascadeDetector(Detector):
     window scales whose window could just contain one of those boxes, widened
     by ``size_margin`` = (low, high) factors. Ground points farther than
     ``max_range_m`` horizontally (near the horizon of a tilted camera) are left
-    out; a whole-frame scan looks only at the image rows that can hold a target
-    within that range and keeps only the detections standing within it. The image is converted to grey and, if ``equalize``, histogram-
+    out. With ``search_range_m`` a whole-frame scan looks only at the image rows
+    that can hold a target within that range and keeps only the detections
+    standing within it. The image is converted to grey and, if ``equalize``, histogram-
     equalised. ``score`` is the number of raw windows merged into a detection
     (OpenCV's ``numDetections``).
     """
 
     def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
                  extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
-                 equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7)):
+                 equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7),
+                 search_range_m: float | None = None):
         path = Path(xml_path)
         if not path.is_file():
             raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
@@ -161,6 +163,8 @@ class CascadeDetector(Detector):
             raise ValueError(f"size_margin={size_margin!r} must be (low, high) with 0 < low <= 1 <= high")
         if not max_range_m > 0.0:
             raise ValueError(f"max_range_m={max_range_m!r} must be positive [m]")
+        if search_range_m is not None and not search_range_m > 0.0:
+            raise ValueError(f"search_range_m={search_range_m!r} must be positive [m] or None")
         if len(grid) != 2 or min(grid) < 2:
             raise ValueError(f"grid={grid!r} must be (columns, rows), each >= 2")
         try:
@@ -177,17 +181,20 @@ class CascadeDetector(Detector):
         self.size_margin = (lo, hi)
         self.equalize = bool(equalize)
         self.max_range_m = float(max_range_m)
+        self.search_range_m = None if search_range_m is None else float(search_range_m)
         self.grid = (int(grid[0]), int(grid[1]))
 
-    def expected_boxes_px(self, ctx: FrameContext) -> np.ndarray:
-        """Boxes (k, 4) [px] of the target on the ground under the sample grid (valid ones only)."""
+    def expected_boxes_px(self, ctx: FrameContext, range_m: float | None = None) -> np.ndarray:
+        """Boxes (k, 4) [px] of the target on the ground under the sample grid (valid ones only),
+        within ``range_m`` (default ``max_range_m``)."""
         cam = ctx.camera
         u = (np.arange(self.grid[0]) + 0.5) * cam.width_px / self.grid[0]
         v = (np.arange(self.grid[1]) + 0.5) * cam.height_px / self.grid[1]
         uv = np.array([(a, b) for b in v for a in u])
         g = pixel_to_ground(uv, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, cam, 0.0)
         ok = ~np.isnan(g).any(axis=1)
-        ok &= np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1]) <= self.max_range_m
+        rng = self.max_range_m if range_m is None else range_m
+        ok &= np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1]) <= rng
         boxes = self.extent.boxes_px(g[ok, :2], ctx) if ok.any() else np.empty((0, 4))
         return boxes[~np.isnan(boxes).any(axis=1)]
 
@@ -201,11 +208,11 @@ class CascadeDetector(Detector):
 
     def scan_region(self, ctx: FrameContext) -> tuple[tuple[int, int, int, int], tuple[tuple[int, int],
                                                                                    tuple[int, int]]] | None:
-        """Where and at which sizes a whole-frame scan looks: the image rows (x, y, w, h) [px] that
-        can hold a target standing within ``max_range_m`` (the expected boxes under the sample grid,
-        widened by one grid row each way, so nothing at the range limit is cut) and the
-        :meth:`size_bounds`; None when no ground is in view within range."""
-        boxes = self.expected_boxes_px(ctx)
+        """Where and at which sizes a whole-frame scan with ``search_range_m`` looks: the image rows
+        (x, y, w, h) [px] that can hold a target standing within that range (the expected boxes under
+        the sample grid, widened by one grid row each way, so nothing at the range limit is cut) and
+        the window sizes for those boxes; None when no ground is in view within range."""
+        boxes = self.expected_boxes_px(ctx, self.search_range_m)
         if not len(boxes):
             return None
         cam = ctx.camera
@@ -226,12 +233,12 @@ class CascadeDetector(Detector):
 
     def _within_range(self, dets: list[Detection], ctx: FrameContext) -> list[Detection]:
         """The whole-frame detections whose feet (the box's bottom centre) stand on the ground
-        within ``max_range_m`` of the camera: beyond it a cascade trained on nearer views fires on
-        ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead)."""
+        within ``search_range_m`` of the camera: beyond it a cascade trained on nearer views can
+        fire on ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead)."""
         feet = np.array([(d.box_px[0] + d.box_px[2] / 2.0, d.box_px[1] + d.box_px[3]) for d in dets])
         g = pixel_to_ground(feet, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera, 0.0)
         rng = np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1])
-        return [d for d, r in zip(dets, rng) if np.isfinite(r) and r <= self.max_range_m]
+        return [d for d, r in zip(dets, rng) if np.isfinite(r) and r <= self.search_range_m]
 
     def window_bounds(self, window: SearchWindow) -> tuple[tuple[int, int], tuple[int, int]]:
         """(minSize, maxSize) for a search window: the expected box's smallest containing window
@@ -260,6 +267,11 @@ class CascadeDetector(Detector):
                 return []
             grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
             ox, oy = x0, y0
+        elif self.search_range_m is None:
+            bounds = self.size_bounds(ctx)
+            if bounds is None:
+                return []
+            min_size, max_size = bounds
         else:
             region = self.scan_region(ctx)
             if region is None:
@@ -272,7 +284,7 @@ class CascadeDetector(Detector):
                                                     minSize=min_size, maxSize=max_size)
         out = [Detection((float(x + ox), float(y + oy), float(w), float(h)), float(n))
                for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]
-        if window is None and out:
+        if window is None and out and self.search_range_m is not None:
             out = self._within_range(out, ctx)
         out.sort(key=lambda d: (-d.score, d.box_px))  # deterministic order, best first
         return out

@@ -91,14 +91,14 @@ def make_detector(sc: Scenario) -> Detector:
         paths[which] = path
     mn, rng = sc.tracking.min_neighbors, sc.tracking.search_range_m
     ext = target_extent(sc)
-    nadir = (CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext, max_range_m=rng)
+    nadir = (CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext, search_range_m=rng)
              if paths["cascade"] is not None else None)
     if paths["cascade_oblique"] is None:
         if nadir is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         return nadir
     return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext,
-                                                        max_range_m=rng),
+                                                        search_range_m=rng),
                                  math.radians(sc.tracking.oblique_from_deg))
 
 
