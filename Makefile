@@ -41,7 +41,7 @@ test: install-test
 
 # The paper scenario with every service on (about 40 min on 2 cores), outside the default run.
 test-paper: install-test
-	MUJOCO_GL=egl MTST_PAPER_RUN=1 $(PY) -m pytest -q tests/test_paper_run.py
+	MUJOCO_GL=egl $(PY) -m pytest -q -m paper tests/test_paper_run.py
 
 bench: install
 	$(PY) benchmarks/bench_lockstep.py

@@ -1,24 +1,21 @@
 """The paper's scenario with every service on (scenarios/paper_track.yaml): search, detection,
 tracking for two minutes and a forced low-battery handover among 9 UAVs over the emulated radio.
 
-It takes about 40 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so it
-runs only when asked for: ``MTST_PAPER_RUN=1 pytest tests/test_paper_run.py`` (``make test-paper``).
+It takes about 40 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so the
+default test run deselects it (marker ``paper``); ``make test-paper`` (``pytest -m paper``) runs it.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import os
 
 import numpy as np
 import pytest
 
 from tests.test_run import run_to_end, write_scenario
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(
-    os.environ.get("MTST_PAPER_RUN") != "1",
-    reason="the paper run takes about 40 min on 2 cores: MTST_PAPER_RUN=1 (make test-paper) runs it")]
+pytestmark = [pytest.mark.slow, pytest.mark.paper]
 
 FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 60 % charge
 FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
