@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 
+from services.tracker.metrics import iou
 from tests.test_run import run_to_end, write_scenario
 
 pytestmark = [pytest.mark.slow, pytest.mark.paper]
@@ -28,15 +29,6 @@ def _frames(path):
 
 def _box(r, which):
     return None if not r[f"{which}_x"] else tuple(float(r[f"{which}_{k}"]) for k in "xywh")
-
-
-def _iou(a, b) -> float:
-    if a is None or b is None:
-        return 0.0
-    w = min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0])
-    h = min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1])
-    inter = max(0.0, w) * max(0.0, h)
-    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
 
 
 def test_paper_scenario_search_track_and_hand_over(tmp_path):
@@ -60,7 +52,7 @@ def check_paper_run(met: dict, out) -> None:
     # The finder tracked the target for at least 120 s before it handed it over, and the track met
     # issue 5's figures against the ground truth over that time.
     rows = _frames(out / f"camera_frames_uav{FINDER}.csv")
-    hits = [r for r in rows if _iou(_box(r, "meas"), _box(r, "gt")) >= 0.5]
+    hits = [r for r in rows if iou(_box(r, "meas"), _box(r, "gt")) >= 0.5]
     assert hits, "the finder never detected the target"
     t_det = float(hits[0]["sim_time_s"])
     t_hand = float(first["closed_s"])
