@@ -481,7 +481,7 @@ class Tracking(_Section):
         None, gt=0, le=500, description="Farthest ground range from the UAV at which a whole-frame scan (no "
         "track yet) looks for the target and accepts a detection [m]; None: the whole image. The shipped oblique "
         "cascade was trained on targets 3-12 m ahead; beyond that it can fire on open ground texture (the paper "
-        "scenario), but near the top of the wide image it also finds real targets 20-45 m away (coop_handover)")
+        "scenario), but near the top of the wide image it also finds real targets 20-47 m away (coop_handover)")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
     )
