@@ -36,9 +36,12 @@ network: {backend: netem}
 # found it in 11 of 14 frames over 0.38 s, 12-9 m ahead, then lost it as the view steepened), so a
 # candidate is confirmed from 0.3 s on instead of 0.5 s.
 # Without a track the detector looks only within 12 m (the oblique cascade's training band): farther
-# out on this open grass it confirmed two false tracks, 13 and 17 m ahead.
+# out on this open grass it confirmed two false tracks, 13 and 17 m ahead. Within 12 m it still
+# confirmed three, on spots of the grass texture; the verifier (a second look at each box's shape and
+# colour, services/tracker/verifier.py) rejects all the cascade's false detections on this scene's
+# grass in 800 test views and keeps every true one (services/tracker/data/README.md).
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
-           search_range_m: 12}
+           search_range_m: 12, verifier: services/tracker/data/target_verifier.npz}
 cooperation: {enabled: true, handover_reserve_s: 150}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:

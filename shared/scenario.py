@@ -482,6 +482,11 @@ class Tracking(_Section):
         "track yet) looks for the target and accepts a detection [m]; None: the whole image. The shipped oblique "
         "cascade was trained on targets 3-12 m ahead; beyond that it can fire on open ground texture (the paper "
         "scenario), but near the top of the wide image it also finds real targets 20-47 m away (coop_handover)")
+    verifier: str | None = Field(
+        None, description="Detection verifier model (.npz, services/tracker/training/train_verifier.py) that a "
+        "whole-frame scan's detections of the oblique view must also pass: a linear classifier on each box's shape "
+        "and colour, against false detections on ground texture; relative to the repository root or absolute; "
+        "None: the cascade alone")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
     )

@@ -52,6 +52,7 @@ from services.tracker.detector import (CascadeDetector, Detector, FrameContext, 
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
 from services.tracker.metrics import FrameRecord, evaluate_tracking, write_frames_csv, write_plots
+from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
 log = logging.getLogger("mtst.tracker")
 
@@ -82,7 +83,9 @@ def target_extent(sc: Scenario) -> TargetExtent:
 
 def make_detector(sc: Scenario) -> Detector:
     """The scenario's detector: ``tracking.cascade`` alone, or with ``tracking.cascade_oblique`` the
-    pair switched by gimbal pitch (:class:`ViewSwitchingDetector`), sized for :func:`target_extent`."""
+    pair switched by gimbal pitch (:class:`ViewSwitchingDetector`), sized for :func:`target_extent`;
+    with ``tracking.verifier`` the oblique view's detector (or the single one) is verified
+    (:class:`services.tracker.verifier.VerifiedDetector`)."""
     paths = {}
     for which in ("cascade", "cascade_oblique"):
         path = cascade_path(sc, which)
@@ -96,10 +99,23 @@ def make_detector(sc: Scenario) -> Detector:
     if paths["cascade_oblique"] is None:
         if nadir is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
-        return nadir
-    return ViewSwitchingDetector(nadir, CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext,
-                                                        search_range_m=rng),
-                                 math.radians(sc.tracking.oblique_from_deg))
+        return _verified(sc, nadir)
+    oblique = CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext, search_range_m=rng)
+    return ViewSwitchingDetector(nadir, _verified(sc, oblique), math.radians(sc.tracking.oblique_from_deg))
+
+
+def _verified(sc: Scenario, det: Detector) -> Detector:
+    """``det`` behind the scenario's ``tracking.verifier``, if any (:class:`VerifiedDetector`)."""
+    value = sc.tracking.verifier
+    if not value:
+        return det
+    path = Path(value) if Path(value).is_absolute() else ROOT / value
+    if not path.is_file():
+        raise FileNotFoundError(f"tracking.verifier={value!r}: no such file ({path})")
+    try:
+        return VerifiedDetector(det, BoxVerifier(path))
+    except ValueError as exc:
+        raise ValueError(f"tracking.verifier={value!r}: {exc}") from exc
 
 
 def search_window(tracker: TargetTracker, now_ns: int, ctx: FrameContext) -> SearchWindow | None:

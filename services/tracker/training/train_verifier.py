@@ -1,0 +1,327 @@
+"""Train and evaluate the detection verifier (:mod:`services.tracker.verifier`) on the project's renders.
+
+Samples: the oblique cascade (``services/tracker/data/target_cascade_oblique.xml``,
+as :func:`services.tracker.service.make_detector` builds it, ``search_range_m``
+``--range`` m) runs with ``min_neighbors`` 1 on views of the training
+distribution of that cascade (:mod:`make_dataset`'s ``oblique`` family: UAV at
+8-15 m, gimbal 20-60 deg, any heading, random scenes: grass texture, ground
+marks, trees, buildings, pedestrians of random size and clothing):
+
+* frames with a target 3-12 m ahead: its detections overlapping the true box
+  at IoU >= 0.3 are positives; those not touching it are negatives (in between:
+  left out);
+* as many target-free frames: every detection is a negative.
+
+Each sample keeps the cascade's merged-window count ``n``. OpenCV keeps a group
+of windows only when it has more than ``min_neighbors``: mined with 1, the
+samples have ``n >= 2``; the tracker (``tracking.min_neighbors`` 2) keeps
+``n >= 3``, so the reported rates count those. Training uses all (the groups of
+two are near misses, as hard as negatives come). A logistic regression (L2, ``--c``; scipy L-BFGS, deterministic) is
+fitted on the standardised features of the training scenes; the threshold is
+the highest that keeps ``--recall`` of the validation scenes' positives
+(a fifth of the scenes, not trained on).
+
+Evaluation, on scenes of ``--heldout-seed`` (other textures, objects, colours,
+poses) and on the paper scenario's own scene (``--scenario``, default
+``scenarios/paper_track.yaml``: its grass, at its search pose: mission altitude,
+the scenario's gimbal pitch, axis-aligned headings as on the coverage lanes,
+anywhere in the search region; its target, walking 3-12 m ahead, in half the
+frames): recall of the frames with the target (a detection at IoU >= 0.3) and
+false positives per frame, cascade alone and with the verifier; and the
+verifier's cost per detection.
+
+Usage::
+
+    python services/tracker/training/train_verifier.py --out build/verifier \
+        [--scenes 30 --frames 60 --seed 11 --heldout-seed 12] [--dest services/tracker/data/target_verifier.npz]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+ROOT = Path(__file__).resolve().parents[3]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
+
+from shared.messages import TargetTruth  # noqa: E402
+from shared.scenario import load_scenario  # noqa: E402
+from services.tracker.detector import CascadeDetector, FrameContext  # noqa: E402
+from services.tracker.metrics import iou  # noqa: E402
+from services.tracker.render import SceneRenderer  # noqa: E402
+from services.tracker.service import ROOT as _REPO, target_extent  # noqa: E402
+from services.tracker.verifier import CONTEXT, PATCH, BoxVerifier, features, patch  # noqa: E402
+from services.tracker.training.make_dataset import (  # noqa: E402
+    Pose, SceneSampler, _scene_seeds, box_inside, sample_pose, sample_view, scene_scenario)
+
+CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
+ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
+POS_IOU, NEG_IOU = 0.3, 0.05
+RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
+
+
+def _detect(det: CascadeDetector, img: np.ndarray, xyz, yaw: float, pitch: float, cam) -> list:
+    ctx = FrameContext(sim_time_ns=0, position_enu=xyz, yaw_rad=yaw, gimbal_pitch_rad=pitch, camera=cam)
+    return det.detect(img, ctx)
+
+
+def _label(dets, box) -> list[int]:
+    """1 positive, 0 negative, -1 ambiguous, per detection, against the true box (None: no target)."""
+    if box is None:
+        return [0] * len(dets)
+    out = []
+    for d in dets:
+        o = iou(d.box_px, box)
+        out.append(1 if o >= POS_IOU else (0 if o < NEG_IOU else -1))
+    return out
+
+
+def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print) -> dict:
+    """Samples from ``n_scenes`` random scenes: ``frames`` target frames and as many target-free ones
+    per scene. Returns arrays X (features), y (label), n (merged windows), scene (index), frame
+    (global index), with_target (per frame)."""
+    rng = np.random.default_rng([seed, 0x7E5F])
+    X, y, n, scene, frame = [], [], [], [], []
+    with_target = []
+    t0 = time.time()
+    for k, sseed in enumerate(_scene_seeds(seed, n_scenes)):
+        s = SceneSampler(scene_scenario(sseed, rng))
+        det = CascadeDetector(CASCADE, min_neighbors=1, search_range_m=range_m)
+        try:
+            for f in range(2 * frames):
+                if f % 2 == 0:
+                    while True:
+                        p = sample_pose(s, rng, altitude=ALTITUDE, pitch_deg=PITCH_DEG, target_range=TARGET_RANGE)
+                        s.set_pose(p)
+                        box = s.r.gt_box(1, p.truth.target_id)
+                        if box is not None and box_inside(box, s.r.width, s.r.height) and s.visible(p, p.truth) >= 0.9:
+                            break
+                else:
+                    p = Pose(*sample_view(s, rng, ALTITUDE, PITCH_DEG))
+                    s.set_pose(p)
+                    box = None
+                img = s.r.render(1)
+                dets = _detect(det, img, p.uav_xyz, p.yaw, p.pitch, s.r.camera)
+                fi = len(with_target)
+                with_target.append(box is not None)
+                for d, lab in zip(dets, _label(dets, box)):
+                    if lab < 0:
+                        continue
+                    X.append(features(patch(img, d.box_px)))
+                    y.append(lab)
+                    n.append(int(d.score))
+                    scene.append(k)
+                    frame.append(fi)
+        finally:
+            s.close()
+        log(f"[verifier] scene {k + 1}/{n_scenes} (seed {sseed}): {len(with_target)} frames, "
+            f"{sum(1 for v in y if v == 1)} pos, {sum(1 for v in y if v == 0)} neg, {time.time() - t0:.0f} s")
+    keep = [i for i, v in enumerate(y) if v >= 0]
+    return {"X": np.stack([X[i] for i in keep]) if keep else np.empty((0, 948), np.float32),
+            "y": np.array([y[i] for i in keep], int), "n": np.array([n[i] for i in keep], int),
+            "scene": np.array([scene[i] for i in keep], int), "frame": np.array([frame[i] for i in keep], int),
+            "with_target": np.array(with_target, bool)}
+
+
+def fit(X: np.ndarray, y: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(mean, scale, weights, bias) of an L2 logistic regression on standardised X; positives and
+    negatives weigh equally in total."""
+    mean = X.mean(axis=0).astype(np.float64)
+    scale = X.std(axis=0).astype(np.float64)
+    scale[scale < 1e-6] = 1.0
+    Z = (X - mean) / scale
+    w_pos, w_neg = 0.5 / max(1, (y == 1).sum()), 0.5 / max(1, (y == 0).sum())
+    sw = np.where(y == 1, w_pos, w_neg)
+    t = y.astype(np.float64)
+    lam = 1.0 / (c * len(y))
+
+    def loss(theta):
+        w, b = theta[:-1], theta[-1]
+        z = Z @ w + b
+        lp = np.logaddexp(0.0, -z)  # -log sigmoid(z)
+        ln = np.logaddexp(0.0, z)   # -log(1 - sigmoid(z))
+        val = float((sw * (t * lp + (1 - t) * ln)).sum() + 0.5 * lam * (w @ w))
+        p = 1.0 / (1.0 + np.exp(-z))
+        g = sw * (p - t)
+        return val, np.concatenate([Z.T @ g + lam * w, [g.sum()]])
+
+    res = minimize(loss, np.zeros(Z.shape[1] + 1), jac=True, method="L-BFGS-B", options={"maxiter": 2000})
+    return mean, scale, res.x[:-1], float(res.x[-1])
+
+
+def _prob(model, X):
+    mean, scale, w, b = model
+    return 1.0 / (1.0 + np.exp(-np.clip(((X - mean) / scale) @ w + b, -60, 60)))
+
+
+def rates(d: dict, prob: np.ndarray | None, threshold: float, mn: int = RUNTIME_MIN_NEIGHBORS) -> dict:
+    """Frame recall (the target found by a kept positive) and false positives per frame, counting the
+    detections the tracker's cascade keeps (n > mn), kept by the verifier when ``prob`` is given."""
+    kept = d["n"] > mn
+    if prob is not None:
+        kept &= prob >= threshold
+    wt = d["with_target"]
+    found = np.zeros(len(wt), bool)
+    found[d["frame"][kept & (d["y"] == 1)]] = True
+    fp = int((kept & (d["y"] == 0)).sum())
+    nf = len(wt)
+    return {"frames": nf, "target_frames": int(wt.sum()), "recall": round(float(found[wt].mean()), 4) if wt.any() else None,
+            "fp_per_frame": round(fp / nf, 4), "fp_per_target_free_frame":
+            round(int((kept & (d["y"] == 0) & ~wt[d["frame"]]).sum()) / max(1, int((~wt).sum())), 4)}
+
+
+def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print) -> dict:
+    """Samples from the scenario's own scene at its search pose (module notes)."""
+    sc = load_scenario(path)
+    rng = np.random.default_rng([seed, 0x5CE7])
+    r = SceneRenderer(sc)
+    det = CascadeDetector(CASCADE, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
+    region = np.array(sc.search.region_m, float)
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    alt, pitch = sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg)
+    nu = r.n_uavs
+    far = [[5000.0 + 10 * i, -5000.0, 10.0] for i in range(nu)]
+    X, y, n, frame, with_target = [], [], [], [], []
+    t0 = time.time()
+    try:
+        for f in range(n_frames):
+            xy = rng.uniform(lo, hi)
+            yaw = float(rng.integers(4)) * math.pi / 2 + float(rng.normal(0.0, 0.05))
+            xyz = (float(xy[0]), float(xy[1]), float(alt))
+            pos = [list(p) for p in far]
+            pos[0] = list(xyz)
+            quat = [[1.0, 0.0, 0.0, 0.0]] * nu
+            quat[0] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            box = None
+            tt = None
+            if f % 2 == 0:
+                d_ahead, side = rng.uniform(*TARGET_RANGE), rng.uniform(-2.0, 2.0)
+                gx = xyz[0] + d_ahead * math.cos(yaw) - side * math.sin(yaw)
+                gy = xyz[1] + d_ahead * math.sin(yaw) + side * math.cos(yaw)
+                h = float(rng.uniform(-math.pi, math.pi))
+                tt = TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(gx, gy, 0.0),
+                                 velocity_m_s=(1.4 * math.cos(h), 1.4 * math.sin(h), 0.0), heading_rad=h,
+                                 gait_phase=float(rng.random()))
+            else:
+                tt = TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(-5000.0, -5000.0, 0.0),
+                                 velocity_m_s=(0.0, 0.0, 0.0), heading_rad=0.0)
+            r.set_state(pos, quat, [pitch] * nu, [tt])
+            if f % 2 == 0:
+                box = r.gt_box(1, 1)
+                if box is None or not box_inside(box, r.width, r.height):
+                    continue
+            img = r.render(1)
+            dets = _detect(det, img, xyz, yaw, pitch, r.camera)
+            fi = len(with_target)
+            with_target.append(box is not None)
+            for d, lab in zip(dets, _label(dets, box)):
+                if lab < 0:
+                    continue
+                X.append(features(patch(img, d.box_px)))
+                y.append(lab)
+                n.append(int(d.score))
+                frame.append(fi)
+    finally:
+        r.close()
+    log(f"[verifier] {sc.name}: {len(with_target)} frames, {sum(y)} pos, {len(y) - sum(y)} neg, "
+        f"{time.time() - t0:.0f} s")
+    return {"X": np.stack(X) if X else np.empty((0, 948), np.float32), "y": np.array(y, int),
+            "n": np.array(n, int), "frame": np.array(frame, int), "with_target": np.array(with_target, bool)}
+
+
+def _cached(path: Path, make) -> dict:
+    if path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    d = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **d)
+    return d
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="sample caches and report (kept: delete to re-render)")
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--heldout-seed", type=int, default=12)
+    ap.add_argument("--scenes", type=int, default=30)
+    ap.add_argument("--heldout-scenes", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=60, help="target frames per scene (as many target-free)")
+    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/paper_track.yaml")
+    ap.add_argument("--scenario-frames", type=int, default=800)
+    ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
+    ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
+    ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
+    ap.add_argument("--dest", type=Path, default=None, help="write the model there")
+    ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
+                    help="only render that sample set (to run them in parallel), then stop")
+    a = ap.parse_args(argv)
+    if a.seed == a.heldout_seed:
+        ap.error("--seed and --heldout-seed must differ")
+    tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}.npz"
+    ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}.npz"
+    scn_path = a.out / f"scenario_{a.scenario.stem}_{a.scenario_frames}.npz"
+    if a.only == "train":
+        _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
+        return 0
+    if a.only == "heldout":
+        _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range))
+        return 0
+    if a.only == "scenario":
+        _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
+        return 0
+    tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
+    ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range))
+    scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
+    n_val = max(1, a.scenes // 5)
+    val = tr["scene"] >= a.scenes - n_val
+    t0 = time.time()
+    model = fit(tr["X"][~val], tr["y"][~val], a.c)
+    fit_s = time.time() - t0
+    pv = _prob(model, tr["X"][val])
+    pos_v = np.sort(pv[tr["y"][val] == 1])
+    threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
+    report = {"train": {"samples": int((~val).sum()), "positives": int((tr["y"][~val] == 1).sum()),
+                        "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1)},
+              "threshold": threshold, "validation_positive_recall": a.recall}
+    for name, d in (("heldout", ho), ("scenario", scn)):
+        p = _prob(model, d["X"]) if len(d["X"]) else np.empty(0)
+        rt = d["n"] > RUNTIME_MIN_NEIGHBORS
+        neg, pos = p[(d["y"] == 0) & rt], p[(d["y"] == 1) & rt]
+        report[name] = {"cascade": rates(d, None, threshold), "verified": rates(d, p, threshold),
+                        "negatives": len(neg), "negatives_rejected": round(float((neg < threshold).mean()), 4)
+                        if len(neg) else None, "negative_p_max": round(float(neg.max()), 4) if len(neg) else None,
+                        "positives": len(pos), "positives_kept": round(float((pos >= threshold).mean()), 4)
+                        if len(pos) else None}
+    if a.dest is not None:
+        mean, scale, w, b = model
+        a.dest.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(a.dest, mean=mean.astype(np.float32), scale=scale.astype(np.float32), weights=w.astype(np.float32),
+                 bias=np.float64(b), threshold=np.float64(threshold), patch=np.array(PATCH), context=np.float64(CONTEXT),
+                 trained=np.array(json.dumps({"seed": a.seed, "scenes": a.scenes, "frames": a.frames, "c": a.c,
+                                              "recall": a.recall, "range_m": a.range})))
+        v = BoxVerifier(a.dest)  # loads back
+        img = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+        boxes = [(300.0, 200.0, 12.0, 24.0)] * 200
+        t0 = time.perf_counter()
+        v.probabilities(img, boxes)
+        report["verifier_ms_per_detection"] = round((time.perf_counter() - t0) * 1e3 / len(boxes), 3)
+        report["dest"] = str(a.dest)
+    (a.out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

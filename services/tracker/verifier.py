@@ -1,0 +1,148 @@
+"""A second look at the cascade's whole-frame detections: a linear classifier on each box's appearance.
+
+The oblique cascade works on grey, histogram-equalised windows of 12 x 24
+pixels, and a patch of open grass can pass all its stages: on the paper
+scenario it confirmed false tracks 10-17 m ahead of searching UAVs, with
+detection scores (merged windows) no lower than the real target's. What the
+cascade never sees is colour and the finer shape of the figure, so
+:class:`BoxVerifier` looks at the box again:
+
+* the box, widened by ``CONTEXT`` on each axis around its centre, is resampled
+  to a ``PATCH`` (16 x 32 px, the upright figure's 1:2) BGR patch (edge pixels
+  repeated where it leaves the image);
+* features (:func:`features`): a histogram of oriented gradients of the grey
+  patch (OpenCV's ``HOGDescriptor``: 4 px cells, 8 px blocks, 9 bins: 756
+  values) and, on a 4 x 8 thumbnail of the patch in CIE Lab, each cell's colour
+  minus the mean colour of the patch's border (the ground around the box) and
+  the squares of those differences (a figure differs from the ground around
+  it, in whatever colour it wears: 192 values);
+* a logistic regression on the standardised features; a detection is kept when
+  its probability reaches ``threshold``.
+
+The model (feature means and scales, weights, bias, threshold, the patch
+geometry and how it was trained) is one ``.npz`` file, trained by
+``services/tracker/training/train_verifier.py`` on the project's own renders
+(positives: cascade detections on the target; negatives: cascade detections
+anywhere else, mined with a lower ``min_neighbors`` than the tracker uses, in
+scenes of other seeds than any scenario's).
+
+:class:`VerifiedDetector` wraps a detector: whole-frame scans (no
+:class:`~services.tracker.detector.SearchWindow`: the detections that start
+tracks) keep only what the verifier accepts; detections inside a confirmed
+track's window are passed through, since the track's gate already vets them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.tracker.detector import Box, Detection, Detector, FrameContext, SearchWindow
+
+PATCH = (16, 32)  # (width, height) [px] of the resampled patch
+CONTEXT = 1.5  # patch side / box side, on each axis
+THUMB = (4, 8)  # (width, height) [cells] of the colour thumbnail
+_HOG = dict(winSize=PATCH, blockSize=(8, 8), blockStride=(4, 4), cellSize=(4, 4), nbins=9)
+
+
+def patch(image_bgr: np.ndarray, box_px: Box, size: tuple[int, int] = PATCH, context: float = CONTEXT
+          ) -> np.ndarray:
+    """(H, W, 3) uint8 BGR patch of ``box_px`` (x, y, w, h) [px] widened ``context`` times about its
+    centre, resampled (bilinear) to ``size`` (W, H); pixels beyond the image repeat its edge."""
+    x, y, w, h = (float(c) for c in box_px)
+    if not (w > 0.0 and h > 0.0):
+        raise ValueError(f"box_px={box_px!r}: width and height must be positive [px]")
+    pw, ph = context * w, context * h
+    sx, sy = size[0] / pw, size[1] / ph
+    x0, y0 = x + w / 2.0 - pw / 2.0, y + h / 2.0 - ph / 2.0
+    m = np.array([[sx, 0.0, -x0 * sx + 0.5 * sx - 0.5], [0.0, sy, -y0 * sy + 0.5 * sy - 0.5]])
+    return cv2.warpAffine(image_bgr, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+_hog = None
+
+
+def features(p: np.ndarray) -> np.ndarray:
+    """(948,) float32 features of one ``PATCH`` BGR patch (see the module notes)."""
+    global _hog
+    if _hog is None:
+        _hog = cv2.HOGDescriptor(_HOG["winSize"], _HOG["blockSize"], _HOG["blockStride"], _HOG["cellSize"],
+                                 _HOG["nbins"])
+    grey = cv2.cvtColor(p, cv2.COLOR_BGR2GRAY)
+    hog = _hog.compute(grey).reshape(-1)
+    lab = cv2.cvtColor(p, cv2.COLOR_BGR2LAB).astype(np.float32) / 255.0
+    border = np.concatenate([lab[0], lab[-1], lab[1:-1, 0], lab[1:-1, -1]])
+    diff = cv2.resize(lab, THUMB, interpolation=cv2.INTER_AREA).reshape(-1, 3) - border.mean(axis=0)
+    return np.concatenate([hog, diff.reshape(-1), (diff ** 2).reshape(-1)]).astype(np.float32)
+
+
+class BoxVerifier:
+    """The trained linear classifier of a ``.npz`` model file (see the module notes)."""
+
+    def __init__(self, path: str | Path):
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"verifier={str(path)!r}: model file does not exist")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"verifier={str(path)!r}: not a verifier model (.npz): {exc}") from exc
+        need = ("mean", "scale", "weights", "bias", "threshold", "patch", "context")
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise ValueError(f"verifier={str(path)!r}: model file lacks {missing}")
+        n = d["weights"].shape[0]
+        if d["mean"].shape != (n,) or d["scale"].shape != (n,) or not (d["scale"] > 0).all():
+            raise ValueError(f"verifier={str(path)!r}: mean, scale and weights must be ({n},), scale > 0")
+        if tuple(int(v) for v in d["patch"]) != PATCH or float(d["context"]) != CONTEXT:
+            raise ValueError(f"verifier={str(path)!r}: trained on {tuple(d['patch'])} patches at context "
+                             f"{float(d['context'])}, this code makes {PATCH} at {CONTEXT}")
+        probe = features(np.zeros((PATCH[1], PATCH[0], 3), np.uint8))
+        if probe.shape != (n,):
+            raise ValueError(f"verifier={str(path)!r}: {n} weights, the features have {probe.shape[0]}")
+        self.path = p
+        self.mean = d["mean"].astype(np.float64)
+        self.scale = d["scale"].astype(np.float64)
+        self.weights = d["weights"].astype(np.float64)
+        self.bias = float(d["bias"])
+        self.threshold = float(d["threshold"])
+
+    def probabilities(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
+        """(k,) probability [0..1] that each box (x, y, w, h) [px] of ``image_bgr`` holds the target."""
+        boxes = list(boxes_px)
+        if not boxes:
+            return np.empty(0)
+        img = np.asarray(image_bgr)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image_bgr must be (H, W, 3) uint8 BGR, got shape {img.shape} dtype {img.dtype}")
+        f = np.stack([features(patch(img, b)) for b in boxes]).astype(np.float64)
+        z = ((f - self.mean) / self.scale) @ self.weights + self.bias
+        return 1.0 / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))
+
+    def accept(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
+        """(k,) bool: the boxes whose probability reaches ``threshold``."""
+        return self.probabilities(image_bgr, boxes_px) >= self.threshold
+
+
+class VerifiedDetector(Detector):
+    """``base``'s detections, those of whole-frame scans filtered by ``verifier`` (module notes)."""
+
+    def __init__(self, base: Detector, verifier: BoxVerifier):
+        self.base = base
+        self.verifier = verifier
+
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
+               ) -> list[Detection]:
+        img = np.asarray(image_bgr)
+        if img.ndim == 3 and img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"image_bgr must be a colour (H, W, 3|4) image for the verifier, got shape {img.shape}")
+        dets = self.base.detect(img, ctx, window)
+        if window is not None or not dets:
+            return dets
+        keep = self.verifier.accept(img, [d.box_px for d in dets])
+        return [d for d, k in zip(dets, keep) if k]

@@ -1,0 +1,161 @@
+"""The detection verifier (services/tracker/verifier.py) and its shipped model, on fresh renders.
+
+The rendered frames come from the paper scenario's own scene (scenarios/paper_track.yaml: its grass
+texture, seed 7; the shipped model was trained on scenes of seeds 11000-11023), at its search pose
+(10 m, gimbal 30 deg, lane headings): the default pedestrian 5-11 m ahead, and target-free views
+anywhere in the search region. The detector is the tracker's oblique cascade with the scenario's
+12 m search range and min_neighbors 1 (groups of two windows too, which the tracker's 2 drops: the
+near misses the verifier was trained on; more false detections for the checks to count). Rendering runs headless
+(MUJOCO_GL=egl, set before mujoco is imported).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import math  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from shared.scenario import load_scenario, parse_scenario  # noqa: E402
+from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
+from services.tracker.metrics import match_detections  # noqa: E402
+from services.tracker.render import SceneRenderer  # noqa: E402
+from services.tracker.service import make_detector, target_extent  # noqa: E402
+from services.tracker.verifier import PATCH, BoxVerifier, VerifiedDetector, features, patch  # noqa: E402
+from tests.helpers import truth  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "services/tracker/data/target_verifier.npz"
+XML_OBLIQUE = ROOT / "services/tracker/data/target_cascade_oblique.xml"
+PAPER = ROOT / "scenarios/paper_track.yaml"
+N_TARGET, N_FREE = 30, 40
+
+
+def test_patch_resamples_the_widened_box_and_repeats_the_edge():
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[100:124, 200:212] = (0, 0, 255)  # a red 12 x 24 box
+    p = patch(img, (200.0, 100.0, 12.0, 24.0))
+    assert p.shape == (PATCH[1], PATCH[0], 3)
+    # widened 1.5 times: the box fills the middle two thirds of the patch, black around it
+    assert (p[16, 8] == (0, 0, 255)).all() and (p[1, 1] == 0).all() and (p[30, 14] == 0).all()
+    edge = patch(img, (-6.0, 100.0, 12.0, 24.0))  # half outside the image: the edge column repeats
+    assert edge.shape == p.shape and (edge[16, 0] == 0).all()
+    with pytest.raises(ValueError, match="positive"):
+        patch(img, (10.0, 10.0, 0.0, 24.0))
+    assert features(p).shape == (948,)
+
+
+def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
+    v = BoxVerifier(MODEL)
+    assert v.weights.shape == (948,) and 0.0 < v.threshold < 1.0
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        BoxVerifier(tmp_path / "nope.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="junk.npz"):
+        BoxVerifier(junk)
+    short = tmp_path / "short.npz"
+    np.savez(short, mean=np.zeros(3), scale=np.ones(3), weights=np.zeros(3), bias=0.0, threshold=0.5,
+             patch=np.array(PATCH), context=1.5)
+    with pytest.raises(ValueError, match="3 weights"):
+        BoxVerifier(short)
+    lacking = tmp_path / "lacking.npz"
+    np.savez(lacking, mean=np.zeros(3))
+    with pytest.raises(ValueError, match="lacks"):
+        BoxVerifier(lacking)
+
+
+def test_scenario_verifier_wraps_the_oblique_detector():
+    base = {"tracking": {"enabled": True, "cascade": None}, "targets": [{"motion": "still"}]}
+    plain = make_detector(parse_scenario(base, "t"))  # cascade null: no nadir detection, the oblique unverified
+    assert isinstance(plain, ViewSwitchingDetector) and plain.nadir is None
+    assert isinstance(plain.oblique, CascadeDetector)
+    sc = parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL)}}, "t")
+    det = make_detector(sc)
+    assert isinstance(det.oblique, VerifiedDetector) and isinstance(det.oblique.base, CascadeDetector)
+    single = make_detector(parse_scenario({"tracking": {"enabled": True, "cascade_oblique": None,
+                                                        "verifier": "services/tracker/data/target_verifier.npz"},
+                                           "targets": [{"motion": "still"}]}, "t"))
+    assert isinstance(single, VerifiedDetector)  # one cascade for every view: it is the one verified
+    both = make_detector(parse_scenario({"tracking": {"enabled": True, "verifier": str(MODEL)},
+                                         "targets": [{"motion": "still"}]}, "t"))
+    assert isinstance(both, ViewSwitchingDetector) and isinstance(both.oblique, VerifiedDetector)
+    assert isinstance(both.nadir, CascadeDetector)
+    bad = parse_scenario({**base, "tracking": {**base["tracking"], "verifier": "no/such/model.npz"}}, "t")
+    with pytest.raises(FileNotFoundError, match="tracking.verifier"):
+        make_detector(bad)
+
+
+def _poses(rng, region, n, with_target):
+    out = []
+    while len(out) < n:
+        xy = rng.uniform(region[0] + 20.0, region[1] - 20.0)
+        yaw = float(rng.integers(4)) * math.pi / 2 + float(rng.normal(0.0, 0.05))
+        tgt = None
+        if with_target:
+            fwd, side = rng.uniform(5.0, 11.0), rng.uniform(-2.0, 2.0)
+            tgt = (xy[0] + fwd * math.cos(yaw) - side * math.sin(yaw), xy[1] + fwd * math.sin(yaw) + side * math.cos(yaw),
+                   float(rng.uniform(-math.pi, math.pi)), float(rng.random()))
+        out.append(((float(xy[0]), float(xy[1]), 10.0), yaw, tgt))
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_frames():
+    """[(image, ctx, true box or None)]: N_TARGET frames with the target, then N_FREE without."""
+    sc = load_scenario(PAPER)
+    region = np.array(sc.search.region_m, float)
+    rng = np.random.default_rng(2026)
+    poses = _poses(rng, (region.min(axis=0), region.max(axis=0)), N_TARGET, True)
+    poses += _poses(rng, (region.min(axis=0), region.max(axis=0)), N_FREE, False)
+    pitch = math.radians(sc.camera.gimbal_pitch_deg)
+    frames = []
+    with SceneRenderer(sc) as r:
+        n = r.n_uavs
+        for pos, yaw, tgt in poses:
+            uav = [[5000.0 + 10.0 * i, -5000.0, 10.0] for i in range(n)]
+            uav[0] = list(pos)
+            quat = [[1.0, 0.0, 0.0, 0.0]] * n
+            quat[0] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            tt = (truth(pos=(tgt[0], tgt[1], 0.0), heading=tgt[2], speed=1.4, phase=tgt[3]) if tgt
+                  else truth(pos=(-5000.0, -5000.0, 0.0)))
+            r.set_state(uav, quat, [pitch] * n, [tt])
+            frames.append((r.render(1).copy(), FrameContext(0, pos, yaw, pitch, r.camera),
+                           r.gt_box(1, 1) if tgt else None))
+    cascade = CascadeDetector(XML_OBLIQUE, min_neighbors=1, search_range_m=12.0, extent=target_extent(sc))
+    return cascade, frames
+
+
+def test_verifier_keeps_the_target_and_drops_ground_texture_in_the_paper_scene(paper_frames):
+    cascade, frames = paper_frames
+    verified = VerifiedDetector(cascade, BoxVerifier(MODEL))
+    with_t, free = frames[:N_TARGET], frames[N_TARGET:]
+    assert all(gt is not None for _, _, gt in with_t)
+    found = {}
+    fps = {}
+    for name, det in (("cascade", cascade), ("verified", verified)):
+        hits = [match_detections([d.box_px for d in det.detect(img, ctx)], gt) for img, ctx, gt in with_t]
+        found[name] = sum(1 for h in hits if h[0])
+        fps[name] = sum(len(det.detect(img, ctx)) for img, ctx, _ in free) + sum(h[1] for h in hits)
+    # Measured (train_verifier.py, 800 frames of this scene, min_neighbors 1): the cascade finds the
+    # target in 0.84 of such frames and fires 0.38 times per target-free frame; with the verifier
+    # 0.835 and 0 (it rejected all 327 false detections, the highest at p 0.0035 for a 0.97 threshold).
+    assert found["cascade"] >= N_TARGET // 2, found
+    assert found["verified"] >= 0.8 * found["cascade"], found
+    assert fps["cascade"] >= 5, fps  # the grass does fool the cascade here: the check below means something
+    assert fps["verified"] <= 0.3 * fps["cascade"], fps
+
+
+def test_verified_detector_passes_window_detections_and_needs_colour(paper_frames):
+    cascade, frames = paper_frames
+    verified = VerifiedDetector(cascade, BoxVerifier(MODEL))
+    img, ctx, gt = frames[0]
+    win = SearchWindow.around(gt, ctx, margin_px=20.0)
+    assert verified.detect(img, ctx, win) == cascade.detect(img, ctx, win)  # a track's window: the gate vets
+    with pytest.raises(ValueError, match="colour"):
+        verified.detect(img[:, :, 0].copy(), ctx)
