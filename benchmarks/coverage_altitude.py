@@ -13,7 +13,7 @@ and rasterised with :class:`CoverageGrid` (whole region and per sub-area).
 
 This samples the *planned* waypoint path flown at constant speed, transit from
 the start excluded. ``--flown`` instead runs the whole paper scenario
-(`mtst run scenarios/paper.yaml`, the GCS uploading the missions over
+(`mtst run scenarios/paper_search.yaml`, the GCS uploading the missions over
 MAVLink) once per altitude and planner and reports the world's coverage of the
 *flown* trajectories and each UAV's measured sweep time (slow: a 10 m run is
 about 3 minutes of wall time on 2 cores, a 5 m run twice that).
@@ -85,7 +85,7 @@ def flown(altitudes: list[float], json_out: Path | None, keep: Path | None = Non
     import yaml
 
     root = Path(__file__).resolve().parents[1]
-    base = yaml.safe_load((root / "scenarios" / "paper.yaml").read_text())
+    base = yaml.safe_load((root / "scenarios" / "paper_search.yaml").read_text())
     rows = []
     with tempfile.TemporaryDirectory() as td:
         if keep is not None:

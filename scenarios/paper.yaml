@@ -1,10 +1,14 @@
-# The paper's search scenario (CF-UAVs-MTST, sections 6.1 and 7): 9 UAVs sweep a
-# 1000 x 1000 m region at 10 m and 8 m/s with the default camera (640 x 480,
-# 2.0 rad horizontal field of view, 30 frames/s) pointing straight down. The GCS
-# splits the region into 9 sub-areas, plans a lawnmower for each from the camera
-# footprint, uploads the missions over MAVLink and starts the search; the world
-# measures coverage from the flown trajectories (metrics.json `coverage`,
-# coverage.png). search.planner: paper reproduces the paper's own pattern.
+# The paper's scenario (CF-UAVs-MTST, sections 5-8) with everything on: 9 UAVs sweep a 1000 x 1000 m region
+# at 10 m and 8 m/s with the paper's camera (640 x 480, 2.0 rad, 30 frames/s) while a pedestrian
+# walks in a park where three sub-areas meet; every UAV carries a tracker, every message goes
+# through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
+# that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
+# 60 % charge, so after about two minutes of tracking its flight time left, less the way home,
+# falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
+# takes the track over, and it returns home and lands with charge left. The sweeps take about
+# 700 s; the run ends at timing.duration_s or once every UAV has landed. Nine cameras make it
+# compute-bound: over an hour of wall time on 2 cores (README, Detection and tracking);
+# tests/test_paper_run.py checks its first 420 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
 home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
@@ -12,6 +16,7 @@ uavs:
   count: 9
   layout: {kind: grid, spacing_m: 8.0, origin_m: [0.0, 0.0]}
   mavlink_base_port: 14560
+  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.60]
 timing:
   sync_period_ms: 20
   physics_rate_hz: 500
@@ -21,14 +26,28 @@ mission:
   kind: search
   altitude_m: 10
   speed_m_s: 8
-camera: {hfov_rad: 2.0, width_px: 640, height_px: 480, fps: 30, gimbal_pitch_deg: 0}
+# The search camera looks 30 degrees forward: the shipped cascades find the upright figure of an
+# oblique view far better than the figure seen from straight above (README, Detection).
+camera: {hfov_rad: 2.0, width_px: 640, height_px: 480, fps: 30, gimbal_pitch_deg: 30}
 search:
   region_m: [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]
   planner: coverage
   overlap: 0.08
+network: {backend: netem}
+# At 8 m/s the walking figure stays detectable for well under a second of a pass (measured: UAV 5
+# found it in 11 of 14 frames over 0.38 s, 12-9 m ahead, then lost it as the view steepened), so a
+# candidate is confirmed from 0.3 s on instead of 0.5 s.
+# Without a track the detector looks only within 12 m (the oblique cascade's training band): farther
+# out on this open grass it confirmed two false tracks, 13 and 17 m ahead. Within 12 m it still
+# confirmed three, on spots of the grass texture; the verifier (a second look at each box's shape and
+# colour, services/tracker/verifier.py) rejects all the cascade's false detections on this scene's
+# grass in 800 test views and keeps every true one (services/tracker/data/README.md).
+tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
+           search_range_m: 12, verifier: services/tracker/data/target_verifier.npz}
+cooperation: {enabled: true, handover_reserve_s: 150}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:
   - motion: random_waypoints
-    start_m: [500.0, 500.0]
+    start_m: [325.0, 360.0]
     speed_m_s: 1.4
-    area_m: [[0.0, 0.0], [1000.0, 1000.0]]
+    area_m: [[290.0, 330.0], [360.0, 430.0]]

@@ -199,8 +199,14 @@ def main(argv: list[str] | None = None) -> int:
             mode, url = _rerun_args(args.rerun)
             if mode == "spawn":
                 raise ScenarioError("mtst tracker --rerun: spawn is the world's; use connect[=URL]")
+            tracked = set(sc.tracking.tracked(sc.uavs.count)) if sc.tracking.enabled else set()
+            ids = [u for u in args.uav_id if u in tracked]
+            if not ids:
+                print(f"mtst tracker: {args.scenario} tracks none of UAVs {args.uav_id} (tracking.enabled "
+                      f"{sc.tracking.enabled}); nothing to track, exiting", flush=True)
+                return 0
             try:
-                return serve_tracker(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
+                return serve_tracker(sc, ids, run_id_from_args(args), settings_from_args(args),
                                      Path(args.out) if args.out else None, mode, url)
             except (ValueError, FileNotFoundError) as exc:
                 print(f"mtst tracker: {exc}", file=sys.stderr)

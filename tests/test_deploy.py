@@ -201,11 +201,24 @@ def test_make_compose_for_another_fleet(tmp_path):
 
 
 @BOTH
-def test_placeholders_are_comments_not_services(compose):
-    text = compose.read_text()
-    for name in ("tracker",):
-        assert re.search(rf"^  # {name}:", text, re.M), f"no commented placeholder for {name}"
-        assert name not in services(compose=compose)
+def test_trackers_cover_every_uav_once(compose):
+    # Two tracker processes, as the launcher splits them; each UAV's tracker runs in exactly one.
+    parser = build_parser()
+    trackers = {n: parser.parse_args([str(c) for c in s["command"]]) for n, s in services(compose=compose).items()
+                if n.startswith("tracker")}
+    assert len(trackers) == 2, sorted(trackers)
+    ids = sorted(u for a in trackers.values() for u in a.uav_id)
+    assert ids == list(range(1, 10)), ids
+    for name, args in trackers.items():
+        assert args.cmd == "tracker" and args.out.startswith("/results/")
+
+
+def test_tracker_steps_aside_when_the_scenario_tracks_nothing():
+    # The compose file runs the trackers with every scenario; hover has tracking off.
+    r = subprocess.run([sys.executable, "-m", "services.cli", "tracker", "scenarios/hover.yaml", "--uav-id", "1-5"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "nothing to track" in r.stdout
 
 
 def test_secure_compose_uses_the_acl_and_secrets():

@@ -1,6 +1,6 @@
 """The detection verifier (services/tracker/verifier.py) and its shipped model, on fresh renders.
 
-The rendered frames come from the paper scenario's own scene (scenarios/paper_track.yaml: its grass
+The rendered frames come from the paper scenario's own scene (scenarios/paper.yaml: its grass
 texture, seed 7; the shipped model was trained on scenes of seeds 11000-11023), at its search pose
 (10 m, gimbal 30 deg, lane headings): the default pedestrian 5-11 m ahead, and target-free views
 anywhere in the search region. The detector is the tracker's oblique cascade with the scenario's
@@ -32,7 +32,7 @@ from tests.helpers import truth  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "services/tracker/data/target_verifier.npz"
 XML_OBLIQUE = ROOT / "services/tracker/data/target_cascade_oblique.xml"
-PAPER = ROOT / "scenarios/paper_track.yaml"
+PAPER = ROOT / "scenarios/paper.yaml"
 N_TARGET, N_FREE = 30, 40
 
 

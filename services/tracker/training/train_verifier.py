@@ -23,7 +23,7 @@ the highest that keeps ``--recall`` of the validation scenes' positives
 
 Evaluation, on scenes of ``--heldout-seed`` (other textures, objects, colours,
 poses) and on the paper scenario's own scene (``--scenario``, default
-``scenarios/paper_track.yaml``: its grass, at its search pose: mission altitude,
+``scenarios/paper.yaml``: its grass, at its search pose: mission altitude,
 the scenario's gimbal pitch, axis-aligned headings as on the coverage lanes,
 anywhere in the search region; its target, walking 3-12 m ahead, in half the
 frames): recall of the frames with the target (a detection at IoU >= 0.3) and
@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=30)
     ap.add_argument("--heldout-scenes", type=int, default=10)
     ap.add_argument("--frames", type=int, default=60, help="target frames per scene (as many target-free)")
-    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/paper_track.yaml")
+    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/paper.yaml")
     ap.add_argument("--scenario-frames", type=int, default=800)
     ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
