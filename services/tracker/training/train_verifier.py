@@ -87,13 +87,38 @@ def _label(dets, box) -> list[int]:
     return out
 
 
+def _accumulator(scene: bool = False) -> dict[str, list]:
+    keys = ("X", "y", "n", "frame", "with_target") + (("scene",) if scene else ())
+    return {k: [] for k in keys}
+
+
+def _harvest(acc: dict, img: np.ndarray, dets, box, frame: int, scene: int | None = None) -> None:
+    """Record frame ``frame`` (with a target when ``box`` is its true box) and its labelled detections."""
+    acc["with_target"].append(box is not None)
+    for d, lab in zip(dets, _label(dets, box)):
+        if lab < 0:  # ambiguous: partly on the target
+            continue
+        acc["X"].append(features(patch(img, d.box_px)))
+        acc["y"].append(lab)
+        acc["n"].append(int(d.score))
+        acc["frame"].append(frame)
+        if scene is not None:
+            acc["scene"].append(scene)
+
+
+def _arrays(acc: dict) -> dict:
+    out = {"X": np.stack(acc["X"]) if acc["X"] else np.empty((0, 948), np.float32)}
+    out.update({k: np.array(v, int) for k, v in acc.items() if k not in ("X", "with_target")})
+    out["with_target"] = np.array(acc["with_target"], bool)
+    return out
+
+
 def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print) -> dict:
     """Samples from ``n_scenes`` random scenes: ``frames`` target frames and as many target-free ones
     per scene. Returns arrays X (features), y (label), n (merged windows), scene (index), frame
     (global index), with_target (per frame)."""
     rng = np.random.default_rng([seed, 0x7E5F])
-    X, y, n, scene, frame = [], [], [], [], []
-    with_target = []
+    acc = _accumulator(scene=True)
     t0 = time.time()
     for k, sseed in enumerate(_scene_seeds(seed, n_scenes)):
         s = SceneSampler(scene_scenario(sseed, rng))
@@ -113,25 +138,12 @@ def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print) ->
                     box = None
                 img = s.r.render(1)
                 dets = _detect(det, img, p.uav_xyz, p.yaw, p.pitch, s.r.camera)
-                fi = len(with_target)
-                with_target.append(box is not None)
-                for d, lab in zip(dets, _label(dets, box)):
-                    if lab < 0:
-                        continue
-                    X.append(features(patch(img, d.box_px)))
-                    y.append(lab)
-                    n.append(int(d.score))
-                    scene.append(k)
-                    frame.append(fi)
+                _harvest(acc, img, dets, box, len(acc["with_target"]), scene=k)
         finally:
             s.close()
-        log(f"[verifier] scene {k + 1}/{n_scenes} (seed {sseed}): {len(with_target)} frames, "
-            f"{sum(1 for v in y if v == 1)} pos, {sum(1 for v in y if v == 0)} neg, {time.time() - t0:.0f} s")
-    keep = [i for i, v in enumerate(y) if v >= 0]
-    return {"X": np.stack([X[i] for i in keep]) if keep else np.empty((0, 948), np.float32),
-            "y": np.array([y[i] for i in keep], int), "n": np.array([n[i] for i in keep], int),
-            "scene": np.array([scene[i] for i in keep], int), "frame": np.array([frame[i] for i in keep], int),
-            "with_target": np.array(with_target, bool)}
+        log(f"[verifier] scene {k + 1}/{n_scenes} (seed {sseed}): {len(acc['with_target'])} frames, "
+            f"{sum(acc['y'])} pos, {len(acc['y']) - sum(acc['y'])} neg, {time.time() - t0:.0f} s")
+    return _arrays(acc)
 
 
 def fit(X: np.ndarray, y: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -192,7 +204,7 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
     alt, pitch = sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg)
     nu = r.n_uavs
     far = [[5000.0 + 10 * i, -5000.0, 10.0] for i in range(nu)]
-    X, y, n, frame, with_target = [], [], [], [], []
+    acc = _accumulator()
     t0 = time.time()
     try:
         for f in range(n_frames):
@@ -223,21 +235,12 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
                     continue
             img = r.render(1)
             dets = _detect(det, img, xyz, yaw, pitch, r.camera)
-            fi = len(with_target)
-            with_target.append(box is not None)
-            for d, lab in zip(dets, _label(dets, box)):
-                if lab < 0:
-                    continue
-                X.append(features(patch(img, d.box_px)))
-                y.append(lab)
-                n.append(int(d.score))
-                frame.append(fi)
+            _harvest(acc, img, dets, box, len(acc["with_target"]))
     finally:
         r.close()
-    log(f"[verifier] {sc.name}: {len(with_target)} frames, {sum(y)} pos, {len(y) - sum(y)} neg, "
-        f"{time.time() - t0:.0f} s")
-    return {"X": np.stack(X) if X else np.empty((0, 948), np.float32), "y": np.array(y, int),
-            "n": np.array(n, int), "frame": np.array(frame, int), "with_target": np.array(with_target, bool)}
+    log(f"[verifier] {sc.name}: {len(acc['with_target'])} frames, {sum(acc['y'])} pos, "
+        f"{len(acc['y']) - sum(acc['y'])} neg, {time.time() - t0:.0f} s")
+    return _arrays(acc)
 
 
 def _cached(path: Path, make) -> dict:
