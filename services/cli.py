@@ -199,7 +199,11 @@ def main(argv: list[str] | None = None) -> int:
             mode, url = _rerun_args(args.rerun)
             if mode == "spawn":
                 raise ScenarioError("mtst tracker --rerun: spawn is the world's; use connect[=URL]")
-            tracked = set(sc.tracking.tracked(sc.uavs.count)) if sc.tracking.enabled else set()
+            unknown = [u for u in args.uav_id if not 1 <= u <= sc.uavs.count]
+            if unknown:
+                print(f"mtst tracker: --uav-id {unknown}: {args.scenario} has UAVs 1-{sc.uavs.count}", file=sys.stderr)
+                return 2
+            tracked = set(sc.tracking.tracked(sc.uavs.count))  # empty with tracking off
             ids = [u for u in args.uav_id if u in tracked]
             if not ids:
                 print(f"mtst tracker: {args.scenario} tracks none of UAVs {args.uav_id} (tracking.enabled "

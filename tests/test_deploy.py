@@ -219,6 +219,9 @@ def test_tracker_steps_aside_when_the_scenario_tracks_nothing():
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "nothing to track" in r.stdout
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "tracker", "scenarios/hover.yaml", "--uav-id", "12"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "UAVs 1-9" in bad.stderr, (bad.returncode, bad.stderr)
 
 
 def test_secure_compose_uses_the_acl_and_secrets():
