@@ -59,6 +59,11 @@ class Uavs(_Section):
     airframe: Airframe = Field(default_factory=Airframe)
     battery_initial: tuple[float, ...] = Field(
         (), description="Initial state of charge of UAV 1, 2, ... [fraction 0-1]; missing ones start full")
+    battery_swap_s: float | None = Field(
+        None, gt=0, le=3600,
+        description="Ground crew: a UAV standing disarmed within 3 m of its launch point this long gets a full "
+        "battery [s] (counted in metrics.json battery_swaps); null: no swaps",
+    )
     mavlink_base_port: int = Field(
         14560, ge=1024, le=65000,
         description="UAV i listens for MAVLink (UDP) on base + i; the mission layer uses base + 1000 + i",
@@ -223,6 +228,13 @@ class Search(_Section):
         "sweep",
         description="When the run completes: 'sweep' once every UAV has flown its last lane, "
         "'landed' once every UAV is back home and disarmed",
+    )
+    return_reserve: float | None = Field(
+        0.25, gt=0, lt=1,
+        description="Energy-aware return: a searching UAV leaves its sweep for home (RTL) when its charge, less "
+        "1.2 times the energy to fly home at the present draw, would fall below this [fraction 0-1] "
+        "(above the autopilot's BATT_LOW of 0.2, so it lands home before that failsafe; the GCS "
+        "re-plans the unflown rest); null: no energy-aware return",
     )
 
 

@@ -22,8 +22,9 @@ Definitions:
   offer reached the requester, ``successful`` when closed ``reacquired``
   (assist) or ``handed_over`` (handover); ``via_gcs`` counts offers that came
   through the GCS's relay.
-* ``energy_wh``: per UAV, the battery energy used (initial minus final state
-  of charge times the capacity) and the final state of charge.
+* ``energy_wh``: per UAV, the battery energy used (the sum of every drop of the state
+  of charge times the capacity, so battery swaps do not hide any), the final state of charge and
+  the swaps seen.
 """
 
 from __future__ import annotations
@@ -160,9 +161,13 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
             if "battery_soc" in z.files and len(z["battery_soc"]):
                 soc = z["battery_soc"]
                 cap = sc.uavs.airframe.battery_capacity_wh
-                energy = {str(i + 1): {"energy_used_wh": round(float(soc[0, i] - soc[-1, i]) * cap, 3),
+                # Every drop of charge counts: a battery swap (uavs.battery_swap_s) raises it again.
+                used = np.maximum(-np.diff(soc, axis=0), 0.0).sum(axis=0) if len(soc) > 1 else np.zeros(soc.shape[1])
+                energy = {str(i + 1): {"energy_used_wh": round(float(used[i]) * cap, 3),
                                        "soc_initial": round(float(soc[0, i]), 4),
-                                       "soc_final": round(float(soc[-1, i]), 4)} for i in range(soc.shape[1])}
+                                       "soc_final": round(float(soc[-1, i]), 4),
+                                       "battery_swaps": int(np.sum(np.diff(soc[:, i]) > 0.05))}
+                          for i in range(soc.shape[1])}
     roles = role_intervals(coop_log, n, end_s)
     res = {
         "requests": reqs,

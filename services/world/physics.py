@@ -199,6 +199,11 @@ class Physics:
         for i, soc in enumerate(sc.uavs.battery_initial[:self.n]):
             self.energy_j[i] = soc * self.capacity_j
         self.current_a = np.zeros(self.n)
+        # Ground crew (uavs.battery_swap_s): time each UAV has stood disarmed at its launch point.
+        self.home_xy = np.array(sc.start_positions(), dtype=float).reshape(self.n, 2)
+        self.parked_s = np.zeros(self.n)
+        self.swaps: list[dict] = []  # {uav_id, sim_time_s, soc_before}, in order
+        self.energy_drawn_j = np.zeros(self.n)  # over every battery flown, swaps included
         self.voltage_v = np.array([self.cells * cell_open_circuit_v(e / self.capacity_j) for e in self.energy_j])
         self.gimbal = np.zeros(self.n)
         self.gimbal_cmd = np.zeros(self.n)
@@ -290,7 +295,28 @@ class Physics:
         disc = np.maximum(ocv * ocv - 4 * r * p_elec, 0.0)
         self.current_a = (ocv - np.sqrt(disc)) / (2 * r)
         self.voltage_v = ocv - self.current_a * r
-        self.energy_j = np.maximum(self.energy_j - p_elec * dt, 0.0)
+        drawn = np.minimum(p_elec * dt, self.energy_j)
+        self.energy_j = self.energy_j - drawn
+        self.energy_drawn_j += drawn
+        if self.sc.uavs.battery_swap_s is not None:
+            self._swap_batteries(dt)
+
+    SWAP_RADIUS_M = 3.0  # how close to its launch point a UAV must stand for the ground crew [m]
+
+    def _swap_batteries(self, dt: float) -> None:
+        """The ground crew: a UAV standing on the ground with its motors stopped (disarmed) within
+        SWAP_RADIUS_M of its launch point for ``uavs.battery_swap_s`` gets a full battery."""
+        pos = self.data.qpos[self.qadr[:, None] + np.arange(2)]
+        stopped = np.all(self.data.ctrl[self.act_ids] <= 0.0, axis=1)
+        parked = (self.on_ground & stopped & ~self.lost
+                  & (np.hypot(*(pos - self.home_xy).T) <= self.SWAP_RADIUS_M))
+        self.parked_s = np.where(parked, self.parked_s + dt, 0.0)
+        due = parked & (self.parked_s >= self.sc.uavs.battery_swap_s - 1e-9) & (self.energy_j < 0.99 * self.capacity_j)
+        for i in np.flatnonzero(due):
+            self.swaps.append({"uav_id": int(i) + 1, "sim_time_s": None,
+                               "soc_before": round(float(self.energy_j[i] / self.capacity_j), 4)})
+            self.energy_j[i] = self.capacity_j
+            self.parked_s[i] = 0.0
 
     def _update_targets(self, dt: float) -> None:
         for j, mover in enumerate(self.target_movers):

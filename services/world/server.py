@@ -396,6 +396,11 @@ class WorldServer:
                 self.pub_net_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.NETWORK, sim_time_ns=now_ns,
                                                            period_ns=period, tx_counts=counts)))
             self.physics.step_tick()
+            for sw in self.physics.swaps[self._swaps_logged:]:
+                sw["sim_time_s"] = (now_ns + period) / 1e9
+                log.info("ground crew: UAV %d gets a full battery at %.1f s (had %.0f %%)", sw["uav_id"],
+                         sw["sim_time_s"], 100 * sw["soc_before"])
+            self._swaps_logged = len(self.physics.swaps)
             t3 = time.perf_counter()
             if network:
                 self._wait_phase(m.Phase.NETWORK)
@@ -418,6 +423,7 @@ class WorldServer:
             self._publish_progress(pub_progress, "running")
 
     _last_progress = 0.0
+    _swaps_logged = 0
 
     def _publish_progress(self, pub, phase: str, force: bool = False) -> None:
         now = time.monotonic()
@@ -500,6 +506,9 @@ class WorldServer:
             "malformed_messages": dict(self.counters.malformed),
             "network": {"backend": "passthrough", **self.net_passthrough},
             "state_digest": self.digest.hexdigest(),
+            "battery_swaps": list(self.physics.swaps),
+            "energy_drawn_wh": {str(i + 1): round(float(e) / 3600.0, 3)
+                                for i, e in enumerate(self.physics.energy_drawn_j)},
         }
 
     def _split_p50(self) -> dict[str, float]:
