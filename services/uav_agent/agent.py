@@ -36,7 +36,7 @@ from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
 from services.uav_agent.coop import CoopConfig, Cooperation
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
-from services.uav_agent.mission_layer import IdlePlan, MissionLayer, SquarePlan, TrackingPlan
+from services.uav_agent.mission_layer import EnergyReturnPlan, IdlePlan, MissionLayer, SquarePlan, TrackingPlan
 
 log = logging.getLogger("mtst.agent")
 
@@ -85,6 +85,10 @@ def mission_plan(sc: Scenario, uav_id: int):
     # 'search': the GCS flies the vehicle over MAVLink; the mission layer only watches.
     if sc.mission.kind in (MissionKind.IDLE, MissionKind.SEARCH) or uav_id in sc.mission.idle_uavs:
         plan = IdlePlan()
+        if sc.mission.kind == MissionKind.SEARCH and sc.search.return_reserve is not None:
+            # The energy-aware return (the GCS cannot do it: out of radio range most of the sweep).
+            plan = EnergyReturnPlan(plan, sc.search.return_reserve, sc.uavs.airframe.battery_capacity_wh,
+                                    sc.mission.speed_m_s, rtl_alt_m=Autopilot.PARAM_DEFAULTS["RTL_ALT"] / 100.0)
     else:
         mi = sc.mission
         plan = SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s,
@@ -209,6 +213,7 @@ class Agent:
         if self.tracked and (tick - 1) in self.reports:
             self.mission.tracker = self.reports[tick - 1]
         if self.coop is not None:
+            self.coop.homebound = self.autopilot.armed and Mode(self.autopilot.mode) in (Mode.RTL, Mode.LAND)
             self._cooperate(now, state)
         if tick % self.mission_every == 0:
             ep.send_marker(now)

@@ -202,6 +202,7 @@ class Cooperation:
         self.node = f"uav{uav_id}"
         self.cfg = config
         self.home_m = home_m
+        self.homebound = False  # the autopilot flies home or lands (RTL, LAND): it offers no help (agent sets it)
         self.role = "search"
         self.command: Command | None = None
         self.outbox: list[tuple[str, CoopMessage]] = []  # (destination node or '*', message)
@@ -282,7 +283,7 @@ class Cooperation:
 
     def _can_help(self, target_m: Vec3, position_m: Vec3, endurance_s: float | None) -> bool:
         return (not self._tracking and self._task is None and self._request is None and not self._handed_over
-                and self.role == "search"
+                and self.role == "search" and not self.homebound
                 and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
                 and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
 

@@ -134,6 +134,8 @@ class VehicleView:
     home: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL (HOME_POSITION)
     landed_state: int = mav.MAV_LANDED_STATE_UNDEFINED
     mission_seq: int = 0
+    battery_remaining: float | None = None  # 0..1, SYS_STATUS (whole per cent)
+    battery_power_w: float | None = None  # voltage x current, SYS_STATUS
     reached: list[int] = field(default_factory=list)
     acks: dict[int, int] = field(default_factory=dict)  # command -> result, from COMMAND_ACKs of this batch
     texts: list[str] = field(default_factory=list)  # STATUSTEXTs of this batch
@@ -220,6 +222,71 @@ class IdlePlan(Plan):
 
     def advance(self, layer: "MissionLayer", now_ns: int) -> None:
         return
+
+
+class EnergyReturnPlan(Plan):
+    """Wraps another plan: the energy-aware return of a searching UAV (``search.return_reserve``).
+
+    While the vehicle flies its mission in AUTO, each exchange estimates the energy to fly home
+    from what MAVLink shows: SYS_STATUS's charge and draw (voltage x current), the distance from
+    GLOBAL_POSITION_INT to HOME_POSITION at the cruise speed, then the RTL climb and the descent.
+    When the charge less ``MARGIN`` times that energy would fall below the reserve, it commands
+    RTL (MAV_CMD_NAV_RETURN_TO_LAUNCH): the UAV leaves its sweep at the current item and lands
+    home with the reserve left, before the autopilot's fixed BATT_LOW failsafe would have sent it
+    home from wherever it was (possibly too far to make it). The GCS sees it leave AUTO and land,
+    and re-plans the rest of the sweep. Once per flight: re-armed (a new sortie), it watches again.
+    ``returns`` records (sim_time_ns, charge, distance home [m], energy home [Wh]).
+    """
+
+    MARGIN = 1.2  # on the estimated energy home (wind, the draw varying along the way)
+
+    def __init__(self, inner: Plan, reserve: float, capacity_wh: float, speed_m_s: float,
+                 rtl_alt_m: float = 15.0, descent_m_s: float = 1.0):
+        self.inner = inner
+        self.reserve = float(reserve)
+        self.capacity_j = float(capacity_wh) * 3600.0
+        self.speed_m_s = max(0.5, float(speed_m_s))
+        self.rtl_alt_m = float(rtl_alt_m)
+        self.descent_m_s = float(descent_m_s)
+        self.phase = inner.phase
+        self.finished = False
+        self.error = None
+        self.returning = False  # RTL commanded this flight
+        self.returns: list[tuple[int, float, float, float]] = []
+
+    def energy_home_j(self, v: VehicleView) -> tuple[float, float] | None:
+        """(distance home [m], energy to get there and land [J]) from the vehicle view, or None."""
+        if (v.home is None or not v.has_position or v.battery_power_w is None or v.battery_power_w <= 1.0
+                or v.rel_alt_m is None):
+            return None
+        e, n, _ = geometry.geodetic_to_enu(v.lat_deg, v.lon_deg, v.home[2], *v.home)
+        dist = math.hypot(e, n)
+        alt = max(v.rel_alt_m, self.rtl_alt_m)
+        t = dist / self.speed_m_s + (alt - v.rel_alt_m) / self.descent_m_s + alt / self.descent_m_s
+        return dist, v.battery_power_w * t
+
+    def advance(self, layer: "VehicleLink", now_ns: int) -> None:
+        v = layer.vehicle
+        if not v.armed:
+            self.returning = False
+        elif (not self.returning and v.mode == MODE_AUTO and (v.rel_alt_m or 0.0) > 2.0
+              and v.battery_remaining is not None):
+            est = self.energy_home_j(v)
+            if est is not None and v.battery_remaining - self.MARGIN * est[1] / self.capacity_j <= self.reserve:
+                self.returning = True
+                self._goto("energy_return")
+                self.returns.append((now_ns, v.battery_remaining, est[0], est[1] / 3600.0))
+                log.warning("UAV %d: %.0f %% left, %.0f m from home (%.1f Wh to get there): energy-aware "
+                            "return (RTL) at mission item %d", layer.uav_id, 100 * v.battery_remaining, est[0],
+                            est[1] / 3600.0, v.mission_seq)
+        if self.returning and v.armed and v.mode == MODE_AUTO:
+            self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
+                               lambda: v.mode in (MODE_RTL, MODE_LAND))
+            return
+        self.inner.advance(layer, now_ns)
+        self.phase, self.finished, self.error = self.inner.phase, self.inner.finished, self.inner.error
+        if self.returning:
+            self.phase = "energy_return"
 
 
 class SquarePlan(Plan):
@@ -354,7 +421,8 @@ class TrackingPlan(Plan):
         guided = coop is not None and coop.kind == "guided"
         want = track or guided
         if self.mode == "inner":
-            if want and v.armed and (v.rel_alt_m or 0.0) > 2.0:
+            if want and v.armed and (v.rel_alt_m or 0.0) > 2.0 and v.mode not in (MODE_RTL, MODE_LAND):
+                # (Not on the way home: a battery failsafe or the energy-aware return stands.)
                 self.engagements += 1
                 self._set("engage", now_ns)
             elif guided and not v.armed:
@@ -509,6 +577,11 @@ class VehicleLink:
             v.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif mtype == "EXTENDED_SYS_STATE":
             v.landed_state = msg.landed_state
+        elif mtype == "SYS_STATUS":
+            if msg.battery_remaining >= 0:
+                v.battery_remaining = msg.battery_remaining / 100.0
+            if msg.current_battery >= 0 and msg.voltage_battery != 65535:
+                v.battery_power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
         elif mtype == "MISSION_CURRENT":
             v.mission_seq = msg.seq
         elif mtype == "MISSION_ITEM_REACHED":
