@@ -168,9 +168,11 @@ class Sortie(Plan):
                 self._enter("return", now_ns)
             elif ph == "transit" and "sweep" in self.times_ns:
                 self._enter("sweep", now_ns)
-            elif not v.armed and "left_auto" in self.times_ns:
-                # It left the mission on its own (a handover, low battery, geofence) and landed:
-                # the rest of its sweep is abandoned, not failed.
+            elif not v.armed and ("left_auto" in self.times_ns or v.mode != MODE_AUTO):
+                # It left the mission on its own (a handover, the energy-aware return, a failsafe)
+                # and landed (perhaps unheard until now, out of radio range): the rest of its sweep
+                # is abandoned, not failed.
+                self.times_ns.setdefault("left_auto", now_ns)
                 self.abandoned_from_seq = v.mission_seq
                 log.warning("UAV %d landed after leaving its %s at mission item %d: the rest of its sub-area "
                             "is not searched", link.uav_id, ph, v.mission_seq)
@@ -264,6 +266,7 @@ class GcsService:
         self.abandoned: set[int] = set()  # UAVs whose sweeps were abandoned
         self.orphans: list[dict] = []  # unflown rests of abandoned sweeps, waiting for a UAV
         self.replans: list[dict] = []
+        self.earlier_sorties: dict[int, list[dict]] = {}  # per UAV, the sorties a re-planned one replaced
         self.relay = AssistRelay(set(self.links))
         self.session = None
         self.write_missions()
@@ -364,30 +367,42 @@ class GcsService:
 
     REPLAN_MIN_BATTERY = 0.5  # a UAV takes over an abandoned sweep only with this charge [fraction]
 
+    def _battery(self, uid: int) -> float:
+        """A UAV's charge as last heard: its SYS_STATUS over MAVLink, else its beacon [fraction]."""
+        b = self.links[uid].vehicle.battery_remaining
+        return b if b is not None else self.fleet.get(uid, {}).get("battery_remaining", 0.0)
+
     def _replan(self, now_ns: int) -> None:
-        """Re-planning: the unflown rest of a sweep abandoned by a UAV that landed early (after a
-        handover, a failsafe, tracking) goes to a UAV that has flown its own sweep, landed and has
-        charge left (its latest beacon says); the GCS uploads it and starts it as a new sortie."""
+        """Re-planning: the unflown rest of a sweep abandoned by a UAV that landed early (the
+        energy-aware return, a handover, a failsafe, tracking) goes to a UAV whose sortie is over
+        (its sweep flown, or abandoned too), that stands landed and has charge (after a battery
+        swap, the same UAV); the GCS uploads it and starts it as a new sortie. The rest starts at
+        the waypoint before the one the UAV was flying to, so the lane it left is flown whole."""
         for uid, link in self.links.items():
             s = link.plan
             if s.phase == "abandoned" and uid not in self.abandoned:
                 self.abandoned.add(uid)
-                first = max(s.abandoned_from_seq or s.mission.sweep_first_seq, s.mission.sweep_first_seq)
-                if first <= s.mission.sweep_last_seq:
+                seq = s.abandoned_from_seq or s.mission.sweep_first_seq
+                first = max(seq - 1, s.mission.sweep_first_seq)
+                if seq <= s.mission.sweep_last_seq:
                     self.orphans.append({"from_uav": uid, "from_item": first, "mission": s.mission,
                                          "abandoned_s": now_ns / 1e9})
         for orphan in list(self.orphans):
             free = [u for u, lk in self.links.items()
-                    if getattr(lk.plan, "sweep_done", False) and not lk.vehicle.armed
-                    and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and u not in self.abandoned
-                    and self.fleet.get(u, {}).get("battery_remaining", 0.0) >= self.REPLAN_MIN_BATTERY]
+                    if lk.plan.finished and lk.plan.error is None and not lk.vehicle.armed
+                    and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and self._battery(u) >= self.REPLAN_MIN_BATTERY]
             if not free:
                 continue
-            u = free[0]
+            u = min(free, key=lambda k: (k != orphan["from_uav"], k))  # its own UAV first
+            self.abandoned.discard(u)
             new = remainder_mission(self.sc, orphan["mission"], orphan["from_item"], u)
             lk = self.links[u]
             lk.vehicle.reached.clear()
             lk.vehicle.mission_seq = 0
+            old = lk.plan
+            self.earlier_sorties.setdefault(u, []).append({
+                "phase": old.phase, "error": old.error, "abandoned_from_item": old.abandoned_from_seq,
+                "times_s": {k: v / 1e9 for k, v in old.times_ns.items()}, "mission_items": len(old.mission.items)})
             lk.plan = Sortie(new, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
             self.orphans.remove(orphan)
             n_wp = new.sweep_last_seq - new.sweep_first_seq + 1
@@ -514,6 +529,7 @@ class GcsService:
                 "bytes_in": link.bytes_in,
                 "bytes_out": link.bytes_out,
                 "errors": dict(link.errors),
+                "earlier_sorties": self.earlier_sorties.get(uid, []),
             }
         return {
             "planner": self.plan.planner,
