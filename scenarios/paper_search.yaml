@@ -14,11 +14,12 @@ uavs:
   count: 9
   layout: {kind: grid, spacing_m: 8.0, origin_m: [0.0, 0.0]}
   mavlink_base_port: 14560
+  battery_swap_s: 60  # ground crew at the launch point (the sweeps do not fit one battery)
 timing:
   sync_period_ms: 20
   physics_rate_hz: 500
   mission_rate_hz: 10
-  duration_s: 900
+  duration_s: 1500
 mission:
   kind: search
   altitude_m: 10

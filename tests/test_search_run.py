@@ -171,8 +171,9 @@ def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path
 
 
 def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
-    # UAV 1 starts at 21.5 % charge: the low-battery failsafe (BATT_LOW 20 %) sends it home early
-    # and it lands with its sweep unflown. The GCS gives the rest of that sweep to UAV 2 once UAV 2
+    # UAV 1 starts at 21.5 % charge: the energy-aware return (search.return_reserve 25 %) sends it
+    # home as soon as it climbs out, and it lands with its sweep unflown; with no ground crew
+    # (uavs.battery_swap_s null) it stays there. The GCS gives the rest of that sweep to UAV 2 once UAV 2
     # has flown its own and landed, and the region is still covered.
     sc_path = write_scenario(tmp_path, "r", base="search_small", uavs__battery_initial=[0.215],
                              timing__duration_s=400)
@@ -184,4 +185,37 @@ def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
     assert rp["from_uav"] == 1 and rp["to_uav"] == 2 and rp["waypoints"] >= 2, rp
     assert "sweep_done" in gcs["uavs"]["2"]["times_s"], gcs["uavs"]["2"]  # the re-planned sweep
     assert (tmp_path / "out" / "missions" / "uav2_replan1.waypoints").exists()
+    assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
+
+
+def test_energy_aware_return_battery_swap_and_resume(tmp_path):
+    # Both UAVs start at 34 % on a field twice search_small's: too little for their sweeps. Each leaves its sweep for home when its
+    # charge less the energy to fly home would fall below search.return_reserve (0.25), lands home
+    # before the autopilot's BATT_LOW (20 %) failsafe, gets a full battery from the ground crew
+    # (uavs.battery_swap_s) and flies the rest of its own sweep: the region is still covered.
+    sc_path = write_scenario(tmp_path, "e", base="search_small", uavs__battery_initial=[0.34, 0.34],
+                             search__region_m=[[0, 0], [240, 0], [240, 80], [0, 80]], uavs__battery_swap_s=20, timing__duration_s=600)
+    out = tmp_path / "out"
+    met = run_to_end(sc_path, out, timeout=1200)
+    assert met["end_reason"] == "completed", met["_output"]
+    assert sorted(s["uav_id"] for s in met["battery_swaps"]) == [1, 2], met["battery_swaps"]
+    assert all(0.2 < s["soc_before"] < 0.3 for s in met["battery_swaps"]), met["battery_swaps"]
+    gcs = met["gcs"]
+    assert sorted((r["from_uav"], r["to_uav"]) for r in gcs["replans"]) == [(1, 1), (2, 2)], gcs["replans"]
+    for uid in ("1", "2"):
+        assert "sweep_done" in gcs["uavs"][uid]["times_s"], gcs["uavs"][uid]  # the resumed sweep
+        log = (out / "logs" / f"uav{uid}.log").read_text()
+        assert "energy-aware return" in log, log[-2000:]
+        assert "Battery low" not in log  # it came home before the failsafe
+    with np.load(out / "trajectory.npz") as z:
+        soc = z["battery_soc"]
+    assert soc.min() > 0.2, soc.min()
+    assert (np.diff(soc, axis=0) > 0.5).sum() == 2  # one swap each, nothing else raises the charge
+    # Energy drawn counts both batteries: what the first gave down to the swap and what the second gave.
+    for i, uid in enumerate(("1", "2")):
+        swap = next(s for s in met["battery_swaps"] if s["uav_id"] == i + 1)
+        assert met["energy_drawn_wh"][uid] == pytest.approx((0.34 - swap["soc_before"] + 1.0 - soc[-1, i]) * 36.6,
+                                                            rel=0.02), met["energy_drawn_wh"]
+        first = gcs["uavs"][uid]["earlier_sorties"]  # the first sortie is kept in the metrics
+        assert len(first) == 1 and first[0]["phase"] == "abandoned" and "sweep" in first[0]["times_s"], first
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
