@@ -3,6 +3,9 @@
 # asks for a handover over the radio (through the network emulator); UAV 2 (full battery)
 # offers, is assigned, flies to the target estimate and takes the track once its own tracker
 # has the target; UAV 1 returns home and lands with charge left.
+# The search's energy-aware return (search.return_reserve) is off here: it would rightly send
+# UAV 1 home at 58 s with 30 % left (measured), before it finds the target (first detection at
+# 65 s); this scenario forces the part-charged UAV into the chase to test the handover.
 name: coop_handover
 seed: 31
 uavs:
@@ -15,6 +18,7 @@ mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:
   region_m: [[0, 0], [120, 0], [120, 60], [0, 60]]
   plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (README, Detection)
+  return_reserve: null
 network: {backend: netem}
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5}
 cooperation: {enabled: true, handover_reserve_s: 240, min_helper_endurance_s: 300}

@@ -103,6 +103,9 @@ def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
                 "state_digest"):
         assert key in met
     assert met["uavs"] == 9 and met["barrier"]["ticks"] > 0
+    import mujoco
+
+    assert met["versions"]["mujoco"] == mujoco.__version__  # what the digest depends on
     assert met["barrier"]["tick_wall_ms_p99"] >= met["barrier"]["tick_wall_ms_p50"] > 0
     flight = met["flight"]
     assert len(flight["per_uav"]) == 9

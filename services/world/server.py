@@ -46,6 +46,20 @@ log = logging.getLogger("mtst.world")
 GCS_NODE = "gcs"
 
 
+def _versions() -> dict[str, str]:
+    """Versions of what decides a run's numbers: Python, NumPy, MuJoCo, OpenCV (the trackers)."""
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for dist in ("numpy", "mujoco", "opencv-python-headless", "eclipse-zenoh", "pymavlink"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "absent"
+    return out
+
+
 class RunEnded(Exception):
     def __init__(self, reason: m.EndReason, detail: str):
         super().__init__(detail)
@@ -477,6 +491,8 @@ class WorldServer:
 
     # ----- results -----
     def metrics(self) -> dict:
+        """metrics.json's run-level part. ``state_digest`` is reproducible for the same scenario,
+        seed and ``versions`` (the MuJoCo version changes the physics bit for bit)."""
         sc = self.sc
         ticks = np.array(self.tick_wall_s) * 1e3 if self.tick_wall_s else np.zeros(1)
         sim_s = self.tick * sc.period_ns / 1e9
@@ -506,6 +522,7 @@ class WorldServer:
             "malformed_messages": dict(self.counters.malformed),
             "network": {"backend": "passthrough", **self.net_passthrough},
             "state_digest": self.digest.hexdigest(),
+            "versions": _versions(),
             "battery_swaps": list(self.physics.swaps),
             "energy_drawn_wh": {str(i + 1): round(float(e) / 3600.0, 3)
                                 for i, e in enumerate(self.physics.energy_drawn_j)},
