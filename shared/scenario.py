@@ -244,7 +244,9 @@ class Gcs(_Section):
     )
     link_timeout_s: float = Field(
         30.0, gt=0, le=3600,
-        description="Simulated time the GCS waits for a UAV's first heartbeat before it gives that UAV up [s]",
+        description="Simulated time the GCS waits for a UAV's first heartbeat before it gives that UAV up; "
+                    "a UAV in flight is presumed lost when silent for this long past the flight time it had "
+                    "left when last heard [s]",
     )
 
 
@@ -533,9 +535,11 @@ class Cooperation(_Section):
     max_helper_distance_m: float = Field(
         600.0, gt=0, description="Farthest a helper may be from the target estimate to offer [m]")
     min_helper_endurance_s: float = Field(
-        240.0, ge=0, description="Flight time a helper needs left to offer [s]")
+        240.0, ge=0, description="Flight time a helper needs left before the low-battery failsafe (BATT_LOW) "
+        "to offer [s]")
     handover_reserve_s: float = Field(
-        90.0, ge=0, description="Hand over when flight time left minus the time home drops below this [s]")
+        90.0, ge=0, description="Hand over when the flight time left before the low-battery failsafe "
+        "(BATT_LOW), minus the time home, drops below this [s]")
     relieve_climb_m: float = Field(
         2.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m] "
         "(clear of the tracking UAV; higher, a forward-looking camera sees the figure smaller)")

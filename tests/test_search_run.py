@@ -4,8 +4,11 @@ the world scores coverage from their true trajectories."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -15,7 +18,7 @@ import pytest
 from shared.scenario import load_scenario
 from services.gcs.search import mission_items, plan_search
 from services.uav_agent.mission_layer import load_qgc_wpl
-from tests.test_run import ROOT, Run, run_to_end, write_scenario
+from tests.test_run import ROOT, Run, StateWatch, agent_pid, run_to_end, wait_for, write_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -218,4 +221,42 @@ def test_energy_aware_return_battery_swap_and_resume(tmp_path):
                                                             rel=0.02), met["energy_drawn_wh"]
         first = gcs["uavs"][uid]["earlier_sorties"]  # the first sortie is kept in the metrics
         assert len(first) == 1 and first[0]["phase"] == "abandoned" and "sweep" in first[0]["times_s"], first
+    assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
+
+
+def test_a_uav_lost_mid_sweep_is_presumed_down_and_its_sweep_replanned(tmp_path):
+    # UAV 2's agent is SIGKILLed once it is up (barrier.on_participant_loss: drop, so the run goes on
+    # and UAV 2 falls). The GCS cannot tell a dead UAV from one beyond its radio range, so it waits
+    # for as long as UAV 2 could still have flown (BATTERY_STATUS time remaining when last heard,
+    # 40 % charge) plus gcs.link_timeout_s, then presumes it lost and gives its unflown sweep to
+    # UAV 1, which has flown its own and landed.
+    sc_path = write_scenario(tmp_path, "lost", base="search_small", uavs__battery_initial=[1.0, 0.4],
+                             barrier__on_participant_loss="drop", barrier__deadline_s=5.0,
+                             gcs__link_timeout_s=10.0, timing__duration_s=900)
+    r = Run(sc_path, tmp_path / "out")
+    victim = agent_pid(r, 2, timeout=120, poll_s=0.2)
+    watch = None
+    try:
+        wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
+                 and "registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 120, "the world")
+        watch = StateWatch(r.endpoint(), r.run_id, [2])
+        wait_for(lambda: watch.max_z[2] > 9.0, 300, "UAV 2 to climb to its search altitude")
+        time.sleep(1.0)
+        os.kill(victim, signal.SIGKILL)
+    finally:
+        if watch is not None:
+            watch.close()
+    r.wait(1500)
+    met = r.metrics()
+    assert met["end_reason"] == "completed", r.output[-3000:]
+    assert "uav2" in met["lost"], met["lost"]
+    gcs = met["gcs"]
+    u2 = gcs["uavs"]["2"]
+    assert u2["phase"] == "lost" and "silent since" in u2["lost"], u2
+    (rp,) = gcs["replans"]
+    assert (rp["from_uav"], rp["to_uav"], rp["why"]) == (2, 1, "lost"), rp
+    # Not before UAV 2 could have run dry: at least 2 minutes of silence at 40 % charge.
+    assert u2["times_s"]["lost"] - u2["times_s"]["transit"] > 120, u2["times_s"]
+    assert "sweep_done" in gcs["uavs"]["1"]["times_s"], gcs["uavs"]["1"]  # the re-planned sweep
+    assert "presumed lost" in (tmp_path / "out" / "logs" / "gcs.log").read_text()
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]

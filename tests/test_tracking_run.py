@@ -105,3 +105,35 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     trk = met["tracking"]["1"]
     assert trk["continuity"] >= 0.9, trk
     assert trk["world_rmse_m"] <= 1.5, trk
+
+
+def test_the_sweep_of_a_uav_gone_tracking_is_flown_by_another(tmp_path):
+    # Two UAVs search a field twice track_small's; only the UAV whose sub-area holds the walker
+    # carries a tracker. It leaves its sweep to track; the other flies its own sweep, lands, and
+    # the GCS gives it the tracking UAV's unflown rest, so the search completes while the first
+    # UAV goes on tracking.
+    from shapely.geometry import Point
+
+    from services.gcs.search import plan_search
+    from shared.scenario import load_scenario
+
+    base = dict(base="track_small", uavs__count=2, search__region_m=[[0, 0], [120, 0], [120, 50], [0, 50]],
+                timing__duration_s=330)
+    sc = load_scenario(write_scenario(tmp_path, "probe", **base))
+    plan = plan_search(sc)
+    walker = Point(*sc.targets[0].start_m[:2])
+    (tracker,) = [i + 1 for i, t in enumerate(plan.tasks) if t.subarea.contains(walker)]
+    other = 3 - tracker
+    met = run_to_end(write_scenario(tmp_path, "t2", **base, tracking__uavs=[tracker]), tmp_path / "out",
+                     timeout=2400)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    assert met["tracking"][str(tracker)]["time_to_first_confirmation_s"] is not None, met["tracking"]
+    gcs = met["gcs"]
+    (rp,) = gcs["replans"]
+    assert (rp["from_uav"], rp["to_uav"], rp["why"]) == (tracker, other, "tracking"), rp
+    assert gcs["uavs"][str(tracker)]["phase"] in ("reassigned", "landed"), gcs["uavs"][str(tracker)]
+    assert "sweep_done" in gcs["uavs"][str(other)]["times_s"], gcs["uavs"][str(other)]  # the re-planned sweep
+    assert len(gcs["uavs"][str(other)]["earlier_sorties"]) == 1  # its own sweep, flown first
+    # It took over while the first UAV was still flying (the tracking UAV's sortie was reassigned).
+    assert "reassigned" in gcs["uavs"][str(tracker)]["times_s"], gcs["uavs"][str(tracker)]
+    assert met["coverage"]["fraction"] >= 0.99, met["coverage"]

@@ -95,7 +95,9 @@ class Sortie(Plan):
 
     Phases: wait_vehicle, upload, guided, arm, start, transit, sweep, return, done (or failed;
     or abandoned: it left AUTO on its own, e.g. to track or to hand a track over, and landed
-    before its sweep was done).
+    before its sweep was done; or reassigned: it went tracking and the GCS gave the rest of its
+    sweep to another UAV, and the sortie ends when it lands; or lost: silent for longer than it
+    could still fly).
     ``times_ns`` records when each phase began (simulated time, as seen at the GCS).
     """
 
@@ -109,6 +111,7 @@ class Sortie(Plan):
         self.times_ns: dict[str, int] = {}
         self.sweep_done = False
         self.abandoned_from_seq: int | None = None  # mission item at which it left for good
+        self.lost_detail: str | None = None
 
     def _enter(self, phase: str, now_ns: int) -> None:
         self.times_ns.setdefault(phase, now_ns)
@@ -131,6 +134,17 @@ class Sortie(Plan):
             if self.end_after_sweep:
                 self.finished = True
         ph = self.phase
+        if ph in ("transit", "sweep", "return", "reassigned") and self._presumed_down(v, now_ns):
+            silent_s = (now_ns - v.last_heard_ns) / 1e9
+            log.error("UAV %d presumed lost: silent for %.0f s during the %s, longer than the %.0f s of flight it "
+                      "had left (BATTERY_STATUS) plus gcs.link_timeout_s", link.uav_id, silent_s, ph,
+                      v.battery_time_remaining_s)
+            self.abandoned_from_seq = v.mission_seq
+            self.lost_detail = (f"silent since t={v.last_heard_ns / 1e9:.1f} s ({silent_s:.0f} s) during the {ph}, "
+                                f"with {v.battery_time_remaining_s:.0f} s of flight left then")
+            self.finished = True
+            self._enter("lost", now_ns)
+            return
         if ph == "wait_vehicle":
             self.times_ns.setdefault("wait_vehicle", now_ns)
             if now_ns - self.times_ns["wait_vehicle"] > self.link_timeout_ns:
@@ -189,6 +203,19 @@ class Sortie(Plan):
             if not v.armed:
                 self.finished = True
                 self._enter("done", now_ns)
+        elif ph == "reassigned":
+            if not v.armed:
+                self.finished = True
+                self._enter("landed", now_ns)
+
+    def _presumed_down(self, v, now_ns: int) -> bool:
+        """Silent for longer than the flight time it had left when last heard (at its draw then,
+        from BATTERY_STATUS), plus the link timeout: wherever it is, it is no longer flying its
+        sortie. (Silence alone is not enough: a UAV sweeping beyond the GCS's radio range is
+        silent for minutes and comes back.)"""
+        if v.last_heard_ns is None or v.battery_time_remaining_s is None:
+            return False
+        return now_ns - v.last_heard_ns > v.battery_time_remaining_s * 1e9 + self.link_timeout_ns
 
 
 class _Frames:
@@ -262,6 +289,7 @@ class GcsService:
         self.stop_sent = False
         self.next_heartbeat_ns = 0
         self.detections: list[dict] = []  # DetectionReports heard, in arrival order
+        self.last_report: dict[int, tuple[int, str]] = {}  # per UAV: (delivered ns, status) of its latest
         self.fleet: dict[int, dict] = {}  # latest beacon of each UAV heard
         self.abandoned: set[int] = set()  # UAVs whose sweeps were abandoned
         self.orphans: list[dict] = []  # unflown rests of abandoned sweeps, waiting for a UAV
@@ -361,11 +389,18 @@ class GcsService:
         if r.status == "lost" or first:
             log.info("UAV %d reports the target %s at %s (t=%.1f s)", uid, "tracked" if r.status == "tracking"
                      else "lost", r.target_position_m, r.sim_time_ns / 1e9)
+        self.last_report[uid] = (d.delivered_ns, r.status)
         self.detections.append({"uav_id": uid, "sent_s": r.sim_time_ns / 1e9, "received_s": d.delivered_ns / 1e9,
                                 "status": r.status, "target_position_m": r.target_position_m,
                                 "waypoint_m": r.waypoint_m})
 
     REPLAN_MIN_BATTERY = 0.5  # a UAV takes over an abandoned sweep only with this charge [fraction]
+    TRACK_REPORT_FRESH_NS = 5_000_000_000  # a tracking UAV reports once a second; this old, its track is over
+
+    def _tracking(self, uid: int, now_ns: int) -> bool:
+        """The latest detection report heard from ``uid`` says it tracks the target, and is recent."""
+        last = self.last_report.get(uid)
+        return last is not None and last[1] == "tracking" and now_ns - last[0] <= self.TRACK_REPORT_FRESH_NS
 
     def _battery(self, uid: int) -> float:
         """A UAV's charge as last heard: its SYS_STATUS over MAVLink, else its beacon [fraction]."""
@@ -374,22 +409,38 @@ class GcsService:
 
     def _replan(self, now_ns: int) -> None:
         """Re-planning: the unflown rest of a sweep abandoned by a UAV that landed early (the
-        energy-aware return, a handover, a failsafe, tracking) goes to a UAV whose sortie is over
-        (its sweep flown, or abandoned too), that stands landed and has charge (after a battery
-        swap, the same UAV); the GCS uploads it and starts it as a new sortie. The rest starts at
-        the waypoint before the one the UAV was flying to, so the lane it left is flown whole."""
+        energy-aware return, a handover, a failsafe), that went tracking (left AUTO and reports
+        the target tracked) or that is presumed lost goes to a UAV whose sortie is over (its sweep
+        flown, or abandoned too), that stands landed and has charge (after a battery swap, the
+        same UAV); the GCS uploads it and starts it as a new sortie. The rest starts at the
+        waypoint before the one the UAV was flying to, so the lane it left is flown whole. A
+        tracking UAV that goes back to its sweep before anyone took the rest over keeps it."""
         for uid, link in self.links.items():
             s = link.plan
-            if s.phase == "abandoned" and uid not in self.abandoned:
+            v = link.vehicle
+            tracking = (s.phase in ("transit", "sweep") and v.armed and v.mode != MODE_AUTO
+                        and self._tracking(uid, now_ns))
+            if (s.phase in ("abandoned", "lost") or tracking) and uid not in self.abandoned:
                 self.abandoned.add(uid)
-                seq = s.abandoned_from_seq or s.mission.sweep_first_seq
+                seq = (s.abandoned_from_seq if s.phase in ("abandoned", "lost") else v.mission_seq) \
+                    or s.mission.sweep_first_seq
                 first = max(seq - 1, s.mission.sweep_first_seq)
                 if seq <= s.mission.sweep_last_seq:
+                    why = "tracking" if tracking else s.phase
                     self.orphans.append({"from_uav": uid, "from_item": first, "mission": s.mission,
-                                         "abandoned_s": now_ns / 1e9})
+                                         "abandoned_s": now_ns / 1e9, "why": why})
+                    log.info("UAV %d's sweep is open from item %d (%s)", uid, first, why)
         for orphan in list(self.orphans):
+            src = self.links[orphan["from_uav"]]
+            if (orphan["why"] == "tracking" and src.plan.phase in ("transit", "sweep")
+                    and src.vehicle.mode == MODE_AUTO):
+                self.orphans.remove(orphan)  # back on its sweep before anyone took it over
+                self.abandoned.discard(orphan["from_uav"])
+                log.info("UAV %d is back on its sweep; it keeps the rest", orphan["from_uav"])
+        for orphan in list(self.orphans):
+            src = self.links[orphan["from_uav"]]
             free = [u for u, lk in self.links.items()
-                    if lk.plan.finished and lk.plan.error is None and not lk.vehicle.armed
+                    if lk.plan.finished and lk.plan.error is None and lk.plan.phase != "lost" and not lk.vehicle.armed
                     and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and self._battery(u) >= self.REPLAN_MIN_BATTERY]
             if not free:
                 continue
@@ -402,11 +453,15 @@ class GcsService:
             old = lk.plan
             self.earlier_sorties.setdefault(u, []).append({
                 "phase": old.phase, "error": old.error, "abandoned_from_item": old.abandoned_from_seq,
+                "lost": old.lost_detail,
                 "times_s": {k: v / 1e9 for k, v in old.times_ns.items()}, "mission_items": len(old.mission.items)})
             lk.plan = Sortie(new, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
             self.orphans.remove(orphan)
+            if src.plan.phase in ("transit", "sweep"):  # still flying (tracking): its sortie ends when it lands
+                src.plan._enter("reassigned", now_ns)
             n_wp = new.sweep_last_seq - new.sweep_first_seq + 1
             self.replans.append({"from_uav": orphan["from_uav"], "to_uav": u, "from_item": orphan["from_item"],
+                                 "why": orphan["why"],
                                  "waypoints": n_wp, "abandoned_s": orphan["abandoned_s"], "assigned_s": now_ns / 1e9})
             log.info("re-planning: UAV %d's unflown sweep (%d waypoints from item %d) goes to UAV %d",
                      orphan["from_uav"], n_wp, orphan["from_item"], u)
@@ -513,6 +568,7 @@ class GcsService:
                 "phase": s.phase,
                 "error": s.error,
                 "abandoned_from_item": s.abandoned_from_seq,
+                "lost": s.lost_detail,
                 "times_s": t,
                 "sweep_time_s_seen_by_gcs": (t["sweep_done"] - t["sweep"]) if "sweep_done" in t and "sweep" in t
                 else None,

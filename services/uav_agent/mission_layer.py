@@ -136,6 +136,8 @@ class VehicleView:
     mission_seq: int = 0
     battery_remaining: float | None = None  # 0..1, SYS_STATUS (whole per cent)
     battery_power_w: float | None = None  # voltage x current, SYS_STATUS
+    battery_time_remaining_s: float | None = None  # flight time left at the draw then, BATTERY_STATUS
+    last_heard_ns: int | None = None  # simulated time of the latest message from the autopilot
     reached: list[int] = field(default_factory=list)
     acks: dict[int, int] = field(default_factory=dict)  # command -> result, from COMMAND_ACKs of this batch
     texts: list[str] = field(default_factory=list)  # STATUSTEXTs of this batch
@@ -565,6 +567,7 @@ class VehicleLink:
         target_system = getattr(msg, "target_system", None)
         if target_system not in (None, 0, self.own_sysid):
             return
+        v.last_heard_ns = self._now_ns
         if mtype == "HEARTBEAT":
             v.heartbeat = True
             v.mode = int(msg.custom_mode)
@@ -582,6 +585,9 @@ class VehicleLink:
                 v.battery_remaining = msg.battery_remaining / 100.0
             if msg.current_battery >= 0 and msg.voltage_battery != 65535:
                 v.battery_power_w = msg.voltage_battery / 1000.0 * msg.current_battery / 100.0
+        elif mtype == "BATTERY_STATUS":
+            if msg.time_remaining > 0:
+                v.battery_time_remaining_s = float(msg.time_remaining)
         elif mtype == "MISSION_CURRENT":
             v.mission_seq = msg.seq
         elif mtype == "MISSION_ITEM_REACHED":
