@@ -1,5 +1,6 @@
 # Issue 6's handover: UAV 1 starts with 36 % charge. It finds the walking target and tracks it;
-# when its flight time left, less the way home, drops under cooperation.handover_reserve_s it
+# when its flight time left before the 20 % low-battery failsafe, less the way home, drops under
+# cooperation.handover_reserve_s it
 # asks for a handover over the radio (through the network emulator); UAV 2 (full battery)
 # offers, is assigned, flies to the target estimate and takes the track once its own tracker
 # has the target; UAV 1 returns home and lands with charge left.
@@ -21,7 +22,7 @@ search:
   return_reserve: null
 network: {backend: netem}
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5}
-cooperation: {enabled: true, handover_reserve_s: 240, min_helper_endurance_s: 300}
+cooperation: {enabled: true, handover_reserve_s: 60, min_helper_endurance_s: 300}
 targets:
   - {motion: random_waypoints, start_m: [25.0, 30.0], speed_m_s: 1.3, area_m: [[10.0, 10.0], [50.0, 50.0]]}
 scene:

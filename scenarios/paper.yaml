@@ -3,8 +3,8 @@
 # walks in a park where three sub-areas meet; every UAV carries a tracker, every message goes
 # through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
 # that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
-# 60 % charge, so after about two minutes of tracking its flight time left, less the way home,
-# falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
+# 70 % charge, so after about two minutes of tracking its flight time left before the 20 %
+# low-battery failsafe, less the way home, falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
 # takes the track over, and it returns home and lands with charge left. The sweeps take about
 # 700 s; the run ends at timing.duration_s or once every UAV has landed. Nine cameras make it
 # compute-bound: over an hour of wall time on 2 cores (README, Detection and tracking);
@@ -17,7 +17,7 @@ uavs:
   layout: {kind: grid, spacing_m: 8.0, origin_m: [0.0, 0.0]}
   mavlink_base_port: 14560
   battery_swap_s: 60  # ground crew at the launch point (the sweeps do not fit one battery)
-  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.60]
+  battery_initial: [1.0, 1.0, 1.0, 1.0, 0.70]
 timing:
   sync_period_ms: 20
   physics_rate_hz: 500
@@ -45,7 +45,7 @@ network: {backend: netem}
 # grass in 800 test views and keeps every true one (services/tracker/data/README.md).
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, verifier: services/tracker/data/target_verifier.npz}
-cooperation: {enabled: true, handover_reserve_s: 150}
+cooperation: {enabled: true, handover_reserve_s: 60}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:
   - motion: random_waypoints

@@ -19,7 +19,7 @@ from tests.test_run import run_to_end, write_scenario
 
 pytestmark = [pytest.mark.slow, pytest.mark.paper]
 
-FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 60 % charge
+FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 70 % charge
 FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
 
 

@@ -283,14 +283,19 @@ class Agent:
     HOVER_POWER_W = 150.0  # for the flight time of a UAV standing on the ground (it draws nothing)
 
     def _endurance_s(self) -> float | None:
-        """Flight time left [s]: at the present draw in flight, at hover power on the ground."""
-        t = self.autopilot.battery_time_remaining_s
+        """Flight time left before the low-battery failsafe [s]: the charge above BATT_LOW, at the
+        present draw in flight, at hover power on the ground. (Counted to empty, a UAV that hands
+        over with that reserve would meet the BATT_LOW RTL in the middle of the handover.)"""
+        s = self.autopilot.sensors
+        if s is None:
+            return None
+        t = self.autopilot.battery_time_remaining_s  # to empty
         if t is None:
-            s = self.autopilot.sensors
-            if s is None:
-                return None
             t = s.battery_remaining * self.sc.uavs.airframe.battery_capacity_wh * 3600.0 / self.HOVER_POWER_W
-        return t
+        if s.battery_remaining <= 0.0:
+            return 0.0
+        low = self.autopilot.params.get("BATT_LOW", 0.0) / 100.0
+        return t * max(0.0, s.battery_remaining - low) / s.battery_remaining
 
     def _cooperate(self, now: int, state: m.UavState) -> None:
         """Step the cooperative layer and hand its command to the mission layer."""

@@ -49,8 +49,8 @@ free to help, so a lost target always has helpers.
 Protocol (one request = (requester, request_id)):
 
 1. The requester broadcasts ``request`` (assist: after P s without the
-   target, with the prediction; handover: when its flight time left, less the
-   time home, falls under ``handover_reserve_s``), again every ``retry_s``
+   target, with the prediction; handover: when its flight time left before the
+   low-battery failsafe, less the time home, falls under ``handover_reserve_s``), again every ``retry_s``
    until it has assigned a helper, at most ``request_retries`` + 1 times.
 2. A UAV that hears it and can help (not tracking, not busy with another
    request, within ``max_helper_distance_m`` of the estimate, with at least
