@@ -61,8 +61,8 @@ class Uavs(_Section):
         (), description="Initial state of charge of UAV 1, 2, ... [fraction 0-1]; missing ones start full")
     battery_swap_s: float | None = Field(
         None, gt=0, le=3600,
-        description="Ground crew: a UAV standing disarmed within 3 m of its launch point this long gets a full "
-        "battery [s] (counted in metrics.json battery_swaps); null: no swaps",
+        description="Ground crew: a UAV standing disarmed within 3 m of its launch point this long after a "
+        "flight gets a full battery [s] (counted in metrics.json battery_swaps); null: no swaps",
     )
     mavlink_base_port: int = Field(
         14560, ge=1024, le=65000,

@@ -108,24 +108,14 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
 
 
 def test_the_sweep_of_a_uav_gone_tracking_is_flown_by_another(tmp_path):
-    # Two UAVs search a field twice track_small's; only the UAV whose sub-area holds the walker
-    # carries a tracker. It leaves its sweep to track; the other flies its own sweep, lands, and
-    # the GCS gives it the tracking UAV's unflown rest, so the search completes while the first
-    # UAV goes on tracking.
-    from shapely.geometry import Point
-
-    from services.gcs.search import plan_search
-    from shared.scenario import load_scenario
-
-    base = dict(base="track_small", uavs__count=2, search__region_m=[[0, 0], [120, 0], [120, 50], [0, 50]],
-                timing__duration_s=330)
-    sc = load_scenario(write_scenario(tmp_path, "probe", **base))
-    plan = plan_search(sc)
-    walker = Point(*sc.targets[0].start_m[:2])
-    (tracker,) = [i + 1 for i, t in enumerate(plan.tasks) if t.subarea.contains(walker)]
-    other = 3 - tracker
-    met = run_to_end(write_scenario(tmp_path, "t2", **base, tracking__uavs=[tracker]), tmp_path / "out",
-                     timeout=2400)
+    # coop_handover's field and walker with full batteries, no cooperation, and a tracker on UAV 1
+    # only (the one whose sub-area holds the walker: it confirms it at about 65 s). UAV 1 leaves
+    # its sweep to track; UAV 2 flies its own sweep, lands, and the GCS gives it UAV 1's unflown
+    # rest, so the search completes while UAV 1 goes on tracking.
+    tracker, other = 1, 2
+    met = run_to_end(write_scenario(tmp_path, "t2", base="coop_handover", uavs__battery_initial=[],
+                                    cooperation__enabled=False, tracking__uavs=[tracker], timing__duration_s=360),
+                     tmp_path / "out", timeout=2400)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     assert met["tracking"][str(tracker)]["time_to_first_confirmation_s"] is not None, met["tracking"]
     gcs = met["gcs"]

@@ -202,6 +202,7 @@ class Physics:
         # Ground crew (uavs.battery_swap_s): time each UAV has stood disarmed at its launch point.
         self.home_xy = np.array(sc.start_positions(), dtype=float).reshape(self.n, 2)
         self.parked_s = np.zeros(self.n)
+        self.flown = np.zeros(self.n, dtype=bool)  # airborne since its last battery swap (or the start)
         self.swaps: list[dict] = []  # {uav_id, sim_time_s, soc_before}, in order
         self.energy_drawn_j = np.zeros(self.n)  # over every battery flown, swaps included
         self.voltage_v = np.array([self.cells * cell_open_circuit_v(e / self.capacity_j) for e in self.energy_j])
@@ -305,18 +306,22 @@ class Physics:
 
     def _swap_batteries(self, dt: float) -> None:
         """The ground crew: a UAV standing on the ground with its motors stopped (disarmed) within
-        SWAP_RADIUS_M of its launch point for ``uavs.battery_swap_s`` gets a full battery."""
+        SWAP_RADIUS_M of its launch point for ``uavs.battery_swap_s`` after a flight gets a full
+        battery (once per landing: the avionics' draw on the ground does not bring the crew back)."""
+        self.flown |= ~self.on_ground
         pos = self.data.qpos[self.qadr[:, None] + np.arange(2)]
         stopped = np.all(self.data.ctrl[self.act_ids] <= 0.0, axis=1)
         parked = (self.on_ground & stopped & ~self.lost
                   & (np.hypot(*(pos - self.home_xy).T) <= self.SWAP_RADIUS_M))
         self.parked_s = np.where(parked, self.parked_s + dt, 0.0)
-        due = parked & (self.parked_s >= self.sc.uavs.battery_swap_s - 1e-9) & (self.energy_j < 0.99 * self.capacity_j)
+        due = (parked & self.flown & (self.parked_s >= self.sc.uavs.battery_swap_s - 1e-9)
+               & (self.energy_j < 0.99 * self.capacity_j))
         for i in np.flatnonzero(due):
             self.swaps.append({"uav_id": int(i) + 1, "sim_time_s": None,
                                "soc_before": round(float(self.energy_j[i] / self.capacity_j), 4)})
             self.energy_j[i] = self.capacity_j
             self.parked_s[i] = 0.0
+            self.flown[i] = False
 
     def _update_targets(self, dt: float) -> None:
         for j, mover in enumerate(self.target_movers):
