@@ -4,10 +4,12 @@
 # through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
 # that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
 # 70 % charge, so after about two minutes of tracking its flight time left before the 20 %
-# low-battery failsafe, less the way home, falls under cooperation.handover_reserve_s: it asks for a handover, a neighbour in radio range
-# takes the track over, and it returns home and lands with charge left. The sweeps take about
-# 700 s; the run ends at timing.duration_s or once every UAV has landed. Nine cameras make it
-# compute-bound: over an hour of wall time on 2 cores (README, Detection and tracking);
+# low-battery failsafe, less the way home, falls under cooperation.handover_reserve_s: it asks
+# for a handover, a neighbour in radio range takes the track over, and it returns home and lands
+# with charge left. One battery does not last a sweep: the UAVs come home on the energy-aware
+# return, get a fresh battery from the ground crew and resume (paper_search.yaml: the search
+# ends at about 1485 s); the run ends at timing.duration_s or once every sweep is flown. Nine cameras make it
+# compute-bound: about two and a half hours of wall time on 2 cores (RTF ~0.17; README);
 # tests/test_paper_run.py checks its first 420 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
