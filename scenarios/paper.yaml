@@ -10,7 +10,7 @@
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml: the search
 # ends at about 1485 s); the run ends at timing.duration_s or once every sweep is flown. Nine cameras make it
 # compute-bound: about two and a half hours of wall time on 2 cores (RTF ~0.17; README);
-# tests/test_paper_run.py checks its first 420 s, scenarios/paper_search.yaml is the search alone.
+# tests/test_paper_run.py checks its first 450 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
 home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}

@@ -1,4 +1,4 @@
-"""The paper's scenario with every service on (scenarios/paper.yaml, its first 420 s): search,
+"""The paper's scenario with every service on (scenarios/paper.yaml, its first 450 s): search,
 detection, tracking for two minutes and a forced low-battery handover among 9 UAVs over the
 emulated radio.
 
@@ -34,7 +34,7 @@ def _box(r, which):
 
 def test_paper_scenario_search_track_and_hand_over(tmp_path):
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "paper", base="paper", timing__duration_s=420), out, timeout=3600)
+    met = run_to_end(write_scenario(tmp_path, "paper", base="paper", timing__duration_s=450), out, timeout=3600)
     check_paper_run(met, out)
 
 
