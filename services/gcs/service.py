@@ -208,6 +208,11 @@ class Sortie(Plan):
                 self.finished = True
                 self._enter("landed", now_ns)
 
+    def reassign(self, now_ns: int) -> None:
+        """The GCS gave the rest of this sweep to another UAV while this one still flies (tracking):
+        the sortie ends when it lands."""
+        self._enter("reassigned", now_ns)
+
     def _presumed_down(self, v, now_ns: int) -> bool:
         """Silent for longer than the flight time it had left when last heard (at its draw then,
         from BATTERY_STATUS), plus the link timeout: wherever it is, it is no longer flying its
@@ -457,8 +462,8 @@ class GcsService:
                 "times_s": {k: v / 1e9 for k, v in old.times_ns.items()}, "mission_items": len(old.mission.items)})
             lk.plan = Sortie(new, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
             self.orphans.remove(orphan)
-            if src.plan.phase in ("transit", "sweep"):  # still flying (tracking): its sortie ends when it lands
-                src.plan._enter("reassigned", now_ns)
+            if src.plan.phase in ("transit", "sweep"):  # still flying (tracking)
+                src.plan.reassign(now_ns)
             n_wp = new.sweep_last_seq - new.sweep_first_seq + 1
             self.replans.append({"from_uav": orphan["from_uav"], "to_uav": u, "from_item": orphan["from_item"],
                                  "why": orphan["why"],
