@@ -16,8 +16,8 @@ import argparse
 import numpy as np
 
 from shared.scenario import Scenario
-from services.uav_agent.agent import autopilot_config
-from services.uav_agent.autopilot import ACCEPTED, Autopilot, Mode, Sensors
+from services.uav_agent.agent import autopilot_config, sensors_from_state
+from services.uav_agent.autopilot import ACCEPTED, Autopilot, Mode
 from services.world.physics import Physics
 
 
@@ -38,12 +38,7 @@ def fly(speed: float, hold_s: float) -> tuple[float, float]:
             s = phys.uav_state(1, tick, now)
             if every is not None and k % int(round(1.0 / dt)) == 0:
                 every()
-            motors, gimbal = ap.step(Sensors(
-                sim_time_ns=now, position_m=np.array(s.position_m), velocity_m_s=np.array(s.velocity_m_s),
-                quaternion_wxyz=np.array(s.quaternion_wxyz), angular_velocity_rad_s=np.array(s.angular_velocity_rad_s),
-                specific_force_m_s2=np.array(s.specific_force_m_s2), battery_voltage_v=s.battery_voltage_v,
-                battery_current_a=s.battery_current_a, battery_remaining=s.battery_remaining,
-                gimbal_pitch_rad=s.gimbal_pitch_rad, on_ground=s.on_ground))
+            motors, gimbal = ap.step(sensors_from_state(s))
             phys.apply(1, motors, gimbal)
             phys.step_tick()
             tick += 1

@@ -136,12 +136,11 @@ class Sortie(Plan):
         ph = self.phase
         if ph in ("transit", "sweep", "return", "reassigned") and self._presumed_down(v, now_ns):
             silent_s = (now_ns - v.last_heard_ns) / 1e9
-            log.error("UAV %d presumed lost: silent for %.0f s during the %s, longer than the %.0f s of flight it "
-                      "had left (BATTERY_STATUS) plus gcs.link_timeout_s", link.uav_id, silent_s, ph,
-                      v.battery_time_remaining_s)
-            self.abandoned_from_seq = v.mission_seq
             self.lost_detail = (f"silent since t={v.last_heard_ns / 1e9:.1f} s ({silent_s:.0f} s) during the {ph}, "
                                 f"with {v.battery_time_remaining_s:.0f} s of flight left then")
+            log.error("UAV %d presumed lost: %s (BATTERY_STATUS), plus gcs.link_timeout_s", link.uav_id,
+                      self.lost_detail)
+            self.abandoned_from_seq = v.mission_seq
             self.finished = True
             self._enter("lost", now_ns)
             return
