@@ -248,6 +248,17 @@ class Gcs(_Section):
                     "a UAV in flight is presumed lost when silent for this long past the flight time it had "
                     "left when last heard [s]",
     )
+    replan: bool = Field(
+        True, description="Re-plan the unflown rest of a sweep abandoned by a UAV that went tracking, landed early "
+        "or was lost onto a landed UAV with charge (services/gcs/service.py)",
+    )
+    recovery: bool = Field(
+        True, description="With cooperation on: when a handover request expires with no taker, activate a recovery "
+        "UAV standing landed with charge (services/gcs/recovery.py)",
+    )
+    recovery_min_battery: float = Field(
+        0.6, gt=0, le=1, description="Least charge of a recovery UAV [fraction 0-1]",
+    )
 
 
 class Geofence(_Section):

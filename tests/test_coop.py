@@ -3,7 +3,8 @@
 The radio here is a list: every message sent in tick k reaches its destination (a
 node, or '*' for all) at tick k + 1, except where a test cuts a link between two
 UAVs; with ``gcs=True`` the GCS's relay (services.gcs.service.AssistRelay) hears
-every UAV and every UAV hears it, otherwise 'gcs' reaches nobody. Tracker reports are built by hand: these tests are about
+every UAV and every UAV hears it, otherwise 'gcs' reaches nobody; with ``recovery`` the GCS also
+runs its recovery dispatch (services.gcs.recovery.Recovery), its candidates the grounded UAVs. Tracker reports are built by hand: these tests are about
 the protocol, the whole runs in tests/test_coop_run.py use the real tracker.
 """
 
@@ -14,6 +15,7 @@ import math
 import pytest
 
 from shared.messages import CoopMessage, DetectionReport, TrackerReport
+from services.gcs.recovery import DISPATCH_ID_BASE, Recovery
 from services.gcs.service import AssistRelay
 from services.uav_agent.coop import CoopConfig, Cooperation, predict
 
@@ -31,9 +33,10 @@ class Fleet:
     """UAVs with a cooperative layer each, stepped in lockstep on a list radio."""
 
     def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=CoopConfig(), cut=(),
-                 gcs: bool = False):
+                 gcs: bool = False, recovery: Recovery | None = None):
         self.coops = {u: Cooperation(u, cfg, (0.0, 0.0, 0.0)) for u in positions}
-        self.relay = AssistRelay(set(positions)) if gcs else None  # in range of every UAV
+        self.relay = AssistRelay(set(positions)) if gcs or recovery else None  # in range of every UAV
+        self.recovery = recovery
         self.delivered: list[tuple[str, int, CoopMessage]] = []  # (src, receiving UAV, message)
         self.pos = dict(positions)
         self.endurance = dict(endurance)
@@ -48,6 +51,8 @@ class Fleet:
         deliver, self.in_flight = self.in_flight, []
         for src, dst, msg in deliver:
             if self.relay is not None and src != "gcs" and dst in ("*", "gcs"):
+                if self.recovery is not None and self.recovery.observe(msg, now):
+                    continue  # an answer to the GCS's own dispatch
                 for out_dst, out in self.relay.handle(msg, now):
                     self.in_flight.append(("gcs", out_dst, out))
             for u, c in self.coops.items():
@@ -73,6 +78,13 @@ class Fleet:
                 for v, c in self.coops.items():
                     if v != u and frozenset((u, v)) not in self.cut:
                         c.on_detection_report(dr)
+                if self.recovery is not None:
+                    self.recovery.on_report(dr)
+        if self.recovery is not None:
+            grounded = {u: self.pos[u][:2] for u, c in self.coops.items() if c.grounded}
+            for dst, msg in self.recovery.step(now, grounded):
+                self.in_flight.append(("gcs", dst, msg))
+                self.sent.append(("gcs", dst, msg))
         self.t_ns += TICK_NS
 
     def run(self, seconds: float, each=None) -> None:
@@ -220,6 +232,76 @@ def test_out_of_range_neighbours_meet_through_the_gcs_relay():
                       target_time_ns=0)
     with pytest.raises(ValueError, match="no UAV 9"):
         f.relay.handle(bad, 0)
+
+
+def test_a_handover_nobody_takes_gets_a_recovery_uav_from_the_gcs():
+    """UAV 1 tracks with too little energy; UAV 2 stands landed at home with a full battery and
+    UAV 3 flies far away: nobody offers (a grounded UAV does not offer by itself), the request
+    expires, the GCS activates UAV 2 (its nearest grounded UAV) under its own request number;
+    UAV 2 flies to the estimate, takes the track, and UAV 1 hands over and returns home."""
+    cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0, max_helper_distance_m=300.0)
+    rec = Recovery(speed_m_s=8.0, assist_search_s=cfg.assist_search_s)
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (0.0, 5.0, 0.0), 4: (-4.0, 5.0, 0.0), 3: (900.0, 900.0, 10.0)},
+              {1: 200.0, 2: 800.0, 3: 800.0, 4: 800.0}, cfg, recovery=rec)
+    f.coops[2].grounded = True
+    f.coops[4].grounded = True
+    track1 = lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True))  # noqa: E731
+    f.run(8.0, each=track1)
+    assert f.events(2, "request_heard") and not f.events(2, "offer_sent") and not f.events(1, "offer_received")
+    assert f.events(1, "request_closed")[0]["outcome"] == "expired"
+    (d,) = rec.dispatches
+    assert d.requester == 1 and d.uav == 2 and d.acked_ns is not None and d.request_id > DISPATCH_ID_BASE
+    assert [e["requester"] for e in f.events(2, "assigned")] == [1] and f.coops[2].role == "relieve"
+    assert f.coops[4].role == "search" and not f.events(4, "assigned")
+    # UAV 1 goes on tracking and asking meanwhile; UAV 2 flies to the target (a velocity towards it).
+    assert f.coops[1].role == "track"
+    cmd = f.coops[2].command
+    assert cmd.kind == "guided" and math.hypot(*cmd.velocity_m_s[:2]) == pytest.approx(8.0)
+    assert math.atan2(cmd.velocity_m_s[1], cmd.velocity_m_s[0]) == pytest.approx(math.atan2(45.0, 50.0), abs=0.15)
+    # It launched from the ground: its search there starts once it gets there, not at the assign.
+    assert f.coops[2]._task.deadline_ns > d.acked_ns + int((cfg.assist_search_s + 5.0) * 1e9)
+    # The GCS refreshes the estimate from UAV 1's reports; UAV 2 follows it.
+    f.pos[2] = (40.0, 45.0, 12.0)
+    f.coops[2].grounded = False
+    f.run(3.0, each=track1)
+    assigns = [msg for msg in f.kinds("gcs", "assign") if msg.responder == 2]
+    assert len(assigns) >= 2 and assigns[-1].target_time_ns > assigns[0].target_time_ns
+    # (at least as new: near UAV 1 it also hears its detection reports itself)
+    assert f.coops[2]._task.target_time_ns >= assigns[-1].target_time_ns
+    # UAV 2's tracker has the target: the track is handed over, UAV 1 returns, the dispatch closes.
+    f.run(1.0, each=lambda fl: (track1(fl), fl.reports.__setitem__(2, report(2, fl.t_ns, True))))
+    assert f.events(2, "handover_taken") and f.events(1, "recovered")
+    assert f.events(1, "request_closed")[-1]["outcome"] == "handed_over"
+    assert f.coops[1].role == "return" and f.coops[1].command.kind == "rtl" and f.coops[2].role == "track"
+    assert (d.outcome, d.by) == ("handed_over", 2)
+    assert rec.summary()[0]["outcome"] == "handed_over" and not rec.busy()
+
+
+def test_a_recovery_uav_that_refuses_is_replaced_and_a_lost_track_closes_the_dispatch():
+    rec = Recovery(speed_m_s=8.0, assist_search_s=60.0)
+    expired = CoopMessage(kind="done", purpose="handover", request_id=3, requester=1, sender="uav1",
+                          sim_time_ns=0, outcome="expired")
+    assert not rec.observe(expired, 0)
+    assert not rec.observe(expired.model_copy(update={"sender": "gcs", "relayed_by": "gcs"}), 0)
+    (d,) = rec.dispatches  # once, though heard twice
+    # No estimate heard yet: nothing to send.
+    assert rec.step(0, {2: (0.0, 0.0)}) == []
+    rec.on_report(DetectionReport(uav_id=1, sim_time_ns=1, status="tracking", uav_position_m=(40.0, 0.0, 10.0),
+                                  target_position_m=(50.0, 0.0, 0.0), target_velocity_m_s=(0.0, 0.0, 0.0)))
+    (dst, a), = rec.step(2, {2: (0.0, 0.0), 3: (10.0, 0.0)})
+    assert dst == "uav3" and a.kind == "assign" and a.responder == 3 and a.relayed_by == "gcs"
+    refuse = CoopMessage(kind="ack", purpose="handover", request_id=a.request_id, requester=1, sender="uav3",
+                         sim_time_ns=3, responder=3, accepted=False)
+    assert rec.observe(refuse, 3)  # the GCS's own: not relayed
+    (dst, a2), = rec.step(4, {2: (0.0, 0.0), 3: (10.0, 0.0)})
+    assert dst == "uav2" and d.tried == [3]
+    # UAV 1 reports the target lost while UAV 2 never answers: the dispatch stays with UAV 2 until
+    # it gives up on it; then, with nobody left and the track lost, it closes.
+    for k in range(1, 5):
+        rec.step(4 + k * 1_000_000_000, {2: (0.0, 0.0), 3: (10.0, 0.0)})
+    assert d.uav is None and d.tried == [3, 2]
+    rec.on_report(DetectionReport(uav_id=1, sim_time_ns=6_000_000_000, status="lost", uav_position_m=(40.0, 0.0, 10.0)))
+    assert d.outcome == "track_lost" and not rec.busy()
 
 
 def test_a_helper_without_energy_does_not_offer():

@@ -43,6 +43,43 @@ def test_low_battery_handover_during_a_chase(tmp_path):
     assert (out / "timeline.png").stat().st_size > 1000
 
 
+def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path):
+    """scenarios/coop_recovery.yaml: when UAV 1's energy runs short, UAV 2 has flown its sweep and
+    landed; it does not offer by itself, the request expires, the GCS activates it as a recovery
+    UAV; it takes off, takes the track over, and UAV 1 lands at home with charge left."""
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "r", base="coop_recovery"), out, timeout=1500)
+    assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
+    gcs = json.loads((out / "gcs.json").read_text())
+    rec = gcs["recovery"]
+    assert rec and rec[0]["requester"] == 1 and rec[0]["uav"] == 2, rec
+    d = rec[0]
+    assert d["outcome"] == "handed_over" and d["by"] == 2, rec
+    # UAV 2 stood landed after its own sweep when the GCS sent it.
+    t2 = gcs["uavs"]["2"]["times_s"]
+    assert gcs["uavs"]["2"]["phase"] == "done" and t2["done"] < d["opened_s"], t2
+    coop = met["coop"]
+    reqs = [r for r in coop["requests"] if r["requester"] == 1 and r["purpose"] == "handover"]
+    # The request the GCS acted on expired without an offer; a later one was handed over to UAV 2.
+    (first,) = [r for r in reqs if r["request_id"] == d["for_request"]]
+    assert first["outcome"] == "expired" and not first["offers"], first
+    log = json.loads((out / "coop_log.json").read_text())
+    assert not [e for e in log if e["uav_id"] == 2 and e["event"] == "offer_sent"]
+    (assigned,) = [e for e in log if e["uav_id"] == 2 and e["event"] == "assigned"]
+    assert assigned["by"] == "gcs" and assigned["request_id"] == d["request_id"], assigned
+    ho = [h for h in coop["handover"]["list"] if h["outcome"] == "handed_over"]
+    assert ho and ho[0]["by"] == 2 and ho[0]["gap_s"] <= 5.0, coop["handover"]
+    assert any(e["uav_id"] == 1 and e["event"] == "recovered" for e in log)
+    # Tracking went on with UAV 2; UAV 1 returned home and landed with charge left.
+    assert coop["in_view_s_by_uav"]["2"] >= 20.0, coop["in_view_s_by_uav"]
+    assert coop["energy"]["1"]["soc_final"] > 0.10, coop["energy"]
+    import numpy as np
+
+    with np.load(out / "trajectory.npz") as z:
+        start, end = z["uav_pos"][0, 0], z["uav_pos"][-1, 0]
+    assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (start, end)
+
+
 def _track_errors_after(out, uid, t0, t1):
     """Distances [m] between UAV uid's confirmed estimate and the true target over [t0, t1) s."""
     import csv

@@ -30,11 +30,12 @@ from pathlib import Path
 
 import zenoh
 
-from shared import codec, messages as m
+from shared import codec, geometry, messages as m
 from shared.bus import BusSettings, open_session
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
+from services.gcs.recovery import Recovery
 from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search, remainder_mission
 from services.uav_agent.mission_layer import MODE_AUTO, MODE_GUIDED, Plan, VehicleLink, write_qgc_wpl
 
@@ -300,6 +301,9 @@ class GcsService:
         self.replans: list[dict] = []
         self.earlier_sorties: dict[int, list[dict]] = {}  # per UAV, the sorties a re-planned one replaced
         self.relay = AssistRelay(set(self.links))
+        c = sc.cooperation
+        self.recovery = Recovery(sc.mission.speed_m_s, c.assist_search_s, target_max_speed_m_s=c.target_max_speed_m_s) \
+            if c.enabled and sc.gcs.recovery else None
         self.session = None
         self.write_missions()
 
@@ -364,11 +368,22 @@ class GcsService:
                                                     sim_time_ns=now + SEND_OFFSET_NS, payload=chunk)))
                 self.seq += 1
                 sent += 1
+        if self.recovery is not None:
+            for dst, msg in self.recovery.step(now, self._recovery_candidates()):
+                pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=dst, seq=self.seq, channel="assist",
+                                                    sim_time_ns=now + SEND_OFFSET_NS, payload=codec.encode(msg))))
+                self.seq += 1
+                sent += 1
         self.packets_out += sent
         self.last_tick = tick.tick
-        self._replan(now)
-        # An abandoned sweep waiting for a UAV keeps the search open.
+        if self.sc.gcs.replan:
+            self._replan(now)
+        # An abandoned sweep waiting for a UAV keeps the search open; so does a recovery dispatch,
+        # and a recovery UAV that took a track over, until it lands.
         finished = all(link.finished for link in self.links.values()) and not self.orphans
+        if self.recovery is not None and finished:
+            finished = not self.recovery.open() and not any(self.links[u].vehicle.armed
+                                                            for u in self.recovery.took_over() if u in self.links)
         failed = [f"UAV {uid}: {link.error}" for uid, link in self.links.items() if link.error is not None]
         if failed and not self.stop_sent and all(link.finished or link.error for link in self.links.values()):
             # Nothing more will happen: end the run now, saying why, instead of running into the time limit.
@@ -394,6 +409,8 @@ class GcsService:
             log.info("UAV %d reports the target %s at %s (t=%.1f s)", uid, "tracked" if r.status == "tracking"
                      else "lost", r.target_position_m, r.sim_time_ns / 1e9)
         self.last_report[uid] = (d.delivered_ns, r.status)
+        if self.recovery is not None:
+            self.recovery.on_report(r)
         self.detections.append({"uav_id": uid, "sent_s": r.sim_time_ns / 1e9, "received_s": d.delivered_ns / 1e9,
                                 "status": r.status, "target_position_m": r.target_position_m,
                                 "waypoint_m": r.waypoint_m})
@@ -410,6 +427,28 @@ class GcsService:
         """A UAV's charge as last heard: its SYS_STATUS over MAVLink, else its beacon [fraction]."""
         b = self.links[uid].vehicle.battery_remaining
         return b if b is not None else self.fleet.get(uid, {}).get("battery_remaining", 0.0)
+
+    def _landed_with_charge(self, uid: int, least: float) -> bool:
+        """Its sortie over (not failed or lost), standing disarmed on the ground, with at least
+        ``least`` charge: free for another sweep, or as a recovery UAV."""
+        lk = self.links[uid]
+        return (lk.plan.finished and lk.plan.error is None and lk.plan.phase != "lost" and not lk.vehicle.armed
+                and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and self._battery(uid) >= least)
+
+    def _recovery_candidates(self) -> dict[int, tuple[float, float]]:
+        """UAVs the GCS could activate as recovery UAVs now, with their (x, y) [m, world ENU] from
+        MAVLink (GLOBAL_POSITION_INT). (Before the re-planning of abandoned sweeps: a track already
+        found comes first.)"""
+        h = self.sc.home
+        out = {}
+        for uid, lk in self.links.items():
+            v = lk.vehicle
+            if v.lat_deg is None or not self._landed_with_charge(uid, self.sc.gcs.recovery_min_battery):
+                continue
+            x, y, _ = geometry.geodetic_to_enu(v.lat_deg, v.lon_deg, v.alt_amsl_m or h.alt_m, h.lat_deg, h.lon_deg,
+                                                h.alt_m)
+            out[uid] = (x, y)
+        return out
 
     def _replan(self, now_ns: int) -> None:
         """Re-planning: the unflown rest of a sweep abandoned by a UAV that landed early (the
@@ -443,9 +482,8 @@ class GcsService:
                 log.info("UAV %d is back on its sweep; it keeps the rest", orphan["from_uav"])
         for orphan in list(self.orphans):
             src = self.links[orphan["from_uav"]]
-            free = [u for u, lk in self.links.items()
-                    if lk.plan.finished and lk.plan.error is None and lk.plan.phase != "lost" and not lk.vehicle.armed
-                    and (lk.vehicle.rel_alt_m or 0.0) < 1.5 and self._battery(u) >= self.REPLAN_MIN_BATTERY]
+            sent = self.recovery.busy() if self.recovery is not None else set()
+            free = [u for u in self.links if u not in sent and self._landed_with_charge(u, self.REPLAN_MIN_BATTERY)]
             if not free:
                 continue
             u = min(free, key=lambda k: (k != orphan["from_uav"], k))  # its own UAV first
@@ -496,6 +534,8 @@ class GcsService:
         except codec.DecodeError as exc:
             self._bad(f"assist message from uav{uid}", exc)
             return []
+        if self.recovery is not None and self.recovery.observe(msg, d.delivered_ns):
+            return []  # an answer to the GCS's own recovery dispatch
         try:
             return self.relay.handle(msg, d.delivered_ns)
         except ValueError as exc:
@@ -607,6 +647,7 @@ class GcsService:
             },
             "coop_relay": self.relay.stats,
             "replans": self.replans,
+            "recovery": self.recovery.summary() if self.recovery is not None else [],
             "unassigned_sweeps": [{k: v for k, v in o.items() if k != "mission"} for o in self.orphans],
             "fleet": {str(k): v for k, v in sorted(self.fleet.items())},
             "uavs": uavs,

@@ -214,6 +214,7 @@ class Agent:
             self.mission.tracker = self.reports[tick - 1]
         if self.coop is not None:
             self.coop.homebound = self.autopilot.armed and Mode(self.autopilot.mode) in (Mode.RTL, Mode.LAND)
+            self.coop.grounded = not self.autopilot.armed
             self._cooperate(now, state)
         if tick % self.mission_every == 0:
             ep.send_marker(now)

@@ -52,9 +52,11 @@ Protocol (one request = (requester, request_id)):
    target, with the prediction; handover: when its flight time left before the
    low-battery failsafe, less the time home, falls under ``handover_reserve_s``), again every ``retry_s``
    until it has assigned a helper, at most ``request_retries`` + 1 times.
-2. A UAV that hears it and can help (not tracking, not busy with another
-   request, within ``max_helper_distance_m`` of the estimate, with at least
-   ``min_helper_endurance_s`` of flight left) sends ``offer``.
+2. A UAV that hears it and can help (in the air, not tracking, not busy with
+   another request, within ``max_helper_distance_m`` of the estimate, with at
+   least ``min_helper_endurance_s`` of flight left) sends ``offer``. A UAV on the
+   ground does not: for a handover nobody took, the GCS may send one
+   (services/gcs/recovery.py), with an ``assign`` of its own.
 3. ``offer_window_s`` after the first request, the requester assigns the
    best offers (nearest first; at most ``assist_helpers``, one for a
    handover) with ``assign``; the helper answers ``ack`` (accepted, or not
@@ -83,6 +85,7 @@ _NS = 1_000_000_000
 OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
 FLY_TO_GAIN_PER_S = 0.8  # helpers' approach: velocity per metre to go [1/s] (capped at the cruise speed)
 HELPER_ACCEL_M_S2 = 2.5  # a hand-along helper's planned acceleration (the autopilot's WPNAV_ACCEL) [m/s^2]
+LAUNCH_S = 20.0  # a helper standing on the ground: mode, arming, take-off and climb before it can fly there [s]
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,7 @@ class _Task:
     target_position_m: Vec3
     target_velocity_m_s: Vec3
     target_time_ns: int
+    deadline_ns: int | None = None  # gives up searching then (None: started_ns + assist_search_s)
 
 
 def _dist2d(a, b) -> float:
@@ -203,6 +207,9 @@ class Cooperation:
         self.cfg = config
         self.home_m = home_m
         self.homebound = False  # the autopilot flies home or lands (RTL, LAND): it offers no help (agent sets it)
+        # Disarmed on the ground (agent sets it): it offers no help of its own; the GCS may send it
+        # as a recovery UAV (an 'assign' with relayed_by 'gcs', services/gcs/recovery.py).
+        self.grounded = False
         self.role = "search"
         self.command: Command | None = None
         self.outbox: list[tuple[str, CoopMessage]] = []  # (destination node or '*', message)
@@ -268,7 +275,7 @@ class Cooperation:
                 req.offers[msg.responder] = float(msg.distance_m if msg.distance_m is not None else 1e9)
                 req.via.setdefault(msg.responder, "gcs" if msg.relayed_by else f"uav{msg.responder}")
         elif msg.kind == "assign" and msg.responder == self.uav_id:
-            self._on_assign(msg, now_ns, first)
+            self._on_assign(msg, now_ns, first, position_m)
         elif msg.kind == "ack" and msg.requester == self.uav_id:
             req = self._request
             if req is not None and req.request_id == msg.request_id and msg.responder in req.assigned:
@@ -283,7 +290,7 @@ class Cooperation:
 
     def _can_help(self, target_m: Vec3, position_m: Vec3, endurance_s: float | None) -> bool:
         return (not self._tracking and self._task is None and self._request is None and not self._handed_over
-                and self.role == "search" and not self.homebound
+                and self.role == "search" and not self.homebound and not self.grounded
                 and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
                 and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
 
@@ -329,11 +336,16 @@ class Cooperation:
         self._send("gcs" if msg.relayed_by else f"uav{msg.requester}", now_ns, "offer", msg.purpose, msg.requester,
                    msg.request_id, responder=self.uav_id, distance_m=dist, endurance_s=endurance_s)
 
-    def _on_assign(self, msg: CoopMessage, now_ns: int, first: bool) -> None:
+    def _on_assign(self, msg: CoopMessage, now_ns: int, first: bool, position_m: Vec3) -> None:
         task = self._task
         mine = task is not None and (task.requester, task.request_id) == (msg.requester, msg.request_id)
         back = "gcs" if msg.relayed_by else f"uav{msg.requester}"
-        if mine:  # a repeat: the ack was lost
+        if mine:  # a repeat: the ack was lost, or (from the GCS) a newer target estimate
+            if (msg.target_position_m is not None and msg.target_time_ns is not None
+                    and msg.target_time_ns > task.target_time_ns):
+                task.target_position_m = msg.target_position_m
+                task.target_velocity_m_s = msg.target_velocity_m_s or (0.0, 0.0, 0.0)
+                task.target_time_ns = msg.target_time_ns
             self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
                        responder=self.uav_id, accepted=True)
             return
@@ -346,8 +358,15 @@ class Cooperation:
                 self._event(now_ns, "assign_refused", requester=msg.requester, request_id=msg.request_id)
             return
         self._ring_s = None
+        deadline = None
+        if msg.purpose == "handover":
+            # Its search time starts when it gets there (a recovery UAV may come from far away).
+            travel_s = _dist2d(position_m, msg.target_position_m) / max(0.5, self.cfg.speed_m_s)
+            travel_s += LAUNCH_S if self.grounded else 0.0
+            deadline = now_ns + int((travel_s + self.cfg.assist_search_s) * _NS)
         self._task = _Task(msg.purpose, msg.requester, msg.request_id, now_ns, msg.target_position_m,
-                           msg.target_velocity_m_s or (0.0, 0.0, 0.0), msg.target_time_ns or msg.sim_time_ns)
+                           msg.target_velocity_m_s or (0.0, 0.0, 0.0), msg.target_time_ns or msg.sim_time_ns,
+                           deadline)
         self._event(now_ns, "assigned", requester=msg.requester, request_id=msg.request_id, purpose=msg.purpose,
                     by=msg.sender)
         self._set_role(now_ns, "assist" if msg.purpose == "assist" else "relieve")
@@ -359,6 +378,15 @@ class Cooperation:
             # A helper closes our request: its tracker has the target (handed over / reacquired).
             if req is not None and req.request_id == msg.request_id:
                 self._close(now_ns, msg.outcome, by=msg.responder)
+            elif (msg.purpose == "handover" and msg.outcome == "handed_over" and first and not self._handed_over
+                  and (req is None or req.purpose == "handover")):
+                # A recovery UAV the GCS sent for an earlier request nobody took (its own request
+                # number) has the target: the track is handed over all the same.
+                self._event(now_ns, "recovered", request_id=msg.request_id, by=msg.responder)
+                if req is not None:
+                    self._close(now_ns, "handed_over", by=msg.responder)
+                else:
+                    self._handed_over = True
             return
         if rid in self._closed:
             return
@@ -475,7 +503,9 @@ class Cooperation:
             self._closed.add((task.requester, task.request_id))
             self._task = None
             return
-        if now_ns - task.started_ns > int(cfg.assist_search_s * _NS):
+        deadline = task.deadline_ns if task.deadline_ns is not None else \
+            task.started_ns + int(cfg.assist_search_s * _NS)
+        if now_ns > deadline:
             self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id)
             self._task = None
             self._set_role(now_ns, "search")
