@@ -1,6 +1,6 @@
 # Issue 6's recovery UAV (paper 5.3: "... or the GCS will activate another recovery UAV"). As
-# coop_handover.yaml, but UAV 1 starts with 57 % and UAV 2 has flown its own sweep and landed
-# by the time UAV 1's energy runs short (about 200 s): no UAV in the air can take the track, a
+# coop_handover.yaml, but UAV 1 starts with 60 % and UAV 2 has flown its own sweep and landed
+# by the time UAV 1's energy runs short (about 220 s): no UAV in the air can take the track, a
 # UAV on the ground does not offer by itself, so the handover request expires. The GCS, which
 # hears it, activates UAV 2 (landed, with charge): UAV 2 takes off, flies to the target estimate
 # (the GCS passes on the newer ones it hears) and takes the track once its own tracker has the
@@ -14,7 +14,7 @@ uavs:
   count: 2
   layout: {kind: line, spacing_m: 6.0, origin_m: [0.0, -10.0]}
   mavlink_base_port: 14990
-  battery_initial: [0.57]
+  battery_initial: [0.60]
 timing: {duration_s: 330}
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:

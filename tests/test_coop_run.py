@@ -55,9 +55,13 @@ def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path):
     assert rec and rec[0]["requester"] == 1 and rec[0]["uav"] == 2, rec
     d = rec[0]
     assert d["outcome"] == "handed_over" and d["by"] == 2, rec
-    # UAV 2 stood landed after its own sweep when the GCS sent it.
-    t2 = gcs["uavs"]["2"]["times_s"]
-    assert gcs["uavs"]["2"]["phase"] == "done" and t2["done"] < d["opened_s"], t2
+    # UAV 2 stood landed after its own sweep when the GCS sent it, and took off again.
+    assert "sweep_done" in gcs["uavs"]["2"]["times_s"], gcs["uavs"]["2"]
+    status = json.loads((out / "status_log.json").read_text())
+    s2 = [(s["sim_time_ns"] / 1e9, s["armed"]) for s in status if s["uav_id"] == 2]
+    before = [a for t, a in s2 if t <= d["opened_s"]]
+    assert True in before and before[-1] is False, s2
+    assert any(a for t, a in s2 if t > d["opened_s"]), s2
     coop = met["coop"]
     reqs = [r for r in coop["requests"] if r["requester"] == 1 and r["purpose"] == "handover"]
     # The request the GCS acted on expired without an offer; a later one was handed over to UAV 2.
