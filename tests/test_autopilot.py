@@ -16,7 +16,7 @@ import pytest
 from shared.geometry import enu_to_geodetic
 from shared.scenario import Scenario
 from services.world.physics import Physics
-from services.uav_agent.agent import autopilot_config
+from services.uav_agent.agent import autopilot_config, sensors_from_state
 from services.uav_agent.autopilot import (
     ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, MissionItem, Mode, Sensors,
 )
@@ -53,13 +53,7 @@ class Flight:
             self.t = now / 1e9
             for i, ap in enumerate(self.aps, start=1):
                 s = self.phys.uav_state(i, self.tick, now)
-                sensors = Sensors(
-                    sim_time_ns=now, position_m=np.array(s.position_m), velocity_m_s=np.array(s.velocity_m_s),
-                    quaternion_wxyz=np.array(s.quaternion_wxyz),
-                    angular_velocity_rad_s=np.array(s.angular_velocity_rad_s),
-                    specific_force_m_s2=np.array(s.specific_force_m_s2), battery_voltage_v=s.battery_voltage_v,
-                    battery_current_a=s.battery_current_a, battery_remaining=s.battery_remaining,
-                    gimbal_pitch_rad=s.gimbal_pitch_rad, on_ground=s.on_ground)
+                sensors = sensors_from_state(s)
                 t0 = time.perf_counter()
                 motors, gimbal = ap.step(sensors)
                 self.step_s += time.perf_counter() - t0
@@ -171,13 +165,7 @@ def test_mode_and_arming_checks():
 
 
 def f_sensors(f: Flight) -> Sensors:
-    s = f.phys.uav_state(1, f.tick, f.tick * f.sc.period_ns)
-    return Sensors(sim_time_ns=f.tick * f.sc.period_ns, position_m=np.array(s.position_m),
-                   velocity_m_s=np.array(s.velocity_m_s), quaternion_wxyz=np.array(s.quaternion_wxyz),
-                   angular_velocity_rad_s=np.array(s.angular_velocity_rad_s),
-                   specific_force_m_s2=np.array(s.specific_force_m_s2), battery_voltage_v=s.battery_voltage_v,
-                   battery_current_a=s.battery_current_a, battery_remaining=s.battery_remaining,
-                   gimbal_pitch_rad=s.gimbal_pitch_rad, on_ground=s.on_ground)
+    return sensors_from_state(f.phys.uav_state(1, f.tick, f.tick * f.sc.period_ns))
 
 
 def test_disarmed_motors_are_off_and_auto_disarm_follows_param():

@@ -281,9 +281,7 @@ class GcsService:
         self.out_dir = out_dir
         self.plan: SearchPlan = plan_search(sc)
         self.missions = {i: mission_items(sc, self.plan, i) for i in range(1, sc.uavs.count + 1)}
-        end_after_sweep = sc.search.end == "sweep"
-        timeout_ns = int(round(sc.gcs.link_timeout_s * 1e9))
-        self.links = {i: GcsLink(i, Sortie(mi, end_after_sweep, timeout_ns)) for i, mi in self.missions.items()}
+        self.links = {i: GcsLink(i, self._sortie(mi)) for i, mi in self.missions.items()}
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.ticks: dict[int, m.Tick] = {}
         self.bundles: dict[int, m.NetBundle] = {}
@@ -306,6 +304,9 @@ class GcsService:
             if c.enabled and sc.gcs.recovery else None
         self.session = None
         self.write_missions()
+
+    def _sortie(self, mission: UavMission) -> Sortie:
+        return Sortie(mission, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
 
     # ----- bus callbacks -----
     def _on_tick(self, sample: zenoh.Sample) -> None:
@@ -497,7 +498,7 @@ class GcsService:
                 "phase": old.phase, "error": old.error, "abandoned_from_item": old.abandoned_from_seq,
                 "lost": old.lost_detail,
                 "times_s": {k: v / 1e9 for k, v in old.times_ns.items()}, "mission_items": len(old.mission.items)})
-            lk.plan = Sortie(new, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
+            lk.plan = self._sortie(new)
             self.orphans.remove(orphan)
             if src.plan.phase in ("transit", "sweep"):  # still flying (tracking)
                 src.plan.reassign(now_ns)
