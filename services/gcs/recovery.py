@@ -38,13 +38,12 @@ from dataclasses import dataclass, field
 
 from shared import messages as m
 from shared.keys import uav_node
-from services.uav_agent.coop import predict
+from services.uav_agent.coop import LAUNCH_S, predict
 
 log = logging.getLogger("mtst.gcs")
 
 _NS = 1_000_000_000
 DISPATCH_ID_BASE = 1_000_000  # the GCS's request numbers, far above any UAV's own
-LAUNCH_S = 20.0  # as services/uav_agent/coop.py: mode, arming, take-off and climb [s]
 
 
 @dataclass
