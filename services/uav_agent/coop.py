@@ -164,7 +164,13 @@ class _Task:
     target_position_m: Vec3
     target_velocity_m_s: Vec3
     target_time_ns: int
-    deadline_ns: int | None = None  # gives up searching then (None: started_ns + assist_search_s)
+    deadline_ns: int  # gives up searching then
+
+    def retarget(self, position_m: Vec3, velocity_m_s: Vec3 | None, time_ns: int) -> None:
+        """A newer target estimate (the requester's report, or the GCS's assign)."""
+        self.target_position_m = position_m
+        self.target_velocity_m_s = velocity_m_s or (0.0, 0.0, 0.0)
+        self.target_time_ns = time_ns
 
 
 def _dist2d(a, b) -> float:
@@ -343,9 +349,7 @@ class Cooperation:
         if mine:  # a repeat: the ack was lost, or (from the GCS) a newer target estimate
             if (msg.target_position_m is not None and msg.target_time_ns is not None
                     and msg.target_time_ns > task.target_time_ns):
-                task.target_position_m = msg.target_position_m
-                task.target_velocity_m_s = msg.target_velocity_m_s or (0.0, 0.0, 0.0)
-                task.target_time_ns = msg.target_time_ns
+                task.retarget(msg.target_position_m, msg.target_velocity_m_s, msg.target_time_ns)
             self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
                        responder=self.uav_id, accepted=True)
             return
@@ -358,12 +362,12 @@ class Cooperation:
                 self._event(now_ns, "assign_refused", requester=msg.requester, request_id=msg.request_id)
             return
         self._ring_s = None
-        deadline = None
+        travel_s = 0.0
         if msg.purpose == "handover":
             # Its search time starts when it gets there (a recovery UAV may come from far away).
             travel_s = _dist2d(position_m, msg.target_position_m) / max(0.5, self.cfg.speed_m_s)
             travel_s += LAUNCH_S if self.grounded else 0.0
-            deadline = now_ns + int((travel_s + self.cfg.assist_search_s) * _NS)
+        deadline = now_ns + int((travel_s + self.cfg.assist_search_s) * _NS)
         self._task = _Task(msg.purpose, msg.requester, msg.request_id, now_ns, msg.target_position_m,
                            msg.target_velocity_m_s or (0.0, 0.0, 0.0), msg.target_time_ns or msg.sim_time_ns,
                            deadline)
@@ -503,9 +507,7 @@ class Cooperation:
             self._closed.add((task.requester, task.request_id))
             self._task = None
             return
-        deadline = task.deadline_ns if task.deadline_ns is not None else \
-            task.started_ns + int(cfg.assist_search_s * _NS)
-        if now_ns > deadline:
+        if now_ns > task.deadline_ns:
             self._event(now_ns, "task_timeout", requester=task.requester, request_id=task.request_id)
             self._task = None
             self._set_role(now_ns, "search")
@@ -513,9 +515,7 @@ class Cooperation:
         if task.purpose in ("handover", "outrun"):
             rep = self._peer_reports.get(task.requester)
             if rep is not None and rep.target_position_m is not None and rep.sim_time_ns >= task.target_time_ns:
-                task.target_position_m = rep.target_position_m
-                task.target_velocity_m_s = rep.target_velocity_m_s or (0.0, 0.0, 0.0)
-                task.target_time_ns = rep.sim_time_ns
+                task.retarget(rep.target_position_m, rep.target_velocity_m_s, rep.sim_time_ns)
         goal = predict(task.target_position_m, task.target_velocity_m_s, task.target_time_ns, now_ns,
                        cfg.target_max_speed_m_s)
         # The camera looks ahead (the search gimbal pitch): fly to where the goal lies at the
@@ -732,7 +732,8 @@ class Cooperation:
                 # The requester searches around the prediction too, as its own helper.
                 rid = self._request.request_id
                 p, v, t = self._last_estimate
-                self._task = _Task("assist", self.uav_id, rid, now_ns, p, v, t)
+                self._task = _Task("assist", self.uav_id, rid, now_ns, p, v, t,
+                                   now_ns + int(cfg.assist_search_s * _NS))
                 self._ring_s = None
                 self._set_role(now_ns, "assist")
             else:
