@@ -369,7 +369,7 @@ class GcsService:
                                                     sim_time_ns=now + SEND_OFFSET_NS, payload=chunk)))
                 self.seq += 1
                 sent += 1
-        if self.recovery is not None:
+        if self.recovery is not None and self.recovery.open():  # (candidates only when one is wanted)
             for dst, msg in self.recovery.step(now, self._recovery_candidates()):
                 pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=dst, seq=self.seq, channel="assist",
                                                     sim_time_ns=now + SEND_OFFSET_NS, payload=codec.encode(msg))))
