@@ -234,3 +234,51 @@ def test_tracking_plan_obeys_the_cooperative_layer():
         assert plan.engagements == 1 and ap.mode == Mode.GUIDED
         steady = speeds[len(speeds) // 2:]
         assert len(steady) > 100 and max(steady) < 3.4 and min(steady) > 2.6, (min(steady), max(steady))
+
+
+def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flying_it_again():
+    """A UAV on the ground after its mission is launched for a cooperative task ('guided', a recovery
+    UAV's): it arms, takes off and flies the task in GUIDED. When the task ends it goes home and lands
+    (RTL), and never re-enters AUTO, which would fly the finished mission again from its first item;
+    on the ground it can be launched again."""
+    from services.uav_agent.coop import Command
+    from services.uav_agent.mission_layer import TrackingPlan
+
+    # As in a search run: the GCS flies the vehicle, the mission layer's own plan only watches.
+    sc = parse_scenario({"uavs": {"count": 1}, "seed": 3, "tracking": {"enabled": True}, "mission": {"kind": "idle"}})
+    s = Sitl(sc, ports=ports(), bind_host="127.0.0.1")
+    with s:
+        ml, ap = s.missions[1], s.autopilots[1]
+        plan = ml.plan
+        assert isinstance(plan, TrackingPlan) and isinstance(plan.inner, IdlePlan)
+        s.run(max_sim_s=2.0)
+        # Its sweep (flown, over): still the autopilot's mission, which AUTO would start again.
+        assert ap.set_mission(SquarePlan(8.0, 15.0, 4.0, 1.0).mission_items(ap.home_geodetic))[0] == 0
+        h = ap.home_enu
+        goal = (h[0] + 20.0, h[1] + 10.0, 8.0)
+        modes = []
+
+        def task(s):
+            ml.coop = Command("guided", goal, 0.0, 0.0)
+            modes.append(ap.mode)
+            return math.dist(ap.sensors.position_m, goal) < 1.0
+
+        assert s.run(task, max_sim_s=60), ap.sensors.position_m
+        assert plan.mode == "track" and plan.engagements == 1 and ap.armed and ap.mode == Mode.GUIDED
+
+        def ended(s):
+            ml.coop = None
+            modes.append(ap.mode)
+            return plan.mode == "inner"
+
+        assert s.run(ended, max_sim_s=90), (plan.mode, ap.mode, ap.sensors.position_m)
+        assert Mode.AUTO not in modes[1:] and Mode.RTL in modes, sorted(set(modes))
+        assert [m for _, m in plan.events][-3:] == ["resume", "return", "inner"]
+        assert not ap.armed and math.dist(ap.sensors.position_m[:2], h[:2]) < 1.5
+
+        # Landed again: the next task launches it again.
+        def again(s):
+            ml.coop = Command("guided", goal, 0.0, 0.0)
+            return ap.armed and plan.mode == "track"
+
+        assert s.run(again, max_sim_s=30) and plan.engagements == 2

@@ -386,8 +386,10 @@ class TrackingPlan(Plan):
     :class:`services.uav_agent.coop.Command` (or None): 'guided' (an assist search or a handover
     approach, flown when the tracker has no track of its own), 'rtl' (the track was handed
     over: return home and land, for good) or 'search' (another UAV holds the target: ignore the
-    tracker's setpoints and search on). Phases: the wrapped plan's, or engage / track /
-    resume / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
+    tracker's setpoints and search on). A UAV on the ground after its sortie takes off again for a
+    'guided' task (launch_*); when that task ends it returns home and lands (return) instead of
+    resuming a mission that is over, and can be launched again. Phases: the wrapped plan's, or
+    launch_* / engage / track / resume / return / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
     """
 
     SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
@@ -398,7 +400,8 @@ class TrackingPlan(Plan):
         self.phase = inner.phase
         self.finished = False
         self.error = None
-        self.mode: str = "inner"  # inner | engage | track | resume | home
+        self.mode: str = "inner"  # inner | launch_* | engage | track | resume | return | home
+        self._relaunched = False  # took off again, from the ground, for a cooperative task
         self.engagements = 0
         self.events: list[tuple[int, str]] = []
         self._gimbal_sent: float | None = None
@@ -430,6 +433,7 @@ class TrackingPlan(Plan):
             elif guided and not v.armed:
                 # Landed (its search flown): take off again for the cooperative task.
                 self.engagements += 1
+                self._relaunched = True
                 self._set("launch_mode", now_ns)
             else:
                 self.inner.advance(layer, now_ns)
@@ -471,8 +475,21 @@ class TrackingPlan(Plan):
         elif self.mode == "resume":
             if want:
                 self._set("engage", now_ns)
+            elif self._relaunched:
+                # Launched from the ground after its sortie: there is no search to resume (AUTO would fly
+                # the finished mission again from its first item). Go home, land, and wait there.
+                self._set("return", now_ns)
             elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
                                     (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO), lambda: v.mode == MODE_AUTO):
+                self._set("inner", now_ns)
+        elif self.mode == "return":
+            if want and v.armed and v.mode != MODE_LAND:
+                self._set("engage", now_ns)
+            elif v.armed and v.mode not in (MODE_RTL, MODE_LAND):
+                self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
+                                   lambda: v.mode in (MODE_RTL, MODE_LAND))
+            elif not v.armed and (v.rel_alt_m or 0.0) < 1.0:
+                self._relaunched = False  # on the ground again: ready for another launch
                 self._set("inner", now_ns)
         elif self.mode == "home":
             if v.mode not in (MODE_RTL, MODE_LAND) and v.armed:
