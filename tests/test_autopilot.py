@@ -269,6 +269,31 @@ def test_rtl_returns_home_lands_and_disarms():
     assert P[-1][2] < 0.2 and ap.landed
 
 
+def test_homeward_while_a_mission_flies_its_rtl_item_and_in_rtl():
+    """``homeward`` (what the cooperative layer reads to not offer help): the last item of a sweep
+    (NAV_RETURN_TO_LAUNCH) counts as on the way home, the waypoints before it do not."""
+    f = Flight()
+    ap = f.ap
+    items, _ = square_mission(f, side=10.0, alt=6.0, hold=0.0)
+    items[-1] = MissionItem(len(items) - 1, REL_ALT_INT, NAV_RTL)
+    ap.set_mission(items)
+    f.run(1.2)
+    ap.set_mode(Mode.GUIDED)
+    ap.arm()
+    assert not ap.homeward
+    assert ap.set_mode(Mode.AUTO) == (ACCEPTED, "")
+    seen = []
+    assert f.run(120.0, until=lambda: seen.append((ap.mission_current, ap.homeward)) or not ap.armed)
+    before = {h for seq, h in seen if seq < len(items) - 1}
+    at_rtl = [h for seq, h in seen[:-1] if seq == len(items) - 1]
+    assert before == {False} and at_rtl and all(at_rtl), (before, len(at_rtl))
+    assert not ap.homeward  # landed, disarmed
+    f.take_off(6.0, settle_s=2.0)
+    assert ap.mode == Mode.GUIDED and not ap.homeward
+    ap.rtl()
+    assert ap.homeward
+
+
 def test_land_descends_at_land_speed_and_disarms():
     f = Flight()
     f.take_off(6.0, settle_s=8.0)

@@ -312,6 +312,18 @@ def test_a_helper_without_energy_does_not_offer():
     assert f.events(2, "request_heard") and not f.events(2, "offer_sent")
 
 
+def test_a_helper_on_its_way_home_does_not_offer():
+    """A UAV flying home (RTL, or its sweep's last item) or on the ground does not offer; the same UAV
+    searching does."""
+    for homebound, grounded, offers in ((True, False, False), (False, True, False), (False, False, True)):
+        f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0)}, {1: 800.0, 2: 800.0}, CoopConfig())
+        f.coops[2].homebound, f.coops[2].grounded = homebound, grounded
+        f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+        f.reports[1] = report(1, f.t_ns, False)
+        f.run(2.0)
+        assert f.events(2, "request_heard") and bool(f.events(2, "offer_sent")) == offers, (homebound, grounded)
+
+
 def test_scenario_values_reach_the_cooperative_layer():
     from shared.scenario import load_scenario
     from services.uav_agent.agent import coop_config

@@ -213,7 +213,7 @@ class Agent:
         if self.tracked and (tick - 1) in self.reports:
             self.mission.tracker = self.reports[tick - 1]
         if self.coop is not None:
-            self.coop.homebound = self.autopilot.armed and Mode(self.autopilot.mode) in (Mode.RTL, Mode.LAND)
+            self.coop.homebound = self.autopilot.homeward  # (a sweep's last item is its RTL)
             self.coop.grounded = not self.autopilot.armed
             self._cooperate(now, state)
         if tick % self.mission_every == 0:

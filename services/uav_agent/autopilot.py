@@ -1227,6 +1227,16 @@ class Autopilot:
     def flying(self) -> bool:
         return self._flying()
 
+    @property
+    def homeward(self) -> bool:
+        """Armed and on the way home or down: RTL or LAND, or an AUTO mission at its RTL or LAND item."""
+        if not self.armed:
+            return False
+        if self.mode in (Mode.RTL, Mode.LAND):
+            return True
+        return (self.mode == Mode.AUTO and self._nav is not None
+                and self._nav.cmd in (CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND))
+
     def fence_breached(self) -> bool:
         if self._p("FENCE_ENABLE") <= 0.0 or self.sensors is None:
             return False

@@ -212,7 +212,7 @@ class Cooperation:
         self.node = f"uav{uav_id}"
         self.cfg = config
         self.home_m = home_m
-        self.homebound = False  # the autopilot flies home or lands (RTL, LAND): it offers no help (agent sets it)
+        self.homebound = False  # flying home or landing (RTL, LAND, a mission's RTL item): offers no help (agent sets it)
         # Disarmed on the ground (agent sets it): it offers no help of its own; the GCS may send it
         # as a recovery UAV (an 'assign' with relayed_by 'gcs', services/gcs/recovery.py).
         self.grounded = False
