@@ -62,6 +62,9 @@ def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path):
     before = [a for t, a in s2 if t <= d["opened_s"]]
     assert True in before and before[-1] is False, s2
     assert any(a for t, a in s2 if t > d["opened_s"]), s2
+    # Launched for the track after its sortie, it never flies its finished sweep again (AUTO).
+    assert not [s for s in status if s["uav_id"] == 2 and s["sim_time_ns"] / 1e9 > d["opened_s"]
+                and s["mode"] == "AUTO"]
     coop = met["coop"]
     reqs = [r for r in coop["requests"] if r["requester"] == 1 and r["purpose"] == "handover"]
     # The request the GCS acted on expired without an offer; a later one was handed over to UAV 2.
