@@ -187,6 +187,9 @@ def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
     (rp,) = gcs["replans"]
     assert rp["from_uav"] == 1 and rp["to_uav"] == 2 and rp["waypoints"] >= 2, rp
     assert "sweep_done" in gcs["uavs"]["2"]["times_s"], gcs["uavs"]["2"]  # the re-planned sweep
+    # Its own sortie, kept: finished at its last lane (search.end: sweep), then seen landing home.
+    (own,) = gcs["uavs"]["2"]["earlier_sorties"]
+    assert own["phase"] == "done" and own["times_s"]["sweep_done"] < own["times_s"]["done"] <= rp["assigned_s"], own
     assert (tmp_path / "out" / "missions" / "uav2_replan1.waypoints").exists()
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 

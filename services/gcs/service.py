@@ -208,6 +208,12 @@ class Sortie(Plan):
                 self.finished = True
                 self._enter("landed", now_ns)
 
+    def after_finish(self, link: VehicleLink, now_ns: int) -> None:
+        """Bookkeeping once the sortie counts as finished (with ``search.end: sweep``, at its last
+        lane; the plan no longer advances): the landing home still shows as ``done``."""
+        if self.phase == "return" and not link.vehicle.armed:
+            self._enter("done", now_ns)
+
     def reassign(self, now_ns: int) -> None:
         """The GCS gave the rest of this sweep to another UAV while this one still flies (tracking):
         the sortie ends when it lands."""
@@ -362,6 +368,8 @@ class GcsService:
             self.next_heartbeat_ns = now + HEARTBEAT_PERIOD_NS
         for uid, link in self.links.items():
             link.end_batch()
+            if link.plan.finished:
+                link.plan.after_finish(link, now)
             if heartbeat:  # as QGroundControl does: 1 Hz, so the vehicle knows its GCS is there
                 link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
             for chunk in link.take_chunks():
