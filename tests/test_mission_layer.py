@@ -261,19 +261,26 @@ def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flyin
         def task(s):
             ml.coop = Command("guided", goal, 0.0, 0.0)
             modes.append(ap.mode)
-            return math.dist(ap.sensors.position_m, goal) < 1.0
+            return plan.mode == "track" and ap.mode == Mode.GUIDED and math.dist(ap.sensors.position_m, goal) < 1.0
 
         assert s.run(task, max_sim_s=60), ap.sensors.position_m
         assert plan.mode == "track" and plan.engagements == 1 and ap.armed and ap.mode == Mode.GUIDED
 
-        def ended(s):
+        def ended(s, until):
             ml.coop = None
             modes.append(ap.mode)
-            return plan.mode == "inner"
+            return until()
 
-        assert s.run(ended, max_sim_s=90), (plan.mode, ap.mode, ap.sensors.position_m)
+        assert s.run(lambda s: ended(s, lambda: ap.mode == Mode.RTL), max_sim_s=10), (plan.mode, ap.mode)
+        assert plan.mode == "return"
+        # The task again on the way home: back to GUIDED and flown (not taken for a failsafe's RTL).
+        assert s.run(task, max_sim_s=60), (plan.mode, ap.mode, ap.sensors.position_m)
+        assert plan.mode == "track" and ap.mode == Mode.GUIDED and plan.engagements == 2
+        assert s.run(lambda s: ended(s, lambda: plan.mode == "inner"), max_sim_s=90), \
+            (plan.mode, ap.mode, ap.sensors.position_m)
         assert Mode.AUTO not in modes[1:] and Mode.RTL in modes, sorted(set(modes))
-        assert [m for _, m in plan.events][-3:] == ["resume", "return", "inner"]
+        assert [m for _, m in plan.events][-7:] == ["resume", "return", "reengage", "track", "resume", "return",
+                                                    "inner"], plan.events
         assert not ap.armed and math.dist(ap.sensors.position_m[:2], h[:2]) < 1.5
 
         # Landed again: the next task launches it again.
@@ -281,4 +288,4 @@ def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flyin
             ml.coop = Command("guided", goal, 0.0, 0.0)
             return ap.armed and plan.mode == "track"
 
-        assert s.run(again, max_sim_s=30) and plan.engagements == 2
+        assert s.run(again, max_sim_s=30) and plan.engagements == 3

@@ -389,7 +389,7 @@ class TrackingPlan(Plan):
     tracker's setpoints and search on). A UAV on the ground after its sortie takes off again for a
     'guided' task (launch_*); when that task ends it returns home and lands (return) instead of
     resuming a mission that is over, and can be launched again. Phases: the wrapped plan's, or
-    launch_* / engage / track / resume / return / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
+    launch_* / engage / track / resume / return / reengage / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
     """
 
     SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
@@ -400,7 +400,7 @@ class TrackingPlan(Plan):
         self.phase = inner.phase
         self.finished = False
         self.error = None
-        self.mode: str = "inner"  # inner | launch_* | engage | track | resume | return | home
+        self.mode: str = "inner"  # inner | launch_* | engage | track | resume | return | reengage | home
         self._relaunched = False  # took off again, from the ground, for a cooperative task
         self.engagements = 0
         self.events: list[tuple[int, str]] = []
@@ -484,13 +484,23 @@ class TrackingPlan(Plan):
                 self._set("inner", now_ns)
         elif self.mode == "return":
             if want and v.armed and v.mode != MODE_LAND:
-                self._set("engage", now_ns)
+                # Wanted again on the way home. (Not through 'engage': that takes RTL for a failsafe.)
+                self.engagements += 1
+                self._set("reengage", now_ns)
             elif v.armed and v.mode not in (MODE_RTL, MODE_LAND):
                 self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
                                    lambda: v.mode in (MODE_RTL, MODE_LAND))
             elif not v.armed and (v.rel_alt_m or 0.0) < 1.0:
                 self._relaunched = False  # on the ground again: ready for another launch
                 self._set("inner", now_ns)
+        elif self.mode == "reengage":
+            if not want:
+                self._set("return", now_ns)
+            elif self._command_step(layer, now_ns, mav.MAV_CMD_DO_SET_MODE,
+                                    (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
+                                    lambda: self._accepted and v.mode == MODE_GUIDED):
+                # (Its own ACK first: the heartbeat may still show GUIDED from before the RTL.)
+                self._set("track", now_ns)
         elif self.mode == "home":
             if v.mode not in (MODE_RTL, MODE_LAND) and v.armed:
                 self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
