@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 SCENARIO ?= scenarios/paper.yaml
 OUT ?= runs/default
 
-.PHONY: run test test-paper install install-test bench clean
+.PHONY: run test test-paper test-paper-full install install-test bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,10 @@ test: install-test
 # The paper scenario with every service on (about 40 min on 2 cores), outside the default run.
 test-paper: install-test
 	MUJOCO_GL=egl $(PY) -m pytest -q -m paper tests/test_paper_run.py
+
+# The whole 1500 s of the paper scenario, end to end (about 2.5 h on 2 cores).
+test-paper-full: install-test
+	MUJOCO_GL=egl $(PY) -m pytest -q -m paper_full tests/test_paper_run.py
 
 bench: install
 	$(PY) benchmarks/bench_lockstep.py

@@ -4,6 +4,7 @@ emulated radio.
 
 It takes about 40 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so the
 default test run deselects it (marker ``paper``); ``make test-paper`` (``pytest -m paper``) runs it.
+The whole 1500 s run (marker ``paper_full``, about 2.5 hours) runs with ``make test-paper-full``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 from services.tracker.metrics import iou
 from tests.test_run import run_to_end, write_scenario
 
-pytestmark = [pytest.mark.slow, pytest.mark.paper]
+pytestmark = [pytest.mark.slow]
 
 FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 70 % charge
 FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
@@ -32,10 +33,33 @@ def _box(r, which):
     return None if not r[f"{which}_x"] else tuple(float(r[f"{which}_{k}"]) for k in "xywh")
 
 
+@pytest.mark.paper
 def test_paper_scenario_search_track_and_hand_over(tmp_path):
     out = tmp_path / "out"
     met = run_to_end(write_scenario(tmp_path, "paper", base="paper", timing__duration_s=450), out, timeout=3600)
     check_paper_run(met, out)
+
+
+@pytest.mark.paper_full
+def test_full_paper_scenario_end_to_end(tmp_path):
+    """``scenarios/paper.yaml`` as shipped, all 1500 s (about 2.5 h here; ``make test-paper-full``):
+    the run completes with every sweep flown, besides everything the 450 s test checks."""
+    out = tmp_path / "out"
+    met = run_to_end(write_scenario(tmp_path, "paper", base="paper"), out, timeout=5 * 3600)
+    check_full_paper_run(met, out)
+
+
+def check_full_paper_run(met: dict, out) -> None:
+    check_paper_run(met, out)
+    assert met["end_reason"] == "completed", met["_output"]
+    assert not met["lost"], met["lost"]
+    cov = met["coverage"]
+    assert cov["fraction"] >= 0.99, cov
+    gcs = json.loads((out / "gcs.json").read_text())
+    for uid, g in gcs["uavs"].items():
+        assert g["error"] is None and g["phase"] not in ("failed", "lost"), (uid, g)
+    # Every recovery dispatch (if one was needed) was answered.
+    assert all(d["outcome"] == "handed_over" for d in gcs["recovery"]), gcs["recovery"]
 
 
 def check_paper_run(met: dict, out) -> None:
@@ -78,10 +102,18 @@ def check_paper_run(met: dict, out) -> None:
     assert trk["world_rmse_m"] <= 1.5, trk
     # Tracking went on with the relieving UAV; the finder landed at home with charge left.
     assert coop["in_view_s_by_uav"][str(first["by"])] >= 20.0, coop["in_view_s_by_uav"]
-    assert coop["energy"][str(FINDER)]["soc_final"] > 0.10, coop["energy"]
+    # (At its first disarm after the handover: in the whole run it may fly again later, a fresh
+    # battery in, to finish its sweep.)
+    status = json.loads((out / "status_log.json").read_text())
+    t_land = next((s["sim_time_ns"] / 1e9 for s in status if s["uav_id"] == FINDER and not s["armed"]
+                   and s["sim_time_ns"] / 1e9 > t_hand), None)
+    assert t_land is not None, "the finder did not land after the handover"
     with np.load(out / "trajectory.npz") as z:
-        start, end = z["uav_pos"][0, FINDER - 1], z["uav_pos"][-1, FINDER - 1]
-    assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (start, end)
+        i = min(int(np.searchsorted(z["t_ns"], round(t_land * 1e9))), len(z["t_ns"]) - 1)
+        start, end = z["uav_pos"][0, FINDER - 1], z["uav_pos"][i, FINDER - 1]
+        soc = float(z["battery_soc"][i, FINDER - 1])
+    assert np.hypot(*(end[:2] - start[:2])) < 3.0 and end[2] < 0.5, (t_land, start, end)
+    assert soc > 0.10, (t_land, soc)
     # Everything went through the emulated radio. (The GCS, at home, is 510 m from the park: out
     # of the 250 m range, it hears no detection report from there.)
     assert met["network"]["sent"] > 0 and met["network"]["delivered"] > 0
