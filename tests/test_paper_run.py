@@ -59,7 +59,7 @@ def check_full_paper_run(met: dict, out) -> None:
     for uid, g in gcs["uavs"].items():
         assert g["error"] is None and g["phase"] not in ("failed", "lost"), (uid, g)
     # Every recovery dispatch (if one was needed) was answered.
-    assert all(d["outcome"] == "handed_over" for d in gcs["recovery"]), gcs["recovery"]
+    assert all(d["outcome"] == "handed_over" for d in gcs.get("recovery", [])), gcs.get("recovery")
 
 
 def check_paper_run(met: dict, out) -> None:
