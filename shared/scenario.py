@@ -551,6 +551,11 @@ class Cooperation(_Section):
     handover_reserve_s: float = Field(
         90.0, ge=0, description="Hand over when the flight time left before the low-battery failsafe "
         "(BATT_LOW), minus the time home, drops below this [s]")
+    home_reserve_s: float | None = Field(
+        0.0, description="Leave the target for home, handed over or not, when the flight time left before "
+        "the low-battery failsafe (BATT_LOW), minus the time home, drops below this [s] (below "
+        "handover_reserve_s). Tracking on to BATT_LOW, a UAV far from home would meet the critical "
+        "failsafe (LAND where it is) on the way; null: track on")
     relieve_climb_m: float = Field(
         2.0, ge=0, le=50, description="The relieving UAV approaches this far above the tracking altitude [m] "
         "(clear of the tracking UAV; higher, a forward-looking camera sees the figure smaller)")
@@ -566,6 +571,14 @@ class Cooperation(_Section):
     dedup_radius_m: float = Field(
         20.0, gt=0, le=500, description="Two UAVs' target estimates this close are the same target: only one "
         "follows it, the other goes back to its search [m]")
+
+    @model_validator(mode="after")
+    def _reserves(self) -> "Cooperation":
+        if self.handover and self.home_reserve_s is not None and self.home_reserve_s >= self.handover_reserve_s:
+            raise ValueError(
+                f"cooperation.home_reserve_s={self.home_reserve_s:g} must be below handover_reserve_s="
+                f"{self.handover_reserve_s:g}: the UAV would leave for home before it asks for a handover")
+        return self
 
 
 class NetworkBackend(str, Enum):

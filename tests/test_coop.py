@@ -151,6 +151,47 @@ def test_handover_on_low_energy():
     assert len(f.events(2, "assigned")) == 1
 
 
+def test_a_handover_nobody_takes_ends_with_the_tracker_flying_home_in_time():
+    """UAV 1 tracks and asks for a handover, but its only neighbour is out of radio range: the
+    requests expire again and again. When its flight time left before BATT_LOW, less the way home,
+    falls under home_reserve_s it gives the target up and flies home (RTL), instead of tracking on
+    into the battery failsafes; its open request closes left_for_home, and it offers no help after."""
+    cfg = CoopConfig(handover_reserve_s=60.0, home_reserve_s=0.0)
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (600.0, 600.0, 10.0)}, {1: 90.0, 2: 800.0}, cfg, cut=[(1, 2)])
+    c1 = f.coops[1]
+
+    def chase(fl):  # the tracker has the target; 1 s of flight time goes per simulated second
+        fl.reports[1] = report(1, fl.t_ns, True)
+        fl.endurance[1] -= TICK_NS / 1e9
+
+    f.run(70.0, each=chase)  # 90 -> 20 s left, 10 s from home (the Fleet's home time)
+    assert len(f.events(1, "request_opened")) >= 3 and not f.events(1, "left_for_home")
+    assert c1.role == "track" and c1.command is None
+    f.run(12.0, each=chase)  # 20 -> 8 s: under the 10 s home
+    (left,) = f.events(1, "left_for_home")
+    assert left["endurance_s"] <= left["home_time_s"] and left["t_s"] == pytest.approx(80.0, abs=0.1)
+    assert c1.role == "return" and c1.command.kind == "rtl"
+    outcomes = [e["outcome"] for e in f.events(1, "request_closed")]
+    assert outcomes[-1] == "left_for_home" and set(outcomes[:-1]) == {"expired"}, outcomes
+    n = len(f.events(1, "request_opened"))
+    f.run(5.0, each=chase)
+    assert len(f.events(1, "request_opened")) == n and c1.command.kind == "rtl"  # no new requests
+    # Without the rule (home_reserve_s null) it tracks on.
+    g = Fleet({1: (45.0, 50.0, 10.0)}, {1: 90.0}, CoopConfig(handover_reserve_s=60.0, home_reserve_s=None))
+    g.run(87.0, each=chase)
+    assert not g.events(1, "left_for_home") and g.coops[1].role == "track"
+
+
+def test_home_reserve_must_be_below_the_handover_reserve():
+    from shared.scenario import ScenarioError, parse_scenario
+
+    with pytest.raises(ScenarioError, match="home_reserve_s=90 must be below handover_reserve_s=90"):
+        parse_scenario({"tracking": {"enabled": True},
+                        "cooperation": {"enabled": True, "handover_reserve_s": 90, "home_reserve_s": 90}})
+    parse_scenario({"tracking": {"enabled": True},
+                    "cooperation": {"enabled": True, "handover": False, "home_reserve_s": 90}})
+
+
 def test_assist_after_loss_and_reacquisition_by_a_helper():
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0), 3: (60.0, 20.0, 10.0)},
               {1: 800.0, 2: 800.0, 3: 800.0}, CoopConfig(assist_helpers=2))

@@ -74,7 +74,7 @@ def coop_config(sc: Scenario) -> CoopConfig:
         offer_window_s=c.offer_window_s, retry_s=c.retry_s, request_retries=c.request_retries,
         assist_search_s=c.assist_search_s, assist_ring_m=c.assist_ring_m,
         max_helper_distance_m=c.max_helper_distance_m, min_helper_endurance_s=c.min_helper_endurance_s,
-        handover_reserve_s=c.handover_reserve_s, relieve_climb_m=c.relieve_climb_m,
+        handover_reserve_s=c.handover_reserve_s, home_reserve_s=c.home_reserve_s, relieve_climb_m=c.relieve_climb_m,
         camera_pitch_rad=math.radians(sc.camera.gimbal_pitch_deg), target_max_speed_m_s=c.target_max_speed_m_s,
         altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
         outrun=c.outrun, track_speed_m_s=t.max_speed_m_s, outrun_ratio=c.outrun_ratio,

@@ -67,7 +67,9 @@ Protocol (one request = (requester, request_id)):
    helper has the target again), ``handed_over`` (the helper's tracker has
    the target; the requester then returns home, or after a hand-along goes
    back to its search) or ``expired`` (nobody answered, or the helpers did not
-   find it within ``assist_search_s``, or a hand-along helper saw it pass).
+   find it within ``assist_search_s``, or a hand-along helper saw it pass), or
+   ``left_for_home`` (the requester's flight time left, less the time home, fell
+   under ``home_reserve_s`` before anyone took the track: it flies home).
 
 Duplicates (the GCS's relayed copies, repeated requests and assigns) are
 answered again but change nothing: each receiver keeps the set of
@@ -104,6 +106,7 @@ class CoopConfig:
     max_helper_distance_m: float = 600.0
     min_helper_endurance_s: float = 240.0
     handover_reserve_s: float = 90.0
+    home_reserve_s: float | None = 0.0
     relieve_climb_m: float = 2.0
     camera_pitch_rad: float = 0.0
     altitude_m: float = 10.0
@@ -229,6 +232,7 @@ class Cooperation:
         self._tracking = False
         self._lost_since_ns: int | None = None
         self._handed_over = False
+        self._left_for_home = False  # gave the target up for home: nobody took it over in time
         self._peer_reports: dict[int, DetectionReport] = {}
         self._ring_s: float | None = None  # task time [s] at which the assist spiral began
         self.tracking_since_ns: int | None = None  # start of the present hold on the target (None: none)
@@ -296,7 +300,7 @@ class Cooperation:
 
     def _can_help(self, target_m: Vec3, position_m: Vec3, endurance_s: float | None) -> bool:
         return (not self._tracking and self._task is None and self._request is None and not self._handed_over
-                and self.role == "search" and not self.homebound and not self.grounded
+                and not self._left_for_home and self.role == "search" and not self.homebound and not self.grounded
                 and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
                 and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
 
@@ -354,7 +358,7 @@ class Cooperation:
                        responder=self.uav_id, accepted=True)
             return
         busy = (self._tracking or task is not None or self._request is not None or self._handed_over
-                or (msg.requester, msg.request_id) in self._closed or msg.target_position_m is None)
+                or self._left_for_home or (msg.requester, msg.request_id) in self._closed or msg.target_position_m is None)
         self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
                    responder=self.uav_id, accepted=not busy)
         if busy:
@@ -428,6 +432,15 @@ class Cooperation:
             self._next_outrun_ns = now_ns + int(wait_s * _NS)
             if outcome == "handed_over" and by is not None:
                 self._yield_to.add(by)
+
+    def _leave_for_home(self, now_ns: int, endurance_s: float, home_time_s: float) -> None:
+        """Nobody took the track over before the reserve for the way home ran out: give the target up
+        and fly home now (an open request closes ``left_for_home``)."""
+        self._close(now_ns, "left_for_home")
+        self._left_for_home = True
+        self._event(now_ns, "left_for_home", endurance_s=round(endurance_s, 1), home_time_s=round(home_time_s, 1))
+        self._set_role(now_ns, "return")
+        self.command = Command("rtl")
 
     def _service_request(self, now_ns: int) -> None:
         req, cfg = self._request, self.cfg
@@ -681,7 +694,7 @@ class Cooperation:
         if not seen:
             self._yield_to.clear()
             self._took_from.clear()
-        to = self._yield_target(now_ns) if seen and not self._handed_over else None
+        to = self._yield_target(now_ns) if seen and not (self._handed_over or self._left_for_home) else None
         if to != self.yielding_to:
             if to is not None:
                 self._event(now_ns, "yield", to=to)
@@ -704,7 +717,7 @@ class Cooperation:
                 self._service_task(now_ns, position_m)
             self._service_request(now_ns)
             return
-        if self._handed_over:
+        if self._handed_over or self._left_for_home:
             self._set_role(now_ns, "return")
             self.command = Command("rtl")
             self._service_request(now_ns)
@@ -720,6 +733,10 @@ class Cooperation:
             if (cfg.handover and self._request is None and endurance_s is not None
                     and endurance_s - home_time_s < cfg.handover_reserve_s):
                 self._open(now_ns, "handover", self._last_estimate)
+            if (cfg.home_reserve_s is not None and endurance_s is not None
+                    and endurance_s - home_time_s < cfg.home_reserve_s):
+                self._leave_for_home(now_ns, endurance_s, home_time_s)
+                return
             self._check_outrun(now_ns)
         elif was and not tracking:
             # The tracker gave the target up after P s unseen (an open hand-along goes on: its
