@@ -260,6 +260,11 @@ class Cooperation:
         """Whether this UAV tracks the target as its holder (its tracker has it and it does not yield)."""
         return self._tracking
 
+    @property
+    def _done_with_target(self) -> bool:
+        """Handed the track over, or left it for home: this UAV flies home and takes no more part."""
+        return self._handed_over or self._left_for_home
+
     def take_outbox(self) -> list[tuple[str, CoopMessage]]:
         out, self.outbox = self.outbox, []
         return out
@@ -299,8 +304,8 @@ class Cooperation:
             self._on_done(msg, now_ns, first)
 
     def _can_help(self, target_m: Vec3, position_m: Vec3, endurance_s: float | None) -> bool:
-        return (not self._tracking and self._task is None and self._request is None and not self._handed_over
-                and not self._left_for_home and self.role == "search" and not self.homebound and not self.grounded
+        return (not self._tracking and self._task is None and self._request is None and not self._done_with_target
+                and self.role == "search" and not self.homebound and not self.grounded
                 and _dist2d(position_m, target_m) <= self.cfg.max_helper_distance_m
                 and endurance_s is not None and endurance_s >= self.cfg.min_helper_endurance_s)
 
@@ -357,8 +362,8 @@ class Cooperation:
             self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
                        responder=self.uav_id, accepted=True)
             return
-        busy = (self._tracking or task is not None or self._request is not None or self._handed_over
-                or self._left_for_home or (msg.requester, msg.request_id) in self._closed or msg.target_position_m is None)
+        busy = (self._tracking or task is not None or self._request is not None or self._done_with_target
+                or (msg.requester, msg.request_id) in self._closed or msg.target_position_m is None)
         self._send(back, now_ns, "ack", msg.purpose, msg.requester, msg.request_id,
                    responder=self.uav_id, accepted=not busy)
         if busy:
@@ -694,7 +699,7 @@ class Cooperation:
         if not seen:
             self._yield_to.clear()
             self._took_from.clear()
-        to = self._yield_target(now_ns) if seen and not (self._handed_over or self._left_for_home) else None
+        to = self._yield_target(now_ns) if seen and not self._done_with_target else None
         if to != self.yielding_to:
             if to is not None:
                 self._event(now_ns, "yield", to=to)
@@ -717,7 +722,7 @@ class Cooperation:
                 self._service_task(now_ns, position_m)
             self._service_request(now_ns)
             return
-        if self._handed_over or self._left_for_home:
+        if self._done_with_target:
             self._set_role(now_ns, "return")
             self.command = Command("rtl")
             self._service_request(now_ns)
