@@ -14,16 +14,44 @@ from pathlib import Path
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 
+# Ports handed out by free_udp_port/free_tcp_port come from below the kernel's ephemeral range
+# (/proc/sys/net/ipv4/ip_local_port_range, 32768-60999 here). A port found free by binding to 0
+# is an ephemeral one: any socket the test opens before its owner binds it (an udpout, a Zenoh
+# link) may be given the same number, and two calls may return the same port. CI hit this once
+# (a mission layer's port taken between the probe and its bind). A per-process counter never
+# repeats a port, the start depends on the pid so concurrent pytest runs rarely meet, and each
+# port is probed on UDP and TCP, on every address.
+_PORT_LOW, _PORT_HIGH = 12000, 19999
+_next_port = _PORT_LOW + (os.getpid() % 97) * 80
+
+
+def _bindable(port: int) -> bool:
+    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                return False
+    return True
+
+
+def free_port() -> int:
+    """A UDP and TCP port free on every address, never handed out before in this process."""
+    global _next_port
+    for _ in range(_PORT_HIGH - _PORT_LOW + 1):
+        port = _next_port
+        _next_port = _PORT_LOW if _next_port >= _PORT_HIGH else _next_port + 1
+        if _bindable(port):
+            return port
+    raise RuntimeError(f"no free port in {_PORT_LOW}-{_PORT_HIGH}")
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port()
 
 
 def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port()
 
 
 def free_port_block(n: int) -> int:

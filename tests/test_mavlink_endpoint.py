@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import MavProxy
+from tests.helpers import MavProxy, free_udp_port
 
 from services.uav_agent.mission_layer import IdlePlan, load_qgc_wpl  # sets MAVLINK20 before mavutil is imported
 from pymavlink import mavutil
@@ -45,12 +45,6 @@ def scenario(**mission):
         "mission": {"kind": "idle", **mission},
         "wind": {"gust_std_m_s": 0.1},
     })
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

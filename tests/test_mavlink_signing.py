@@ -19,7 +19,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from services.cli import build_parser
-from tests.helpers import MavProxy
+from tests.helpers import MavProxy, free_udp_port
 from services.uav_agent.agent import autopilot_config
 from services.uav_agent.autopilot import Autopilot, Mode
 from services.uav_agent.mavlink_endpoint import SIGNING_LINK_ID, MavlinkEndpoint, load_signing_key
@@ -34,12 +34,6 @@ GUIDED, LOITER = 4, 5
 
 def scenario():
     return parse_scenario({"uavs": {"count": 1}, "mission": {"kind": "idle"}, "wind": {"gust_std_m_s": 0.1}})
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_sitl(key: bytes | None, outputs=()) -> Sitl:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 
 import pytest
 
@@ -17,12 +16,7 @@ from services.uav_agent.autopilot import MissionItem, Mode
 from services.uav_agent.sitl import Sitl, run_sitl
 from shared import geometry
 from shared.scenario import parse_scenario
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.helpers import free_udp_port
 
 
 def scenario(count: int = 1, **mission):
