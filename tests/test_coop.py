@@ -182,6 +182,41 @@ def test_a_handover_nobody_takes_ends_with_the_tracker_flying_home_in_time():
     assert not g.events(1, "left_for_home") and g.coops[1].role == "track"
 
 
+def test_a_uav_done_with_its_target_takes_part_again_on_its_next_sortie():
+    """A UAV that handed its track over flies home ('rtl') and offers nothing on the way. Landed
+    (grounded), its sortie is over: the command stops, and on its next sortie (the GCS's, after a
+    battery swap) it answers requests and takes a track again, as in the whole paper run, where
+    the finder flies the rest of its sweep after its handover."""
+    cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0)
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0)}, {1: 200.0, 2: 800.0}, cfg)
+    f.run(3.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
+                                fl.reports.__setitem__(2, report(2, fl.t_ns, True))))
+    c1 = f.coops[1]
+    assert [e["outcome"] for e in f.events(1, "request_closed")] == ["handed_over"]
+    assert c1.role == "return" and c1.command.kind == "rtl"
+    # UAV 2 runs short in turn and asks; UAV 1, on its way home (with a fresh battery's endurance
+    # for the test), offers nothing: it is done with the target for this sortie.
+    f.reports[1] = None
+    f.endurance.update({1: 800.0, 2: 200.0})
+    f.run(3.0, each=lambda fl: fl.reports.__setitem__(2, report(2, fl.t_ns, True)))
+    assert f.events(2, "request_opened") and not f.events(1, "offer_sent")
+    assert c1.role == "return" and c1.command.kind == "rtl"
+    # Landed: the sortie is over.
+    c1.grounded = True
+    f.run(0.1, each=lambda fl: fl.reports.__setitem__(2, report(2, fl.t_ns, True)))
+    assert f.events(1, "landed_after_target") and c1.role == "search" and c1.command is None
+    # The next sortie: airborne again, it answers UAV 2's request and takes the track over.
+    c1.grounded = False
+    f.run(cfg.retry_s + 3.0, each=lambda fl: fl.reports.__setitem__(2, report(2, fl.t_ns, True)))
+    assert f.events(1, "offer_sent") and f.events(1, "assigned"), c1.events[-4:]
+    assert c1.role == "relieve" and c1.command.kind == "guided"
+    f.run(1.0, each=lambda fl: (fl.reports.__setitem__(1, report(1, fl.t_ns, True)),
+                                fl.reports.__setitem__(2, report(2, fl.t_ns, True))))
+    assert f.events(1, "handover_taken") and c1.role == "track" and c1.command is None
+    assert f.coops[2].role == "return"
+
+
 def test_home_reserve_must_be_below_the_handover_reserve():
     from shared.scenario import ScenarioError, parse_scenario
 

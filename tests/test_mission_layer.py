@@ -283,3 +283,41 @@ def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flyin
             return ap.armed and plan.mode == "track"
 
         assert s.run(again, max_sim_s=30) and plan.engagements == 3
+
+
+def test_tracking_plan_after_its_handover_watches_the_next_sortie():
+    """In a search run (the GCS flies the sorties) a UAV that handed its track over goes home and
+    lands ('rtl'). Landed, its plan is not over: on its next sortie (the GCS's AUTO mission after a
+    battery swap) the energy-aware return watches again and sends it home before BATT_LOW. (In the
+    whole paper run the finder flew the rest of its sweep unwatched into BATT_LOW's RTL and the
+    CRITICAL LAND, far from home.)"""
+    from services.uav_agent.coop import Command
+    from services.uav_agent.mission_layer import EnergyReturnPlan, TrackingPlan
+
+    sc = parse_scenario({"uavs": {"count": 1, "battery_initial": [0.45]}, "seed": 3, "tracking": {"enabled": True},
+                         "mission": {"kind": "search", "altitude_m": 8.0, "speed_m_s": 4.0},
+                         "search": {"return_reserve": 0.40}})
+    s = Sitl(sc, ports=ports(), bind_host="127.0.0.1")
+    with s:
+        ml, ap = s.missions[1], s.autopilots[1]
+        plan = ml.plan
+        assert isinstance(plan, TrackingPlan) and plan.sorties and isinstance(plan.inner, EnergyReturnPlan)
+        s.run(max_sim_s=2.0)  # (the position estimate takes a second)
+        assert ap.set_mode(Mode.GUIDED)[0] == 0 and ap.arm()[0] == 0 and ap.takeoff(8.0)[0] == 0
+        assert s.run(lambda s: ap.sensors.position_m[2] > 7.0, max_sim_s=30)
+
+        def handed_over(s):  # the cooperative layer's command while it flies home; none once landed
+            ml.coop = Command("rtl") if ap.armed else None
+            return plan.mode == "inner" and not ap.armed
+
+        assert s.run(handed_over, max_sim_s=60), (plan.mode, ap.mode)
+        assert not plan.finished and [m for _, m in plan.events] == ["home", "inner"], plan.events
+        # The next sortie, the GCS's: take off and fly a long mission in AUTO.
+        h = ap.home_geodetic
+        assert ap.set_mission(SquarePlan(8.0, 200.0, 4.0, 1.0).mission_items(h))[0] == 0
+        assert ap.set_mode(Mode.GUIDED)[0] == 0 and ap.arm()[0] == 0 and ap.takeoff(8.0)[0] == 0
+        assert s.run(lambda s: ap.sensors.position_m[2] > 7.0, max_sim_s=30)
+        assert ap.set_mode(Mode.AUTO)[0] == 0
+        assert s.run(lambda s: ap.mode == Mode.RTL, max_sim_s=240), (plan.phase, ap.mode, ap.battery_remaining)
+        (ret,) = plan.inner.returns
+        assert plan.phase == "energy_return" and 0.40 < ret[1] < 0.45, ret

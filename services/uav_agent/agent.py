@@ -83,7 +83,8 @@ def coop_config(sc: Scenario) -> CoopConfig:
 
 def mission_plan(sc: Scenario, uav_id: int):
     # 'search': the GCS flies the vehicle over MAVLink; the mission layer only watches.
-    if sc.mission.kind in (MissionKind.IDLE, MissionKind.SEARCH) or uav_id in sc.mission.idle_uavs:
+    flown_by_others = sc.mission.kind in (MissionKind.IDLE, MissionKind.SEARCH) or uav_id in sc.mission.idle_uavs
+    if flown_by_others:
         plan = IdlePlan()
         if sc.mission.kind == MissionKind.SEARCH and sc.search.return_reserve is not None:
             # The energy-aware return (the GCS cannot do it: out of radio range most of the sweep).
@@ -94,7 +95,7 @@ def mission_plan(sc: Scenario, uav_id: int):
         plan = SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s,
                           hover_s=mi.hover_s)
     if uav_id in sc.tracking.tracked(sc.uavs.count):
-        return TrackingPlan(plan)  # an onboard tracker may take the vehicle over
+        return TrackingPlan(plan, sorties=flown_by_others)  # an onboard tracker may take the vehicle over
     return plan
 
 

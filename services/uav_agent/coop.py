@@ -262,7 +262,8 @@ class Cooperation:
 
     @property
     def _done_with_target(self) -> bool:
-        """Handed the track over, or left it for home: this UAV flies home and takes no more part."""
+        """Handed the track over, or left it for home: this UAV flies home and takes no more part in
+        this sortie (on the ground again it is reset for the next one)."""
         return self._handed_over or self._left_for_home
 
     def take_outbox(self) -> list[tuple[str, CoopMessage]]:
@@ -723,8 +724,15 @@ class Cooperation:
             self._service_request(now_ns)
             return
         if self._done_with_target:
-            self._set_role(now_ns, "return")
-            self.command = Command("rtl")
+            if self.grounded:
+                # Landed: this sortie's part is over. The next one (the GCS's, after a battery swap)
+                # starts afresh: it may search, help and track again.
+                self._handed_over = self._left_for_home = False
+                self._event(now_ns, "landed_after_target")
+                self._set_role(now_ns, "search")
+            else:
+                self._set_role(now_ns, "return")
+                self.command = Command("rtl")
             self._service_request(now_ns)
             return
         if tracking:

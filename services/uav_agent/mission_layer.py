@@ -385,18 +385,24 @@ class TrackingPlan(Plan):
     before each exchange), ``layer.coop`` the cooperative layer's
     :class:`services.uav_agent.coop.Command` (or None): 'guided' (an assist search or a handover
     approach, flown when the tracker has no track of its own), 'rtl' (the track was handed
-    over: return home and land, for good) or 'search' (another UAV holds the target: ignore the
+    over: return home and land, ending this sortie) or 'search' (another UAV holds the target: ignore the
     tracker's setpoints and search on). A UAV on the ground after its sortie takes off again for a
     'guided' task (launch_*); when that task ends it returns home and lands (return) instead of
     resuming a mission that is over, and can be launched again. Phases: the wrapped plan's, or
     launch_* / engage / track / resume / return / reengage / home. ``engagements`` counts take-overs; ``events`` records (sim_time_ns, what).
+
+    ``sorties``: the vehicle is flown by others (the GCS's search sorties, external tools), so
+    landing after 'home' is not the end: the plan hands the vehicle back to the wrapped one (its
+    energy-aware return watches the next sortie, and a track takes it over again). Without it
+    (the mission layer's own mission, e.g. the square) 'home' ends the plan.
     """
 
     SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
     GIMBAL_STEP_RAD = math.radians(0.5)
 
-    def __init__(self, inner: Plan):
+    def __init__(self, inner: Plan, sorties: bool = False):
         self.inner = inner
+        self.sorties = bool(sorties)
         self.phase = inner.phase
         self.finished = False
         self.error = None
@@ -506,7 +512,11 @@ class TrackingPlan(Plan):
                 self._command_step(layer, now_ns, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, (),
                                    lambda: v.mode in (MODE_RTL, MODE_LAND))
             elif not v.armed and (v.rel_alt_m or 0.0) < 1.0:
-                self.finished = True
+                if self.sorties:
+                    self._relaunched = False
+                    self._set("inner", now_ns)  # landed: the next sortie is the wrapped plan's again
+                else:
+                    self.finished = True
         self.phase = f"tracking:{self.mode}"
 
     def _send_setpoint(self, layer: "VehicleLink", position_m, velocity_m_s, yaw_rad, pitch) -> None:
