@@ -315,7 +315,9 @@ class CoopMessage(Message):
     - ``offer``: a UAV able to help answers (unicast to the requester, or through the GCS).
     - ``assign``: the requester (or, for a request nobody answered, the GCS) picks a helper.
     - ``ack``: the helper accepts (or refuses, ``accepted`` False, when it is busy).
-    - ``done``: the request is closed; ``outcome`` 'reacquired', 'handed_over' or 'expired'.
+    - ``done``: the request is closed; ``outcome`` 'reacquired', 'handed_over', 'expired' (no
+      answer, or no helper found it in time), 'target_lost' (a handover whose requester lost the
+      target: an assist request follows) or 'left_for_home' (a handover nobody took in time).
 
     Receivers act on each (requester, request_id, kind) once: repeats are answered again but
     change nothing (duplicate suppression).
@@ -335,7 +337,7 @@ class CoopMessage(Message):
     distance_m: float | None = Field(None, ge=0, description="offer: responder's distance to the target estimate [m]")
     endurance_s: float | None = Field(None, ge=0, description="offer: responder's flight time left [s]")
     accepted: bool = Field(True, description="ack: whether the helper took the task")
-    outcome: str = Field("", description="done: reacquired, handed_over or expired")
+    outcome: str = Field("", description="done: reacquired, handed_over, expired, target_lost or left_for_home")
     relayed_by: str = Field("", description="'gcs' on a copy the GCS re-broadcast")
 
 

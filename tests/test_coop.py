@@ -353,6 +353,28 @@ def test_a_handover_nobody_takes_gets_a_recovery_uav_from_the_gcs():
     assert rec.summary()[0]["outcome"] == "handed_over" and not rec.busy()
 
 
+def test_a_handover_whose_target_is_lost_closes_target_lost_and_an_assist_follows():
+    """UAV 1 asks for a handover and UAV 2 is on its way when UAV 1's tracker gives the target up:
+    the handover closes 'target_lost' (not 'expired': nobody failed to answer), an assist request
+    follows with the last estimate, and the GCS, which sends a recovery UAV for an expired
+    handover, sends none (UAV 3 stands ready at home)."""
+    cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0)
+    rec = Recovery(speed_m_s=8.0, assist_search_s=cfg.assist_search_s)
+    f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0), 3: (0.0, 5.0, 0.0)}, {1: 200.0, 2: 800.0, 3: 800.0},
+              cfg, recovery=rec)
+    f.coops[3].grounded = True
+    f.run(3.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
+    assert f.events(1, "ack_received") and f.coops[2].role == "relieve"
+    f.reports[1] = report(1, f.t_ns, False)  # the tracker gave up (P s unseen)
+    f.run(2.0)
+    closed = f.events(1, "request_closed")
+    assert [(e["purpose"], e["outcome"]) for e in closed] == [("handover", "target_lost")], closed
+    assert [e["purpose"] for e in f.events(1, "request_opened")] == ["handover", "assist"]
+    dones = [msg.outcome for msg in f.kinds("uav1", "done")]
+    assert dones == ["target_lost"], dones
+    assert not rec.dispatches and not f.events(3, "assigned")
+
+
 def test_a_recovery_uav_that_refuses_is_replaced_and_a_lost_track_closes_the_dispatch():
     rec = Recovery(speed_m_s=8.0, assist_search_s=60.0)
     expired = CoopMessage(kind="done", purpose="handover", request_id=3, requester=1, sender="uav1",

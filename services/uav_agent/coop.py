@@ -756,7 +756,9 @@ class Cooperation:
             # helper is heading for the prediction).
             self._fast_since_ns = None
             if self._request is not None and self._request.purpose == "handover":
-                self._close(now_ns, "expired")
+                # Nothing left to hand over (not 'expired': nobody failed to answer; the GCS
+                # sends no recovery UAV for it). The assist request below looks for the target.
+                self._close(now_ns, "target_lost")
             if cfg.assist and self._last_estimate is not None and self._request is None:
                 self._open(now_ns, "assist", self._last_estimate)
                 # The requester searches around the prediction too, as its own helper.
