@@ -7,9 +7,12 @@
 # low-battery failsafe, less the way home, falls under cooperation.handover_reserve_s: it asks
 # for a handover, a neighbour in radio range takes the track over, and it returns home and lands
 # with charge left. One battery does not last a sweep: the UAVs come home on the energy-aware
-# return, get a fresh battery from the ground crew and resume (paper_search.yaml: the search
-# ends at about 1485 s); the run ends at timing.duration_s or once every sweep is flown. Nine cameras make it
-# compute-bound: about two and a half hours of wall time on 2 cores (RTF ~0.17; README);
+# return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
+# alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
+# timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends
+# well after 1485 s: at 1275 s of a run of an earlier version, four UAVs still had lanes left,
+# three of them flying home 1.0-1.3 km out for a battery; 3000 s bounds it. Nine cameras make it
+# compute-bound: RTF ~0.15 on 2 cores, about 2.8 hours of wall time per 1500 s (README);
 # tests/test_paper_run.py checks its first 450 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
@@ -24,7 +27,7 @@ timing:
   sync_period_ms: 20
   physics_rate_hz: 500
   mission_rate_hz: 10
-  duration_s: 1500
+  duration_s: 3000  # a bound: the run ends once every sweep is flown
 mission:
   kind: search
   altitude_m: 10
