@@ -25,7 +25,7 @@ def test_tick_waits_for_every_registered_participant_and_its_actuators():
     b.register(m.Phase.UAV, "uav1")
     b.register(m.Phase.UAV, "uav2")
     b.start_tick(0)
-    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]
+    assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"] and not b.complete(m.Phase.UAV, UAV_OF)
     b.report(done("uav1", 0, with_act=False))
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav1", "uav2"]  # a UAV's report needs its actuators
     b.report(done("uav1", 0))
@@ -33,8 +33,9 @@ def test_tick_waits_for_every_registered_participant_and_its_actuators():
     b.report(done("uav2", 0, net_tx=2))
     assert b.missing(m.Phase.UAV, UAV_OF) == ["uav2"]  # two packets announced, none arrived
     b.add_tx(pkt("uav2", 0, 0), 0)
+    assert not b.complete(m.Phase.UAV, UAV_OF)
     b.add_tx(pkt("uav2", 1, 0), 0)
-    assert b.missing(m.Phase.UAV, UAV_OF) == []
+    assert b.missing(m.Phase.UAV, UAV_OF) == [] and b.complete(m.Phase.UAV, UAV_OF)
 
 
 def test_early_reports_carry_over_and_stale_ones_are_counted():

@@ -110,6 +110,11 @@ class Barrier:
         """Registered participants of ``phase`` whose report for the current tick is not complete."""
         return sorted(n for n in self.registered[phase] if not self._complete(phase, n, uav_of))
 
+    def complete(self, phase: m.Phase, uav_of: dict[str, int]) -> bool:
+        """Whether :meth:`missing` is empty, stopping at the first incomplete report (the world asks
+        after every report it receives)."""
+        return all(self._complete(phase, n, uav_of) for n in self.registered[phase])
+
     def network_reports(self) -> list[m.PhaseDone]:
         return list(self._phase[m.Phase.NETWORK].done.values())
 

@@ -162,7 +162,7 @@ class WorldServer:
                 else:
                     self.barrier.add_tx(msg, msg.sim_time_ns // self.sc.period_ns)
                 phase = self._waiting
-                if phase is not None and not self.barrier.missing(phase, self.uav_of):
+                if phase is not None and self.barrier.complete(phase, self.uav_of):
                     self.wake.set()
         return cb
 
