@@ -507,6 +507,12 @@ class Tracking(_Section):
         "track yet) looks for the target and accepts a detection [m]; None: the whole image. The shipped oblique "
         "cascade was trained on targets 3-12 m ahead; beyond that it can fire on open ground texture (the paper "
         "scenario), but near the top of the wide image it also finds real targets 20-47 m away (coop_handover)")
+    search_ahead_min_m: float | None = Field(
+        None, ge=0, le=500, description="With search_range_m: nearest distance ahead of the camera (along its "
+        "look direction) at which a whole-frame scan looks for the target [m]; None: no near limit. The scan then "
+        "covers only the image rows of the ground band from here out to search_range_m. The shipped oblique "
+        "cascade was trained on targets 3-12 m ahead: a UAV flying forward sees a target cross that band before "
+        "it comes nearer, and the rows below it (the steep view under and behind the UAV) are most of the image")
     verifier: str | None = Field(
         None, description="Detection verifier model (.npz, services/tracker/training/train_verifier.py) that a "
         "whole-frame scan's detections of the oblique view must also pass: a linear classifier on each box's shape "
@@ -520,6 +526,17 @@ class Tracking(_Section):
     altitude_m: float | None = Field(None, gt=0, le=500, description="Tracking altitude (None: mission.altitude_m)")
     max_speed_m_s: float = Field(8.0, gt=0, le=30, description="Speed limit while tracking [m/s]")
     record_hz: float = Field(2.0, ge=0, le=30, description="Camera images with boxes logged to Rerun per second")
+
+    @model_validator(mode="after")
+    def _search_band(self) -> "Tracking":
+        if self.search_ahead_min_m is not None:
+            if self.search_range_m is None:
+                raise ValueError("tracking.search_ahead_min_m needs tracking.search_range_m (the far end of the "
+                                 "scanned band)")
+            if self.search_ahead_min_m >= self.search_range_m:
+                raise ValueError(f"tracking.search_ahead_min_m={self.search_ahead_min_m:g} must be below "
+                                 f"tracking.search_range_m={self.search_range_m:g}: the band would be empty")
+        return self
 
     def tracked(self, n_uavs: int) -> tuple[int, ...]:
         if not self.enabled:

@@ -172,3 +172,47 @@ def test_whole_frame_scan_keeps_only_detections_within_the_search_range(rendered
     for det, limit in ((near, 12.0), (short, 3.0)):
         for img, ctx, _ in frames[len(NADIR):]:
             assert all(_feet_range_m(d, ctx) <= limit + 1e-6 for d in det.detect(img, ctx)), limit
+
+
+def _feet_ahead_m(d, ctx):
+    from shared.camera import pixel_to_ground
+
+    x, y, w, h = d.box_px
+    g = pixel_to_ground(np.array([(x + w / 2.0, y + h)]), ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad,
+                        ctx.camera, 0.0)[0]
+    return float((g[0] - ctx.position_enu[0]) * math.cos(ctx.yaw_rad)
+                 + (g[1] - ctx.position_enu[1]) * math.sin(ctx.yaw_rad))
+
+
+def test_a_band_scan_looks_at_fewer_rows_and_keeps_only_the_band(rendered):
+    # tracking.search_ahead_min_m: the oblique targets stand 4.5-8 m ahead. A band from 3 m ahead
+    # out to 12 m scans fewer rows than the 12 m range alone and finds the same targets; a band
+    # from 8.5 m finds none of them; nothing a band keeps stands outside it.
+    _, frames, _ = rendered
+    obl = frames[len(NADIR):len(WITH_TARGET)]
+    rng = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0)
+    band = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0, search_ahead_min_m=3.0)
+    far = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0, search_ahead_min_m=8.5)
+    for _, ctx, _ in obl:
+        (_, _, _, h), _ = rng.scan_region(ctx)
+        (_, b0, _, bh), _ = band.scan_region(ctx)
+        nearest = band.extent.box_px(_ahead(ctx.position_enu, ctx.yaw_rad, 3.0, 0.0), ctx)
+        farthest = band.extent.box_px(_ahead(ctx.position_enu, ctx.yaw_rad, 12.0, 0.0), ctx)
+        assert b0 <= farthest[1] and nearest[1] + nearest[3] <= b0 + bh <= 480, (b0, bh, nearest, farthest)
+        assert bh < 0.8 * h, (ctx.gimbal_pitch_rad, h, bh)
+    hit = lambda det: [match_detections([d.box_px for d in det.detect(img, ctx)], gt)[0]  # noqa: E731
+                       for img, ctx, gt in obl]
+    found, in_band = hit(rng), hit(band)
+    assert sum(found) >= 3 and sum(in_band) >= sum(found) - 1, (found, in_band)
+    assert not any(hit(far)), hit(far)
+    for det, near in ((band, 3.0), (far, 8.5)):
+        for img, ctx, _ in frames[len(NADIR):]:
+            for d in det.detect(img, ctx):
+                assert _feet_ahead_m(d, ctx) >= near - 1e-6 and _feet_range_m(d, ctx) <= 12.0 + 1e-6, near
+
+
+def test_a_band_needs_a_range_beyond_it():
+    with pytest.raises(ValueError, match="search_ahead_min_m needs search_range_m"):
+        CascadeDetector(XML_OBLIQUE, search_ahead_min_m=3.0)
+    with pytest.raises(ValueError, match=r"search_ahead_min_m=12.0 must be in \[0, search_range_m=12.0\)"):
+        CascadeDetector(XML_OBLIQUE, search_range_m=12.0, search_ahead_min_m=12.0)

@@ -117,6 +117,8 @@ def test_scenarios_in_repo_are_valid():
     ({"timing": {"sync_period_ms": 3, "physics_rate_hz": 500}}, "whole number of physics steps"),
     ({"mission": {"idle_uavs": [12]}, "uavs": {"count": 9}}, "idle_uavs names UAV 12"),
     ({"bogus": 1}, "bogus: unknown key"),
+    ({"tracking": {"search_ahead_min_m": 3}}, "tracking.search_ahead_min_m needs tracking.search_range_m"),
+    ({"tracking": {"search_ahead_min_m": 12, "search_range_m": 12}}, "the band would be empty"),
     ([1, 2], "top level must be a mapping"),
 ])
 def test_broken_scenarios_name_the_field(data, needle):

@@ -142,7 +142,12 @@ class CascadeDetector(Detector):
     ``max_range_m`` horizontally (near the horizon of a tilted camera) are left
     out. With ``search_range_m`` a whole-frame scan looks only at the image rows
     that can hold a target within that range and keeps only the detections
-    standing within it. The image is converted to grey and, if ``equalize``, histogram-
+    standing within it; with ``search_ahead_min_m`` as well, only at the rows of a
+    target standing at least that far ahead of the camera (along its look
+    direction), and keeps only those detections: for a camera without roll a
+    ground line at a fixed distance ahead is an image row, so the band of ground
+    from ``search_ahead_min_m`` ahead out to ``search_range_m`` is a band of rows
+    (:meth:`scan_region`). The image is converted to grey and, if ``equalize``, histogram-
     equalised. ``score`` is the number of raw windows merged into a detection
     (OpenCV's ``numDetections``).
     """
@@ -150,7 +155,7 @@ class CascadeDetector(Detector):
     def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
                  extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
                  equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7),
-                 search_range_m: float | None = None):
+                 search_range_m: float | None = None, search_ahead_min_m: float | None = None):
         path = Path(xml_path)
         if not path.is_file():
             raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
@@ -165,6 +170,12 @@ class CascadeDetector(Detector):
             raise ValueError(f"max_range_m={max_range_m!r} must be positive [m]")
         if search_range_m is not None and not search_range_m > 0.0:
             raise ValueError(f"search_range_m={search_range_m!r} must be positive [m] or None")
+        if search_ahead_min_m is not None:
+            if search_range_m is None:
+                raise ValueError("search_ahead_min_m needs search_range_m (the far end of the scanned band)")
+            if not 0.0 <= search_ahead_min_m < search_range_m:
+                raise ValueError(f"search_ahead_min_m={search_ahead_min_m!r} must be in [0, search_range_m="
+                                 f"{search_range_m!r}) [m]")
         if len(grid) != 2 or min(grid) < 2:
             raise ValueError(f"grid={grid!r} must be (columns, rows), each >= 2")
         try:
@@ -182,6 +193,7 @@ class CascadeDetector(Detector):
         self.equalize = bool(equalize)
         self.max_range_m = float(max_range_m)
         self.search_range_m = None if search_range_m is None else float(search_range_m)
+        self.search_ahead_min_m = None if search_ahead_min_m is None else float(search_ahead_min_m)
         self.grid = (int(grid[0]), int(grid[1]))
 
     def expected_boxes_px(self, ctx: FrameContext, range_m: float | None = None) -> np.ndarray:
@@ -212,6 +224,8 @@ class CascadeDetector(Detector):
         (x, y, w, h) [px] that can hold a target standing within that range (the expected boxes under
         the sample grid, widened by one grid row each way, so nothing at the range limit is cut) and
         the window sizes for those boxes; None when no ground is in view within range."""
+        if self.search_ahead_min_m is not None:
+            return self._band_region(ctx)
         boxes = self.expected_boxes_px(ctx, self.search_range_m)
         if not len(boxes):
             return None
@@ -219,6 +233,40 @@ class CascadeDetector(Detector):
         step = cam.height_px / self.grid[1]
         y0 = max(0, int(math.floor(float(boxes[:, 1].min()) - step)))
         y1 = min(cam.height_px, int(math.ceil(float((boxes[:, 1] + boxes[:, 3]).max()) + step)))
+        if y1 - y0 < 4:
+            return None
+        return (0, y0, cam.width_px, y1 - y0), self._bounds(boxes)
+
+    def band_boxes_px(self, ctx: FrameContext) -> np.ndarray:
+        """Boxes (k, 4) [px] of the target standing on a grid of the scanned ground band: 12 distances
+        ahead from ``search_ahead_min_m`` to ``search_range_m``, each at 9 lateral offsets out to the
+        range circle; only boxes whose centre is in the image (valid ones only)."""
+        near, far = self.search_ahead_min_m, self.search_range_m
+        ahead = np.linspace(near, far, 12)
+        side = np.sqrt(np.maximum(far * far - ahead * ahead, 0.0))[:, None] * np.linspace(-1.0, 1.0, 9)[None, :]
+        a = np.repeat(ahead, 9)
+        s = side.reshape(-1)
+        c, n = math.cos(ctx.yaw_rad), math.sin(ctx.yaw_rad)
+        px, py, _ = ctx.position_enu
+        ground = np.column_stack([px + a * c - s * n, py + a * n + s * c])
+        boxes = self.extent.boxes_px(ground, ctx)
+        boxes = boxes[~np.isnan(boxes).any(axis=1)]
+        cu, cv = boxes[:, 0] + boxes[:, 2] / 2.0, boxes[:, 1] + boxes[:, 3] / 2.0
+        cam = ctx.camera
+        return boxes[(cu >= 0) & (cu < cam.width_px) & (cv >= 0) & (cv < cam.height_px)]
+
+    def _band_region(self, ctx: FrameContext):
+        """:meth:`scan_region` with ``search_ahead_min_m``: the rows from the top of the farthest
+        target's box to the bottom of the nearest one's, each widened by a third of that box's
+        height (the cascade's windows around a target are up to ``size_margin`` times its size)."""
+        boxes = self.band_boxes_px(ctx)
+        if not len(boxes):
+            return None
+        cam = ctx.camera
+        top, bottom = boxes[:, 1], boxes[:, 1] + boxes[:, 3]
+        i, j = int(np.argmin(top)), int(np.argmax(bottom))
+        y0 = max(0, int(math.floor(float(top[i]) - boxes[i, 3] / 3.0 - 2.0)))
+        y1 = min(cam.height_px, int(math.ceil(float(bottom[j]) + boxes[j, 3] / 3.0 + 2.0)))
         if y1 - y0 < 4:
             return None
         return (0, y0, cam.width_px, y1 - y0), self._bounds(boxes)
@@ -234,11 +282,16 @@ class CascadeDetector(Detector):
     def _within_range(self, dets: list[Detection], ctx: FrameContext) -> list[Detection]:
         """The whole-frame detections whose feet (the box's bottom centre) stand on the ground
         within ``search_range_m`` of the camera: beyond it a cascade trained on nearer views can
-        fire on ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead)."""
+        fire on ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead); with
+        ``search_ahead_min_m``, also at least that far ahead of it."""
         feet = np.array([(d.box_px[0] + d.box_px[2] / 2.0, d.box_px[1] + d.box_px[3]) for d in dets])
         g = pixel_to_ground(feet, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera, 0.0)
-        rng = np.hypot(g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1])
-        return [d for d, r in zip(dets, rng) if np.isfinite(r) and r <= self.search_range_m]
+        dx, dy = g[:, 0] - ctx.position_enu[0], g[:, 1] - ctx.position_enu[1]
+        rng = np.hypot(dx, dy)
+        ok = np.isfinite(rng) & (rng <= self.search_range_m)
+        if self.search_ahead_min_m is not None:
+            ok &= dx * math.cos(ctx.yaw_rad) + dy * math.sin(ctx.yaw_rad) >= self.search_ahead_min_m
+        return [d for d, keep in zip(dets, ok) if keep]
 
     def window_bounds(self, window: SearchWindow) -> tuple[tuple[int, int], tuple[int, int]]:
         """(minSize, maxSize) for a search window: the expected box's smallest containing window

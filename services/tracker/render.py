@@ -218,8 +218,9 @@ class SceneRenderer:
         gl.free()
 
     def __del__(self) -> None:
-        # At interpreter exit the EGL display is already terminated (mujoco.egl's atexit hook).
-        if getattr(self, "_gl", None) is not None and not sys.is_finalizing():
+        # At interpreter exit the EGL display is already terminated (mujoco.egl's atexit hook), and
+        # a module's globals (``sys`` here) may already be None.
+        if getattr(self, "_gl", None) is not None and sys is not None and not sys.is_finalizing():
             self.close()
 
     def __enter__(self) -> "SceneRenderer":

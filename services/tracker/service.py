@@ -92,15 +92,16 @@ def make_detector(sc: Scenario) -> Detector:
         if path is not None and not path.is_file():
             raise FileNotFoundError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
         paths[which] = path
-    mn, rng = sc.tracking.min_neighbors, sc.tracking.search_range_m
+    mn, rng, near = sc.tracking.min_neighbors, sc.tracking.search_range_m, sc.tracking.search_ahead_min_m
     ext = target_extent(sc)
-    nadir = (CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext, search_range_m=rng)
-             if paths["cascade"] is not None else None)
+    nadir = (CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext, search_range_m=rng,
+                             search_ahead_min_m=near) if paths["cascade"] is not None else None)
     if paths["cascade_oblique"] is None:
         if nadir is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         return _verified(sc, nadir)
-    oblique = CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext, search_range_m=rng)
+    oblique = CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext, search_range_m=rng,
+                              search_ahead_min_m=near)
     return ViewSwitchingDetector(nadir, _verified(sc, oblique), math.radians(sc.tracking.oblique_from_deg))
 
 
