@@ -48,8 +48,15 @@ network: {backend: netem}
 # confirmed three, on spots of the grass texture; the verifier (a second look at each box's shape and
 # colour, services/tracker/verifier.py) rejects all the cascade's false detections on this scene's
 # grass in 800 test views and keeps every true one (services/tracker/data/README.md).
+# A whole-frame scan covers only the rows of the ground 3-12 m ahead, the oblique cascade's training
+# band (search_ahead_min_m): the rows below it are most of the image, and a target crosses the band
+# before it comes nearer. Measured on 120 simulated lane passes over this scene
+# (benchmarks/bench_search_scan.py, seeds 5 and 6): the band costs 0.35 times the detection CPU of the
+# 12 m range scan and finds the target about as often: at least one hit in 60 passes (range: 57), at
+# least two, as a track needs, in 43 (range: 45): 30 of 35 passes within 4 m of the lane, 13 of 47 at
+# 4-8 m, none of 38 farther (README, Detection).
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
-           search_range_m: 12, verifier: services/tracker/data/target_verifier.npz}
+           search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz}
 cooperation: {enabled: true, handover_reserve_s: 60}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:
