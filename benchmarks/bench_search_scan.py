@@ -12,7 +12,9 @@ verifier), differing only in the scan:
 * ``range``: ``tracking.search_range_m`` alone (the rows that can hold a
   target within that range);
 * ``band``: with ``tracking.search_ahead_min_m`` as well (only the rows of the
-  ground band from that far ahead out to the range).
+  ground band from that far ahead out to the range);
+* ``bandN``: the band with ``tracking.search_min_neighbors`` N (``--loose``,
+  default 1): the cascade keeps weaker groups, for the verifier to sort out.
 
 Printed per variant: the passes in which the target was detected in at least
 one frame and in at least two (a track needs two), split by lateral offset;
@@ -20,7 +22,7 @@ false detections per frame; detection CPU time per frame [ms] and its ratio to
 ``range``. Frames and poses come from ``--seed``; nothing reads the clock
 except the timing.
 
-    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--scenario scenarios/paper.yaml]
+    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--scenario scenarios/paper.yaml]
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--near", type=float, default=3.0, help="search_ahead_min_m of the band variant [m]")
+    ap.add_argument("--loose", type=int, default=1, help="search_min_neighbors of the bandN variant")
     ap.add_argument("--range", type=float, default=None, help="search_range_m (default: the scenario's, or 12)")
     ap.add_argument("--max-offset", type=float, default=12.0, help="largest lateral target offset [m]")
     ap.add_argument("--before", type=float, default=20.0, help="pass starts this far before the target [m]")
@@ -62,8 +65,10 @@ def main() -> None:
     base = load_scenario(a.scenario)
     rng_m = a.range or base.tracking.search_range_m or 12.0
     variants = {}
-    for name, near in (("range", None), ("band", a.near)):
-        tr = base.tracking.model_copy(update={"search_range_m": rng_m, "search_ahead_min_m": near})
+    mn = base.tracking.min_neighbors
+    for name, near, smn in (("range", None, mn), ("band", a.near, mn), (f"band{a.loose}", a.near, a.loose)):
+        tr = base.tracking.model_copy(update={"search_range_m": rng_m, "search_ahead_min_m": near,
+                                              "search_min_neighbors": smn})
         variants[name] = make_detector(base.model_copy(update={"tracking": tr}))
     r = SceneRenderer(base)
     cam = r.camera

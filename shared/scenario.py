@@ -495,6 +495,10 @@ class Tracking(_Section):
     )
     min_neighbors: int = Field(
         2, ge=0, le=20, description="Cascade detectMultiScale minNeighbors: raw windows a detection needs [count]")
+    search_min_neighbors: int | None = Field(
+        None, ge=0, le=20, description="minNeighbors of a whole-frame scan (no track yet) [count]; None: "
+        "min_neighbors. Lower finds more targets and more ground texture: meant with a verifier, which rejects "
+        "the texture (services/tracker/data/README.md)")
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")

@@ -216,3 +216,23 @@ def test_a_band_needs_a_range_beyond_it():
         CascadeDetector(XML_OBLIQUE, search_ahead_min_m=3.0)
     with pytest.raises(ValueError, match=r"search_ahead_min_m=12.0 must be in \[0, search_range_m=12.0\)"):
         CascadeDetector(XML_OBLIQUE, search_range_m=12.0, search_ahead_min_m=12.0)
+
+
+def test_search_min_neighbors_applies_to_whole_frame_scans_only(rendered):
+    # tracking.search_min_neighbors: a whole-frame scan keeps weaker groups (more true and more
+    # false detections, for a verifier to sort out); a scan of a track's search window keeps
+    # tracking.min_neighbors.
+    _, frames, _ = rendered
+    strict = CascadeDetector(XML_OBLIQUE, min_neighbors=3, search_range_m=12.0)
+    loose = CascadeDetector(XML_OBLIQUE, min_neighbors=3, search_range_m=12.0, search_min_neighbors=0)
+    n_strict = n_loose = 0
+    for img, ctx, gt in frames[len(NADIR):]:
+        a, b = strict.detect(img, ctx), loose.detect(img, ctx)
+        n_strict, n_loose = n_strict + len(a), n_loose + len(b)
+        assert min((d.score for d in a), default=4) >= 4  # OpenCV keeps groups of more than minNeighbors
+        if gt is not None:
+            win = SearchWindow.around(gt, ctx, margin_px=20.0)
+            assert strict.detect(img, ctx, win) == loose.detect(img, ctx, win)
+    assert n_loose > n_strict, (n_loose, n_strict)
+    with pytest.raises(ValueError, match="search_min_neighbors=-1 must be a non-negative integer"):
+        CascadeDetector(XML_OBLIQUE, search_min_neighbors=-1)

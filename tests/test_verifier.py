@@ -78,6 +78,10 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     sc = parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL)}}, "t")
     det = make_detector(sc)
     assert isinstance(det.oblique, VerifiedDetector) and isinstance(det.oblique.base, CascadeDetector)
+    assert det.oblique.base.min_neighbors == det.oblique.base.search_min_neighbors == 2
+    loose = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL),
+                                                               "search_min_neighbors": 1}}, "t"))
+    assert (loose.oblique.base.min_neighbors, loose.oblique.base.search_min_neighbors) == (2, 1)
     single = make_detector(parse_scenario({"tracking": {"enabled": True, "cascade_oblique": None,
                                                         "verifier": "services/tracker/data/target_verifier.npz"},
                                            "targets": [{"motion": "still"}]}, "t"))

@@ -155,7 +155,8 @@ class CascadeDetector(Detector):
     def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
                  extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
                  equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7),
-                 search_range_m: float | None = None, search_ahead_min_m: float | None = None):
+                 search_range_m: float | None = None, search_ahead_min_m: float | None = None,
+                 search_min_neighbors: int | None = None):
         path = Path(xml_path)
         if not path.is_file():
             raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
@@ -163,6 +164,9 @@ class CascadeDetector(Detector):
             raise ValueError(f"scale_factor={scale_factor!r} must be > 1")
         if int(min_neighbors) != min_neighbors or min_neighbors < 0:
             raise ValueError(f"min_neighbors={min_neighbors!r} must be a non-negative integer")
+        if search_min_neighbors is not None and (int(search_min_neighbors) != search_min_neighbors
+                                                 or search_min_neighbors < 0):
+            raise ValueError(f"search_min_neighbors={search_min_neighbors!r} must be a non-negative integer or None")
         lo, hi = (float(s) for s in size_margin)
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"size_margin={size_margin!r} must be (low, high) with 0 < low <= 1 <= high")
@@ -188,6 +192,8 @@ class CascadeDetector(Detector):
         self.window_size_px: tuple[int, int] = (int(w0), int(h0))
         self.scale_factor = float(scale_factor)
         self.min_neighbors = int(min_neighbors)
+        # whole-frame scans (no search window) may keep weaker groups, e.g. behind a verifier
+        self.search_min_neighbors = self.min_neighbors if search_min_neighbors is None else int(search_min_neighbors)
         self.extent = extent
         self.size_margin = (lo, hi)
         self.equalize = bool(equalize)
@@ -333,7 +339,8 @@ class CascadeDetector(Detector):
             grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
             ox, oy = x0, y0
         rects, counts = self._clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
-                                                    minNeighbors=self.min_neighbors,
+                                                    minNeighbors=self.min_neighbors if window is not None
+                                                    else self.search_min_neighbors,
                                                     minSize=min_size, maxSize=max_size)
         out = [Detection((float(x + ox), float(y + oy), float(w), float(h)), float(n))
                for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]

@@ -92,16 +92,15 @@ def make_detector(sc: Scenario) -> Detector:
         if path is not None and not path.is_file():
             raise FileNotFoundError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
         paths[which] = path
-    mn, rng, near = sc.tracking.min_neighbors, sc.tracking.search_range_m, sc.tracking.search_ahead_min_m
-    ext = target_extent(sc)
-    nadir = (CascadeDetector(paths["cascade"], min_neighbors=mn, extent=ext, search_range_m=rng,
-                             search_ahead_min_m=near) if paths["cascade"] is not None else None)
+    tr = sc.tracking
+    kw = dict(min_neighbors=tr.min_neighbors, extent=target_extent(sc), search_range_m=tr.search_range_m,
+              search_ahead_min_m=tr.search_ahead_min_m, search_min_neighbors=tr.search_min_neighbors)
+    nadir = CascadeDetector(paths["cascade"], **kw) if paths["cascade"] is not None else None
     if paths["cascade_oblique"] is None:
         if nadir is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         return _verified(sc, nadir)
-    oblique = CascadeDetector(paths["cascade_oblique"], min_neighbors=mn, extent=ext, search_range_m=rng,
-                              search_ahead_min_m=near)
+    oblique = CascadeDetector(paths["cascade_oblique"], **kw)
     return ViewSwitchingDetector(nadir, _verified(sc, oblique), math.radians(sc.tracking.oblique_from_deg))
 
 

@@ -34,6 +34,10 @@ Usage::
 
     python services/tracker/training/train_verifier.py --out build/verifier \
         [--scenes 30 --frames 60 --seed 11 --heldout-seed 12] [--dest services/tracker/data/target_verifier.npz]
+    python services/tracker/training/train_verifier.py --out build/verifier \
+        --model services/tracker/data/target_verifier.npz     # evaluate the shipped one only
+
+Rates are reported for the tracker's default ``tracking.min_neighbors`` 2 and for 1.
 """
 
 from __future__ import annotations
@@ -267,6 +271,8 @@ def main(argv=None) -> int:
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
     ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
     ap.add_argument("--dest", type=Path, default=None, help="write the model there")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="evaluate this trained verifier (.npz) instead of training one (no training renders)")
     ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
                     help="only render that sample set (to run them in parallel), then stop")
     a = ap.parse_args(argv)
@@ -284,25 +290,37 @@ def main(argv=None) -> int:
     if a.only == "scenario":
         _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
         return 0
-    tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
+    if a.model is not None and a.dest is not None:
+        ap.error("--model evaluates a trained verifier; --dest writes a newly trained one")
+    if a.model is None:
+        tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
     ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range))
     scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
-    n_val = max(1, a.scenes // 5)
-    val = tr["scene"] >= a.scenes - n_val
-    t0 = time.time()
-    model = fit(tr["X"][~val], tr["y"][~val], a.c)
-    fit_s = time.time() - t0
-    pv = _prob(model, tr["X"][val])
-    pos_v = np.sort(pv[tr["y"][val] == 1])
-    threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
-    report = {"train": {"samples": int((~val).sum()), "positives": int((tr["y"][~val] == 1).sum()),
-                        "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1)},
-              "threshold": threshold, "validation_positive_recall": a.recall}
+    if a.model is not None:
+        z = np.load(a.model)
+        model = (z["mean"].astype(float), z["scale"].astype(float), z["weights"].astype(float), float(z["bias"]))
+        threshold = float(z["threshold"])
+        report = {"model": str(a.model), "trained": json.loads(str(z["trained"])), "threshold": threshold}
+    else:
+        n_val = max(1, a.scenes // 5)
+        val = tr["scene"] >= a.scenes - n_val
+        t0 = time.time()
+        model = fit(tr["X"][~val], tr["y"][~val], a.c)
+        fit_s = time.time() - t0
+        pv = _prob(model, tr["X"][val])
+        pos_v = np.sort(pv[tr["y"][val] == 1])
+        threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
+        report = {"train": {"samples": int((~val).sum()), "positives": int((tr["y"][~val] == 1).sum()),
+                            "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1)},
+                  "threshold": threshold, "validation_positive_recall": a.recall}
     for name, d in (("heldout", ho), ("scenario", scn)):
         p = _prob(model, d["X"]) if len(d["X"]) else np.empty(0)
         rt = d["n"] > RUNTIME_MIN_NEIGHBORS
         neg, pos = p[(d["y"] == 0) & rt], p[(d["y"] == 1) & rt]
         report[name] = {"cascade": rates(d, None, threshold), "verified": rates(d, p, threshold),
+                        # what a tracker with tracking.min_neighbors 1 would keep (the mined samples hold it)
+                        "cascade_min_neighbors_1": rates(d, None, threshold, 1),
+                        "verified_min_neighbors_1": rates(d, p, threshold, 1),
                         "negatives": len(neg), "negatives_rejected": round(float((neg < threshold).mean()), 4)
                         if len(neg) else None, "negative_p_max": round(float(neg.max()), 4) if len(neg) else None,
                         "positives": len(pos), "positives_kept": round(float((pos >= threshold).mean()), 4)
