@@ -236,3 +236,26 @@ def test_search_min_neighbors_applies_to_whole_frame_scans_only(rendered):
     assert n_loose > n_strict, (n_loose, n_strict)
     with pytest.raises(ValueError, match="search_min_neighbors=-1 must be a non-negative integer"):
         CascadeDetector(XML_OBLIQUE, search_min_neighbors=-1)
+
+
+def test_truncated_cascade_keeps_its_first_stages(rendered, tmp_path):
+    # services/tracker/training/truncate_cascade.py: the first N stages of a cascade, readable by
+    # OpenCV; fewer stages keep more windows (each stage only rejects).
+    from services.tracker.training.truncate_cascade import main, truncate
+
+    text = XML_OBLIQUE.read_text()
+    assert main([str(XML_OBLIQUE), "10", str(tmp_path / "ten.xml")]) == 0
+    assert "<stageNum>10</stageNum>" in (tmp_path / "ten.xml").read_text()
+    assert truncate(text, 15) == text  # all its stages: unchanged
+    ten = CascadeDetector(tmp_path / "ten.xml", min_neighbors=0, search_range_m=12.0)
+    full = CascadeDetector(XML_OBLIQUE, min_neighbors=0, search_range_m=12.0)  # 0: every raw window
+    _, frames, _ = rendered
+    n_ten = n_full = 0
+    for img, ctx, _ in frames[len(NADIR):]:
+        n_ten, n_full = n_ten + len(ten.detect(img, ctx)), n_full + len(full.detect(img, ctx))
+    assert n_ten > n_full > 0, (n_ten, n_full)
+    with pytest.raises(ValueError, match=r"n=16 must be in 1..15"):
+        truncate(text, 16)
+    with pytest.raises(ValueError, match="no <stageNum>"):
+        truncate("<opencv_storage/>", 3)
+    assert main([str(tmp_path / "missing.xml"), "3", str(tmp_path / "x.xml")]) == 2

@@ -19,7 +19,9 @@ samples have ``n >= 2``; the tracker (``tracking.min_neighbors`` 2) keeps
 two are near misses, as hard as negatives come). A logistic regression (L2, ``--c``; scipy L-BFGS, deterministic) is
 fitted on the standardised features of the training scenes; the threshold is
 the highest that keeps ``--recall`` of the validation scenes' positives
-(a fifth of the scenes, not trained on).
+(a fifth of the scenes, not trained on). ``--cascade`` takes another oblique
+cascade's detections (e.g. the shipped one's first stages,
+``truncate_cascade.py``).
 
 Evaluation, on scenes of ``--heldout-seed`` (other textures, objects, colours,
 poses) and on the paper scenario's own scene (``--scenario``, default
@@ -117,7 +119,7 @@ def _arrays(acc: dict) -> dict:
     return out
 
 
-def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print) -> dict:
+def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print, cascade: Path = CASCADE) -> dict:
     """Samples from ``n_scenes`` random scenes: ``frames`` target frames and as many target-free ones
     per scene. Returns arrays X (features), y (label), n (merged windows), scene (index), frame
     (global index), with_target (per frame)."""
@@ -126,7 +128,7 @@ def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print) ->
     t0 = time.time()
     for k, sseed in enumerate(_scene_seeds(seed, n_scenes)):
         s = SceneSampler(scene_scenario(sseed, rng))
-        det = CascadeDetector(CASCADE, min_neighbors=1, search_range_m=range_m)
+        det = CascadeDetector(cascade, min_neighbors=1, search_range_m=range_m)
         try:
             for f in range(2 * frames):
                 if f % 2 == 0:
@@ -197,12 +199,13 @@ def rates(d: dict, prob: np.ndarray | None, threshold: float, mn: int = RUNTIME_
             round(int((kept & (d["y"] == 0) & ~wt[d["frame"]]).sum()) / max(1, int((~wt).sum())), 4)}
 
 
-def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print) -> dict:
+def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print,
+                     cascade: Path = CASCADE) -> dict:
     """Samples from the scenario's own scene at its search pose (module notes)."""
     sc = load_scenario(path)
     rng = np.random.default_rng([seed, 0x5CE7])
     r = SceneRenderer(sc)
-    det = CascadeDetector(CASCADE, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
+    det = CascadeDetector(cascade, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
     region = np.array(sc.search.region_m, float)
     lo, hi = region.min(axis=0), region.max(axis=0)
     alt, pitch = sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg)
@@ -273,29 +276,36 @@ def main(argv=None) -> int:
     ap.add_argument("--dest", type=Path, default=None, help="write the model there")
     ap.add_argument("--model", type=Path, default=None,
                     help="evaluate this trained verifier (.npz) instead of training one (no training renders)")
+    ap.add_argument("--cascade", type=Path, default=CASCADE,
+                    help="the oblique cascade whose detections are the samples (default: the shipped one)")
     ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
                     help="only render that sample set (to run them in parallel), then stop")
     a = ap.parse_args(argv)
     if a.seed == a.heldout_seed:
         ap.error("--seed and --heldout-seed must differ")
-    tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}.npz"
-    ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}.npz"
-    scn_path = a.out / f"scenario_{a.scenario.stem}_{a.scenario_frames}.npz"
+    tag = "" if a.cascade.resolve() == CASCADE.resolve() else f"_{a.cascade.stem}"  # caches per cascade
+    tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}{tag}.npz"
+    ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}{tag}.npz"
+    scn_path = a.out / f"scenario_{a.scenario.stem}_{a.scenario_frames}{tag}.npz"
     if a.only == "train":
-        _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
+        _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, cascade=a.cascade))
         return 0
     if a.only == "heldout":
-        _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range))
+        _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range,
+                                         cascade=a.cascade))
         return 0
     if a.only == "scenario":
-        _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
+        _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
+                                                   cascade=a.cascade))
         return 0
     if a.model is not None and a.dest is not None:
         ap.error("--model evaluates a trained verifier; --dest writes a newly trained one")
     if a.model is None:
-        tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range))
-    ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range))
-    scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range))
+        tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, cascade=a.cascade))
+    ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range,
+                                          cascade=a.cascade))
+    scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
+                                                     cascade=a.cascade))
     if a.model is not None:
         z = np.load(a.model)
         model = (z["mean"].astype(float), z["scale"].astype(float), z["weights"].astype(float), float(z["bias"]))
@@ -339,7 +349,8 @@ def main(argv=None) -> int:
         v.probabilities(img, boxes)
         report["verifier_ms_per_detection"] = round((time.perf_counter() - t0) * 1e3 / len(boxes), 3)
         report["dest"] = str(a.dest)
-    (a.out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    report["cascade"] = str(a.cascade)
+    (a.out / f"report{tag}.json").write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps(report, indent=1))
     return 0
 
