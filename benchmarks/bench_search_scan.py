@@ -14,7 +14,10 @@ verifier), differing only in the scan:
 * ``band``: with ``tracking.search_ahead_min_m`` as well (only the rows of the
   ground band from that far ahead out to the range);
 * ``bandN``: the band with ``tracking.search_min_neighbors`` N (``--loose``,
-  default 1): the cascade keeps weaker groups, for the verifier to sort out.
+  default 1): the cascade keeps weaker groups, for the verifier to sort out;
+* ``band_sN``: the band with ``tracking.search_stages`` N (``--stages``, default
+  12): only the cascade's first N stages, more targets and more clutter for the
+  verifier to sort out.
 
 Printed per variant: the passes in which the target was detected in at least
 one frame and in at least two (a track needs two), split by lateral offset;
@@ -22,7 +25,7 @@ false detections per frame; detection CPU time per frame [ms] and its ratio to
 ``range``. Frames and poses come from ``--seed``; nothing reads the clock
 except the timing.
 
-    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--scenario scenarios/paper.yaml]
+    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--stages 12] [--scenario scenarios/paper.yaml]
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--near", type=float, default=3.0, help="search_ahead_min_m of the band variant [m]")
     ap.add_argument("--loose", type=int, default=1, help="search_min_neighbors of the bandN variant")
+    ap.add_argument("--stages", type=int, default=12, help="search_stages of the band_sN variant (0: none)")
     ap.add_argument("--range", type=float, default=None, help="search_range_m (default: the scenario's, or 12)")
     ap.add_argument("--max-offset", type=float, default=12.0, help="largest lateral target offset [m]")
     ap.add_argument("--before", type=float, default=20.0, help="pass starts this far before the target [m]")
@@ -66,9 +70,12 @@ def main() -> None:
     rng_m = a.range or base.tracking.search_range_m or 12.0
     variants = {}
     mn = base.tracking.min_neighbors
-    for name, near, smn in (("range", None, mn), ("band", a.near, mn), (f"band{a.loose}", a.near, a.loose)):
+    scans = [("range", None, mn, None), ("band", a.near, mn, None), (f"band{a.loose}", a.near, a.loose, None)]
+    if a.stages:
+        scans.append((f"band_s{a.stages}", a.near, mn, a.stages))
+    for name, near, smn, stages in scans:
         tr = base.tracking.model_copy(update={"search_range_m": rng_m, "search_ahead_min_m": near,
-                                              "search_min_neighbors": smn})
+                                              "search_min_neighbors": smn, "search_stages": stages})
         variants[name] = make_detector(base.model_copy(update={"tracking": tr}))
     r = SceneRenderer(base)
     cam = r.camera
@@ -129,7 +136,7 @@ def main() -> None:
     print(f"{a.passes} passes, {frames} frames at {base.tracking.search_fps:g} frames/s, {alt:g} m, {speed:g} m/s, "
           f"gimbal {base.camera.gimbal_pitch_deg:g} deg; search_range_m {rng_m:g}, band from {a.near:g} m ahead")
     head = " ".join(f"|off| {x0:g}-{x1:g} m" if math.isfinite(x1) else f"|off| >={x0:g} m" for x0, x1 in OFFSET_BINS)
-    print(f"{'scan':>6} {'>=1 hit':>9} {'>=2 hits':>9}   ({head}: >=2 hits)   false/frame  detect ms CPU/frame")
+    print(f"{'scan':>8} {'>=1 hit':>9} {'>=2 hits':>9}   ({head}: >=2 hits)   false/frame  detect ms CPU/frame")
     for k in variants:
         h = np.array(hits[k])
         bins = []
@@ -138,7 +145,7 @@ def main() -> None:
             bins.append(f"{int((h[sel] >= 2).sum())}/{int(sel.sum())}")
         ms = 1e3 * cpu[k] / frames
         ratio = cpu[k] / cpu["range"]
-        print(f"{k:>6} {int((h >= 1).sum()):>5}/{len(h):<3} {int((h >= 2).sum()):>5}/{len(h):<3}   "
+        print(f"{k:>8} {int((h >= 1).sum()):>5}/{len(h):<3} {int((h >= 2).sum()):>5}/{len(h):<3}   "
               f"{'  '.join(bins):<40} {fp[k] / frames:>10.3f}  {ms:8.1f} ({ratio:.2f} x range)")
 
 

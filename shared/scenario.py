@@ -499,6 +499,10 @@ class Tracking(_Section):
         None, ge=0, le=20, description="minNeighbors of a whole-frame scan (no track yet) [count]; None: "
         "min_neighbors. Lower finds more targets and more ground texture: meant with a verifier, which rejects "
         "the texture (services/tracker/data/README.md)")
+    search_stages: int | None = Field(
+        None, ge=1, le=100, description="A whole-frame scan (no track yet) of the verified detector (cascade_oblique, "
+        "or the only cascade) uses only the cascade's first N stages [count]; None: all of them. Fewer find more "
+        "targets and more clutter: meant with a verifier (services/tracker/data/README.md)")
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")

@@ -259,3 +259,31 @@ def test_truncated_cascade_keeps_its_first_stages(rendered, tmp_path):
     with pytest.raises(ValueError, match="no <stageNum>"):
         truncate("<opencv_storage/>", 3)
     assert main([str(tmp_path / "missing.xml"), "3", str(tmp_path / "x.xml")]) == 2
+
+
+def test_search_stages_cut_whole_frame_scans_only(rendered, tmp_path):
+    # tracking.search_stages: a whole-frame scan uses the cascade's first N stages (the same
+    # detections as the file truncate_cascade.py writes); a track's search window, all of them.
+    from services.tracker.training.truncate_cascade import main
+
+    assert main([str(XML_OBLIQUE), "10", str(tmp_path / "ten.xml")]) == 0
+    _, frames, _ = rendered
+    full = CascadeDetector(XML_OBLIQUE, min_neighbors=1, search_range_m=12.0)
+    cut = CascadeDetector(XML_OBLIQUE, min_neighbors=1, search_range_m=12.0, search_stages=10)
+    ten = CascadeDetector(tmp_path / "ten.xml", min_neighbors=1, search_range_m=12.0)
+    n_full = n_cut = windows = 0
+    for img, ctx, gt in frames[len(NADIR):]:
+        a, b = full.detect(img, ctx), cut.detect(img, ctx)
+        assert b == ten.detect(img, ctx)
+        n_full, n_cut = n_full + len(a), n_cut + len(b)
+        if gt is not None:
+            win = SearchWindow.around(gt, ctx, margin_px=20.0)
+            assert cut.detect(img, ctx, win) == full.detect(img, ctx, win)
+            windows += 1
+    assert windows and n_cut > n_full, (windows, n_cut, n_full)
+    assert CascadeDetector(XML_OBLIQUE, search_stages=15).detect(*frames[len(NADIR)][:2]) == \
+        CascadeDetector(XML_OBLIQUE).detect(*frames[len(NADIR)][:2])
+    with pytest.raises(ValueError, match=r"search_stages=16 for .*n=16 must be in 1..15"):
+        CascadeDetector(XML_OBLIQUE, search_stages=16)
+    with pytest.raises(ValueError, match=r"search_stages=2.5 must be a positive integer"):
+        CascadeDetector(XML_OBLIQUE, search_stages=2.5)

@@ -154,6 +154,11 @@ def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path):
     ({"uavs__cuont": 3}, "uavs.cuont: unknown key"),
     ({"mission__altitude_m": -10}, "mission.altitude_m"),
     ({"uavs__count": 0}, "uavs.count"),
+    # the tracker's detector is built before any process starts: a bad cascade cut or a missing
+    # verifier is named then, not by a tracker process minutes into the run
+    ({"tracking__enabled": True, "tracking__search_stages": 16},
+     "tracking.search_stages=16 for tracking.cascade_oblique: search_stages=16 for"),
+    ({"tracking__enabled": True, "tracking__verifier": "missing.npz"}, "tracking.verifier='missing.npz': no such file"),
 ])
 def test_broken_scenario_fails_before_any_process(tmp_path, overrides, needle):
     sc = write_scenario(tmp_path, "broken", **overrides)

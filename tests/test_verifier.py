@@ -82,6 +82,12 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     loose = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL),
                                                                "search_min_neighbors": 1}}, "t"))
     assert (loose.oblique.base.min_neighbors, loose.oblique.base.search_min_neighbors) == (2, 1)
+    cut = make_detector(parse_scenario({"tracking": {"enabled": True, "verifier": str(MODEL), "search_stages": 12},
+                                        "targets": [{"motion": "still"}]}, "t"))
+    assert cut.oblique.base._search_clf is not cut.oblique.base._clf  # the verified one's scans are cut
+    assert cut.nadir._search_clf is cut.nadir._clf  # the unverified nadir cascade keeps all its stages
+    with pytest.raises(ValueError, match=r"tracking.search_stages=16 for tracking.cascade_oblique"):
+        make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "search_stages": 16}}, "t"))
     single = make_detector(parse_scenario({"tracking": {"enabled": True, "cascade_oblique": None,
                                                         "verifier": "services/tracker/data/target_verifier.npz"},
                                            "targets": [{"motion": "still"}]}, "t"))

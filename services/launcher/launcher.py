@@ -368,12 +368,12 @@ def launch(args) -> int:
 
         plan_search(sc)  # an unplannable search fails here, naming the cause, before any process starts
     if sc.tracking.enabled:
-        from services.tracker.service import cascade_path
+        from services.tracker.service import make_detector
 
-        for which in ("cascade", "cascade_oblique"):
-            path = cascade_path(sc, which)
-            if path is not None and not path.is_file():
-                raise ScenarioError(f"tracking.{which}={getattr(sc.tracking, which)!r}: no such file ({path})")
+        try:  # a missing or unreadable cascade or verifier, or a bad search_stages, fails here
+            make_detector(sc)
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(str(exc)) from exc
     if sc.network.backend == NetworkBackend.NS3 and importlib.util.find_spec("ns") is None:
         raise ScenarioError("network.backend: ns3 needs ns-3's Python bindings: pip install 'cf-uavs-mtst[ns3]' "
                             "(or pip install 'ns3>=3.44,<3.45')")

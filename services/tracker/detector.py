@@ -14,6 +14,7 @@ upright cylinder standing on the ground) and projects it into the image.
 from __future__ import annotations
 
 import math
+import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,28 @@ import numpy as np
 from shared.camera import Camera, cylinder_boxes_px, pixel_to_ground
 
 Box = tuple[float, float, float, float]  # (x, y, w, h) [px], top-left corner, OpenCV image frame
+
+STAGE_NUM = re.compile(r"<stageNum>\s*(\d+)\s*</stageNum>")
+
+
+def truncate_cascade_xml(text: str, n: int) -> str:
+    """The cascade XML ``text`` (as ``opencv_traincascade`` writes it) with only its first ``n`` stages
+    (ValueError naming what is wrong). It trains stage by stage, so this is what a run with
+    ``-numStages n`` gives: fewer stages keep more windows, targets and clutter alike."""
+    m = STAGE_NUM.search(text)
+    if m is None:
+        raise ValueError("no <stageNum>: not a cascade written by opencv_traincascade")
+    total = int(m.group(1))
+    if not 1 <= n <= total:
+        raise ValueError(f"n={n} must be in 1..{total} (the cascade's stages)")
+    for k in range(total):
+        if f"<!-- stage {k} -->" not in text:
+            raise ValueError(f"stage {k} has no '<!-- stage {k} -->' marker: cannot cut the stages safely")
+    if n < total:
+        start = text.index(f"<!-- stage {n} -->")
+        end = text.index("</stages>", start)
+        text = text[:start] + text[end:]
+    return text[:m.start()] + f"<stageNum>{n}</stageNum>" + text[m.end():]
 
 
 @dataclass(frozen=True)
@@ -149,14 +172,17 @@ class CascadeDetector(Detector):
     from ``search_ahead_min_m`` ahead out to ``search_range_m`` is a band of rows
     (:meth:`scan_region`). The image is converted to grey and, if ``equalize``, histogram-
     equalised. ``score`` is the number of raw windows merged into a detection
-    (OpenCV's ``numDetections``).
+    (OpenCV's ``numDetections``). A whole-frame scan (no search window: no track yet) may use
+    another ``search_min_neighbors`` and only the cascade's first ``search_stages`` stages, for
+    more targets and more clutter, meant for a verifier to sort out; scans around a track keep the
+    whole cascade and ``min_neighbors``.
     """
 
     def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
                  extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
                  equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7),
                  search_range_m: float | None = None, search_ahead_min_m: float | None = None,
-                 search_min_neighbors: int | None = None):
+                 search_min_neighbors: int | None = None, search_stages: int | None = None):
         path = Path(xml_path)
         if not path.is_file():
             raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
@@ -188,6 +214,9 @@ class CascadeDetector(Detector):
             raise ValueError(f"xml_path={str(xml_path)!r}: OpenCV could not parse the cascade: {exc}") from exc
         if self._clf.empty():
             raise ValueError(f"xml_path={str(xml_path)!r}: OpenCV could not load a cascade classifier from it")
+        self._search_clf = self._clf
+        if search_stages is not None:
+            self._search_clf = self._first_stages(path, search_stages)
         w0, h0 = self._clf.getOriginalWindowSize()
         self.window_size_px: tuple[int, int] = (int(w0), int(h0))
         self.scale_factor = float(scale_factor)
@@ -201,6 +230,21 @@ class CascadeDetector(Detector):
         self.search_range_m = None if search_range_m is None else float(search_range_m)
         self.search_ahead_min_m = None if search_ahead_min_m is None else float(search_ahead_min_m)
         self.grid = (int(grid[0]), int(grid[1]))
+
+    @staticmethod
+    def _first_stages(path: Path, n: int) -> cv2.CascadeClassifier:
+        """The cascade in ``path`` cut to its first ``n`` stages (:func:`truncate_cascade_xml`)."""
+        if int(n) != n:
+            raise ValueError(f"search_stages={n!r} must be a positive integer or None")
+        try:
+            text = truncate_cascade_xml(path.read_text(), int(n))
+        except ValueError as exc:
+            raise ValueError(f"search_stages={n!r} for {str(path)!r}: {exc}") from exc
+        clf = cv2.CascadeClassifier()
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+        if not clf.read(fs.getFirstTopLevelNode()) or clf.empty():
+            raise ValueError(f"search_stages={n!r}: OpenCV could not load the first {n} stages of {str(path)!r}")
+        return clf
 
     def expected_boxes_px(self, ctx: FrameContext, range_m: float | None = None) -> np.ndarray:
         """Boxes (k, 4) [px] of the target on the ground under the sample grid (valid ones only),
@@ -338,10 +382,11 @@ class CascadeDetector(Detector):
             (x0, y0, ww, wh), (min_size, max_size) = region
             grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
             ox, oy = x0, y0
-        rects, counts = self._clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
-                                                    minNeighbors=self.min_neighbors if window is not None
-                                                    else self.search_min_neighbors,
-                                                    minSize=min_size, maxSize=max_size)
+        clf = self._clf if window is not None else self._search_clf
+        rects, counts = clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
+                                              minNeighbors=self.min_neighbors if window is not None
+                                              else self.search_min_neighbors,
+                                              minSize=min_size, maxSize=max_size)
         out = [Detection((float(x + ox), float(y + oy), float(w), float(h)), float(n))
                for (x, y, w, h), n in zip(np.asarray(rects).reshape(-1, 4), np.asarray(counts).reshape(-1))]
         if window is None and out and self.search_range_m is not None:

@@ -85,7 +85,8 @@ def make_detector(sc: Scenario) -> Detector:
     """The scenario's detector: ``tracking.cascade`` alone, or with ``tracking.cascade_oblique`` the
     pair switched by gimbal pitch (:class:`ViewSwitchingDetector`), sized for :func:`target_extent`;
     with ``tracking.verifier`` the oblique view's detector (or the single one) is verified
-    (:class:`services.tracker.verifier.VerifiedDetector`)."""
+    (:class:`services.tracker.verifier.VerifiedDetector`), and ``tracking.search_stages`` cuts its
+    whole-frame scans to the cascade's first stages."""
     paths = {}
     for which in ("cascade", "cascade_oblique"):
         path = cascade_path(sc, which)
@@ -95,13 +96,24 @@ def make_detector(sc: Scenario) -> Detector:
     tr = sc.tracking
     kw = dict(min_neighbors=tr.min_neighbors, extent=target_extent(sc), search_range_m=tr.search_range_m,
               search_ahead_min_m=tr.search_ahead_min_m, search_min_neighbors=tr.search_min_neighbors)
-    nadir = CascadeDetector(paths["cascade"], **kw) if paths["cascade"] is not None else None
+    verified_kw = dict(kw, search_stages=tr.search_stages)
     if paths["cascade_oblique"] is None:
-        if nadir is None:
+        if paths["cascade"] is None:
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
-        return _verified(sc, nadir)
-    oblique = CascadeDetector(paths["cascade_oblique"], **kw)
+        return _verified(sc, _cascade(sc, "cascade", paths, verified_kw))
+    nadir = CascadeDetector(paths["cascade"], **kw) if paths["cascade"] is not None else None
+    oblique = _cascade(sc, "cascade_oblique", paths, verified_kw)
     return ViewSwitchingDetector(nadir, _verified(sc, oblique), math.radians(sc.tracking.oblique_from_deg))
+
+
+def _cascade(sc: Scenario, which: str, paths: dict, kw: dict) -> CascadeDetector:
+    """``tracking.<which>``'s detector, a bad ``tracking.search_stages`` named."""
+    try:
+        return CascadeDetector(paths[which], **kw)
+    except ValueError as exc:
+        if "search_stages" in str(exc):
+            raise ValueError(f"tracking.search_stages={sc.tracking.search_stages!r} for tracking.{which}: {exc}") from exc
+        raise
 
 
 def _verified(sc: Scenario, det: Detector) -> Detector:

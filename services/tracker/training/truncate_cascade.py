@@ -12,29 +12,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
-STAGE_NUM = re.compile(r"<stageNum>\s*(\d+)\s*</stageNum>")
+ROOT = Path(__file__).resolve().parents[3]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
-
-def truncate(text: str, n: int) -> str:
-    """The cascade XML ``text`` with only its first ``n`` stages (ValueError naming what is wrong)."""
-    m = STAGE_NUM.search(text)
-    if m is None:
-        raise ValueError("no <stageNum>: not a cascade written by opencv_traincascade")
-    total = int(m.group(1))
-    if not 1 <= n <= total:
-        raise ValueError(f"n={n} must be in 1..{total} (the cascade's stages)")
-    for k in range(total):
-        if f"<!-- stage {k} -->" not in text:
-            raise ValueError(f"stage {k} has no '<!-- stage {k} -->' marker: cannot cut the stages safely")
-    if n < total:
-        start = text.index(f"<!-- stage {n} -->")
-        end = text.index("</stages>", start)
-        text = text[:start] + text[end:]
-    return text[:m.start()] + f"<stageNum>{n}</stageNum>" + text[m.end():]
+from services.tracker.detector import truncate_cascade_xml as truncate  # noqa: E402
 
 
 def main(argv=None) -> int:
