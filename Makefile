@@ -43,7 +43,7 @@ test: install-test
 test-paper: install-test
 	MUJOCO_GL=egl $(PY) -m pytest -q -m paper tests/test_paper_run.py
 
-# The whole paper scenario, end to end: until every sweep is flown (four hours or more on 2 cores).
+# The whole paper scenario, end to end: until every sweep is flown (about 80 min on 2 cores, 5 UAVs per process).
 test-paper-full: install-test
 	MUJOCO_GL=egl $(PY) -m pytest -q -m paper_full tests/test_paper_run.py
 

@@ -10,9 +10,9 @@
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
 # alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
 # timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends
-# well after 1485 s: at 1275 s of a run of an earlier version, four UAVs still had lanes left,
-# three of them flying home 1.0-1.3 km out for a battery; 3000 s bounds it. Nine cameras make it
-# compute-bound: RTF ~0.15 on 2 cores, about 2.8 hours of wall time per 1500 s (README);
+# well after 1485 s: the last whole run completed at 2335 s (README); 3000 s bounds it. Nine
+# cameras make it compute-bound: RTF ~0.15 on 2 cores while they track with one process per UAV,
+# 0.49 over the whole run with --agents-per-process 5 (79 minutes);
 # tests/test_paper_run.py checks its first 450 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7

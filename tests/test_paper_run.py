@@ -4,8 +4,8 @@ emulated radio.
 
 It takes about 40 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so the
 default test run deselects it (marker ``paper``); ``make test-paper`` (``pytest -m paper``) runs it.
-The whole run, until every sweep is flown (marker ``paper_full``, four hours or more here), runs with
-``make test-paper-full``.
+The whole run, until every sweep is flown (marker ``paper_full``; about 80 minutes here with five
+UAVs per process, which gives the same run as one process each), runs with ``make test-paper-full``.
 """
 
 from __future__ import annotations
@@ -43,10 +43,11 @@ def test_paper_scenario_search_track_and_hand_over(tmp_path):
 
 @pytest.mark.paper_full
 def test_full_paper_scenario_end_to_end(tmp_path):
-    """``scenarios/paper.yaml`` as shipped, to its end (four hours or more here; ``make test-paper-full``):
+    """``scenarios/paper.yaml`` as shipped, to its end (about 80 minutes here; ``make test-paper-full``):
     the run completes with every sweep flown, besides everything the 450 s test checks."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "paper", base="paper"), out, timeout=8 * 3600)
+    met = run_to_end(write_scenario(tmp_path, "paper", base="paper"), out, "--agents-per-process", "5",
+                     timeout=6 * 3600)
     check_full_paper_run(met, out)
 
 
