@@ -17,7 +17,10 @@ verifier), differing only in the scan:
   default 1): the cascade keeps weaker groups, for the verifier to sort out;
 * ``band_sN``: the band with ``tracking.search_stages`` N (``--stages``, default
   12): only the cascade's first N stages, more targets and more clutter for the
-  verifier to sort out.
+  verifier to sort out;
+* ``band_fS`` and ``band_sN_fS``: the band (and the cut cascade) with
+  ``tracking.search_scale_factor`` S (``--fine``, default 1.05): window scales
+  stepped more finely (0: neither variant).
 
 Printed per variant: the passes in which the target was detected in at least
 one frame and in at least two (a track needs two), split by lateral offset;
@@ -25,7 +28,8 @@ false detections per frame; detection CPU time per frame [ms] and its ratio to
 ``range``. Frames and poses come from ``--seed``; nothing reads the clock
 except the timing.
 
-    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--stages 12] [--scenario scenarios/paper.yaml]
+    python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--stages 12] [--fine 1.05]
+        [--scenario scenarios/paper.yaml]
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ def main() -> None:
     ap.add_argument("--near", type=float, default=3.0, help="search_ahead_min_m of the band variant [m]")
     ap.add_argument("--loose", type=int, default=1, help="search_min_neighbors of the bandN variant")
     ap.add_argument("--stages", type=int, default=12, help="search_stages of the band_sN variant (0: none)")
+    ap.add_argument("--fine", type=float, default=1.05, help="search_scale_factor of the band_f variants (0: none)")
     ap.add_argument("--range", type=float, default=None, help="search_range_m (default: the scenario's, or 12)")
     ap.add_argument("--max-offset", type=float, default=12.0, help="largest lateral target offset [m]")
     ap.add_argument("--before", type=float, default=20.0, help="pass starts this far before the target [m]")
@@ -70,12 +75,19 @@ def main() -> None:
     rng_m = a.range or base.tracking.search_range_m or 12.0
     variants = {}
     mn = base.tracking.min_neighbors
-    scans = [("range", None, mn, None), ("band", a.near, mn, None), (f"band{a.loose}", a.near, a.loose, None)]
+    sf = base.tracking.search_scale_factor
+    scans = [("range", None, mn, None, sf), ("band", a.near, mn, None, sf),
+             (f"band{a.loose}", a.near, a.loose, None, sf)]
     if a.stages:
-        scans.append((f"band_s{a.stages}", a.near, mn, a.stages))
-    for name, near, smn, stages in scans:
+        scans.append((f"band_s{a.stages}", a.near, mn, a.stages, sf))
+    if a.fine:
+        scans.append((f"band_f{a.fine:g}", a.near, mn, None, a.fine))
+        if a.stages:
+            scans.append((f"band_s{a.stages}_f{a.fine:g}", a.near, mn, a.stages, a.fine))
+    for name, near, smn, stages, scale in scans:
         tr = base.tracking.model_copy(update={"search_range_m": rng_m, "search_ahead_min_m": near,
-                                              "search_min_neighbors": smn, "search_stages": stages})
+                                              "search_min_neighbors": smn, "search_stages": stages,
+                                              "search_scale_factor": scale})
         variants[name] = make_detector(base.model_copy(update={"tracking": tr}))
     r = SceneRenderer(base)
     cam = r.camera

@@ -238,6 +238,24 @@ def test_search_min_neighbors_applies_to_whole_frame_scans_only(rendered):
         CascadeDetector(XML_OBLIQUE, search_min_neighbors=-1)
 
 
+def test_search_scale_factor_applies_to_whole_frame_scans_only(rendered):
+    # tracking.search_scale_factor: a whole-frame scan steps the window scale more finely (more
+    # windows tried, more raw windows kept); a scan of a track's search window keeps scale_factor.
+    _, frames, _ = rendered
+    coarse = CascadeDetector(XML_OBLIQUE, min_neighbors=0, search_range_m=12.0)
+    fine = CascadeDetector(XML_OBLIQUE, min_neighbors=0, search_range_m=12.0, search_scale_factor=1.05)
+    n_coarse = n_fine = windows = 0
+    for img, ctx, gt in frames[len(NADIR):]:
+        n_coarse, n_fine = n_coarse + len(coarse.detect(img, ctx)), n_fine + len(fine.detect(img, ctx))
+        if gt is not None:
+            win = SearchWindow.around(gt, ctx, margin_px=20.0)
+            assert fine.detect(img, ctx, win) == coarse.detect(img, ctx, win)
+            windows += 1
+    assert windows and n_fine > n_coarse > 0, (windows, n_fine, n_coarse)
+    with pytest.raises(ValueError, match="search_scale_factor=1.0 must be > 1 or None"):
+        CascadeDetector(XML_OBLIQUE, search_scale_factor=1.0)
+
+
 def test_truncated_cascade_keeps_its_first_stages(rendered, tmp_path):
     # services/tracker/training/truncate_cascade.py: the first N stages of a cascade, readable by
     # OpenCV; fewer stages keep more windows (each stage only rejects).

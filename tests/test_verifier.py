@@ -21,7 +21,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from shared.scenario import load_scenario, parse_scenario  # noqa: E402
+from shared.scenario import ScenarioError, load_scenario, parse_scenario  # noqa: E402
 from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
 from services.tracker.metrics import match_detections  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
@@ -82,6 +82,11 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     loose = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL),
                                                                "search_min_neighbors": 1}}, "t"))
     assert (loose.oblique.base.min_neighbors, loose.oblique.base.search_min_neighbors) == (2, 1)
+    assert loose.oblique.base.search_scale_factor == loose.oblique.base.scale_factor == 1.1
+    fine = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "search_scale_factor": 1.05}}, "t"))
+    assert (fine.oblique.scale_factor, fine.oblique.search_scale_factor) == (1.1, 1.05)
+    with pytest.raises(ScenarioError, match="search_scale_factor"):
+        parse_scenario({**base, "tracking": {**base["tracking"], "search_scale_factor": 1.0}}, "t")
     cut = make_detector(parse_scenario({"tracking": {"enabled": True, "verifier": str(MODEL), "search_stages": 12},
                                         "targets": [{"motion": "still"}]}, "t"))
     assert cut.oblique.base._search_clf is not cut.oblique.base._clf  # the verified one's scans are cut
@@ -169,3 +174,20 @@ def test_verified_detector_passes_window_detections_and_needs_colour(paper_frame
     assert verified.detect(img, ctx, win) == cascade.detect(img, ctx, win)  # a track's window: the gate vets
     with pytest.raises(ValueError, match="colour"):
         verified.detect(img[:, :, 0].copy(), ctx)
+
+
+def test_training_rates_split_recall_by_true_box_height():
+    # train_verifier.rates: frame recall overall and per height bin of the true box (the 12 x 24
+    # window cannot match a much smaller target); target-free frames count only as false positives.
+    from services.tracker.training.train_verifier import rates
+
+    d = {"with_target": np.array([True, True, True, False]), "box_h": np.array([18.0, 33.0, 27.0, np.nan]),
+         "frame": np.array([0, 1, 1, 2, 3]), "y": np.array([1, 1, 0, 1, 0]), "n": np.array([5, 5, 5, 1, 5])}
+    r = rates(d, None, 0.5, mn=2)  # frame 2's hit has n 1 <= mn: not kept
+    assert r["recall"] == round(2 / 3, 4) and r["fp_per_frame"] == 0.5
+    assert r["recall_by_box_height_px"]["0-20"] == [1, 1.0]
+    assert r["recall_by_box_height_px"]["25-30"] == [1, 0.0]
+    assert r["recall_by_box_height_px"][">=30"] == [1, 1.0]
+    assert r["recall_by_box_height_px"]["40-inf"] == [0, None]
+    verified = rates(d, np.array([0.9, 0.1, 0.9, 0.9, 0.1]), 0.5, mn=2)
+    assert verified["recall"] == round(1 / 3, 4) and verified["fp_per_frame"] == 0.25

@@ -173,21 +173,24 @@ class CascadeDetector(Detector):
     (:meth:`scan_region`). The image is converted to grey and, if ``equalize``, histogram-
     equalised. ``score`` is the number of raw windows merged into a detection
     (OpenCV's ``numDetections``). A whole-frame scan (no search window: no track yet) may use
-    another ``search_min_neighbors`` and only the cascade's first ``search_stages`` stages, for
-    more targets and more clutter, meant for a verifier to sort out; scans around a track keep the
-    whole cascade and ``min_neighbors``.
+    another ``search_min_neighbors``, a finer ``search_scale_factor`` and only the cascade's first
+    ``search_stages`` stages, for more targets and more clutter, meant for a verifier to sort out;
+    scans around a track keep the whole cascade, ``scale_factor`` and ``min_neighbors``.
     """
 
     def __init__(self, xml_path: str | Path, scale_factor: float = 1.1, min_neighbors: int = 3, *,
                  extent: TargetExtent = TargetExtent(), size_margin: tuple[float, float] = (0.6, 1.6),
                  equalize: bool = True, max_range_m: float = 60.0, grid: tuple[int, int] = (9, 7),
                  search_range_m: float | None = None, search_ahead_min_m: float | None = None,
-                 search_min_neighbors: int | None = None, search_stages: int | None = None):
+                 search_min_neighbors: int | None = None, search_stages: int | None = None,
+                 search_scale_factor: float | None = None):
         path = Path(xml_path)
         if not path.is_file():
             raise FileNotFoundError(f"xml_path={str(xml_path)!r}: cascade file does not exist")
         if not scale_factor > 1.0:
             raise ValueError(f"scale_factor={scale_factor!r} must be > 1")
+        if search_scale_factor is not None and not search_scale_factor > 1.0:
+            raise ValueError(f"search_scale_factor={search_scale_factor!r} must be > 1 or None")
         if int(min_neighbors) != min_neighbors or min_neighbors < 0:
             raise ValueError(f"min_neighbors={min_neighbors!r} must be a non-negative integer")
         if search_min_neighbors is not None and (int(search_min_neighbors) != search_min_neighbors
@@ -220,6 +223,9 @@ class CascadeDetector(Detector):
         w0, h0 = self._clf.getOriginalWindowSize()
         self.window_size_px: tuple[int, int] = (int(w0), int(h0))
         self.scale_factor = float(scale_factor)
+        # whole-frame scans may step the window scale more finely (a target between two scales is
+        # often missed; the scan costs about (ln 1.1 / ln s) times as much)
+        self.search_scale_factor = self.scale_factor if search_scale_factor is None else float(search_scale_factor)
         self.min_neighbors = int(min_neighbors)
         # whole-frame scans (no search window) may keep weaker groups, e.g. behind a verifier
         self.search_min_neighbors = self.min_neighbors if search_min_neighbors is None else int(search_min_neighbors)
@@ -383,7 +389,8 @@ class CascadeDetector(Detector):
             grey = grey[y0:y0 + wh, x0:x0 + ww]  # equalised over the whole frame, as in training
             ox, oy = x0, y0
         clf = self._clf if window is not None else self._search_clf
-        rects, counts = clf.detectMultiScale2(grey, scaleFactor=self.scale_factor,
+        rects, counts = clf.detectMultiScale2(grey, scaleFactor=self.scale_factor if window is not None
+                                              else self.search_scale_factor,
                                               minNeighbors=self.min_neighbors if window is not None
                                               else self.search_min_neighbors,
                                               minSize=min_size, maxSize=max_size)

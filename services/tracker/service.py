@@ -95,7 +95,8 @@ def make_detector(sc: Scenario) -> Detector:
         paths[which] = path
     tr = sc.tracking
     kw = dict(min_neighbors=tr.min_neighbors, extent=target_extent(sc), search_range_m=tr.search_range_m,
-              search_ahead_min_m=tr.search_ahead_min_m, search_min_neighbors=tr.search_min_neighbors)
+              search_ahead_min_m=tr.search_ahead_min_m, search_min_neighbors=tr.search_min_neighbors,
+              search_scale_factor=tr.search_scale_factor)
     verified_kw = dict(kw, search_stages=tr.search_stages)
     if paths["cascade_oblique"] is None:
         if paths["cascade"] is None:

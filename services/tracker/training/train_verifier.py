@@ -29,8 +29,13 @@ poses) and on the paper scenario's own scene (``--scenario``, default
 the scenario's gimbal pitch, axis-aligned headings as on the coverage lanes,
 anywhere in the search region; its target, walking 3-12 m ahead, in half the
 frames): recall of the frames with the target (a detection at IoU >= 0.3) and
-false positives per frame, cascade alone and with the verifier; and the
-verifier's cost per detection.
+false positives per frame, cascade alone and with the verifier, and the
+recall per height of the true box (``recall_by_box_height_px``: the 12 x 24
+window cannot match a target much under 24 px tall); and the verifier's cost
+per detection. ``--scale-factor`` is the scans' ``detectMultiScale``
+scaleFactor (``tracking.search_scale_factor``); ``--heldout-min-box-px`` draws
+the held-out target poses again until the target is that tall (a held-out set
+at the sizes the cascade is made for).
 
 Usage::
 
@@ -94,13 +99,14 @@ def _label(dets, box) -> list[int]:
 
 
 def _accumulator(scene: bool = False) -> dict[str, list]:
-    keys = ("X", "y", "n", "frame", "with_target") + (("scene",) if scene else ())
+    keys = ("X", "y", "n", "frame", "with_target", "box_h") + (("scene",) if scene else ())
     return {k: [] for k in keys}
 
 
 def _harvest(acc: dict, img: np.ndarray, dets, box, frame: int, scene: int | None = None) -> None:
     """Record frame ``frame`` (with a target when ``box`` is its true box) and its labelled detections."""
     acc["with_target"].append(box is not None)
+    acc["box_h"].append(float(box[3]) if box is not None else float("nan"))
     for d, lab in zip(dets, _label(dets, box)):
         if lab < 0:  # ambiguous: partly on the target
             continue
@@ -114,21 +120,24 @@ def _harvest(acc: dict, img: np.ndarray, dets, box, frame: int, scene: int | Non
 
 def _arrays(acc: dict) -> dict:
     out = {"X": np.stack(acc["X"]) if acc["X"] else np.empty((0, 948), np.float32)}
-    out.update({k: np.array(v, int) for k, v in acc.items() if k not in ("X", "with_target")})
+    out.update({k: np.array(v, int) for k, v in acc.items() if k not in ("X", "with_target", "box_h")})
     out["with_target"] = np.array(acc["with_target"], bool)
+    out["box_h"] = np.array(acc["box_h"], float)
     return out
 
 
-def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print, cascade: Path = CASCADE) -> dict:
+def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print, cascade: Path = CASCADE,
+            scale_factor: float = 1.1, min_box_px: float = 0.0) -> dict:
     """Samples from ``n_scenes`` random scenes: ``frames`` target frames and as many target-free ones
-    per scene. Returns arrays X (features), y (label), n (merged windows), scene (index), frame
-    (global index), with_target (per frame)."""
+    per scene (target poses drawn again until the true box is at least ``min_box_px`` tall). Returns
+    arrays X (features), y (label), n (merged windows), scene (index), frame (global index),
+    with_target and box_h (the true box's height [px], NaN without a target) per frame."""
     rng = np.random.default_rng([seed, 0x7E5F])
     acc = _accumulator(scene=True)
     t0 = time.time()
     for k, sseed in enumerate(_scene_seeds(seed, n_scenes)):
         s = SceneSampler(scene_scenario(sseed, rng))
-        det = CascadeDetector(cascade, min_neighbors=1, search_range_m=range_m)
+        det = CascadeDetector(cascade, scale_factor, min_neighbors=1, search_range_m=range_m)
         try:
             for f in range(2 * frames):
                 if f % 2 == 0:
@@ -136,7 +145,8 @@ def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print, ca
                         p = sample_pose(s, rng, altitude=ALTITUDE, pitch_deg=PITCH_DEG, target_range=TARGET_RANGE)
                         s.set_pose(p)
                         box = s.r.gt_box(1, p.truth.target_id)
-                        if box is not None and box_inside(box, s.r.width, s.r.height) and s.visible(p, p.truth) >= 0.9:
+                        if (box is not None and box[3] >= min_box_px and box_inside(box, s.r.width, s.r.height)
+                                and s.visible(p, p.truth) >= 0.9):
                             break
                 else:
                     p = Pose(*sample_view(s, rng, ALTITUDE, PITCH_DEG))
@@ -194,18 +204,35 @@ def rates(d: dict, prob: np.ndarray | None, threshold: float, mn: int = RUNTIME_
     found[d["frame"][kept & (d["y"] == 1)]] = True
     fp = int((kept & (d["y"] == 0)).sum())
     nf = len(wt)
-    return {"frames": nf, "target_frames": int(wt.sum()), "recall": round(float(found[wt].mean()), 4) if wt.any() else None,
-            "fp_per_frame": round(fp / nf, 4), "fp_per_target_free_frame":
-            round(int((kept & (d["y"] == 0) & ~wt[d["frame"]]).sum()) / max(1, int((~wt).sum())), 4)}
+    out = {"frames": nf, "target_frames": int(wt.sum()), "recall": round(float(found[wt].mean()), 4) if wt.any() else None,
+           "fp_per_frame": round(fp / nf, 4), "fp_per_target_free_frame":
+           round(int((kept & (d["y"] == 0) & ~wt[d["frame"]]).sum()) / max(1, int((~wt).sum())), 4)}
+    if "box_h" in d:
+        out["recall_by_box_height_px"] = recall_by_height(found, wt, d["box_h"])
+    return out
+
+
+HEIGHT_BINS_PX = (0.0, 20.0, 25.0, 30.0, 40.0, math.inf)
+
+
+def recall_by_height(found: np.ndarray, with_target: np.ndarray, box_h: np.ndarray) -> dict:
+    """Frame recall per bin of the true box's height [px] ("lo-hi": [target frames, recall]), and
+    over all frames with the box at least 30 px tall (">=30")."""
+    out = {}
+    h = np.where(with_target, box_h, np.nan)
+    bins = [(f"{lo:g}-{hi:g}", (h >= lo) & (h < hi)) for lo, hi in zip(HEIGHT_BINS_PX, HEIGHT_BINS_PX[1:])]
+    for name, sel in bins + [(">=30", h >= 30.0)]:
+        out[name] = [int(sel.sum()), round(float(found[sel].mean()), 4) if sel.any() else None]
+    return out
 
 
 def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print,
-                     cascade: Path = CASCADE) -> dict:
+                     cascade: Path = CASCADE, scale_factor: float = 1.1) -> dict:
     """Samples from the scenario's own scene at its search pose (module notes)."""
     sc = load_scenario(path)
     rng = np.random.default_rng([seed, 0x5CE7])
     r = SceneRenderer(sc)
-    det = CascadeDetector(cascade, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
+    det = CascadeDetector(cascade, scale_factor, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
     region = np.array(sc.search.region_m, float)
     lo, hi = region.min(axis=0), region.max(axis=0)
     alt, pitch = sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg)
@@ -278,34 +305,41 @@ def main(argv=None) -> int:
                     help="evaluate this trained verifier (.npz) instead of training one (no training renders)")
     ap.add_argument("--cascade", type=Path, default=CASCADE,
                     help="the oblique cascade whose detections are the samples (default: the shipped one)")
+    ap.add_argument("--scale-factor", type=float, default=1.1,
+                    help="detectMultiScale scaleFactor of the cascade's scans (tracking.search_scale_factor)")
+    ap.add_argument("--heldout-min-box-px", type=float, default=0.0,
+                    help="held-out target poses are drawn again until the true box is this tall [px]")
     ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
                     help="only render that sample set (to run them in parallel), then stop")
     a = ap.parse_args(argv)
     if a.seed == a.heldout_seed:
         ap.error("--seed and --heldout-seed must differ")
     tag = "" if a.cascade.resolve() == CASCADE.resolve() else f"_{a.cascade.stem}"  # caches per cascade
+    if a.scale_factor != 1.1:
+        tag += f"_sf{a.scale_factor:g}"
+    ho_tag = tag + (f"_min{a.heldout_min_box_px:g}px" if a.heldout_min_box_px > 0 else "")
     tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}{tag}.npz"
-    ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}{tag}.npz"
+    ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}{ho_tag}.npz"
     scn_path = a.out / f"scenario_{a.scenario.stem}_{a.scenario_frames}{tag}.npz"
+    kw = dict(cascade=a.cascade, scale_factor=a.scale_factor)
+    ho_kw = dict(kw, min_box_px=a.heldout_min_box_px)
     if a.only == "train":
-        _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, cascade=a.cascade))
+        _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, **kw))
         return 0
     if a.only == "heldout":
-        _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range,
-                                         cascade=a.cascade))
+        _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range, **ho_kw))
         return 0
     if a.only == "scenario":
         _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
-                                                   cascade=a.cascade))
+                                                   **kw))
         return 0
     if a.model is not None and a.dest is not None:
         ap.error("--model evaluates a trained verifier; --dest writes a newly trained one")
     if a.model is None:
-        tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, cascade=a.cascade))
-    ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range,
-                                          cascade=a.cascade))
+        tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, **kw))
+    ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range, **ho_kw))
     scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
-                                                     cascade=a.cascade))
+                                                     **kw))
     if a.model is not None:
         z = np.load(a.model)
         model = (z["mean"].astype(float), z["scale"].astype(float), z["weights"].astype(float), float(z["bias"]))
@@ -350,7 +384,9 @@ def main(argv=None) -> int:
         report["verifier_ms_per_detection"] = round((time.perf_counter() - t0) * 1e3 / len(boxes), 3)
         report["dest"] = str(a.dest)
     report["cascade"] = str(a.cascade)
-    (a.out / f"report{tag}.json").write_text(json.dumps(report, indent=1) + "\n")
+    report["scale_factor"] = a.scale_factor
+    report["heldout_min_box_px"] = a.heldout_min_box_px
+    (a.out / f"report{ho_tag}.json").write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps(report, indent=1))
     return 0
 
