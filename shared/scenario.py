@@ -506,7 +506,7 @@ class Tracking(_Section):
     search_scale_factor: float | None = Field(
         None, gt=1.0, le=2.0, description="detectMultiScale scaleFactor of a whole-frame scan (no track yet) "
         "[ratio]; None: 1.1, as scans around a track. 1.05 finds targets between two of 1.1's window scales "
-        "(held-out recall of 30-40 px targets 0.89 -> 0.97) at about twice the scan's CPU")
+        "(verified held-out recall of 30-40 px targets 0.89 -> 0.96) at about twice the scan's CPU")
     oblique_from_deg: float = Field(
         15.0, gt=0, lt=90, description="Gimbal pitch from nadir at which cascade_oblique takes over [deg]")
     search_fps: float = Field(5.0, gt=0, le=240, description="Frames processed per second while searching")

@@ -80,6 +80,7 @@ CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
 ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
 POS_IOU, NEG_IOU = 0.3, 0.05
 RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
+SCALE_FACTOR = 1.1  # CascadeDetector's default scale_factor: the tracker's scans without tracking.search_scale_factor
 
 
 def _detect(det: CascadeDetector, img: np.ndarray, xyz, yaw: float, pitch: float, cam) -> list:
@@ -127,7 +128,7 @@ def _arrays(acc: dict) -> dict:
 
 
 def collect(seed: int, n_scenes: int, frames: int, range_m: float, log=print, cascade: Path = CASCADE,
-            scale_factor: float = 1.1, min_box_px: float = 0.0) -> dict:
+            scale_factor: float = SCALE_FACTOR, min_box_px: float = 0.0) -> dict:
     """Samples from ``n_scenes`` random scenes: ``frames`` target frames and as many target-free ones
     per scene (target poses drawn again until the true box is at least ``min_box_px`` tall). Returns
     arrays X (features), y (label), n (merged windows), scene (index), frame (global index),
@@ -227,7 +228,7 @@ def recall_by_height(found: np.ndarray, with_target: np.ndarray, box_h: np.ndarr
 
 
 def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print,
-                     cascade: Path = CASCADE, scale_factor: float = 1.1) -> dict:
+                     cascade: Path = CASCADE, scale_factor: float = SCALE_FACTOR) -> dict:
     """Samples from the scenario's own scene at its search pose (module notes)."""
     sc = load_scenario(path)
     rng = np.random.default_rng([seed, 0x5CE7])
@@ -305,7 +306,7 @@ def main(argv=None) -> int:
                     help="evaluate this trained verifier (.npz) instead of training one (no training renders)")
     ap.add_argument("--cascade", type=Path, default=CASCADE,
                     help="the oblique cascade whose detections are the samples (default: the shipped one)")
-    ap.add_argument("--scale-factor", type=float, default=1.1,
+    ap.add_argument("--scale-factor", type=float, default=SCALE_FACTOR,
                     help="detectMultiScale scaleFactor of the cascade's scans (tracking.search_scale_factor)")
     ap.add_argument("--heldout-min-box-px", type=float, default=0.0,
                     help="held-out target poses are drawn again until the true box is this tall [px]")
@@ -315,7 +316,7 @@ def main(argv=None) -> int:
     if a.seed == a.heldout_seed:
         ap.error("--seed and --heldout-seed must differ")
     tag = "" if a.cascade.resolve() == CASCADE.resolve() else f"_{a.cascade.stem}"  # caches per cascade
-    if a.scale_factor != 1.1:
+    if a.scale_factor != SCALE_FACTOR:
         tag += f"_sf{a.scale_factor:g}"
     ho_tag = tag + (f"_min{a.heldout_min_box_px:g}px" if a.heldout_min_box_px > 0 else "")
     tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}{tag}.npz"
