@@ -149,8 +149,9 @@ def unpack(cls: type[M], data: bytes | bytearray | memoryview) -> list[Any]:
     if arr[0] != cls.SCHEMA_ID:
         raise DecodeError(f"{cls.__name__}: schema id {arr[0]!r}, expected {cls.SCHEMA_ID}")
     fields = arr[1:]
-    if len(fields) != len(cls.model_fields):
-        raise DecodeError(f"{cls.__name__}: expected an array of {len(cls.model_fields)} fields, got {len(fields)}")
+    n = len(_plan(cls))  # (cls.model_fields is a descriptor that costs microseconds per read)
+    if len(fields) != n:
+        raise DecodeError(f"{cls.__name__}: expected an array of {n} fields, got {len(fields)}")
     return fields
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from services.uav_agent.mission_layer import (
@@ -139,7 +140,7 @@ def test_the_exchange_is_deterministic():
 
         def until(s: Sitl) -> bool:
             for uid in s.ids:
-                rows.append((s.sim_time_ns, uid, s.missions[uid].phase, s.autopilots[uid].sensors.position_m.tobytes()))
+                rows.append((s.sim_time_ns, uid, s.missions[uid].phase, np.asarray(s.autopilots[uid].sensors.position_m).tobytes()))
             return s.sim_time_ns >= 25_000_000_000
 
         run_sitl(scenario(count=2), until=until, ports=ports(2), bind_host="127.0.0.1")

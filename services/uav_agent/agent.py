@@ -25,7 +25,6 @@ import math
 import queue
 import time
 
-import numpy as np
 import zenoh
 
 from shared import codec, messages as m
@@ -115,11 +114,11 @@ def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: in
 def sensors_from_state(s: m.UavState) -> Sensors:
     return Sensors(
         sim_time_ns=s.sim_time_ns,
-        position_m=np.array(s.position_m),
-        velocity_m_s=np.array(s.velocity_m_s),
-        quaternion_wxyz=np.array(s.quaternion_wxyz),
-        angular_velocity_rad_s=np.array(s.angular_velocity_rad_s),
-        specific_force_m_s2=np.array(s.specific_force_m_s2),
+        position_m=s.position_m,  # the message's tuples: numpy arrays of 3 would cost more than they save
+        velocity_m_s=s.velocity_m_s,
+        quaternion_wxyz=s.quaternion_wxyz,
+        angular_velocity_rad_s=s.angular_velocity_rad_s,
+        specific_force_m_s2=s.specific_force_m_s2,
         battery_voltage_v=s.battery_voltage_v,
         battery_current_a=s.battery_current_a,
         battery_remaining=s.battery_remaining,

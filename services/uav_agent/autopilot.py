@@ -77,16 +77,22 @@ class Mode(IntEnum):
     LAND = 9
 
 
+Vec = tuple[float, ...] | np.ndarray
+
+
 @dataclass(frozen=True)
 class Sensors:
-    """One sample from the world (see shared.messages.UavState for units and frames)."""
+    """One sample from the world (see shared.messages.UavState for units and frames).
+
+    Vectors are tuples of floats (what the agent decodes) or numpy arrays; readers only index them.
+    """
 
     sim_time_ns: int
-    position_m: np.ndarray  # ENU world
-    velocity_m_s: np.ndarray  # ENU world
-    quaternion_wxyz: np.ndarray  # world_from_body, body FLU
-    angular_velocity_rad_s: np.ndarray  # body FLU
-    specific_force_m_s2: np.ndarray  # body FLU
+    position_m: Vec  # ENU world
+    velocity_m_s: Vec  # ENU world
+    quaternion_wxyz: Vec  # world_from_body, body FLU
+    angular_velocity_rad_s: Vec  # body FLU
+    specific_force_m_s2: Vec  # body FLU
     battery_voltage_v: float
     battery_current_a: float
     battery_remaining: float  # 0..1
@@ -190,10 +196,10 @@ CRASH_CHECK_NS = 2_000_000_000  # ArduCopter stops after 3 s without a velocity 
 
 def _vec3(v) -> tuple[float, float, float]:
     """A sensor vector as plain floats (numpy scalars make the arithmetic several times slower)."""
-    try:
-        x, y, z = v.tolist()
-    except AttributeError:
+    if type(v) is tuple:  # the agent's Sensors hold the decoded message's tuples of floats
         x, y, z = v
+    else:
+        x, y, z = v.tolist() if hasattr(v, "tolist") else v
     return float(x), float(y), float(z)
 
 
@@ -818,10 +824,10 @@ class Autopilot:
         self._pos = pos
         self._vel = vel
         q = sensors.quaternion_wxyz
-        try:
-            qw, qx, qy, qz = q.tolist()
-        except AttributeError:
-            qw, qx, qy, qz = (float(v) for v in q)
+        if type(q) is tuple:
+            qw, qx, qy, qz = q
+        else:
+            qw, qx, qy, qz = (float(v) for v in (q.tolist() if hasattr(q, "tolist") else q))
         self._yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         self._tilt_cos = 1.0 - 2.0 * (qx * qx + qy * qy)  # cosine of the angle between body z and up
         on_ground = bool(sensors.on_ground)

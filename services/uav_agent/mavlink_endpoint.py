@@ -253,6 +253,7 @@ class _Channel:
         self.defaults = defaults
         self.intervals_ns: dict[int, int] = dict(defaults)
         self.next_due_ns: dict[int, int] = {}
+        self._next_any_ns = -1  # nothing is due before this (-1: look)
         self.statustext_id = 0
 
     def pack(self, msg) -> bytes:
@@ -276,17 +277,25 @@ class _Channel:
             interval_ns = default
         self.intervals_ns[msgid] = interval_ns
         self.next_due_ns[msgid] = now_ns
+        self._next_any_ns = -1
 
     def due(self, now_ns: int) -> list[int]:
+        if now_ns < self._next_any_ns:  # most ticks: nothing due
+            return []
         out = []
+        first = None
+        due_ns = self.next_due_ns
         for msgid, interval in self.intervals_ns.items():
-            nxt = self.next_due_ns.get(msgid, now_ns)
+            nxt = due_ns.get(msgid, now_ns)
             if now_ns >= nxt:
                 nxt += interval
                 if nxt <= now_ns:
                     nxt = now_ns + interval
-                self.next_due_ns[msgid] = nxt
+                due_ns[msgid] = nxt
                 out.append(msgid)
+            if first is None or nxt < first:
+                first = nxt
+        self._next_any_ns = -1 if first is None else first
         return out
 
 
@@ -565,6 +574,8 @@ class MavlinkEndpoint:
         for s in (pub, ms):
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         self._public, self._mission = pub, ms
+        self._public_poll = select.poll()
+        self._public_poll.register(pub, select.POLLIN)
         self._mission_peer = self._new_peer("mission-layer", (MISSION_LINK_HOST, self.mission_port),
                                             self._mission_channel)
         self._mission_peer.valid = self._mission_peer.permanent = True
@@ -671,7 +682,8 @@ class MavlinkEndpoint:
     def publish_telemetry(self, sim_time_ns: int) -> None:
         """Send what is due at this simulation time on both channels (and pending events, params, retries)."""
         self._now_ns = int(sim_time_ns)
-        self._param_names = sorted(self.ap.params)
+        if len(self._param_names) != len(self.ap.params):  # (names are only ever added)
+            self._param_names = sorted(self.ap.params)
         self._drain_events()
         self._check_upload_timeouts()
         channels = [self._mission_channel]
@@ -728,7 +740,8 @@ class MavlinkEndpoint:
         """Handle everything external tools have sent so far (non-blocking)."""
         if self._public is None:
             return
-        while True:
+        poll = self._public_poll.poll
+        while poll(0):  # (cheaper than a recvfrom that raises on the usual empty socket)
             try:
                 data, addr = self._public.recvfrom(UDP_MAX)
             except BlockingIOError:

@@ -182,6 +182,8 @@ class Physics:
         self.act_ids = np.array(
             [[mdl.actuator(f"{uav_body(i)}_m{k}").id for k in range(1, 5)] for i in range(1, self.n + 1)]
         )
+        self._act_ids_list = self.act_ids.tolist()
+        self._adr_list = list(zip(self.qadr.tolist(), self.vadr.tolist()))
         self.ground_geom = mdl.geom("ground").id
         geom_uav = np.full(mdl.ngeom, -1, dtype=np.int64)
         for idx, bid in enumerate(self.body_ids):
@@ -232,24 +234,44 @@ class Physics:
         self.apply_all({uav_id: (motors, gimbal_pitch_rad)})
 
     def apply_all(self, commands: dict[int, tuple[tuple[float, float, float, float], float]]) -> None:
-        """Every UAV's (motors, gimbal pitch) at once, in one numpy pass.
+        """Every UAV's (motors, gimbal pitch) at once.
 
-        Non-finite or malformed commands raise ValueError naming the UAVs: a non-finite
-        control would make MuJoCo reset every actuator of every UAV.
+        Non-finite or malformed commands raise ValueError naming the UAVs (and none is
+        applied): a non-finite control would make MuJoCo reset every actuator of every UAV.
+        Plain Python over the few UAVs, one numpy write each for the motors and the gimbals
+        (numpy on arrays of 9 costs more per call than the arithmetic).
         """
         if not commands:
             return
-        ids = np.fromiter(commands, dtype=np.int64, count=len(commands))
-        motors = np.array([c[0] for c in commands.values()], dtype=float)
-        gimbal = np.array([c[1] for c in commands.values()], dtype=float)
-        if motors.shape != (len(ids), 4) or not (np.isfinite(motors).all() and np.isfinite(gimbal).all()):
-            bad = [int(u) for u, mo, g in zip(ids, motors.reshape(len(ids), -1), gimbal)
-                   if mo.shape != (4,) or not (np.isfinite(mo).all() and np.isfinite(g))]
+        bad = []
+        rows = []
+        for uid, (motors, gimbal) in commands.items():
+            try:
+                mo = [float(v) for v in motors]
+                g = float(gimbal)
+            except (TypeError, ValueError):
+                mo, g = [], math.nan
+            if len(mo) != 4 or not (all(map(math.isfinite, mo)) and math.isfinite(g)):
+                bad.append(int(uid))
+            else:
+                rows.append((int(uid) - 1, mo, g))
+        if bad:
             raise ValueError(f"UAVs {bad}: actuator commands must be 4 finite values")
-        keep = ~self.lost[ids - 1]
-        ids, motors, gimbal = ids[keep], motors[keep], gimbal[keep]
-        self.data.ctrl[self.act_ids[ids - 1]] = np.clip(motors, 0.0, 1.0)
-        self.gimbal_cmd[ids - 1] = np.clip(gimbal, 0.0, GIMBAL_MAX_RAD)
+        lost = self.lost
+        act_ids = self._act_ids_list
+        sel: list[int] = []
+        vals: list[float] = []
+        gsel: list[int] = []
+        gvals: list[float] = []
+        for i, mo, g in rows:
+            if lost[i]:
+                continue
+            sel.extend(act_ids[i])
+            vals.extend(0.0 if v < 0.0 else (1.0 if v > 1.0 else v) for v in mo)
+            gsel.append(i)
+            gvals.append(0.0 if g < 0.0 else (GIMBAL_MAX_RAD if g > GIMBAL_MAX_RAD else g))
+        self.data.ctrl[sel] = vals
+        self.gimbal_cmd[gsel] = gvals
 
     def mark_lost(self, uav_id: int) -> None:
         """A dropped participant's UAV: motors stop and it stays down."""
@@ -380,33 +402,39 @@ class Physics:
         )
 
     def uav_states_fields(self, tick: int, sim_time_ns: int, rx_nodes: tuple[str, ...] | set[str]) -> list:
-        """The positional fields of ``UavStates`` for every UAV, computed in one numpy pass.
+        """The positional fields of ``UavStates`` for every UAV.
 
         The world's hot path: building N pydantic models per tick costs more
-        than the physics. Field order is UavState's (checked by a test against
-        :meth:`uav_state`); consumers validate what they decode.
+        than the physics, and numpy on arrays of 9 more than plain floats. Field
+        order is UavState's (checked by a test against :meth:`uav_state`);
+        consumers validate what they decode.
         """
         d = self.data
-        qpos = d.qpos[self.qadr[:, None] + np.arange(7)]
-        pos, q = qpos[:, :3], qpos[:, 3:]
-        vel = d.qvel[self._vlin]
-        omega = d.qvel[self._vang]
-        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        # Rows of world_from_body; f_body = R^T f_world.
-        r = np.stack([
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
-        ], axis=1)
-        f_body = np.einsum("nji,nj->ni", r, self.accel_world - GRAVITY)
-        soc = np.clip(self.energy_j / self.capacity_j, 0.0, 1.0)
-        cols = zip(pos.tolist(), vel.tolist(), q.tolist(), omega.tolist(), f_body.tolist(),
-                   self.voltage_v.tolist(), self.current_a.tolist(), soc.tolist(), self.gimbal.tolist(),
-                   self.on_ground.tolist())
-        states = [
-            [i, tick, sim_time_ns, p, v, qq, om, f, volt, cur, sc, gim, og, f"uav{i}" in rx_nodes]
-            for i, (p, v, qq, om, f, volt, cur, sc, gim, og) in enumerate(cols, start=1)
-        ]
+        qpos = d.qpos.tolist()
+        qvel = d.qvel.tolist()
+        acc = self.accel_world.tolist()
+        volt = self.voltage_v.tolist()
+        cur = self.current_a.tolist()
+        energy = self.energy_j.tolist()
+        gimbal = self.gimbal.tolist()
+        ground = self.on_ground.tolist()
+        cap = self.capacity_j
+        g = -float(GRAVITY[2])
+        states = []
+        for i, (a, v) in enumerate(self._adr_list):
+            w, x, y, z = q = qpos[a + 3:a + 7]
+            fx, fy, fz = acc[i]
+            fz += g  # specific force = acceleration - gravity, in the world; then f_body = R^T f
+            f_body = [
+                (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y + w * z) * fy + 2 * (x * z - w * y) * fz,
+                2 * (x * y - w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z + w * x) * fz,
+                2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz,
+            ]
+            soc = energy[i] / cap
+            soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+            uid = i + 1
+            states.append([uid, tick, sim_time_ns, qpos[a:a + 3], qvel[v:v + 3], q, qvel[v + 3:v + 6], f_body,
+                           volt[i], cur[i], soc, gimbal[i], ground[i], f"uav{uid}" in rx_nodes])
         return [tick, sim_time_ns, states]
 
     def target_truth(self, j: int, tick: int, sim_time_ns: int) -> m.TargetTruth:
