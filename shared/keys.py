@@ -78,6 +78,10 @@ class Keys:
     def phase_done(self, name: str = "*") -> str:
         return f"{self.prefix}/barrier/done/{name if name == '*' else _check(name, 'participant')}"
 
+    def phase_done_batch(self, host: str = "*") -> str:
+        """Where a process carrying several participants sends their reports together (PhaseDoneBatch)."""
+        return f"{self.prefix}/barrier/done_batch/{host if host == '*' else _check(host, 'host')}"
+
     def parse_participant_token(self, key: str) -> tuple[m.Phase, str]:
         head = f"{self.prefix}/barrier/participant/"
         if not key.startswith(head):

@@ -147,6 +147,20 @@ class PhaseDone(Message):
     )
 
 
+class PhaseDoneBatch(Message):
+    """The ``PhaseDone`` reports of several participants that share a process, in one message.
+
+    An agent process carrying several UAVs (``--agents-per-process``) sends its
+    agents' reports for a tick together: the world then takes one delivery per
+    process instead of one per UAV (each costs it a Zenoh callback on the
+    barrier's critical path). Each report is handled as if it came alone.
+    """
+
+    SCHEMA_ID: ClassVar[int] = 19
+    host: str = Field(description="The sending process, e.g. 'agents-uav1-uav5' (for error messages only)")
+    reports: tuple[PhaseDone, ...] = Field(min_length=1, description="One report per participant, any order")
+
+
 class NetPacket(Message):
     """A message handed to the network on net/tx/<src>."""
 

@@ -344,6 +344,7 @@ def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
     with open_session(BusSettings(mode="client", connect=(r.endpoint(),))) as s:
         time.sleep(1.0)
         s.put(k.phase_done("uav1"), b"\xc1 not msgpack")
+        s.put(k.phase_done_batch("agents-1_2"), codec.encode_fields(m.PhaseDoneBatch, ["agents-1_2", []]))
         s.put(k.run_stop(), codec.encode(m.Beacon(uav_id=1, sim_time_ns=0, position_m=(0, 0, 0),
                                                  velocity_m_s=(0, 0, 0), mode="X", battery_remaining=1.0)))
         s.put(k.uav_status(1), codec.encode(m.AgentStatus(uav_id=1, sim_time_ns=0, mode="GUIDED", armed=False,
@@ -354,8 +355,10 @@ def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
     assert met["end_reason"] in ("completed", "time_limit")
     bad = met["malformed_messages"]
     assert bad.get(k.phase_done("uav1")) == 1 and bad.get(k.run_stop()) == 1 and bad.get(k.uav_status(1)) == 1, bad
+    assert bad.get(k.phase_done_batch("agents-1_2")) == 1, bad
     log = (tmp_path / "out" / "logs" / "world.log").read_text()
     assert "malformed message on " + k.run_stop() in log and "schema id 13, expected 12" in log
+    assert "PhaseDoneBatch.reports" in log
 
 
 def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path):

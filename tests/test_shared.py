@@ -152,3 +152,19 @@ def test_agent_hot_path_done_payload_equals_the_models():
     assert b == codec.encode(ref)
     with pytest.raises(codec.DecodeError, match="actuators.motors"):
         codec.decode(m.PhaseDone, done_payload("uav4", 4, 12, 0, 0, False, (float("nan"), 0, 0, 0), 0.0))
+
+
+def test_a_host_of_several_agents_sends_their_reports_as_one_batch():
+    from services.uav_agent.agent import done_fields
+
+    fields = [done_fields(f"uav{u}", u, 7, 140_000_000, 0, False, (0.5,) * 4, 0.0) for u in (2, 3)]
+    batch = codec.decode(m.PhaseDoneBatch, codec.encode_fields(m.PhaseDoneBatch, ["agents-2_3", fields]))
+    assert batch.host == "agents-2_3"
+    assert [d.participant for d in batch.reports] == ["uav2", "uav3"]
+    assert [d.actuators.uav_id for d in batch.reports] == [2, 3]
+    assert batch.reports[1] == codec.decode(m.PhaseDone, codec.encode_fields(m.PhaseDone, fields[1]))
+    with pytest.raises(codec.DecodeError, match="PhaseDoneBatch.reports"):
+        codec.decode(m.PhaseDoneBatch, codec.encode_fields(m.PhaseDoneBatch, ["agents-2_3", []]))
+    with pytest.raises(codec.DecodeError, match=r"PhaseDoneBatch.reports.1.actuators.motors"):
+        bad = done_fields("uav3", 3, 7, 0, 0, False, (float("nan"), 0, 0, 0), 0.0)
+        codec.decode(m.PhaseDoneBatch, codec.encode_fields(m.PhaseDoneBatch, ["agents-2_3", [fields[0], bad]]))

@@ -260,6 +260,7 @@ class TrackerService:
         self.bus = bus
         self.out_dir = out_dir
         self.uav_ids = sorted(uav_ids)
+        self.host_name = "trackers-" + "_".join(str(u) for u in self.uav_ids)
         detector = make_detector(sc)
         self.onboard = {u: OnboardTracker(sc, u, detector) for u in self.uav_ids}
         self.renderer = SceneRenderer(sc)
@@ -317,10 +318,14 @@ class TrackerService:
             gt = self.renderer.gt_box(uid, 1) if self.n_targets and image is not None else None
             true_xy = tuple(truths[0].position_m) if truths else None
             ob.frame(now, s, image, gt, true_xy, self.viz)
+        dones = []
         for uid in self.uav_ids:
             pubs[uid].put(codec.encode(self.onboard[uid].report(tick, now)))
-            pub_done[uid].put(codec.encode(m.PhaseDone(participant=participant(uid), phase=m.Phase.UAV, tick=tick,
-                                                       sim_time_ns=now)))
+            dones.append(m.PhaseDone(participant=participant(uid), phase=m.Phase.UAV, tick=tick, sim_time_ns=now))
+        if len(dones) == 1:
+            pub_done[self.uav_ids[0]].put(codec.encode(dones[0]))
+        else:  # one delivery to the world for all the UAVs this process serves
+            pub_done["batch"].put(codec.encode(m.PhaseDoneBatch(host=self.host_name, reports=tuple(dones))))
         self.ticks += 1
 
     def run(self) -> int:
@@ -335,7 +340,9 @@ class TrackerService:
                     session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
                 ]
                 pubs = {u: session.declare_publisher(k.tracker_report(u)) for u in self.uav_ids}
-                pub_done = {u: session.declare_publisher(k.phase_done(participant(u))) for u in self.uav_ids}
+                pub_done: dict = {u: session.declare_publisher(k.phase_done(participant(u))) for u in self.uav_ids}
+                if len(self.uav_ids) > 1:
+                    pub_done["batch"] = session.declare_publisher(k.phase_done_batch(self.host_name))
                 tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, participant(u)))
                           for u in self.uav_ids]
                 try:

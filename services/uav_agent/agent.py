@@ -98,17 +98,23 @@ def mission_plan(sc: Scenario, uav_id: int):
     return plan
 
 
-def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
-                 motors, gimbal_pitch_rad: float) -> bytes:
-    """``PhaseDone(k, uav)`` with the actuator command, encoded from its fields.
+def done_fields(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
+                motors, gimbal_pitch_rad: float) -> list:
+    """The positional fields of ``PhaseDone(k, uav)`` with the actuator command.
 
     The agent's hot path: building the two pydantic models costs more than the
     autopilot's step; the world validates the payload when it decodes it
     (tests/test_shared.py checks this equals encoding the models).
     """
     act = [uav_id, tick, sim_time_ns, [float(x) for x in motors], float(gimbal_pitch_rad)]
-    return codec.encode_fields(m.PhaseDone, [node, m.Phase.UAV.value, tick, sim_time_ns, net_tx, [], bool(finished),
-                                             act])
+    return [node, m.Phase.UAV.value, tick, sim_time_ns, net_tx, [], bool(finished), act]
+
+
+def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
+                 motors, gimbal_pitch_rad: float) -> bytes:
+    """``PhaseDone(k, uav)``, encoded (see :func:`done_fields`)."""
+    return codec.encode_fields(m.PhaseDone, done_fields(node, uav_id, tick, sim_time_ns, net_tx, finished, motors,
+                                                        gimbal_pitch_rad))
 
 
 def sensors_from_state(s: m.UavState) -> Sensors:
@@ -170,6 +176,8 @@ class Agent:
         self.beacons_heard = 0
         self.malformed = 0
         self.last_status: tuple | None = None
+        # Set by a host carrying several agents: PhaseDone fields go there, to be sent together.
+        self.done_out: list | None = None
 
     def open(self) -> None:
         self.endpoint.open()
@@ -249,7 +257,11 @@ class Agent:
                 self.seq += 1
                 sent += 1
         self._publish_status(now)
-        self.pub_done.put(done_payload(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal))
+        fields = done_fields(self.node, self.uav_id, tick, now, sent, self.mission.finished, motors, gimbal)
+        if self.done_out is None:
+            self.pub_done.put(codec.encode_fields(m.PhaseDone, fields))
+        else:
+            self.done_out.append(fields)
 
     def _detection_report(self, tick: int, now: int, state: m.UavState) -> int:
         """Broadcast a DetectionReport on taking up a track, each second while tracking, once when lost
@@ -396,6 +408,13 @@ class AgentHost:
         self.cpu0: float | None = None
         self.malformed: dict[str, int] = {}
         self.ticks = 0
+        # Several agents: their PhaseDone reports of a pass go out as one PhaseDoneBatch (one
+        # delivery to the world per process, not per UAV); one agent keeps the plain PhaseDone.
+        self.host_name = "agents-" + "_".join(str(u) for u in self.agents)
+        self.batch: list | None = [] if len(self.agents) > 1 else None
+        for a in self.agents.values():
+            a.done_out = self.batch
+        self.pub_batch = None
 
     def _on_states(self, sample: zenoh.Sample) -> None:
         """Validate the envelope and this process's own entries only (the others are not ours to read)."""
@@ -461,6 +480,8 @@ class AgentHost:
                          for uid, a in self.agents.items() if a.tracked]
                 for a in self.agents.values():
                     a.attach(session, k)
+                if self.batch is not None:
+                    self.pub_batch = session.declare_publisher(k.phase_done_batch(self.host_name))
                 # Registered last: the world may start the moment it sees the tokens.
                 tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, a.node))
                           for a in self.agents.values()]
@@ -514,6 +535,9 @@ class AgentHost:
                               names, key, ev[2])
             for a in self.agents.values():  # in id order: the order is part of the run
                 a._try_steps()
+            if self.batch:
+                self.pub_batch.put(codec.encode_fields(m.PhaseDoneBatch, [self.host_name, self.batch]))
+                self.batch.clear()
 
 
 def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,

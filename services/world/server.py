@@ -166,6 +166,18 @@ class WorldServer:
                     self.wake.set()
         return cb
 
+    def _on_done_batch(self, sample: zenoh.Sample) -> None:
+        """Several participants' reports from one process: each as if it came alone, one completeness check."""
+        batch = self._decode(m.PhaseDoneBatch, sample)
+        if batch is None:
+            return
+        with self.lock:
+            for done in batch.reports:
+                self.barrier.report(done)
+            phase = self._waiting
+            if phase is not None and self.barrier.complete(phase, self.uav_of):
+                self.wake.set()
+
     def _post(self, ev: tuple) -> None:
         self.events.put(ev)
         self.wake.set()
@@ -313,6 +325,7 @@ class WorldServer:
             alive = session.liveliness().declare_token(k.world_alive())
             subs = [
                 session.declare_subscriber(k.phase_done(), self._on_report(m.PhaseDone, "done")),
+                session.declare_subscriber(k.phase_done_batch(), self._on_done_batch),
                 session.declare_subscriber(k.net_tx(), self._on_report(m.NetPacket, "tx")),
                 session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
                 session.declare_subscriber(k.coop_event(), self._on(m.CoopEvent, "coop")),
