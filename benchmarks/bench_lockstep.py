@@ -71,15 +71,17 @@ def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
     return met
 
 
-def null_run(sc: Path, out: Path, n: int) -> dict:
+def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
+    """The world with null agents: one process each, or all in ``one_process``."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    run_id = f"null{n}"
+    run_id = f"null{n}{'g' if one_process else ''}"
     procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep], cwd=ROOT)]
+    groups = [f"1-{n}"] if one_process else [str(i) for i in range(1, n + 1)]
     try:
         time.sleep(1.0)
-        procs += [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", str(i),
-                                    "--run-id", run_id, "--connect", ep], cwd=ROOT) for i in range(1, n + 1)]
+        procs += [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", g,
+                                    "--run-id", run_id, "--connect", ep], cwd=ROOT) for g in groups]
         subprocess.run([sys.executable, "-m", "services.cli", "--log-level", "warning", "world", str(sc),
                         "--run-id", run_id, "--connect", ep, "--out", str(out)], cwd=ROOT, check=False)
     finally:
@@ -117,12 +119,13 @@ def main() -> None:
             sc = scenario(tmp, n, a.duration, 20000 + 100 * n)
             real = real_run(sc, tmp / f"real{n}")
             null = null_run(sc, tmp / f"null{n}", n)
+            null1 = null_run(sc, tmp / f"null1p{n}", n, one_process=True) if n > 1 else null
             k = max(1, -(-n // 2))  # two agent processes: one per core
             grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
-            rows.append((n, real, null, k, grouped))
+            rows.append((n, real, null, k, grouped, null1))
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
-    for n, real, null, _k, _g in rows:
+    for n, real, null, _k, _g, _n1 in rows:
         b, nb = real["barrier"], null["barrier"]
         sp, nsp = b.get("split_ms_p50", {}), nb.get("split_ms_p50", {})
         overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
@@ -131,10 +134,18 @@ def main() -> None:
               f"| {null['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
               f"{overhead / rtt50:>10.2f}x  {real['end_reason']}")
     print("\nbarrier/RTT: (state publish + UAV-phase wait) per tick with null agents, over the raw round trip p50")
+    print("\nThe barrier alone with every null agent in one process (one PhaseDoneBatch per tick):")
+    print(f"{'UAVs':>4} {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}")
+    for n, _real, _null, _k, _g, n1 in rows:
+        nb = n1["barrier"]
+        nsp = nb.get("split_ms_p50", {})
+        overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
+        print(f"{n:>4} {n1['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
+              f"{overhead / rtt50:>10.2f}x")
     cores = os.cpu_count() or 1
     print(f"\nCPU per tick (each process's own figure), one agent process per UAV; {cores} cores:")
     print(f"{'UAVs':>4} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} {'x tick wall / cores':>20}")
-    for n, real, _null, _k, _g in rows:
+    for n, real, _null, _k, _g, _n1 in rows:
         c = real.get("_cpu_ms", {})
         agents = [v for k, v in c.items() if k.startswith("uav")]
         world = c.get("world", float("nan"))
@@ -145,11 +156,14 @@ def main() -> None:
               f"{total / (wall * cores):>19.2f}x")
     print("(total CPU per tick over the cores' time per tick: near 1 means the run is CPU-bound; "
           "RTF 10 at a 20 ms tick needs the total under 2 ms x cores)")
-    print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9}  same digest as one per process")
-    for n, real, _null, k, g in rows:
+    print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'CPU world':>9} "
+          f"{'agents':>8}  same digest as one per process")
+    for n, real, _null, k, g, _n1 in rows:
         b = g["barrier"]
-        print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms  "
-              f"{g['state_digest'] == real['state_digest']}")
+        c = g.get("_cpu_ms", {})
+        agents = sum(v for name, v in c.items() if name.startswith("uav"))
+        print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms "
+              f"{c.get('world', float('nan')):>7.2f}ms {agents:>6.2f}ms  {g['state_digest'] == real['state_digest']}")
 
 
 if __name__ == "__main__":

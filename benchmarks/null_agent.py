@@ -1,7 +1,10 @@
 """A barrier participant that does no work: answers each UavState with a PhaseDone at once.
 
 Used by bench_lockstep.py to measure what the barrier itself costs per tick,
-apart from the autopilot's and the mission layer's compute.
+apart from the autopilot's and the mission layer's compute. ``--uav-id 1-9``
+carries several null agents in one process: one Zenoh session, one
+PhaseDoneBatch per tick (as ``mtst run --agents-per-process`` does), which
+leaves the barrier's own cost without nine processes sharing the cores.
 """
 
 import argparse
@@ -12,28 +15,41 @@ from shared.bus import bus_settings, open_session
 from shared.keys import Keys, uav_node
 
 
+def parse_ids(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--uav-id", type=int, required=True)
+    ap.add_argument("--uav-id", required=True, help="one id, or a range such as 1-9")
     ap.add_argument("--run-id", required=True)
     ap.add_argument("--connect", required=True)
     ap.add_argument("--mode", default="peer")
     a = ap.parse_args()
+    ids = parse_ids(a.uav_id)
     k = Keys(a.run_id)
-    node = uav_node(a.uav_id)
+    host = f"null-{ids[0]}_{ids[-1]}"
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(bus_settings(mode=a.mode, connect=[a.connect])) as s:
         s.declare_subscriber(k.uav_states(), lambda smp: q.put(smp.payload.to_bytes()))
         s.declare_subscriber(k.run_end(), lambda smp: q.put(None))
-        pub = s.declare_publisher(k.phase_done(node))
-        token = s.liveliness().declare_token(k.participant_token(m.Phase.UAV, node))  # noqa: F841 (held)
+        pub = s.declare_publisher(k.phase_done(uav_node(ids[0])) if len(ids) == 1 else k.phase_done_batch(host))
+        tokens = [s.liveliness().declare_token(k.participant_token(m.Phase.UAV, uav_node(u)))  # noqa: F841 (held)
+                  for u in ids]
         while (b := q.get()) is not None:
             _tick, _t, states = codec.unpack(m.UavStates, b)
-            st = codec.from_fields(m.UavState, states[a.uav_id - 1])
-            cmd = m.ActuatorCommand(uav_id=a.uav_id, tick=st.tick, sim_time_ns=st.sim_time_ns,
-                                    motors=(0.0, 0.0, 0.0, 0.0))
-            pub.put(codec.encode(m.PhaseDone(participant=node, phase=m.Phase.UAV, tick=st.tick,
-                                             sim_time_ns=st.sim_time_ns, actuators=cmd)))
+            dones = []
+            for u in ids:
+                st = codec.from_fields(m.UavState, states[u - 1])
+                cmd = m.ActuatorCommand(uav_id=u, tick=st.tick, sim_time_ns=st.sim_time_ns,
+                                        motors=(0.0, 0.0, 0.0, 0.0))
+                dones.append(m.PhaseDone(participant=uav_node(u), phase=m.Phase.UAV, tick=st.tick,
+                                         sim_time_ns=st.sim_time_ns, actuators=cmd))
+            if len(dones) == 1:
+                pub.put(codec.encode(dones[0]))
+            else:
+                pub.put(codec.encode(m.PhaseDoneBatch(host=host, reports=tuple(dones))))
 
 
 if __name__ == "__main__":
