@@ -41,9 +41,24 @@ _OCV_SOC = np.array([0.0, 0.1, 0.2, 0.8, 1.0])
 _OCV_V = np.array([3.3, 3.6, 3.7, 3.95, 4.2])
 
 
+_OCV_POINTS = tuple(zip(_OCV_SOC.tolist(), _OCV_V.tolist()))
+
+
 def cell_open_circuit_v(soc: float) -> float:
     """LiPo open-circuit cell voltage against state of charge (piecewise linear)."""
     return float(np.interp(min(1.0, max(0.0, soc)), _OCV_SOC, _OCV_V))
+
+
+def _ocv_cell(soc: float) -> float:
+    """:func:`cell_open_circuit_v` on plain floats (the world's per-tick path)."""
+    if soc <= 0.0:
+        return _OCV_POINTS[0][1]
+    x0, y0 = _OCV_POINTS[0]
+    for x1, y1 in _OCV_POINTS[1:]:
+        if soc <= x1:
+            return y0 + (y1 - y0) * (soc - x0) / (x1 - x0)
+        x0, y0 = x1, y1
+    return y0
 
 
 GOAL_REACHED_M = 0.5  # a target heads for its next goal within this distance of the current one [m]
@@ -306,21 +321,44 @@ class Physics:
         self._update_contacts()
 
     def _update_battery(self, dt: float) -> None:
-        thrust = self.data.act[self.act_ids] * self.tmax  # (n, 4) N
-        area = math.pi * (PROP_DIAMETER_M / 2) ** 2
-        p_ideal = np.sum(np.power(np.maximum(thrust, 0.0), 1.5), axis=1) / math.sqrt(2 * AIR_DENSITY * area)
-        p_elec = p_ideal / (FIGURE_OF_MERIT * MOTOR_ESC_EFFICIENCY) + AVIONICS_POWER_W
-        p_elec[self.lost] = 0.0
-        soc = np.clip(self.energy_j / self.capacity_j, 0.0, 1.0)
-        ocv = self.cells * np.interp(soc, _OCV_SOC, _OCV_V)
+        """Electrical power from the rotor thrusts (momentum theory), the pack's current and voltage
+        from its open-circuit voltage and internal resistance, and the energy drawn in one tick.
+        Plain floats per UAV: numpy on arrays of a few UAVs costs more per call than the arithmetic."""
+        act = self.data.act.tolist()
+        tmax = self.tmax
+        k_ideal = 1.0 / math.sqrt(2 * AIR_DENSITY * math.pi * (PROP_DIAMETER_M / 2) ** 2)
+        k_elec = 1.0 / (FIGURE_OF_MERIT * MOTOR_ESC_EFFICIENCY)
         r = self.cells * CELL_INTERNAL_RESISTANCE_OHM
-        # P = V I with V = OCV - I R  ->  I = (OCV - sqrt(OCV^2 - 4 R P)) / (2 R)
-        disc = np.maximum(ocv * ocv - 4 * r * p_elec, 0.0)
-        self.current_a = (ocv - np.sqrt(disc)) / (2 * r)
-        self.voltage_v = ocv - self.current_a * r
-        drawn = np.minimum(p_elec * dt, self.energy_j)
-        self.energy_j = self.energy_j - drawn
-        self.energy_drawn_j += drawn
+        cap = self.capacity_j
+        energy = self.energy_j.tolist()
+        lost = self.lost.tolist()
+        cur = [0.0] * self.n
+        volt = [0.0] * self.n
+        drawn = [0.0] * self.n
+        for i, ids in enumerate(self._act_ids_list):
+            if lost[i]:
+                p_elec = 0.0
+            else:
+                p_ideal = 0.0
+                for a in ids:
+                    t = act[a] * tmax
+                    if t > 0.0:
+                        p_ideal += t ** 1.5
+                p_elec = p_ideal * k_ideal * k_elec + AVIONICS_POWER_W
+            e = energy[i]
+            ocv = self.cells * _ocv_cell(e / cap)
+            # P = V I with V = OCV - I R  ->  I = (OCV - sqrt(OCV^2 - 4 R P)) / (2 R)
+            disc = ocv * ocv - 4 * r * p_elec
+            c = (ocv - math.sqrt(disc if disc > 0.0 else 0.0)) / (2 * r)
+            cur[i] = c
+            volt[i] = ocv - c * r
+            w = p_elec * dt
+            drawn[i] = w if w < e else e
+        self.current_a = np.array(cur)
+        self.voltage_v = np.array(volt)
+        d = np.array(drawn)
+        self.energy_j = self.energy_j - d
+        self.energy_drawn_j += d
         if self.sc.uavs.battery_swap_s is not None:
             self._swap_batteries(dt)
 

@@ -264,12 +264,12 @@ class WorldServer:
                 self._drain()
                 if self.stop_requested is not None:
                     return
-                missing = self._missing(phase)
-                if not missing:
-                    return
+                with self.lock:
+                    if self.barrier.complete(phase, self.uav_of):
+                        return
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    for name in missing:
+                    for name in self._missing(phase):
                         self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
                                    f"participant {name} missed the {phase.value}-phase deadline of tick "
                                    f"{self.tick} ({self.sc.barrier.deadline_s:g} s of wall time)")
