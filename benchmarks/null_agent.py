@@ -13,6 +13,9 @@ import queue
 from shared import codec, messages as m
 from shared.bus import bus_settings, open_session
 from shared.keys import Keys, uav_node
+from services.uav_agent.agent import done_fields
+
+ZERO = (0.0, 0.0, 0.0, 0.0)
 
 
 def parse_ids(text: str) -> list[int]:
@@ -40,16 +43,13 @@ def main() -> None:
         while (b := q.get()) is not None:
             _tick, _t, states = codec.unpack(m.UavStates, b)
             dones = []
-            for u in ids:
+            for u in ids:  # validated and answered as the real agent does (its hot-path encoder)
                 st = codec.from_fields(m.UavState, states[u - 1])
-                cmd = m.ActuatorCommand(uav_id=u, tick=st.tick, sim_time_ns=st.sim_time_ns,
-                                        motors=(0.0, 0.0, 0.0, 0.0))
-                dones.append(m.PhaseDone(participant=uav_node(u), phase=m.Phase.UAV, tick=st.tick,
-                                         sim_time_ns=st.sim_time_ns, actuators=cmd))
+                dones.append(done_fields(uav_node(u), u, st.tick, st.sim_time_ns, 0, False, ZERO, 0.0))
             if len(dones) == 1:
-                pub.put(codec.encode(dones[0]))
+                pub.put(codec.encode_fields(m.PhaseDone, dones[0]))
             else:
-                pub.put(codec.encode(m.PhaseDoneBatch(host=host, reports=tuple(dones))))
+                pub.put(codec.encode_fields(m.PhaseDoneBatch, [host, dones]))
 
 
 if __name__ == "__main__":
