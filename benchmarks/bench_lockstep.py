@@ -1,10 +1,12 @@
 """Lockstep benchmark: real-time factor and barrier tick time for 1, 9 and 27 UAVs.
 
 For each fleet size it runs the hover scenario with the real agents through
-``mtst run`` (RTF, tick p50/p99, and the world's split of a tick), then the
-same world with null agents (benchmarks/null_agent.py: the barrier alone),
-and measures the raw Zenoh round trip through a router of the same kind in the
-same process, so the barrier's overhead is printed as a ratio of it.
+``mtst run`` (RTF, tick p50/p99, and the world's split of a tick), one process
+per UAV and two agent processes (``--agents-per-process``), then the same world
+with null agents (benchmarks/null_agent.py: the barrier alone), one process
+each and all in one process, and measures the raw Zenoh round trip through a
+router of the same kind in the same process, so the barrier's overhead is
+printed as a ratio of it.
 
     python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30]
 """
