@@ -298,7 +298,7 @@ class TrackerService:
     def _ready(self, tick: int) -> bool:
         return tick in self.states and len(self.truth.get(tick, {})) == self.n_targets
 
-    def step(self, tick: int, pubs: dict, pub_done: dict) -> None:
+    def step(self, tick: int, pubs: dict, pub_done) -> None:
         st = self.states.pop(tick)
         truths = [self.truth.pop(tick)[j] for j in range(1, self.n_targets + 1)]
         now = st.sim_time_ns
@@ -323,9 +323,9 @@ class TrackerService:
             pubs[uid].put(codec.encode(self.onboard[uid].report(tick, now)))
             dones.append(m.PhaseDone(participant=participant(uid), phase=m.Phase.UAV, tick=tick, sim_time_ns=now))
         if len(dones) == 1:
-            pub_done[self.uav_ids[0]].put(codec.encode(dones[0]))
-        else:  # one delivery to the world for all the UAVs this process serves
-            pub_done["batch"].put(codec.encode(m.PhaseDoneBatch(host=self.host_name, reports=tuple(dones))))
+            pub_done.put(codec.encode(dones[0]))
+        else:
+            pub_done.put(codec.encode(m.PhaseDoneBatch(host=self.host_name, reports=tuple(dones))))
         self.ticks += 1
 
     def run(self) -> int:
@@ -340,9 +340,10 @@ class TrackerService:
                     session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
                 ]
                 pubs = {u: session.declare_publisher(k.tracker_report(u)) for u in self.uav_ids}
-                pub_done: dict = {u: session.declare_publisher(k.phase_done(participant(u))) for u in self.uav_ids}
-                if len(self.uav_ids) > 1:
-                    pub_done["batch"] = session.declare_publisher(k.phase_done_batch(self.host_name))
+                if len(self.uav_ids) == 1:
+                    pub_done = session.declare_publisher(k.phase_done(participant(self.uav_ids[0])))
+                else:  # one PhaseDoneBatch for all the UAVs this process serves
+                    pub_done = session.declare_publisher(k.phase_done_batch(self.host_name))
                 tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, participant(u)))
                           for u in self.uav_ids]
                 try:

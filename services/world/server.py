@@ -161,9 +161,7 @@ class WorldServer:
                     self.barrier.report(msg)
                 else:
                     self.barrier.add_tx(msg, msg.sim_time_ns // self.sc.period_ns)
-                phase = self._waiting
-                if phase is not None and self.barrier.complete(phase, self.uav_of):
-                    self.wake.set()
+                self._wake_if_complete()
         return cb
 
     def _on_done_batch(self, sample: zenoh.Sample) -> None:
@@ -174,9 +172,13 @@ class WorldServer:
         with self.lock:
             for done in batch.reports:
                 self.barrier.report(done)
-            phase = self._waiting
-            if phase is not None and self.barrier.complete(phase, self.uav_of):
-                self.wake.set()
+            self._wake_if_complete()
+
+    def _wake_if_complete(self) -> None:
+        """(Holding self.lock.) Wake the main thread once the phase it waits for is complete."""
+        phase = self._waiting
+        if phase is not None and self.barrier.complete(phase, self.uav_of):
+            self.wake.set()
 
     def _post(self, ev: tuple) -> None:
         self.events.put(ev)
