@@ -191,3 +191,15 @@ def test_training_rates_split_recall_by_true_box_height():
     assert r["recall_by_box_height_px"]["40-inf"] == [0, None]
     verified = rates(d, np.array([0.9, 0.1, 0.9, 0.9, 0.1]), 0.5, mn=2)
     assert verified["recall"] == round(1 / 3, 4) and verified["fp_per_frame"] == 0.25
+
+
+def test_training_reports_of_other_evaluations_do_not_overwrite_each_other():
+    from services.tracker.training.train_verifier import report_name
+
+    names = {report_name("_obl12_sf1.05", 800, None), report_name("_obl12_sf1.05", 4000, None),
+             report_name("_obl12_sf1.05", 800, Path("services/tracker/data/target_verifier.npz")),
+             report_name("_obl12_sf1.05", 800, Path("build/verifier/v12.npz")),
+             report_name("_obl12_sf1.05_min30px", 800, None)}
+    assert len(names) == 5
+    assert report_name("", 800, None) == "report.json"  # the training run's name is unchanged
+    assert report_name("_obl12", 4000, Path("v12.npz")) == "report_obl12_paper4000_eval-v12.json"

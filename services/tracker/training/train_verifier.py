@@ -77,6 +77,7 @@ from services.tracker.training.make_dataset import (  # noqa: E402
     Pose, SceneSampler, _scene_seeds, box_inside, sample_pose, sample_view, scene_scenario)
 
 CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
+SCENARIO_FRAMES = 800  # default --scenario-frames
 ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
 POS_IOU, NEG_IOU = 0.3, 0.05
 RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
@@ -288,6 +289,14 @@ def _cached(path: Path, make) -> dict:
     return d
 
 
+def report_name(tag: str, scenario_frames: int, model: Path | None) -> str:
+    """The report's file name: one per sample sets (``tag``: cascade, scale factor, held-out floor),
+    paper-scene view count and evaluated model, so that one evaluation does not overwrite another's."""
+    frames = "" if scenario_frames == SCENARIO_FRAMES else f"_paper{scenario_frames}"
+    evaluated = "" if model is None else f"_eval-{model.stem}"
+    return f"report{tag}{frames}{evaluated}.json"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="sample caches and report (kept: delete to re-render)")
@@ -297,7 +306,7 @@ def main(argv=None) -> int:
     ap.add_argument("--heldout-scenes", type=int, default=10)
     ap.add_argument("--frames", type=int, default=60, help="target frames per scene (as many target-free)")
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/paper.yaml")
-    ap.add_argument("--scenario-frames", type=int, default=800)
+    ap.add_argument("--scenario-frames", type=int, default=SCENARIO_FRAMES)
     ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
     ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
@@ -387,8 +396,10 @@ def main(argv=None) -> int:
     report["cascade"] = str(a.cascade)
     report["scale_factor"] = a.scale_factor
     report["heldout_min_box_px"] = a.heldout_min_box_px
-    (a.out / f"report{ho_tag}.json").write_text(json.dumps(report, indent=1) + "\n")
+    path = a.out / report_name(ho_tag, a.scenario_frames, a.model)
+    path.write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps(report, indent=1))
+    print(f"report: {path}", file=sys.stderr)
     return 0
 
 
