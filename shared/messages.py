@@ -157,7 +157,7 @@ class PhaseDoneBatch(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 19
-    host: str = Field(description="The sending process, e.g. 'agents-uav1-uav5' (for error messages only)")
+    host: str = Field(description="The sending process, e.g. 'agents-1_2_3_4_5' or 'trackers-1_2' (for error messages only)")
     reports: tuple[PhaseDone, ...] = Field(min_length=1, description="One report per participant, any order")
 
 

@@ -96,3 +96,16 @@ def test_world_hot_path_state_fields_decode_to_the_models():
     import pytest
     with pytest.raises(ValueError, match=r"UAVs \[2\]"):
         ph.apply_all({1: ((0.5,) * 4, 0.0), 2: ((bad, 0.5, 0.5, 0.5), 0.0)})
+
+
+def test_the_open_circuit_voltage_on_plain_floats_is_np_interp_bit_for_bit():
+    # The world's battery step uses cell_open_circuit_v per UAV per tick; it must stay the
+    # clamped piecewise-linear table np.interp gives, on the knots and between them.
+    import numpy as np
+
+    from services.world.physics import _OCV_SOC, _OCV_V, cell_open_circuit_v
+
+    xs = list(np.linspace(-0.1, 1.1, 2401)) + list(_OCV_SOC)
+    xs += [float(np.nextafter(x, d)) for x in _OCV_SOC for d in (-1.0, 2.0)]
+    for x in xs:
+        assert cell_open_circuit_v(float(x)) == float(np.interp(min(1.0, max(0.0, float(x))), _OCV_SOC, _OCV_V)), x

@@ -142,7 +142,10 @@ def test_yaml_errors_name_the_file(tmp_path):
 
 
 def test_agent_hot_path_done_payload_equals_the_models():
-    from services.uav_agent.agent import done_payload
+    from services.uav_agent.agent import done_fields
+
+    def done_payload(*args):
+        return codec.encode_fields(m.PhaseDone, done_fields(*args))
 
     b = done_payload("uav4", 4, 12, 240_000_000, 1, True, (0.5, 0.25, 0.125, 1.0), 0.3)
     ref = m.PhaseDone(participant="uav4", phase=m.Phase.UAV, tick=12, sim_time_ns=240_000_000, net_tx=1,

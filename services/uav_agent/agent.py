@@ -110,12 +110,6 @@ def done_fields(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int
     return [node, m.Phase.UAV.value, tick, sim_time_ns, net_tx, [], bool(finished), act]
 
 
-def done_payload(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int, finished: bool,
-                 motors, gimbal_pitch_rad: float) -> bytes:
-    """``PhaseDone(k, uav)``, encoded (see :func:`done_fields`)."""
-    return codec.encode_fields(m.PhaseDone, done_fields(node, uav_id, tick, sim_time_ns, net_tx, finished, motors,
-                                                        gimbal_pitch_rad))
-
 
 def sensors_from_state(s: m.UavState) -> Sensors:
     return Sensors(

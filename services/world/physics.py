@@ -45,18 +45,17 @@ _OCV_POINTS = tuple(zip(_OCV_SOC.tolist(), _OCV_V.tolist()))
 
 
 def cell_open_circuit_v(soc: float) -> float:
-    """LiPo open-circuit cell voltage against state of charge (piecewise linear)."""
-    return float(np.interp(min(1.0, max(0.0, soc)), _OCV_SOC, _OCV_V))
+    """LiPo open-circuit cell voltage against state of charge (piecewise linear, clamped to the table).
 
-
-def _ocv_cell(soc: float) -> float:
-    """:func:`cell_open_circuit_v` on plain floats (the world's per-tick path)."""
-    if soc <= 0.0:
-        return _OCV_POINTS[0][1]
+    Plain floats (the world's per-tick path), the same arithmetic as ``np.interp``: on a knot its
+    value, between knots ``slope * (soc - x0) + y0``.
+    """
     x0, y0 = _OCV_POINTS[0]
+    if soc <= x0:
+        return y0
     for x1, y1 in _OCV_POINTS[1:]:
-        if soc <= x1:
-            return y0 + (y1 - y0) * (soc - x0) / (x1 - x0)
+        if soc < x1:
+            return y0 if soc == x0 else (y1 - y0) / (x1 - x0) * (soc - x0) + y0
         x0, y0 = x1, y1
     return y0
 
@@ -346,7 +345,7 @@ class Physics:
                         p_ideal += t ** 1.5
                 p_elec = p_ideal * k_ideal * k_elec + AVIONICS_POWER_W
             e = energy[i]
-            ocv = self.cells * _ocv_cell(e / cap)
+            ocv = self.cells * cell_open_circuit_v(e / cap)
             # P = V I with V = OCV - I R  ->  I = (OCV - sqrt(OCV^2 - 4 R P)) / (2 R)
             disc = ocv * ocv - 4 * r * p_elec
             c = (ocv - math.sqrt(disc if disc > 0.0 else 0.0)) / (2 * r)
