@@ -188,7 +188,8 @@ class Agent:
         self.pub_status = session.declare_publisher(keys.uav_status(self.uav_id))
         self.pub_coop = session.declare_publisher(keys.coop_event(self.uav_id)) if self.cooperative else None
         self.pub_tx = session.declare_publisher(keys.net_tx(self.node))
-        self.pub_done = session.declare_publisher(keys.phase_done(self.node))
+        # A host of several agents sends their reports as one PhaseDoneBatch (done_out): no key of its own then.
+        self.pub_done = session.declare_publisher(keys.phase_done(self.node)) if self.done_out is None else None
 
     def _try_steps(self) -> None:
         for tick in sorted(self.states):
