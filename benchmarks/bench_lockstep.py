@@ -6,7 +6,9 @@ per UAV and two agent processes (``--agents-per-process``), then the same world
 with null agents (benchmarks/null_agent.py: the barrier alone), one process
 each and all in one process, and measures the raw Zenoh round trip through a
 router of the same kind in the same process, so the barrier's overhead is
-printed as a ratio of it.
+printed as a ratio of it. The run with every null agent in one process also
+times each step of a tick's UAV phase on both sides (``mtst world
+--barrier-trace``, ``null_agent.py --trace``) and prints where the time goes.
 
     python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30]
 """
@@ -74,7 +76,8 @@ def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
 
 
 def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
-    """The world with null agents: one process each, or all in ``one_process``."""
+    """The world with null agents: one process each, or all in ``one_process`` (then with the
+    barrier's timestamps on both sides: ``_critical_path`` in the result)."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     run_id = f"null{n}{'g' if one_process else ''}"
@@ -82,16 +85,61 @@ def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
     groups = [f"1-{n}"] if one_process else [str(i) for i in range(1, n + 1)]
     try:
         time.sleep(1.0)
+        out.mkdir(parents=True, exist_ok=True)
+        trace = ["--trace", str(out / "null_trace.npy")] if one_process else []
         procs += [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", g,
-                                    "--run-id", run_id, "--connect", ep], cwd=ROOT) for g in groups]
+                                    "--run-id", run_id, "--connect", ep, *trace], cwd=ROOT) for g in groups]
+        wtrace = ["--barrier-trace", str(out / "world_trace.npz")] if one_process else []
         subprocess.run([sys.executable, "-m", "services.cli", "--log-level", "warning", "world", str(sc),
-                        "--run-id", run_id, "--connect", ep, "--out", str(out)], cwd=ROOT, check=False)
+                        "--run-id", run_id, "--connect", ep, "--out", str(out), *wtrace], cwd=ROOT, check=False)
     finally:
         for p in procs[1:]:
             p.wait(timeout=20)
         procs[0].terminate()
         procs[0].wait()
-    return json.loads((out / "metrics.json").read_text())
+    met = json.loads((out / "metrics.json").read_text())
+    if one_process:
+        met["_critical_path"] = critical_path(out / "world_trace.npz", out / "null_trace.npy")
+    return met
+
+
+CRITICAL_PATH = (
+    ("world builds the states", "and encodes them"),
+    ("to the null agent's callback", "put, Zenoh delivery, into a Python thread"),
+    ("to its main thread", "queue hand-off"),
+    ("null agent's work", "decode, validate its states, build the reports"),
+    ("to the world's callback", "encode the reply, put, Zenoh delivery"),
+    ("world decodes the reports", "validation"),
+    ("to the world's main thread", "barrier bookkeeping, wake-up"),
+)
+
+
+def critical_path(world_trace: Path, null_trace: Path, skip: int = 50) -> list[float] | None:
+    """Median [us] of each step of a tick's UAV phase (CRITICAL_PATH), from the world's and
+    the one null agent process's timestamps of the same ticks (one monotonic clock per machine)."""
+    try:
+        with np.load(world_trace) as z:
+            ticks, reports = z["ticks"], z["reports"]
+        null = np.load(null_trace)
+    except (OSError, KeyError) as exc:
+        print(f"no barrier trace ({exc})")
+        return None
+    first = {}
+    for tick, t_in, t_dec in reports:  # the first report message of each tick (there is one: a batch)
+        first.setdefault(int(tick), (t_in, t_dec))
+    by_tick = {int(r[0]): r for r in null}
+    rows = []
+    for tick, t0, t_put, t_done in ticks:
+        if tick < skip or int(tick) not in by_tick or int(tick) not in first:
+            continue
+        # (Not the null agent's "put returned": a put may return after its message has arrived.)
+        _, n_in, n_main, n_put, _n_sent = by_tick[int(tick)]
+        w_in, w_dec = first[int(tick)]
+        rows.append((t_put - t0, n_in - t_put, n_main - n_in, n_put - n_main, w_in - n_put, w_dec - w_in,
+                     t_done - w_dec))
+    if not rows:
+        return None
+    return [float(v) for v in np.median(np.array(rows, dtype=np.float64), axis=0) / 1e3]
 
 
 def main() -> None:
@@ -120,7 +168,7 @@ def main() -> None:
         for n in sizes:
             sc = scenario(tmp, n, a.duration, 20000 + 100 * n)
             real = real_run(sc, tmp / f"real{n}")
-            null = null_run(sc, tmp / f"null{n}", n)
+            null = null_run(sc, tmp / f"null{n}", n, one_process=n == 1)
             null1 = null_run(sc, tmp / f"null1p{n}", n, one_process=True) if n > 1 else null
             k = max(1, -(-n // 2))  # two agent processes: one per core
             grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
@@ -144,6 +192,16 @@ def main() -> None:
         overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
         print(f"{n:>4} {n1['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
               f"{overhead / rtt50:>10.2f}x")
+    for n, _real, _null, _k, _g, n1 in rows:
+        cp = n1.get("_critical_path")
+        if not cp:
+            continue
+        print(f"\nWhere the UAV phase of a tick goes, {n} null agents in one process (medians over the ticks; "
+              f"raw round trip {rtt50 * 1e3:.0f} us):")
+        for (what, how), us in zip(CRITICAL_PATH, cp):
+            print(f"  {what:<30} {us:>7.1f} us  ({how})")
+        print(f"  {'sum':<30} {sum(cp):>7.1f} us  = {sum(cp) / (rtt50 * 1e3):.2f}x the round trip; "
+              f"the two puts and deliveries (the reply's encoding in) {(cp[1] + cp[4]) / (rtt50 * 1e3):.2f}x")
     cores = os.cpu_count() or 1
     print(f"\nCPU per tick (each process's own figure), one agent process per UAV; {cores} cores:")
     print(f"{'UAVs':>4} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} {'x tick wall / cores':>20}")

@@ -9,6 +9,9 @@ leaves the barrier's own cost without nine processes sharing the cores.
 
 import argparse
 import queue
+import time
+
+import numpy as np
 
 from shared import codec, messages as m
 from shared.bus import bus_settings, open_session
@@ -29,27 +32,39 @@ def main() -> None:
     ap.add_argument("--run-id", required=True)
     ap.add_argument("--connect", required=True)
     ap.add_argument("--mode", default="peer")
+    ap.add_argument("--trace", default=None, metavar="FILE.npy",
+                    help="per tick: states received (callback), taken by the main thread, reply about to be put, put")
     a = ap.parse_args()
     ids = parse_ids(a.uav_id)
     k = Keys(a.run_id)
     host = f"null-{ids[0]}_{ids[-1]}"
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(bus_settings(mode=a.mode, connect=[a.connect])) as s:
-        s.declare_subscriber(k.uav_states(), lambda smp: q.put(smp.payload.to_bytes()))
-        s.declare_subscriber(k.run_end(), lambda smp: q.put(None))
+        s.declare_subscriber(k.uav_states(), lambda smp: q.put((time.perf_counter_ns(), smp.payload.to_bytes())))
+        s.declare_subscriber(k.run_end(), lambda smp: q.put((0, None)))
         pub = s.declare_publisher(k.phase_done(uav_node(ids[0])) if len(ids) == 1 else k.phase_done_batch(host))
         tokens = [s.liveliness().declare_token(k.participant_token(m.Phase.UAV, uav_node(u)))  # noqa: F841 (held)
                   for u in ids]
-        while (b := q.get()) is not None:
-            _tick, _t, states = codec.unpack(m.UavStates, b)
+        trace = []
+        while True:
+            t_in, b = q.get()
+            if b is None:
+                break
+            t_main = time.perf_counter_ns()
+            tick, _t, states = codec.unpack(m.UavStates, b)
             dones = []
             for u in ids:  # validated and answered as the real agent does (its hot-path encoder)
                 st = codec.from_fields(m.UavState, states[u - 1])
                 dones.append(done_fields(uav_node(u), u, st.tick, st.sim_time_ns, 0, False, ZERO, 0.0))
+            t_put = time.perf_counter_ns()
             if len(dones) == 1:
                 pub.put(codec.encode_fields(m.PhaseDone, dones[0]))
             else:
                 pub.put(codec.encode_fields(m.PhaseDoneBatch, [host, dones]))
+            if a.trace:
+                trace.append((tick, t_in, t_main, t_put, time.perf_counter_ns()))
+    if a.trace:
+        np.save(a.trace, np.array(trace, dtype=np.int64).reshape(-1, 5))
 
 
 if __name__ == "__main__":

@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", default=None)
     w.add_argument("--seed", type=int, default=None)
     w.add_argument("--rerun", default="none")
+    w.add_argument("--barrier-trace", default=None, metavar="FILE.npz",
+                   help="write each tick's barrier timestamps there (benchmarks/bench_lockstep.py reads them)")
     add_bus_arguments(w)
 
     a = sub.add_parser("agent", help="one UAV agent")
@@ -178,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
             sc = load(args.scenario, args.seed)
             mode, url = _rerun_args(args.rerun)
             return serve(sc, run_id_from_args(args), settings_from_args(args),
-                         Path(args.out) if args.out else None, mode, url, args.scenario)
+                         Path(args.out) if args.out else None, mode, url, args.scenario,
+                         Path(args.barrier_trace) if args.barrier_trace else None)
         if args.cmd == "netem":
             from services.netem.service import serve as serve_netem
 

@@ -422,3 +422,33 @@ def test_netem_counts_malformed_and_oversized_packets_by_sender_and_keeps_runnin
     assert met["network"]["delivered"] > 0  # beacons kept flowing
     log = (tmp_path / "out" / "logs" / "netem.log").read_text()
     assert "from uav2" in log and "exceeds 2304 B" in log
+
+
+def test_the_barrier_trace_lines_up_the_world_and_a_null_agent_process(tmp_path):
+    """``mtst world --barrier-trace`` and null_agent.py ``--trace`` time the same ticks on one clock:
+    every step of each tick's UAV phase comes after the one before it, across the two processes,
+    and the benchmark's breakdown of a tick is made of them."""
+    from benchmarks import bench_lockstep as bl
+
+    sc = bl.scenario(tmp_path, 3, 3.0, free_port_block(3))
+    met = bl.null_run(sc, tmp_path / "null", 3, one_process=True)
+    assert met["end_reason"] == "time_limit", met
+    with np.load(tmp_path / "null" / "world_trace.npz") as z:
+        ticks, reports = z["ticks"], z["reports"]
+    null = np.load(tmp_path / "null" / "null_trace.npy")
+    n = len(ticks)  # ticks 0..150: 3 s of 20 ms, the last one's UAV phase included
+    assert n == 151 == met["barrier"]["ticks"] + 1 and list(ticks[:, 0]) == list(range(n))
+    assert len(null) == n and list(null[:, 0]) == list(range(n))
+    assert len(reports) == n and list(reports[:, 0]) == list(range(n))  # one batch per tick
+    # world: states built, about to be put ... the null agent receives, takes, is about to reply ...
+    # the world's callback receives, decodes ... the UAV phase is complete. (A put may return after
+    # its message has arrived: the null agent's "put returned" is only after "about to put".)
+    order = np.column_stack([ticks[:, 1], ticks[:, 2], null[:, 1], null[:, 2], null[:, 3],
+                             reports[:, 1], reports[:, 2], ticks[:, 3]])
+    assert (np.diff(order, axis=1) >= 0).all(), order[(np.diff(order, axis=1) < 0).any(axis=1)][:3]
+    assert (null[:, 4] >= null[:, 3]).all()
+    assert (ticks[1:, 1] > ticks[:-1, 3]).all()  # tick k+1 starts after tick k's UAV phase
+    cp = met["_critical_path"]
+    assert len(cp) == len(bl.CRITICAL_PATH) and all(np.isfinite(cp))
+    # Each step's median lies within the medians of the whole UAV phase.
+    assert 0 < sum(cp) <= 2 * float(np.median(ticks[50:, 3] - ticks[50:, 1])) / 1e3

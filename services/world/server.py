@@ -80,6 +80,25 @@ class Counters:
             log.error("malformed message on %s (further ones on this key are only counted): %s", kind, err)
 
 
+class BarrierTrace:
+    """Wall-clock timestamps of the barrier's critical path, for the benchmark (``mtst world --barrier-trace``).
+
+    ``time.perf_counter_ns`` is CLOCK_MONOTONIC on Linux, one clock for every process
+    of the machine, so bench_lockstep.py can line these up with a null agent's own.
+    Per tick: states about to be built, about to be put, UAV phase complete; per report
+    message: its tick, its arrival in the callback, and when it was decoded.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.ticks: list[tuple[int, int, int, int]] = []
+        self.reports: list[tuple[int, int, int]] = []
+
+    def write(self) -> None:
+        np.savez(self.path, ticks=np.array(self.ticks, dtype=np.int64).reshape(-1, 4),
+                 reports=np.array(self.reports, dtype=np.int64).reshape(-1, 3))
+
+
 class WorldServer:
     def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None,
                  rerun_mode: str = "none", rerun_url: str | None = None, scenario_path: str = ""):
@@ -131,6 +150,7 @@ class WorldServer:
         self.wall_start = 0.0
         self.cpu0 = 0.0
         self.wall_end = 0.0
+        self.trace: BarrierTrace | None = None
 
     # ----- bus callbacks (zenoh threads) -----
     # Phase reports and packets go straight into the barrier (under the lock) and
@@ -153,9 +173,12 @@ class WorldServer:
 
     def _on_report(self, model: type[m.Message], tag: str):
         def cb(sample: zenoh.Sample) -> None:
+            t_in = time.perf_counter_ns()
             msg = self._decode(model, sample)
             if msg is None:
                 return
+            if self.trace is not None and tag == "done":
+                self.trace.reports.append((msg.tick, t_in, time.perf_counter_ns()))
             with self.lock:
                 if tag == "done":
                     self.barrier.report(msg)
@@ -166,9 +189,12 @@ class WorldServer:
 
     def _on_done_batch(self, sample: zenoh.Sample) -> None:
         """Several participants' reports from one process: each as if it came alone, one completeness check."""
+        t_in = time.perf_counter_ns()
         batch = self._decode(m.PhaseDoneBatch, sample)
         if batch is None:
             return
+        if self.trace is not None:
+            self.trace.reports.append((batch.reports[0].tick, t_in, time.perf_counter_ns()))
         with self.lock:
             for done in batch.reports:
                 self.barrier.report(done)
@@ -358,6 +384,8 @@ class WorldServer:
                      self.tick * sc.period_ns / 1e9, reason.value, detail,
                      (time.process_time() - self.cpu0) * 1e6 / max(1, self.tick))
             self.write_results()
+            if self.trace is not None:
+                self.trace.write()
             for s in subs:
                 s.undeclare()
             alive.undeclare()
@@ -402,9 +430,12 @@ class WorldServer:
             with self.lock:
                 self.barrier.start_tick(tick)
             t0 = time.perf_counter()
+            t0_ns = time.perf_counter_ns()
             # States first, so the agents start while the world does its bookkeeping
             # (the state does not change before the physics step).
-            pub_state.put(codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes)))
+            states = codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes))
+            t_put_ns = time.perf_counter_ns()
+            pub_state.put(states)
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
                                               period_ns=period, rx_nodes=rx_nodes)))
             for j, pub in pub_truth.items():
@@ -413,6 +444,8 @@ class WorldServer:
             t1 = time.perf_counter()
             self._wait_phase(m.Phase.UAV)
             t2 = time.perf_counter()
+            if self.trace is not None:
+                self.trace.ticks.append((tick, t0_ns, t_put_ns, time.perf_counter_ns()))
             if self.stop_requested is not None or tick == last_tick or (tick > 0 and self._all_finished()):
                 return
             with self.lock:
@@ -603,8 +636,10 @@ class WorldServer:
 
 
 def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str,
-          rerun_url: str | None, scenario_path: str) -> int:
+          rerun_url: str | None, scenario_path: str, barrier_trace: Path | None = None) -> int:
     server = WorldServer(sc, run_id, bus, out_dir, rerun_mode, rerun_url, scenario_path)
+    if barrier_trace is not None:
+        server.trace = BarrierTrace(barrier_trace)
 
     on_stop_signals(lambda name: server._post(("stop", m.StopRequest(
         reason=m.EndReason.INTERRUPTED, detail=f"world received signal {name}"))))
