@@ -193,6 +193,26 @@ def test_training_rates_split_recall_by_true_box_height():
     assert verified["recall"] == round(1 / 3, 4) and verified["fp_per_frame"] == 0.25
 
 
+def test_a_lower_threshold_keeps_more_true_and_more_false_detections():
+    # train_verifier.threshold_sweep (--thresholds): the rates at other thresholds than the model's.
+    from services.tracker.training.train_verifier import rates, threshold_sweep
+
+    rng = np.random.default_rng(4)
+    n_frames, n_det = 60, 400
+    d = {"with_target": rng.random(n_frames) < 0.5, "box_h": rng.uniform(15, 45, n_frames),
+         "frame": rng.integers(0, n_frames, n_det), "y": rng.integers(0, 2, n_det), "n": rng.integers(1, 6, n_det)}
+    d["y"][~d["with_target"][d["frame"]]] = 0  # no true detection in a target-free frame
+    p = np.where(d["y"] == 1, rng.uniform(0.3, 1.0, n_det), rng.uniform(0.0, 0.7, n_det))
+    sweep = threshold_sweep(d, p, [0.9, 0.5, 0.1, 0.5])
+    assert list(sweep) == ["0.9", "0.5", "0.1"]
+    assert sweep["0.5"]["verified"] == rates(d, p, 0.5)
+    rec = [sweep[t]["verified"]["recall"] for t in sweep]
+    fp = [sweep[t]["verified"]["fp_per_frame"] for t in sweep]
+    assert rec == sorted(rec) and fp == sorted(fp) and fp[0] < fp[-1] and rec[0] < rec[-1]
+    for t in sweep:  # min_neighbors 1 keeps at least what the tracker's 2 keeps
+        assert sweep[t]["verified_min_neighbors_1"]["recall"] >= sweep[t]["verified"]["recall"]
+
+
 def test_training_reports_of_other_evaluations_do_not_overwrite_each_other():
     from services.tracker.training.train_verifier import report_name
 

@@ -214,6 +214,13 @@ def rates(d: dict, prob: np.ndarray | None, threshold: float, mn: int = RUNTIME_
     return out
 
 
+def threshold_sweep(d: dict, prob: np.ndarray, thresholds) -> dict:
+    """What the verifier keeps at other thresholds than its own (recall against false positives), with
+    the tracker's min_neighbors and with 1: {"t": {"verified": rates, "verified_min_neighbors_1": rates}}."""
+    return {f"{t:g}": {"verified": rates(d, prob, t), "verified_min_neighbors_1": rates(d, prob, t, 1)}
+            for t in sorted(set(thresholds), reverse=True)}
+
+
 HEIGHT_BINS_PX = (0.0, 20.0, 25.0, 30.0, 40.0, math.inf)
 
 
@@ -319,6 +326,8 @@ def main(argv=None) -> int:
                     help="detectMultiScale scaleFactor of the cascade's scans (tracking.search_scale_factor)")
     ap.add_argument("--heldout-min-box-px", type=float, default=0.0,
                     help="held-out target poses are drawn again until the true box is this tall [px]")
+    ap.add_argument("--thresholds", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    metavar="T1,T2,...", help="also report the verified rates at these thresholds (at_threshold)")
     ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
                     help="only render that sample set (to run them in parallel), then stop")
     a = ap.parse_args(argv)
@@ -379,6 +388,8 @@ def main(argv=None) -> int:
                         if len(neg) else None, "negative_p_max": round(float(neg.max()), 4) if len(neg) else None,
                         "positives": len(pos), "positives_kept": round(float((pos >= threshold).mean()), 4)
                         if len(pos) else None}
+        if a.thresholds:
+            report[name]["at_threshold"] = threshold_sweep(d, p, a.thresholds)
     if a.dest is not None:
         mean, scale, w, b = model
         a.dest.parent.mkdir(parents=True, exist_ok=True)
