@@ -530,6 +530,10 @@ class Tracking(_Section):
         "whole-frame scan's detections of the oblique view must also pass: a linear classifier on each box's shape "
         "and colour, against false detections on ground texture; relative to the repository root or absolute; "
         "None: the cascade alone")
+    verifier_threshold: float | None = Field(
+        None, gt=0, lt=1, description="Probability a detection needs to pass the verifier; None: the model's own "
+        "(0.971 for the shipped one). Lower keeps more targets and more false detections "
+        "(train_verifier.py --thresholds; services/tracker/data/README.md)")
     track_fps: float | None = Field(
         None, gt=0, le=240, description="Frames processed per second with a track (None: camera.fps)"
     )
@@ -541,6 +545,8 @@ class Tracking(_Section):
 
     @model_validator(mode="after")
     def _search_band(self) -> "Tracking":
+        if self.verifier_threshold is not None and not self.verifier:
+            raise ValueError("tracking.verifier_threshold needs tracking.verifier (the model it applies to)")
         if self.search_ahead_min_m is not None:
             if self.search_range_m is None:
                 raise ValueError("tracking.search_ahead_min_m needs tracking.search_range_m (the far end of the "

@@ -79,6 +79,15 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     det = make_detector(sc)
     assert isinstance(det.oblique, VerifiedDetector) and isinstance(det.oblique.base, CascadeDetector)
     assert det.oblique.base.min_neighbors == det.oblique.base.search_min_neighbors == 2
+    assert det.oblique.verifier.threshold == BoxVerifier(MODEL).threshold  # the model's own
+    lower = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL),
+                                                               "verifier_threshold": 0.5}}, "t"))
+    assert lower.oblique.verifier.threshold == 0.5
+    with pytest.raises(ScenarioError, match="verifier_threshold needs tracking.verifier"):
+        parse_scenario({**base, "tracking": {**base["tracking"], "verifier_threshold": 0.5}}, "t")
+    with pytest.raises(ScenarioError, match="verifier_threshold"):
+        parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL), "verifier_threshold": 1.0}},
+                       "t")
     loose = make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "verifier": str(MODEL),
                                                                "search_min_neighbors": 1}}, "t"))
     assert (loose.oblique.base.min_neighbors, loose.oblique.base.search_min_neighbors) == (2, 1)

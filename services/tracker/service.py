@@ -126,9 +126,12 @@ def _verified(sc: Scenario, det: Detector) -> Detector:
     if not path.is_file():
         raise FileNotFoundError(f"tracking.verifier={value!r}: no such file ({path})")
     try:
-        return VerifiedDetector(det, BoxVerifier(path))
+        verifier = BoxVerifier(path)
     except ValueError as exc:
         raise ValueError(f"tracking.verifier={value!r}: {exc}") from exc
+    if sc.tracking.verifier_threshold is not None:
+        verifier.threshold = sc.tracking.verifier_threshold
+    return VerifiedDetector(det, verifier)
 
 
 def search_window(tracker: TargetTracker, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
