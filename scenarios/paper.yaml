@@ -55,14 +55,14 @@ network: {backend: netem}
 # 12 m range scan and finds the target about as often: at least one hit in 60 passes (range: 57), at
 # least two, as a track needs, in 43 (range: 45): 30 of 35 passes within 4 m of the lane, 13 of 47 at
 # 4-8 m, none of 38 farther (README, Detection).
-# Whole-frame scans use the oblique cascade's first 12 of 15 stages (search_stages) with window scales
-# 1.05 apart instead of 1.1 (search_scale_factor), for the verifier to sort out: on 800 views of this
-# scene at its search pose the verified recall is 0.9675 (all stages at 1.1: 0.7375) with no false
-# positive (train_verifier.py; services/tracker/data/README.md), at 1.9 times the scan's CPU; on the
-# seed-5 lane passes two hits in 32 of 60 (band alone: 20). Scans around a track keep all stages at 1.1.
+# Whole-frame scans keep all 15 stages of the oblique cascade at window scales 1.1 apart. Its first 12
+# stages at 1.05 (search_stages, search_scale_factor) find the walker in more views (verified recall on
+# 800 views of this scene 0.9675 against 0.7375; services/tracker/data/README.md) and passed the first
+# 450 s, but the whole run with them (2026-12-22) confirmed false tracks on the fleet's own parked UAVs:
+# UAVs 6 and 4, climbing out of the home grid after their battery swaps (590 and 682 s), took UAVs 9
+# and 7 standing on their pads for the target. The verifier was never shown a UAV.
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
-           search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
-           search_stages: 12, search_scale_factor: 1.05}
+           search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz}
 cooperation: {enabled: true, handover_reserve_s: 60}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:
