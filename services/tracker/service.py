@@ -126,12 +126,9 @@ def _verified(sc: Scenario, det: Detector) -> Detector:
     if not path.is_file():
         raise FileNotFoundError(f"tracking.verifier={value!r}: no such file ({path})")
     try:
-        verifier = BoxVerifier(path)
+        return VerifiedDetector(det, BoxVerifier(path, sc.tracking.verifier_threshold))
     except ValueError as exc:
         raise ValueError(f"tracking.verifier={value!r}: {exc}") from exc
-    if sc.tracking.verifier_threshold is not None:
-        verifier.threshold = sc.tracking.verifier_threshold
-    return VerifiedDetector(det, verifier)
 
 
 def search_window(tracker: TargetTracker, now_ns: int, ctx: FrameContext) -> SearchWindow | None:

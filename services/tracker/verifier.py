@@ -81,7 +81,8 @@ def features(p: np.ndarray) -> np.ndarray:
 class BoxVerifier:
     """The trained linear classifier of a ``.npz`` model file (see the module notes)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, threshold: float | None = None):
+        """``threshold``: the probability a box needs (None: the model's own)."""
         p = Path(path)
         if not p.is_file():
             raise FileNotFoundError(f"verifier={str(path)!r}: model file does not exist")
@@ -108,7 +109,7 @@ class BoxVerifier:
         self.scale = d["scale"].astype(np.float64)
         self.weights = d["weights"].astype(np.float64)
         self.bias = float(d["bias"])
-        self.threshold = float(d["threshold"])
+        self.threshold = float(d["threshold"]) if threshold is None else float(threshold)
 
     def probabilities(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
         """(k,) probability [0..1] that each box (x, y, w, h) [px] of ``image_bgr`` holds the target."""

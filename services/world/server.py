@@ -429,8 +429,8 @@ class WorldServer:
                     time.sleep(lag)  # pacing for humans only; the result does not depend on it
             with self.lock:
                 self.barrier.start_tick(tick)
-            t0 = time.perf_counter()
             t0_ns = time.perf_counter_ns()
+            t0 = t0_ns * 1e-9  # (perf_counter's clock)
             # States first, so the agents start while the world does its bookkeeping
             # (the state does not change before the physics step).
             states = codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes))
