@@ -351,6 +351,12 @@ class SceneRenderer:
         seg = self.segmentation(uav_id) if seg is None else seg
         return (seg >= 0) & (self.geom_target[np.maximum(seg, 0)] == target_id)
 
+    def airframe_mask(self, uav_id: int, seg: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) bool: pixels where another UAV of the fleet is seen in UAV ``uav_id``'s camera."""
+        seg = self.segmentation(uav_id) if seg is None else seg
+        others = [g for j, g in enumerate(self._uav_geoms) if j != self._uav_index(uav_id)]
+        return np.isin(seg, np.concatenate(others)) if others else np.zeros(seg.shape, bool)
+
     def visible_fraction(self, uav_id: int, target_id: int) -> float | None:
         """Share of the target's unoccluded silhouette pixels that are seen in the image
         (None when no part of it is in the image). Two segmentation passes."""

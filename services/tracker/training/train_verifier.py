@@ -78,6 +78,7 @@ from services.tracker.training.make_dataset import (  # noqa: E402
 
 CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
 SCENARIO_FRAMES = 800  # default --scenario-frames
+FLEET_FRAMES = 800  # default --fleet-frames
 ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
 POS_IOU, NEG_IOU = 0.3, 0.05
 RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
@@ -286,6 +287,110 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
     return _arrays(acc)
 
 
+FLEET_SPACING_M = (4.0, 12.0)  # home-grid spacings of the fleet views (paper.yaml: 8 m)
+PARKED_Z_M = 0.12  # body origin of a UAV standing on the ground (SceneRenderer's start pose)
+
+
+AIRFRAME_SHARE = 0.05  # a fleet view's detection is on an airframe when this share of its box shows one
+
+
+def _box_share(mask: np.ndarray, box) -> float:
+    """Share of the pixels of ``box`` (x, y, w, h) [px] where ``mask`` is set."""
+    x, y, w, h = (int(round(v)) for v in box)
+    sub = mask[max(0, y):max(0, y + h), max(0, x):max(0, x + w)]
+    return float(sub.mean()) if sub.size else 0.0
+
+
+def _yaw_quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def fleet_poses(sc, n_frames: int, rng: np.random.Generator):
+    """``n_frames`` views of scenario ``sc``'s scene with the fleet's own airframes in them, as
+    (UAV positions (n, 3) [m, world ENU], yaws (n,) [rad], gimbal pitch [rad]); the viewer is UAV 1.
+    Even frames: it climbs out of the home grid (its pad +-0.5 m, 1 m to 3 m over the mission
+    altitude, looking within 60 deg of a neighbour on the grid), the others stand on their pads of a
+    square grid (random spacing ``FLEET_SPACING_M``, the grid anywhere in the search region), each
+    airborne over its pad with probability 0.2 (taking off or landing); odd frames: the viewer at its
+    search pose anywhere in the region (mission altitude -2 to +5 m) with 1-3 neighbours 2-15 m ahead
+    at 0.12 m (landed) to 5 m over the mission altitude, the rest far away. Any heading of the others;
+    the gimbal at the scenario's pitch in half the frames, 20-60 deg in the rest."""
+    nu = sc.uavs.count
+    if nu < 2:
+        raise ValueError(f"scenario {sc.name!r}: uavs.count={nu}: fleet views need at least 2 UAVs")
+    region = np.array(sc.search.region_m, float)
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    alt = sc.mission.altitude_m
+    cols = max(1, math.ceil(math.sqrt(nu)))
+    for f in range(n_frames):
+        pos = np.array([[5000.0 + 10 * i, -5000.0, 10.0] for i in range(nu)])
+        yaws = rng.uniform(-math.pi, math.pi, nu)
+        pitch = math.radians(sc.camera.gimbal_pitch_deg if rng.random() < 0.5 else rng.uniform(*PITCH_DEG))
+        if f % 2 == 0:
+            spacing = rng.uniform(*FLEET_SPACING_M)
+            origin = rng.uniform(lo, np.maximum(lo, hi - spacing * cols))
+            slots = rng.permutation(nu)
+            for i, k in enumerate(slots):
+                pos[i] = (origin[0] + (k % cols) * spacing, origin[1] + (k // cols) * spacing, PARKED_Z_M)
+                if i > 0 and rng.random() < 0.2:
+                    pos[i, 2] = rng.uniform(0.5, alt + 3.0)
+            pos[0, :2] += rng.uniform(-0.5, 0.5, 2)
+            pos[0, 2] = rng.uniform(1.0, alt + 3.0)
+            near = [i for i in range(1, nu) if np.hypot(*(pos[i, :2] - pos[0, :2])) < 1.6 * spacing]
+            other = pos[near[int(rng.integers(len(near)))] if near else 1 + int(rng.integers(nu - 1))]
+            yaws[0] = math.atan2(other[1] - pos[0, 1], other[0] - pos[0, 0]) + rng.uniform(-1.05, 1.05)
+        else:
+            pos[0] = (*rng.uniform(lo, hi), rng.uniform(alt - 2.0, alt + 5.0))
+            for i in range(1, 1 + int(rng.integers(1, 4))):
+                d, side = rng.uniform(2.0, 15.0), rng.uniform(-0.6, 0.6)
+                ang = yaws[0] + side
+                z = PARKED_Z_M if rng.random() < 0.2 else rng.uniform(0.5, alt + 5.0)
+                pos[i] = (pos[0, 0] + d * math.cos(ang), pos[0, 1] + d * math.sin(ang), z)
+        yield pos, yaws, pitch
+
+
+def pose_fleet(r: SceneRenderer, pos: np.ndarray, yaws: np.ndarray, pitch: float) -> None:
+    """Pose a :func:`fleet_poses` view in ``r`` (the target, if any, far away)."""
+    away = TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(-5000.0, -5000.0, 0.0),
+                       velocity_m_s=(0.0, 0.0, 0.0), heading_rad=0.0)
+    r.set_state(pos, [_yaw_quat(float(y)) for y in yaws], [pitch] * r.n_uavs, [away] if r.n_targets else [])
+
+
+def airframe_flags(r: SceneRenderer, dets) -> list[bool]:
+    """Per detection of UAV 1's current view: at least ``AIRFRAME_SHARE`` of its box shows another UAV
+    (one segmentation pass)."""
+    if not dets:
+        return []
+    mask = r.airframe_mask(1)
+    return [_box_share(mask, d.box_px) >= AIRFRAME_SHARE for d in dets]
+
+
+def collect_fleet(path: Path, n_frames: int, seed: int, range_m: float, log=print,
+                  cascade: Path = CASCADE, scale_factor: float = SCALE_FACTOR) -> dict:
+    """Samples of :func:`fleet_poses` views of the scenario's scene (target-free: every detection is
+    a negative), with ``airframe`` per sample (1: on another UAV, :func:`airframe_flags`)."""
+    sc = load_scenario(path)
+    rng = np.random.default_rng([seed, 0xF1EE])
+    poses = fleet_poses(sc, n_frames, rng)
+    r = SceneRenderer(sc)
+    det = CascadeDetector(cascade, scale_factor, min_neighbors=1, search_range_m=range_m, extent=target_extent(sc))
+    acc = _accumulator()
+    acc["airframe"] = []
+    t0 = time.time()
+    try:
+        for pos, yaws, pitch in poses:
+            pose_fleet(r, pos, yaws, pitch)
+            img = r.render(1)
+            dets = _detect(det, img, tuple(float(v) for v in pos[0]), float(yaws[0]), pitch, r.camera)
+            _harvest(acc, img, dets, None, len(acc["with_target"]))
+            acc["airframe"] += [int(v) for v in airframe_flags(r, dets)]
+    finally:
+        r.close()
+    log(f"[verifier] {sc.name} fleet views: {len(acc['with_target'])} frames, {len(acc['y'])} neg "
+        f"({sum(acc['airframe'])} on airframes), {time.time() - t0:.0f} s")
+    return _arrays(acc)
+
+
 def _cached(path: Path, make) -> dict:
     if path.is_file():
         with np.load(path) as z:
@@ -314,6 +419,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=60, help="target frames per scene (as many target-free)")
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/paper.yaml")
     ap.add_argument("--scenario-frames", type=int, default=SCENARIO_FRAMES)
+    ap.add_argument("--fleet-frames", type=int, default=FLEET_FRAMES,
+                    help="views of the scenario's scene with the fleet's own UAVs in them (collect_fleet), for "
+                    "training (--seed) and as many held out (--heldout-seed); 0: none")
     ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
     ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
@@ -328,7 +436,7 @@ def main(argv=None) -> int:
                     help="held-out target poses are drawn again until the true box is this tall [px]")
     ap.add_argument("--thresholds", type=lambda v: [float(x) for x in v.split(",")], default=[],
                     metavar="T1,T2,...", help="also report the verified rates at these thresholds (at_threshold)")
-    ap.add_argument("--only", choices=("train", "heldout", "scenario"), default=None,
+    ap.add_argument("--only", choices=("train", "heldout", "scenario", "fleet"), default=None,
                     help="only render that sample set (to run them in parallel), then stop")
     a = ap.parse_args(argv)
     if a.seed == a.heldout_seed:
@@ -340,7 +448,13 @@ def main(argv=None) -> int:
     tr_path = a.out / f"train_s{a.seed}_{a.scenes}x{a.frames}{tag}.npz"
     ho_path = a.out / f"heldout_s{a.heldout_seed}_{a.heldout_scenes}x{a.frames // 2}{ho_tag}.npz"
     scn_path = a.out / f"scenario_{a.scenario.stem}_{a.scenario_frames}{tag}.npz"
+    fleet_path = {s: a.out / f"fleet_{a.scenario.stem}_s{s}_{a.fleet_frames}{tag}.npz" for s in (a.seed, a.heldout_seed)}
     kw = dict(cascade=a.cascade, scale_factor=a.scale_factor)
+
+    def fleet(seed: int) -> dict | None:
+        if a.fleet_frames <= 0:
+            return None
+        return _cached(fleet_path[seed], lambda: collect_fleet(a.scenario, a.fleet_frames, seed, a.range, **kw))
     ho_kw = dict(kw, min_box_px=a.heldout_min_box_px)
     if a.only == "train":
         _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, **kw))
@@ -352,13 +466,18 @@ def main(argv=None) -> int:
         _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
                                                    **kw))
         return 0
+    if a.only == "fleet":
+        fleet(a.seed), fleet(a.heldout_seed)
+        return 0
     if a.model is not None and a.dest is not None:
         ap.error("--model evaluates a trained verifier; --dest writes a newly trained one")
     if a.model is None:
         tr = _cached(tr_path, lambda: collect(a.seed, a.scenes, a.frames, a.range, **kw))
+        fleet_tr = fleet(a.seed)
     ho = _cached(ho_path, lambda: collect(a.heldout_seed, a.heldout_scenes, a.frames // 2, a.range, **ho_kw))
     scn = _cached(scn_path, lambda: collect_scenario(a.scenario, a.scenario_frames, a.heldout_seed, a.range,
                                                      **kw))
+    fleet_ho = fleet(a.heldout_seed)
     if a.model is not None:
         z = np.load(a.model)
         model = (z["mean"].astype(float), z["scale"].astype(float), z["weights"].astype(float), float(z["bias"]))
@@ -367,16 +486,21 @@ def main(argv=None) -> int:
     else:
         n_val = max(1, a.scenes // 5)
         val = tr["scene"] >= a.scenes - n_val
+        X, y = tr["X"][~val], tr["y"][~val]
+        if fleet_tr is not None and len(fleet_tr["X"]):  # negatives only: none is a validation positive
+            X, y = np.concatenate([X, fleet_tr["X"]]), np.concatenate([y, fleet_tr["y"]])
         t0 = time.time()
-        model = fit(tr["X"][~val], tr["y"][~val], a.c)
+        model = fit(X, y, a.c)
         fit_s = time.time() - t0
         pv = _prob(model, tr["X"][val])
         pos_v = np.sort(pv[tr["y"][val] == 1])
         threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
-        report = {"train": {"samples": int((~val).sum()), "positives": int((tr["y"][~val] == 1).sum()),
-                            "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1)},
+        report = {"train": {"samples": len(y), "positives": int((y == 1).sum()),
+                            "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1),
+                            "fleet_negatives": 0 if fleet_tr is None else len(fleet_tr["y"])},
                   "threshold": threshold, "validation_positive_recall": a.recall}
-    for name, d in (("heldout", ho), ("scenario", scn)):
+    sets = [("heldout", ho), ("scenario", scn)] + ([("fleet", fleet_ho)] if fleet_ho is not None else [])
+    for name, d in sets:
         p = _prob(model, d["X"]) if len(d["X"]) else np.empty(0)
         rt = d["n"] > RUNTIME_MIN_NEIGHBORS
         neg, pos = p[(d["y"] == 0) & rt], p[(d["y"] == 1) & rt]
@@ -388,6 +512,12 @@ def main(argv=None) -> int:
                         if len(neg) else None, "negative_p_max": round(float(neg.max()), 4) if len(neg) else None,
                         "positives": len(pos), "positives_kept": round(float((pos >= threshold).mean()), 4)
                         if len(pos) else None}
+        if "airframe" in d:  # fleet views: the detections on the fleet's own airframes
+            af = d["airframe"].astype(bool)
+            report[name]["airframe_detections"] = {
+                "cascade": int((af & rt).sum()), "verified": int((af & rt & (p >= threshold)).sum()),
+                "cascade_min_neighbors_1": int(af.sum()), "verified_min_neighbors_1": int((af & (p >= threshold)).sum()),
+                "p_max": round(float(p[af].max()), 4) if af.any() else None}
         if a.thresholds:
             report[name]["at_threshold"] = threshold_sweep(d, p, a.thresholds)
     if a.dest is not None:
@@ -396,7 +526,9 @@ def main(argv=None) -> int:
         np.savez(a.dest, mean=mean.astype(np.float32), scale=scale.astype(np.float32), weights=w.astype(np.float32),
                  bias=np.float64(b), threshold=np.float64(threshold), patch=np.array(PATCH), context=np.float64(CONTEXT),
                  trained=np.array(json.dumps({"seed": a.seed, "scenes": a.scenes, "frames": a.frames, "c": a.c,
-                                              "recall": a.recall, "range_m": a.range})))
+                                              "recall": a.recall, "range_m": a.range,
+                                              "cascade": a.cascade.name, "scale_factor": a.scale_factor,
+                                              "fleet_frames": a.fleet_frames, "scenario": a.scenario.name})))
         v = BoxVerifier(a.dest)  # loads back
         img = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
         boxes = [(300.0, 200.0, 12.0, 24.0)] * 200
