@@ -55,14 +55,17 @@ network: {backend: netem}
 # 12 m range scan and finds the target about as often: at least one hit in 60 passes (range: 57), at
 # least two, as a track needs, in 43 (range: 45): 30 of 35 passes within 4 m of the lane, 13 of 47 at
 # 4-8 m, none of 38 farther (README, Detection).
-# Whole-frame scans keep all 15 stages of the oblique cascade at window scales 1.1 apart. Its first 12
-# stages at 1.05 (search_stages, search_scale_factor) find the walker in more views (verified recall on
-# 800 views of this scene 0.9675 against 0.7375; services/tracker/data/README.md) and passed the first
-# 450 s, but the whole run with them (2026-12-22) confirmed false tracks on the fleet's own parked UAVs:
-# UAVs 6 and 4, climbing out of the home grid after their battery swaps (590 and 682 s), took UAVs 9
-# and 7 standing on their pads for the target. The verifier was never shown a UAV.
+# Whole-frame scans use the oblique cascade's first 12 stages at window scales 1.05 apart
+# (search_stages, search_scale_factor): they find the walker in more views than all 15 stages at 1.1
+# (verified recall on 800 views of this scene 0.9675 against 0.7375) and fire on more clutter for the
+# verifier to reject. The whole run with them on a verifier that had never been shown a UAV
+# (2026-12-22) confirmed false tracks on the fleet's own parked UAVs, seen by UAVs climbing out of the
+# home grid after their battery swaps; the verifier now has a second stage trained on views of the
+# fleet (parked on the home grid, neighbours in the air): of 318 cascade detections on airframes in
+# 800 held-out fleet views it keeps 4 (the verifier without it: 194; services/tracker/data/README.md).
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
-           search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz}
+           search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
+           search_stages: 12, search_scale_factor: 1.05}
 cooperation: {enabled: true, handover_reserve_s: 60}
 geofence: {enabled: true, radius_m: 1500, alt_max_m: 120}
 targets:

@@ -232,3 +232,47 @@ def test_training_reports_of_other_evaluations_do_not_overwrite_each_other():
     assert len(names) == 5
     assert report_name("", 800, None) == "report.json"  # the training run's name is unchanged
     assert report_name("_obl12", 4000, Path("v12.npz")) == "report_obl12_paper4000_eval-v12.json"
+
+
+N_FLEET = 40
+
+
+@pytest.fixture(scope="module")
+def fleet_views():
+    """The paper scenario's detector with whole-frame scans at 12 stages and window scales 1.05 apart
+    (the scan that found the fleet's parked UAVs in the whole paper run of 2026-12-22), and per view
+    of train_verifier.fleet_poses (the fleet on its home grid from a climbing UAV, neighbours in the
+    air; seed 2027, not a training seed): (image, ctx, airframe flag per detection of the cascade alone,
+    the cascade's detections, the verified ones)."""
+    from services.tracker.training.train_verifier import airframe_flags, fleet_poses, pose_fleet
+
+    raw = load_scenario(PAPER).model_dump(mode="json")
+    raw["tracking"].update(search_stages=12, search_scale_factor=1.05)
+    sc = parse_scenario(raw, "paper-12-stages")
+    det = make_detector(sc)
+    det = det.oblique if isinstance(det, ViewSwitchingDetector) else det  # every view here is oblique (>= 20 deg)
+    assert isinstance(det, VerifiedDetector)
+    out = []
+    with SceneRenderer(sc) as r:
+        for pos, yaws, pitch in fleet_poses(sc, N_FLEET, np.random.default_rng([2027, 0xF1EE])):
+            pose_fleet(r, pos, yaws, pitch)
+            img = r.render(1).copy()
+            ctx = FrameContext(0, tuple(float(v) for v in pos[0]), float(yaws[0]), pitch, r.camera)
+            raw_dets = det.base.detect(img, ctx)
+            out.append((airframe_flags(r, raw_dets), raw_dets, det.detect(img, ctx)))
+    return out
+
+
+def test_the_verifier_rejects_the_fleet_s_own_airframes(fleet_views):
+    # The whole paper run of 2026-12-22 confirmed false tracks on parked UAVs seen by UAVs climbing
+    # out of the home grid: the verifier then had never seen a quadrotor. The shipped one is trained
+    # with views of the fleet among its negatives (train_verifier.py --fleet-frames).
+    on_airframe = [d for flags, dets, _ in fleet_views for d, f in zip(dets, flags) if f]
+    frames_with = sum(1 for flags, _, _ in fleet_views if any(flags))
+    kept = [v for flags, dets, verified in fleet_views for v in verified
+            if any(f and v.box_px == d.box_px for d, f in zip(dets, flags))]
+    n_cascade = sum(len(dets) for _, dets, _ in fleet_views)
+    n_verified = sum(len(v) for _, _, v in fleet_views)
+    assert len(on_airframe) >= 5 and frames_with >= 3, (len(on_airframe), frames_with)  # the views mean something
+    assert not kept, [v.box_px for v in kept]
+    assert n_cascade >= 20 and n_verified <= 0.05 * n_cascade, (n_cascade, n_verified)

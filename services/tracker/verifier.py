@@ -16,8 +16,15 @@ cascade never sees is colour and the finer shape of the figure, so
   minus the mean colour of the patch's border (the ground around the box) and
   the squares of those differences (a figure differs from the ground around
   it, in whatever colour it wears: 192 values);
-* a logistic regression on the standardised features; a detection is kept when
-  its probability reaches ``threshold``.
+* a logistic regression on the standardised features;
+* optionally (a model trained with views of the fleet, ``fleet_*`` arrays in the
+  file) a second logistic regression that tells the target from the fleet's own
+  quadrotors: on the same features and the pairwise products of their first
+  ``k`` principal components (24 in the shipped model), since a linear model
+  on the features alone keeps an airframe whose rotors line up like a figure
+  (measured: ``services/tracker/data/README.md``);
+* a detection is kept when its probability (the lower of the two) reaches
+  ``threshold``.
 
 The model (feature means and scales, weights, bias, threshold, the patch
 geometry and how it was trained) is one ``.npz`` file, trained by
@@ -78,8 +85,20 @@ def features(p: np.ndarray) -> np.ndarray:
     return np.concatenate([hog, diff.reshape(-1), (diff ** 2).reshape(-1)]).astype(np.float32)
 
 
+def quadratic_terms(f: np.ndarray, mean: np.ndarray, scale: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """(n, d + k(k+1)/2) features ``f`` (n, d) followed by the pairwise products (upper triangle,
+    squares included) of their projections on the ``basis`` (d, k) after standardising."""
+    z = ((f - mean) / scale) @ basis
+    iu = np.triu_indices(basis.shape[1])
+    return np.concatenate([f, (z[:, :, None] * z[:, None, :])[:, iu[0], iu[1]]], axis=1)
+
+
+FLEET_KEYS = ("fleet_mean", "fleet_scale", "fleet_basis", "fleet_ex_mean", "fleet_ex_scale", "fleet_weights",
+              "fleet_bias")
+
+
 class BoxVerifier:
-    """The trained linear classifier of a ``.npz`` model file (see the module notes)."""
+    """The trained classifier of a ``.npz`` model file (see the module notes)."""
 
     def __init__(self, path: str | Path, threshold: float | None = None):
         """``threshold``: the probability a box needs (None: the model's own)."""
@@ -110,6 +129,20 @@ class BoxVerifier:
         self.weights = d["weights"].astype(np.float64)
         self.bias = float(d["bias"])
         self.threshold = float(d["threshold"]) if threshold is None else float(threshold)
+        have = [k for k in FLEET_KEYS if k in d]
+        self.fleet = None
+        if have:
+            if len(have) != len(FLEET_KEYS):
+                raise ValueError(f"verifier={str(path)!r}: fleet stage lacks {sorted(set(FLEET_KEYS) - set(have))}")
+            f = {k[len("fleet_"):]: d[k].astype(np.float64) for k in FLEET_KEYS}
+            k = f["basis"].shape[1] if f["basis"].ndim == 2 else -1
+            m = n + k * (k + 1) // 2
+            if (f["mean"].shape != (n,) or f["scale"].shape != (n,) or f["basis"].shape != (n, k)
+                    or f["ex_mean"].shape != (m,) or f["ex_scale"].shape != (m,) or f["weights"].shape != (m,)
+                    or not (f["scale"] > 0).all() or not (f["ex_scale"] > 0).all()):
+                raise ValueError(f"verifier={str(path)!r}: fleet stage arrays do not fit {n} features")
+            f["bias"] = float(f["bias"])
+            self.fleet = f
 
     def probabilities(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
         """(k,) probability [0..1] that each box (x, y, w, h) [px] of ``image_bgr`` holds the target."""
@@ -119,13 +152,26 @@ class BoxVerifier:
         img = np.asarray(image_bgr)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image_bgr must be (H, W, 3) uint8 BGR, got shape {img.shape} dtype {img.dtype}")
-        f = np.stack([features(patch(img, b)) for b in boxes]).astype(np.float64)
-        z = ((f - self.mean) / self.scale) @ self.weights + self.bias
-        return 1.0 / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))
+        return self.feature_probabilities(np.stack([features(patch(img, b)) for b in boxes]))
+
+    def feature_probabilities(self, f: np.ndarray) -> np.ndarray:
+        """(n,) probability for each row of :func:`features` values ``f`` (n, d): the lower of the
+        target model's and, where the model has one, the fleet stage's."""
+        f = np.asarray(f, dtype=np.float64)
+        p = _logistic(((f - self.mean) / self.scale) @ self.weights + self.bias)
+        if self.fleet is not None:
+            q = self.fleet
+            x = quadratic_terms(f, q["mean"], q["scale"], q["basis"])
+            p = np.minimum(p, _logistic(((x - q["ex_mean"]) / q["ex_scale"]) @ q["weights"] + q["bias"]))
+        return p
 
     def accept(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
         """(k,) bool: the boxes whose probability reaches ``threshold``."""
         return self.probabilities(image_bgr, boxes_px) >= self.threshold
+
+
+def _logistic(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))
 
 
 class VerifiedDetector(Detector):

@@ -10,7 +10,15 @@ marks, trees, buildings, pedestrians of random size and clothing):
 * frames with a target 3-12 m ahead: its detections overlapping the true box
   at IoU >= 0.3 are positives; those not touching it are negatives (in between:
   left out);
-* as many target-free frames: every detection is a negative.
+* as many target-free frames: every detection is a negative;
+* ``--fleet-frames`` views of the scenario's scene with the fleet's own UAVs in them
+  (:func:`fleet_poses`: parked on the home grid seen from a UAV climbing out of it,
+  neighbours in the air): every detection is a negative. The verifier rejects what it
+  was shown: the sets above render the other UAVs far away, and a verifier trained on them
+  alone kept detections on parked UAVs (the whole paper run of 2026-12-22 confirmed two
+  false tracks on them). Views of seed ``--seed`` are trained on (all negatives, so none is
+  held back for the threshold), as many of ``--heldout-seed`` are evaluated (``fleet`` in the
+  report: false positives per frame, and ``airframe_detections``, those on another UAV).
 
 Each sample keeps the cascade's merged-window count ``n``. OpenCV keeps a group
 of windows only when it has more than ``min_neighbors``: mined with 1, the
@@ -72,13 +80,14 @@ from services.tracker.detector import CascadeDetector, FrameContext  # noqa: E40
 from services.tracker.metrics import iou  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
 from services.tracker.service import ROOT as _REPO, target_extent  # noqa: E402
-from services.tracker.verifier import CONTEXT, PATCH, BoxVerifier, features, patch  # noqa: E402
+from services.tracker.verifier import CONTEXT, PATCH, BoxVerifier, features, patch, quadratic_terms  # noqa: E402
 from services.tracker.training.make_dataset import (  # noqa: E402
     Pose, SceneSampler, _scene_seeds, box_inside, sample_pose, sample_view, scene_scenario)
 
 CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
 SCENARIO_FRAMES = 800  # default --scenario-frames
 FLEET_FRAMES = 800  # default --fleet-frames
+FLEET_PCA = 24  # default --fleet-pca
 ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
 POS_IOU, NEG_IOU = 0.3, 0.05
 RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
@@ -191,9 +200,29 @@ def fit(X: np.ndarray, y: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray,
     return mean, scale, res.x[:-1], float(res.x[-1])
 
 
-def _prob(model, X):
+def fit_fleet(X_pos: np.ndarray, X_fleet: np.ndarray, k: int, c: float) -> dict:
+    """The fleet stage (:mod:`services.tracker.verifier`): a logistic regression of the target's
+    samples ``X_pos`` against the fleet views' ``X_fleet`` on the features and the pairwise products
+    of their first ``k`` principal components (SVD of every third standardised sample)."""
+    Xf = np.concatenate([X_pos, X_fleet]).astype(np.float64)
+    yf = np.concatenate([np.ones(len(X_pos), int), np.zeros(len(X_fleet), int)])
+    mean = Xf.mean(axis=0)
+    scale = Xf.std(axis=0) + 1e-6
+    _, _, vt = np.linalg.svd(((Xf - mean) / scale)[::3], full_matrices=False)
+    basis = vt[:k].T
+    ex_mean, ex_scale, w, b = fit(quadratic_terms(Xf, mean, scale, basis), yf, c)
+    return {"fleet_mean": mean, "fleet_scale": scale, "fleet_basis": basis, "fleet_ex_mean": ex_mean,
+            "fleet_ex_scale": ex_scale, "fleet_weights": w, "fleet_bias": np.float64(b)}
+
+
+def save_model(dest: Path, model, stage: dict | None, threshold: float, trained: dict) -> None:
+    """Write a verifier model file (:class:`services.tracker.verifier.BoxVerifier` reads it)."""
     mean, scale, w, b = model
-    return 1.0 / (1.0 + np.exp(-np.clip(((X - mean) / scale) @ w + b, -60, 60)))
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    extra = {} if stage is None else {k: (v if k == "fleet_bias" else np.asarray(v, np.float32)) for k, v in stage.items()}
+    np.savez(dest, mean=mean.astype(np.float32), scale=scale.astype(np.float32), weights=w.astype(np.float32),
+             bias=np.float64(b), threshold=np.float64(threshold), patch=np.array(PATCH), context=np.float64(CONTEXT),
+             trained=np.array(json.dumps(trained)), **extra)
 
 
 def rates(d: dict, prob: np.ndarray | None, threshold: float, mn: int = RUNTIME_MIN_NEIGHBORS) -> dict:
@@ -422,6 +451,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fleet-frames", type=int, default=FLEET_FRAMES,
                     help="views of the scenario's scene with the fleet's own UAVs in them (collect_fleet), for "
                     "training (--seed) and as many held out (--heldout-seed); 0: none")
+    ap.add_argument("--fleet-pca", type=int, default=FLEET_PCA,
+                    help="principal components whose pairwise products the fleet stage also weighs; 0: no stage")
     ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
     ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
@@ -479,29 +510,39 @@ def main(argv=None) -> int:
                                                      **kw))
     fleet_ho = fleet(a.heldout_seed)
     if a.model is not None:
-        z = np.load(a.model)
-        model = (z["mean"].astype(float), z["scale"].astype(float), z["weights"].astype(float), float(z["bias"]))
-        threshold = float(z["threshold"])
-        report = {"model": str(a.model), "trained": json.loads(str(z["trained"])), "threshold": threshold}
+        v = BoxVerifier(a.model)
+        threshold = v.threshold
+        with np.load(a.model) as z:
+            report = {"model": str(a.model), "trained": json.loads(str(z["trained"])), "threshold": threshold}
     else:
         n_val = max(1, a.scenes // 5)
         val = tr["scene"] >= a.scenes - n_val
         X, y = tr["X"][~val], tr["y"][~val]
-        if fleet_tr is not None and len(fleet_tr["X"]):  # negatives only: none is a validation positive
-            X, y = np.concatenate([X, fleet_tr["X"]]), np.concatenate([y, fleet_tr["y"]])
         t0 = time.time()
         model = fit(X, y, a.c)
+        stage = None
+        if fleet_tr is not None and len(fleet_tr["X"]) and a.fleet_pca > 0:
+            stage = fit_fleet(X[y == 1], fleet_tr["X"], a.fleet_pca, a.c)
         fit_s = time.time() - t0
-        pv = _prob(model, tr["X"][val])
+        trained = {"seed": a.seed, "scenes": a.scenes, "frames": a.frames, "c": a.c, "recall": a.recall,
+                   "range_m": a.range, "cascade": a.cascade.name, "scale_factor": a.scale_factor,
+                   "fleet_frames": a.fleet_frames if stage is not None else 0, "fleet_pca": a.fleet_pca,
+                   "scenario": a.scenario.name}
+        dest = a.dest if a.dest is not None else a.out / "trained_verifier.npz"
+        save_model(dest, model, stage, 0.5, trained)
+        v = BoxVerifier(dest)  # loads back: every probability below is the shipped code's
+        pv = v.feature_probabilities(tr["X"][val])
         pos_v = np.sort(pv[tr["y"][val] == 1])
         threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
+        save_model(dest, model, stage, threshold, trained)
+        v = BoxVerifier(dest)
         report = {"train": {"samples": len(y), "positives": int((y == 1).sum()),
                             "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1),
-                            "fleet_negatives": 0 if fleet_tr is None else len(fleet_tr["y"])},
+                            "fleet_negatives": 0 if stage is None else len(fleet_tr["y"])},
                   "threshold": threshold, "validation_positive_recall": a.recall}
     sets = [("heldout", ho), ("scenario", scn)] + ([("fleet", fleet_ho)] if fleet_ho is not None else [])
     for name, d in sets:
-        p = _prob(model, d["X"]) if len(d["X"]) else np.empty(0)
+        p = v.feature_probabilities(d["X"]) if len(d["X"]) else np.empty(0)
         rt = d["n"] > RUNTIME_MIN_NEIGHBORS
         neg, pos = p[(d["y"] == 0) & rt], p[(d["y"] == 1) & rt]
         report[name] = {"cascade": rates(d, None, threshold), "verified": rates(d, p, threshold),
@@ -520,22 +561,13 @@ def main(argv=None) -> int:
                 "p_max": round(float(p[af].max()), 4) if af.any() else None}
         if a.thresholds:
             report[name]["at_threshold"] = threshold_sweep(d, p, a.thresholds)
-    if a.dest is not None:
-        mean, scale, w, b = model
-        a.dest.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(a.dest, mean=mean.astype(np.float32), scale=scale.astype(np.float32), weights=w.astype(np.float32),
-                 bias=np.float64(b), threshold=np.float64(threshold), patch=np.array(PATCH), context=np.float64(CONTEXT),
-                 trained=np.array(json.dumps({"seed": a.seed, "scenes": a.scenes, "frames": a.frames, "c": a.c,
-                                              "recall": a.recall, "range_m": a.range,
-                                              "cascade": a.cascade.name, "scale_factor": a.scale_factor,
-                                              "fleet_frames": a.fleet_frames, "scenario": a.scenario.name})))
-        v = BoxVerifier(a.dest)  # loads back
+    if a.model is None:
         img = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
         boxes = [(300.0, 200.0, 12.0, 24.0)] * 200
         t0 = time.perf_counter()
         v.probabilities(img, boxes)
         report["verifier_ms_per_detection"] = round((time.perf_counter() - t0) * 1e3 / len(boxes), 3)
-        report["dest"] = str(a.dest)
+        report["dest"] = str(v.path)
     report["cascade"] = str(a.cascade)
     report["scale_factor"] = a.scale_factor
     report["heldout_min_box_px"] = a.heldout_min_box_px
