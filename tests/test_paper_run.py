@@ -51,6 +51,25 @@ def test_full_paper_scenario_end_to_end(tmp_path):
     check_full_paper_run(met, out)
 
 
+def false_tracks(out, uavs) -> dict:
+    """The confirmed tracks (a UAV's track id in ``camera_frames_uav<i>.csv``) that are not on the
+    target: its estimate at confirmation or its median estimate farther than FALSE_TRACK_M from the
+    target. (A track of the target may coast a few metres off it while it is out of view.)
+    {(uav, track id): (confirmed at [s], estimate E, N [m], distance then [m], median [m])}."""
+    false = {}
+    for uid in uavs:
+        tracks: dict[str, list] = {}
+        for r in _frames(out / f"camera_frames_uav{uid}.csv"):
+            if r["confirmed"] == "1" and r["est_e"] and r["true_e"]:
+                d = np.hypot(float(r["est_e"]) - float(r["true_e"]), float(r["est_n"]) - float(r["true_n"]))
+                tracks.setdefault(r["track_id"], []).append((r["sim_time_s"], r["est_e"], r["est_n"], float(d)))
+        for tid, est in tracks.items():
+            med = float(np.median([e[3] for e in est]))
+            if est[0][3] > FALSE_TRACK_M or med > FALSE_TRACK_M:
+                false[(uid, tid)] = (*est[0][:3], round(est[0][3], 1), round(med, 1))
+    return false
+
+
 def check_full_paper_run(met: dict, out) -> None:
     check_paper_run(met, out)
     assert met["end_reason"] == "completed", met["_output"]
@@ -89,21 +108,8 @@ def check_paper_run(met: dict, out) -> None:
     span = [r for r in rows if t_det <= float(r["sim_time_s"]) <= t_hand]
     continuity = sum(1 for r in span if r["gt_x"] and r["confirmed"] == "1") / len(span)
     assert continuity >= 0.95, continuity
-    # No false track anywhere in the fleet: every confirmed track (a UAV's track id) starts on the
-    # target and stays on it, its estimate at confirmation and its median estimate within
-    # FALSE_TRACK_M of the target (a track of the target may coast a few metres off it while it is
-    # out of view; a false one would also spoil the world RMSE below).
-    false = {}
-    for uid in range(1, 10):
-        tracks: dict[str, list] = {}
-        for r in _frames(out / f"camera_frames_uav{uid}.csv"):
-            if r["confirmed"] == "1" and r["est_e"] and r["true_e"]:
-                d = np.hypot(float(r["est_e"]) - float(r["true_e"]), float(r["est_n"]) - float(r["true_n"]))
-                tracks.setdefault(r["track_id"], []).append((r["sim_time_s"], r["est_e"], r["est_n"], float(d)))
-        for tid, est in tracks.items():
-            med = float(np.median([e[3] for e in est]))
-            if est[0][3] > FALSE_TRACK_M or med > FALSE_TRACK_M:
-                false[(uid, tid)] = (*est[0][:3], round(est[0][3], 1), round(med, 1))
+    # No false track anywhere in the fleet (a false one would also spoil the world RMSE below).
+    false = false_tracks(out, range(1, 10))
     assert not false, ("false tracks ((UAV, track id): confirmed at [s], estimate E, N [m], distance to the "
                        f"target then and median [m]): {false}")
     assert trk["estimated_vs_gt_precision_at_20px"] >= 0.9, trk

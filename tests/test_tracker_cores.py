@@ -503,3 +503,25 @@ def test_the_scenario_target_size_reaches_detector_tracker_and_detectable_model(
     vehicle = parse_scenario({"name": "v", "uavs": {"count": 1},
                               "targets": [{"motion": "still", "kind": "vehicle"}]}).targets[0]
     assert vehicle.extent_m == (1.5, 4.5)
+
+
+def test_the_paper_run_s_false_track_check_is_per_track(tmp_path):
+    # tests/test_paper_run.py::false_tracks: a track of the target that coasts off it for a moment
+    # is not a false track; one confirmed on something else is, and so is one that drifts onto it.
+    from services.tracker.metrics import write_frames_csv
+    from tests.test_paper_run import false_tracks
+
+    def rec(t, tid, est, true=(0.0, 0.0)):
+        return FrameRecord(sim_time_ns=int(t * 1e9), confirmed=tid is not None, track_id=tid, status="tracking",
+                           true_position_enu=true, estimated_position_enu=est)
+
+    coasting = [rec(0.2 * i, 1, (0.5 + (6.0 if 10 <= i < 13 else 0.0), 0.0)) for i in range(30)]
+    write_frames_csv(coasting, tmp_path / "camera_frames_uav1.csv")
+    parked = [rec(0.2 * i, 4, (16.0, 16.0), true=(325.0, 360.0)) for i in range(10)]
+    write_frames_csv([rec(0.0, None, None)] + parked, tmp_path / "camera_frames_uav2.csv")
+    drift = [rec(0.2 * i, 2, (1.0 + (0.0 if i < 3 else 9.0), 0.0)) for i in range(12)]
+    write_frames_csv(coasting[:5] + drift, tmp_path / "camera_frames_uav3.csv")
+    got = false_tracks(tmp_path, [1, 2, 3])
+    assert set(got) == {(2, "4"), (3, "2")}, got
+    assert got[(2, "4")][3] == round(float(np.hypot(309.0, 344.0)), 1)
+    assert got[(3, "2")][3] == 1.0 and got[(3, "2")][4] == 10.0
