@@ -23,8 +23,11 @@ cascade never sees is colour and the finer shape of the figure, so
   ``k`` principal components (24 in the shipped model), since a linear model
   on the features alone keeps an airframe whose rotors line up like a figure
   (measured: ``services/tracker/data/README.md``);
-* a detection is kept when its probability (the lower of the two) reaches
-  ``threshold``.
+* a detection is kept when the first model's probability reaches ``threshold``
+  and the fleet stage's reaches ``fleet_threshold`` (0.9 in the shipped model:
+  the target's samples score over 0.996 there in 95 of 100 cases, an airframe
+  rarely over 0.3, and a track's candidate is looked at 30 times a second, so a
+  threshold near an airframe's scores would be crossed in some frame).
 
 The model (feature means and scales, weights, bias, threshold, the patch
 geometry and how it was trained) is one ``.npz`` file, trained by
@@ -94,7 +97,7 @@ def quadratic_terms(f: np.ndarray, mean: np.ndarray, scale: np.ndarray, basis: n
 
 
 FLEET_KEYS = ("fleet_mean", "fleet_scale", "fleet_basis", "fleet_ex_mean", "fleet_ex_scale", "fleet_weights",
-              "fleet_bias")
+              "fleet_bias", "fleet_threshold")
 
 
 class BoxVerifier:
@@ -142,6 +145,9 @@ class BoxVerifier:
                     or not (f["scale"] > 0).all() or not (f["ex_scale"] > 0).all()):
                 raise ValueError(f"verifier={str(path)!r}: fleet stage arrays do not fit {n} features")
             f["bias"] = float(f["bias"])
+            f["threshold"] = float(f["threshold"])
+            if not 0.0 < f["threshold"] < 1.0:
+                raise ValueError(f"verifier={str(path)!r}: fleet_threshold={f['threshold']!r} must be in (0, 1)")
             self.fleet = f
 
     def probabilities(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
@@ -155,15 +161,28 @@ class BoxVerifier:
         return self.feature_probabilities(np.stack([features(patch(img, b)) for b in boxes]))
 
     def feature_probabilities(self, f: np.ndarray) -> np.ndarray:
-        """(n,) probability for each row of :func:`features` values ``f`` (n, d): the lower of the
-        target model's and, where the model has one, the fleet stage's."""
+        """(n,) probability for each row of :func:`features` values ``f`` (n, d): the target model's,
+        and 0 where the model has a fleet stage and it scores the box under ``fleet_threshold``."""
         f = np.asarray(f, dtype=np.float64)
-        p = _logistic(((f - self.mean) / self.scale) @ self.weights + self.bias)
+        p = self.target_probabilities(f)
         if self.fleet is not None:
-            q = self.fleet
-            x = quadratic_terms(f, q["mean"], q["scale"], q["basis"])
-            p = np.minimum(p, _logistic(((x - q["ex_mean"]) / q["ex_scale"]) @ q["weights"] + q["bias"]))
+            p = np.where(self.fleet_probabilities(f) >= self.fleet["threshold"], p, 0.0)
         return p
+
+    def target_probabilities(self, f: np.ndarray) -> np.ndarray:
+        """(n,) the first model's probability for each row of ``f`` (the fleet stage left out)."""
+        f = np.asarray(f, dtype=np.float64)
+        return _logistic(((f - self.mean) / self.scale) @ self.weights + self.bias)
+
+    def fleet_probabilities(self, f: np.ndarray) -> np.ndarray:
+        """(n,) the fleet stage's probability that each row of ``f`` is the target, not a UAV of the
+        fleet (ones without a fleet stage)."""
+        f = np.asarray(f, dtype=np.float64)
+        if self.fleet is None:
+            return np.ones(len(f))
+        q = self.fleet
+        x = quadratic_terms(f, q["mean"], q["scale"], q["basis"])
+        return _logistic(((x - q["ex_mean"]) / q["ex_scale"]) @ q["weights"] + q["bias"])
 
     def accept(self, image_bgr: np.ndarray, boxes_px) -> np.ndarray:
         """(k,) bool: the boxes whose probability reaches ``threshold``."""

@@ -88,6 +88,7 @@ CASCADE = _REPO / "services/tracker/data/target_cascade_oblique.xml"
 SCENARIO_FRAMES = 800  # default --scenario-frames
 FLEET_FRAMES = 800  # default --fleet-frames
 FLEET_PCA = 24  # default --fleet-pca
+FLEET_THRESHOLD = 0.98  # default --fleet-threshold (module notes of services.tracker.verifier)
 ALTITUDE, PITCH_DEG, TARGET_RANGE = (8.0, 15.0), (20.0, 60.0), (3.0, 12.0)
 POS_IOU, NEG_IOU = 0.3, 0.05
 RUNTIME_MIN_NEIGHBORS = 2  # tracking.min_neighbors default
@@ -200,7 +201,7 @@ def fit(X: np.ndarray, y: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray,
     return mean, scale, res.x[:-1], float(res.x[-1])
 
 
-def fit_fleet(X_pos: np.ndarray, X_fleet: np.ndarray, k: int, c: float) -> dict:
+def fit_fleet(X_pos: np.ndarray, X_fleet: np.ndarray, k: int, c: float, threshold: float) -> dict:
     """The fleet stage (:mod:`services.tracker.verifier`): a logistic regression of the target's
     samples ``X_pos`` against the fleet views' ``X_fleet`` on the features and the pairwise products
     of their first ``k`` principal components (SVD of every third standardised sample)."""
@@ -212,14 +213,16 @@ def fit_fleet(X_pos: np.ndarray, X_fleet: np.ndarray, k: int, c: float) -> dict:
     basis = vt[:k].T
     ex_mean, ex_scale, w, b = fit(quadratic_terms(Xf, mean, scale, basis), yf, c)
     return {"fleet_mean": mean, "fleet_scale": scale, "fleet_basis": basis, "fleet_ex_mean": ex_mean,
-            "fleet_ex_scale": ex_scale, "fleet_weights": w, "fleet_bias": np.float64(b)}
+            "fleet_ex_scale": ex_scale, "fleet_weights": w, "fleet_bias": np.float64(b),
+            "fleet_threshold": np.float64(threshold)}
 
 
 def save_model(dest: Path, model, stage: dict | None, threshold: float, trained: dict) -> None:
     """Write a verifier model file (:class:`services.tracker.verifier.BoxVerifier` reads it)."""
     mean, scale, w, b = model
     dest.parent.mkdir(parents=True, exist_ok=True)
-    extra = {} if stage is None else {k: (v if k == "fleet_bias" else np.asarray(v, np.float32)) for k, v in stage.items()}
+    extra = {} if stage is None else {k: (v if k in ("fleet_bias", "fleet_threshold") else np.asarray(v, np.float32))
+                                      for k, v in stage.items()}
     np.savez(dest, mean=mean.astype(np.float32), scale=scale.astype(np.float32), weights=w.astype(np.float32),
              bias=np.float64(b), threshold=np.float64(threshold), patch=np.array(PATCH), context=np.float64(CONTEXT),
              trained=np.array(json.dumps(trained)), **extra)
@@ -453,6 +456,8 @@ def main(argv=None) -> int:
                     "training (--seed) and as many held out (--heldout-seed); 0: none")
     ap.add_argument("--fleet-pca", type=int, default=FLEET_PCA,
                     help="principal components whose pairwise products the fleet stage also weighs; 0: no stage")
+    ap.add_argument("--fleet-threshold", type=float, default=FLEET_THRESHOLD,
+                    help="the fleet stage's probability a box needs (fleet_threshold)")
     ap.add_argument("--range", type=float, default=12.0, help="search_range_m of the detector [m]")
     ap.add_argument("--c", type=float, default=1.0, help="inverse L2 strength")
     ap.add_argument("--recall", type=float, default=0.98, help="validation positives kept by the threshold")
@@ -522,21 +527,24 @@ def main(argv=None) -> int:
         model = fit(X, y, a.c)
         stage = None
         if fleet_tr is not None and len(fleet_tr["X"]) and a.fleet_pca > 0:
-            stage = fit_fleet(X[y == 1], fleet_tr["X"], a.fleet_pca, a.c)
+            stage = fit_fleet(X[y == 1], fleet_tr["X"], a.fleet_pca, a.c, a.fleet_threshold)
         fit_s = time.time() - t0
         trained = {"seed": a.seed, "scenes": a.scenes, "frames": a.frames, "c": a.c, "recall": a.recall,
                    "range_m": a.range, "cascade": a.cascade.name, "scale_factor": a.scale_factor,
                    "fleet_frames": a.fleet_frames if stage is not None else 0, "fleet_pca": a.fleet_pca,
+                   "fleet_threshold": a.fleet_threshold,
                    "scenario": a.scenario.name}
         dest = a.dest if a.dest is not None else a.out / "trained_verifier.npz"
         save_model(dest, model, stage, 0.5, trained)
         v = BoxVerifier(dest)  # loads back: every probability below is the shipped code's
-        pv = v.feature_probabilities(tr["X"][val])
+        pv = v.target_probabilities(tr["X"][val])  # the first model's threshold, as without a fleet stage
         pos_v = np.sort(pv[tr["y"][val] == 1])
         threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
         save_model(dest, model, stage, threshold, trained)
         v = BoxVerifier(dest)
-        report = {"train": {"samples": len(y), "positives": int((y == 1).sum()),
+        fleet_kept = v.fleet_probabilities(tr["X"][val][tr["y"][val] == 1]) >= (stage or {}).get("fleet_threshold", 0.0)
+        report = {"validation_positives_kept_by_fleet_stage": round(float(fleet_kept.mean()), 4) if len(fleet_kept) else None,
+                  "train": {"samples": len(y), "positives": int((y == 1).sum()),
                             "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1),
                             "fleet_negatives": 0 if stage is None else len(fleet_tr["y"])},
                   "threshold": threshold, "validation_positive_recall": a.recall}
