@@ -23,7 +23,7 @@ import pytest  # noqa: E402
 
 from shared.scenario import ScenarioError, load_scenario, parse_scenario  # noqa: E402
 from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
-from services.tracker.metrics import match_detections  # noqa: E402
+from services.tracker.metrics import iou, match_detections  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
 from services.tracker.service import make_detector, target_extent  # noqa: E402
 from services.tracker.verifier import PATCH, BoxVerifier, VerifiedDetector, features, patch  # noqa: E402
@@ -68,6 +68,23 @@ def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
     np.savez(lacking, mean=np.zeros(3))
     with pytest.raises(ValueError, match="lacks"):
         BoxVerifier(lacking)
+    # The fleet stage (module notes): every array or none, shapes that fit, a threshold in (0, 1).
+    assert v.fleet is not None and 0.0 < v.fleet["threshold"] < 1.0
+    with np.load(MODEL) as z:
+        full = {k: z[k] for k in z.files}
+    for name, change, msg in (("partial", {"fleet_threshold": None}, "fleet stage lacks"),
+                              ("badbasis", {"fleet_basis": full["fleet_basis"][:-1]}, "do not fit 948 features"),
+                              ("badthr", {"fleet_threshold": np.float64(1.5)}, "fleet_threshold=1.5")):
+        d = {k: a for k, a in {**full, **change}.items() if a is not None}
+        np.savez(tmp_path / f"{name}.npz", **d)
+        with pytest.raises(ValueError, match=msg):
+            BoxVerifier(tmp_path / f"{name}.npz")
+    plain = {k: a for k, a in full.items() if not k.startswith("fleet_")}
+    np.savez(tmp_path / "plain.npz", **plain)  # a model without the stage still loads, and scores alike
+    f = np.random.default_rng(1).normal(size=(50, 948)) * v.scale + v.mean
+    one = BoxVerifier(tmp_path / "plain.npz")
+    assert one.fleet is None and np.allclose(one.feature_probabilities(f), v.target_probabilities(f))
+    assert not v.feature_probabilities(f)[v.fleet_probabilities(f) < v.fleet["threshold"]].any()
 
 
 def test_scenario_verifier_wraps_the_oblique_detector():
@@ -173,6 +190,17 @@ def test_verifier_keeps_the_target_and_drops_ground_texture_in_the_paper_scene(p
     assert found["verified"] >= 0.8 * found["cascade"], found
     assert fps["cascade"] >= 5, fps  # the grass does fool the cascade here: the check below means something
     assert fps["verified"] <= 0.3 * fps["cascade"], fps
+
+
+def test_the_fleet_stage_keeps_the_walker(paper_frames):
+    # The fleet stage's threshold is high (0.98): the walker's boxes must still pass it.
+    cascade, frames = paper_frames
+    v = BoxVerifier(MODEL)
+    boxes = [(img, d.box_px) for img, ctx, gt in frames[:N_TARGET] for d in cascade.detect(img, ctx)
+             if iou(d.box_px, gt) >= 0.3]
+    assert len(boxes) >= N_TARGET // 2
+    q = v.fleet_probabilities(np.stack([features(patch(img, b)) for img, b in boxes]))
+    assert (q >= v.fleet["threshold"]).mean() >= 0.9, np.sort(q)[:5]
 
 
 def test_verified_detector_passes_window_detections_and_needs_colour(paper_frames):
