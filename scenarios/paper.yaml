@@ -61,8 +61,9 @@ network: {backend: netem}
 # verifier to reject. The whole run with them on a verifier that had never been shown a UAV
 # (2026-12-22) confirmed false tracks on the fleet's own parked UAVs, seen by UAVs climbing out of the
 # home grid after their battery swaps; the verifier now has a second stage trained on views of the
-# fleet (parked on the home grid, neighbours in the air): of 318 cascade detections on airframes in
-# 800 held-out fleet views it keeps 4 (the verifier without it: 194; services/tracker/data/README.md).
+# fleet (parked on the home grid, neighbours in the air) with a threshold of its own: of 318 cascade
+# detections on airframes in 800 held-out fleet views it keeps none (the verifier without it: 194;
+# services/tracker/data/README.md).
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
