@@ -24,10 +24,11 @@ cascade never sees is colour and the finer shape of the figure, so
   on the features alone keeps an airframe whose rotors line up like a figure
   (measured: ``services/tracker/data/README.md``);
 * a detection is kept when the first model's probability reaches ``threshold``
-  and the fleet stage's reaches ``fleet_threshold`` (0.9 in the shipped model:
+  and the fleet stage's reaches ``fleet_threshold`` (0.98 in the shipped model:
   the target's samples score over 0.996 there in 95 of 100 cases, an airframe
-  rarely over 0.3, and a track's candidate is looked at 30 times a second, so a
-  threshold near an airframe's scores would be crossed in some frame).
+  up to 0.855 over a whole climb past a parked one, and a track's candidate is
+  looked at 30 times a second, so a threshold near an airframe's scores would
+  be crossed in some frame).
 
 The model (feature means and scales, weights, bias, threshold, the patch
 geometry and how it was trained) is one ``.npz`` file, trained by
