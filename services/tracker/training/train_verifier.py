@@ -268,6 +268,17 @@ def recall_by_height(found: np.ndarray, with_target: np.ndarray, box_h: np.ndarr
     return out
 
 
+def _yaw_quat(yaw: float) -> list[float]:
+    """world_from_body (w, x, y, z) of a level UAV heading ``yaw`` [rad]."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _away() -> TargetTruth:
+    """Target 1 standing far outside every view (a target-free frame)."""
+    return TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(-5000.0, -5000.0, 0.0),
+                       velocity_m_s=(0.0, 0.0, 0.0), heading_rad=0.0)
+
+
 def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=print,
                      cascade: Path = CASCADE, scale_factor: float = SCALE_FACTOR) -> dict:
     """Samples from the scenario's own scene at its search pose (module notes)."""
@@ -290,7 +301,7 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
             pos = [list(p) for p in far]
             pos[0] = list(xyz)
             quat = [[1.0, 0.0, 0.0, 0.0]] * nu
-            quat[0] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            quat[0] = _yaw_quat(yaw)
             box = None
             tt = None
             if f % 2 == 0:
@@ -302,8 +313,7 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
                                  velocity_m_s=(1.4 * math.cos(h), 1.4 * math.sin(h), 0.0), heading_rad=h,
                                  gait_phase=float(rng.random()))
             else:
-                tt = TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(-5000.0, -5000.0, 0.0),
-                                 velocity_m_s=(0.0, 0.0, 0.0), heading_rad=0.0)
+                tt = _away()
             r.set_state(pos, quat, [pitch] * nu, [tt])
             if f % 2 == 0:
                 box = r.gt_box(1, 1)
@@ -321,8 +331,6 @@ def collect_scenario(path: Path, n_frames: int, seed: int, range_m: float, log=p
 
 FLEET_SPACING_M = (4.0, 12.0)  # home-grid spacings of the fleet views (paper.yaml: 8 m)
 PARKED_Z_M = 0.12  # body origin of a UAV standing on the ground (SceneRenderer's start pose)
-
-
 AIRFRAME_SHARE = 0.05  # a fleet view's detection is on an airframe when this share of its box shows one
 
 
@@ -331,10 +339,6 @@ def _box_share(mask: np.ndarray, box) -> float:
     x, y, w, h = (int(round(v)) for v in box)
     sub = mask[max(0, y):max(0, y + h), max(0, x):max(0, x + w)]
     return float(sub.mean()) if sub.size else 0.0
-
-
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
 def fleet_poses(sc, n_frames: int, rng: np.random.Generator):
@@ -383,9 +387,7 @@ def fleet_poses(sc, n_frames: int, rng: np.random.Generator):
 
 def pose_fleet(r: SceneRenderer, pos: np.ndarray, yaws: np.ndarray, pitch: float) -> None:
     """Pose a :func:`fleet_poses` view in ``r`` (the target, if any, far away)."""
-    away = TargetTruth(target_id=1, tick=0, sim_time_ns=0, position_m=(-5000.0, -5000.0, 0.0),
-                       velocity_m_s=(0.0, 0.0, 0.0), heading_rad=0.0)
-    r.set_state(pos, [_yaw_quat(float(y)) for y in yaws], [pitch] * r.n_uavs, [away] if r.n_targets else [])
+    r.set_state(pos, [_yaw_quat(float(y)) for y in yaws], [pitch] * r.n_uavs, [_away()] if r.n_targets else [])
 
 
 def airframe_flags(r: SceneRenderer, dets) -> list[bool]:
@@ -542,7 +544,8 @@ def main(argv=None) -> int:
         threshold = float(pos_v[int(math.floor((1.0 - a.recall) * len(pos_v)))]) if len(pos_v) else 0.5
         save_model(dest, model, stage, threshold, trained)
         v = BoxVerifier(dest)
-        fleet_kept = v.fleet_probabilities(tr["X"][val][tr["y"][val] == 1]) >= (stage or {}).get("fleet_threshold", 0.0)
+        fleet_thr = v.fleet["threshold"] if v.fleet is not None else 0.0
+        fleet_kept = v.fleet_probabilities(tr["X"][val][tr["y"][val] == 1]) >= fleet_thr
         report = {"validation_positives_kept_by_fleet_stage": round(float(fleet_kept.mean()), 4) if len(fleet_kept) else None,
                   "train": {"samples": len(y), "positives": int((y == 1).sum()),
                             "scenes": a.scenes - n_val, "fit_s": round(fit_s, 1),
