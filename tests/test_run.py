@@ -331,6 +331,8 @@ def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
     r.wait(60)
     met = r.metrics()
     assert met["end_reason"] == "interrupted", met
+    assert met["exit_codes"]["world"] == 1, met["exit_codes"]  # ended by itself (interrupted), not killed
+    assert "barrier" in met and "flight" in met, sorted(met)  # the world's own results, not the launcher's stand-in
     assert not [p for p in children if alive(p)], "children left behind after Ctrl-C"
 
 

@@ -32,7 +32,12 @@ from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError
 log = logging.getLogger("mtst.launcher")
 
 ROUTER_READY_TIMEOUT_S = 20.0
+# After a stop request the world ends the run within a tick or two; it then writes its results
+# (flight, search and tracking evaluations, plots, trajectory), which took up to a minute after a
+# whole paper run on a loaded 2-core machine. The short grace runs until its run/end arrives, the
+# long one from then on: a world busy writing is not killed (its results would be lost).
 WORLD_STOP_GRACE_S = 30.0
+WORLD_RESULTS_GRACE_S = 900.0
 CHILD_STOP_GRACE_S = 10.0
 _PR_SET_PDEATHSIG = 1
 
@@ -230,6 +235,7 @@ class Launcher:
             self._watch(session)
             stop_sent_at: float | None = None
             stop_msg: m.StopRequest | None = None
+            end_seen_at: float | None = None  # when the world's run/end arrived after a stop request
             last_stop = 0.0
             last_line = 0.0
             while True:
@@ -265,9 +271,19 @@ class Launcher:
                     break
                 if world is None and all(c.proc.poll() is not None for c in self.children if c.name != "router"):
                     break
-                if stop_sent_at is not None and time.monotonic() - stop_sent_at > WORLD_STOP_GRACE_S:
-                    log.error("world did not end within %g s of the stop request", WORLD_STOP_GRACE_S)
-                    break
+                if stop_sent_at is not None and world is not None:
+                    if self.end is None and time.monotonic() - stop_sent_at > WORLD_STOP_GRACE_S:
+                        log.error("world did not end the run within %g s of the stop request", WORLD_STOP_GRACE_S)
+                        break
+                    if self.end is not None:
+                        if end_seen_at is None:
+                            end_seen_at = time.monotonic()
+                            if not self.quiet:
+                                print("\nthe world ended the run; waiting while it writes its results", flush=True)
+                        elif time.monotonic() - end_seen_at > WORLD_RESULTS_GRACE_S:
+                            log.error("world did not finish writing its results within %g s of the run's end",
+                                      WORLD_RESULTS_GRACE_S)
+                            break
                 now = time.monotonic()
                 if not self.quiet and self.progress is not None and now - last_line > 1.0:
                     last_line = now
