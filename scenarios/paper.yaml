@@ -10,9 +10,9 @@
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
 # alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
 # timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends
-# well after 1485 s: the last whole run completed at 2335 s (README); 3000 s bounds it. Nine
+# well after 1485 s: the last whole run completed at 2319 s (README); 3000 s bounds it. Nine
 # cameras make it compute-bound: RTF ~0.15 on 2 cores while they track with one process per UAV,
-# 0.49 over the whole run with --agents-per-process 5 (79 minutes);
+# 0.43-0.49 over the whole run with --agents-per-process 5 (79-90 minutes);
 # tests/test_paper_run.py checks its first 450 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
@@ -63,7 +63,7 @@ network: {backend: netem}
 # home grid after their battery swaps; the verifier now has a second stage trained on views of the
 # fleet (parked on the home grid, neighbours in the air) with a threshold of its own: of 318 cascade
 # detections on airframes in 800 held-out fleet views it keeps none (the verifier without it: 194;
-# services/tracker/data/README.md).
+# services/tracker/data/README.md), and the whole run with it (2026-12-23) confirmed no false track.
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
