@@ -9,8 +9,10 @@ router of the same kind in the same process, so the barrier's overhead is
 printed as a ratio of it. The run with every null agent in one process also
 times each step of a tick's UAV phase on both sides (``mtst world
 --barrier-trace``, ``null_agent.py --trace``) and prints where the time goes.
+Last, the real agents at other sync periods (``--periods``, default 40 ms),
+beside the autopilot's stability margins at each period.
 
-    python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30]
+    python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30] [--periods 40]
 """
 
 from __future__ import annotations
@@ -41,13 +43,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def scenario(tmp: Path, n: int, duration: float, base_port: int) -> Path:
+def scenario(tmp: Path, n: int, duration: float, base_port: int, period_ms: int | None = None) -> Path:
     data = yaml.safe_load((ROOT / "scenarios" / "hover.yaml").read_text())
     data["uavs"]["count"] = n
     data["uavs"]["mavlink_base_port"] = base_port
     data["timing"]["duration_s"] = duration
+    if period_ms is not None:
+        data["timing"]["sync_period_ms"] = period_ms
     data["name"] = f"bench{n}"
-    p = tmp / f"bench{n}.yaml"
+    p = tmp / (f"bench{n}.yaml" if period_ms is None else f"bench{n}_{period_ms}ms.yaml")
     p.write_text(yaml.safe_dump(data))
     return p
 
@@ -67,9 +71,11 @@ def cpu_per_tick_ms(out: Path) -> dict[str, float]:
 
 
 def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
-    subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
-                    "--agents-per-process", str(per_process)],
-                   cwd=ROOT, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+    r = subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
+                        "--agents-per-process", str(per_process)],
+                       cwd=ROOT, check=False, env={**os.environ, "MUJOCO_GL": "egl"})
+    if not (out / "metrics.json").is_file():
+        raise SystemExit(f"mtst run {sc.name} wrote no metrics.json (exit code {r.returncode})")
     met = json.loads((out / "metrics.json").read_text())
     met["_cpu_ms"] = cpu_per_tick_ms(out)
     return met
@@ -146,8 +152,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="1,9,27")
     ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--periods", default="40", metavar="MS[,MS...]",
+                    help="other sync periods [ms] to run the real agents at, one process per UAV, beside "
+                         "hover.yaml's own (the real-time factor against the autopilot's stability margins); "
+                         "'' for none")
     a = ap.parse_args()
     sizes = [int(x) for x in a.sizes.split(",")]
+    periods = [int(x) for x in a.periods.split(",") if x.strip()]
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
                                f"tcp/127.0.0.1:{port}"], cwd=ROOT)
@@ -172,10 +183,12 @@ def main() -> None:
             null1 = null_run(sc, tmp / f"null1p{n}", n, one_process=True) if n > 1 else null
             k = max(1, -(-n // 2))  # two agent processes: one per core
             grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
-            rows.append((n, real, null, k, grouped, null1))
+            other = {p: real_run(scenario(tmp, n, a.duration, 20000 + 100 * n, p), tmp / f"real{n}_{p}ms")
+                     for p in periods}
+            rows.append((n, real, null, k, grouped, null1, other))
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
-    for n, real, null, _k, _g, _n1 in rows:
+    for n, real, null, _k, _g, _n1, _o in rows:
         b, nb = real["barrier"], null["barrier"]
         sp, nsp = b.get("split_ms_p50", {}), nb.get("split_ms_p50", {})
         overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
@@ -186,13 +199,13 @@ def main() -> None:
     print("\nbarrier/RTT: (state publish + UAV-phase wait) per tick with null agents, over the raw round trip p50")
     print("\nThe barrier alone with every null agent in one process (one PhaseDoneBatch per tick):")
     print(f"{'UAVs':>4} {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}")
-    for n, _real, _null, _k, _g, n1 in rows:
+    for n, _real, _null, _k, _g, n1, _o in rows:
         nb = n1["barrier"]
         nsp = nb.get("split_ms_p50", {})
         overhead = nsp.get("uav_phase", float("nan")) + nsp.get("publish", 0.0)
         print(f"{n:>4} {n1['rtf']:>8.2f} {nb['tick_wall_ms_p50']:>7.2f}ms {nb['tick_wall_ms_p99']:>7.2f}ms "
               f"{overhead / rtt50:>10.2f}x")
-    for n, _real, _null, _k, _g, n1 in rows:
+    for n, _real, _null, _k, _g, n1, _o in rows:
         cp = n1.get("_critical_path")
         if not cp:
             continue
@@ -205,7 +218,7 @@ def main() -> None:
     cores = os.cpu_count() or 1
     print(f"\nCPU per tick (each process's own figure), one agent process per UAV; {cores} cores:")
     print(f"{'UAVs':>4} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} {'x tick wall / cores':>20}")
-    for n, real, _null, _k, _g, _n1 in rows:
+    for n, real, _null, _k, _g, _n1, _o in rows:
         c = real.get("_cpu_ms", {})
         agents = [v for k, v in c.items() if k.startswith("uav")]
         world = c.get("world", float("nan"))
@@ -218,12 +231,38 @@ def main() -> None:
           "RTF 10 at a 20 ms tick needs the total under 2 ms x cores)")
     print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'CPU world':>9} "
           f"{'agents':>8}  same digest as one per process")
-    for n, real, _null, k, g, _n1 in rows:
+    for n, real, _null, k, g, _n1, _o in rows:
         b = g["barrier"]
         c = g.get("_cpu_ms", {})
         agents = sum(v for name, v in c.items() if name.startswith("uav"))
         print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms "
               f"{c.get('world', float('nan')):>7.2f}ms {agents:>6.2f}ms  {g['state_digest'] == real['state_digest']}")
+    if periods:
+        print_periods(rows)
+
+
+def print_periods(rows) -> None:
+    """The real agents, one process per UAV, at each sync period: speed against the rate loop's margins."""
+    from services.uav_agent.control import rate_loop_margins
+
+    print("\nSync period: one agent process per UAV at each period (hover.yaml otherwise), and the "
+          "attitude/rate loop's margins at that period (services/uav_agent/control.py, rate_loop_margins; "
+          "motor lag 25 ms, and in brackets the worst of 35 ms and rotor effectiveness +-30 %):")
+    print(f"{'UAVs':>4} {'period':>7} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'hover RMS':>9} "
+          f"{'phase margin':>12} {'gain margin':>11} {'damping':>13}")
+    for n, real, _null, _k, _g, _n1, other in rows:
+        runs = [(real["barrier"]["sync_period_ms"], real)] + sorted(other.items())
+        for period, met in runs:
+            t = period / 1000.0
+            nominal = rate_loop_margins(t)
+            worst = [rate_loop_margins(t, tau, effectiveness=e) for tau in (0.025, 0.035) for e in (0.7, 1.0, 1.3)]
+            b = met["barrier"]
+            rms = met.get("flight", {}).get("hover_rms_m", float("nan"))
+            print(f"{n:>4} {period:>5}ms {met['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms "
+                  f"{b['tick_wall_ms_p99']:>8.2f}ms {rms:>8.3f}m "
+                  f"{nominal['phase_margin_deg']:>5.0f} ({min(w['phase_margin_deg'] for w in worst):>3.0f}) deg "
+                  f"{nominal['gain_margin_db']:>4.1f} ({min(w['gain_margin_db'] for w in worst):>4.1f})dB "
+                  f"{nominal['min_damping']:>5.2f} ({min(w['min_damping'] for w in worst):.2f})")
 
 
 if __name__ == "__main__":

@@ -84,6 +84,10 @@ class Timing(_Section):
       (services/uav_agent/control.py explains the design); a 10 ms tick would
       double the barrier's cost per simulated second, which dominates the run
       time (each Zenoh delivery costs ~90 us of CPU on the 2-core reference).
+      Longer periods keep the loop stable with thinner margins (40 ms: 42 deg,
+      13.7 dB) and run faster, but not in proportion (9 UAVs, one process
+      each: RTF 6.5 at 20 ms, 8.1 at 30 ms, 9.6 at 40 ms, measured together by
+      ``benchmarks/bench_lockstep.py --periods 30,40``).
     - ``mission_rate_hz=10``: the companion-computer rate of DroneKit-style
       mission layers; each exchange costs ~150 us of MAVLink packing and parsing.
     """

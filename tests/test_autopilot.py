@@ -484,3 +484,51 @@ def test_low_battery_rtl_then_critical_land_and_remaining_time():
     assert [t for t in f.texts() if t.startswith("Battery critical")]
     assert f.run(60.0, until=lambda: not ap.armed)
     assert ap.landed
+
+
+# ----- the sync period against the rate loop's stability -----
+def test_rate_loop_margins_at_the_default_period_match_the_design_and_shrink_with_longer_periods():
+    from services.uav_agent.control import rate_loop_margins
+
+    nominal = rate_loop_margins(0.02)
+    # control.py's design figures at T = 20 ms, tau = 25 ms: 51 deg, 20 dB, damping 0.88.
+    assert abs(nominal["phase_margin_deg"] - 51.0) < 1.5, nominal
+    assert abs(nominal["gain_margin_db"] - 20.4) < 0.5, nominal
+    assert 0.85 < nominal["min_damping"] < 0.92 and nominal["max_pole_radius"] < 0.8, nominal
+    pm = [rate_loop_margins(t)["phase_margin_deg"] for t in (0.02, 0.03, 0.04, 0.06, 0.1)]
+    gm = [rate_loop_margins(t)["gain_margin_db"] for t in (0.02, 0.03, 0.04, 0.06, 0.1)]
+    assert pm == sorted(pm, reverse=True) and gm == sorted(gm, reverse=True), (pm, gm)
+    # 40 ms still has textbook margins (> 30 deg, > 6 dB) even with the slower motor or +-30 % rotor effectiveness;
+    # 100 ms does not.
+    worst40 = [rate_loop_margins(0.04, tau, effectiveness=e) for tau in (0.025, 0.035) for e in (0.7, 1.0, 1.3)]
+    assert min(w["phase_margin_deg"] for w in worst40) > 30 and min(w["gain_margin_db"] for w in worst40) > 6
+    assert max(w["max_pole_radius"] for w in worst40) < 1.0
+    slow = rate_loop_margins(0.1)
+    assert slow["gain_margin_db"] < 6 and slow["min_damping"] < 0.3, slow
+    # The gain margin means what it says: 10 % below it the loop is stable, 10 % above it is not.
+    gain40 = 10 ** (rate_loop_margins(0.04)["gain_margin_db"] / 20)
+    assert rate_loop_margins(0.04, effectiveness=0.9 * gain40)["max_pole_radius"] < 1.0
+    assert rate_loop_margins(0.04, effectiveness=1.1 * gain40)["max_pole_radius"] > 1.0
+
+
+@pytest.mark.parametrize("period_ms", [40])
+def test_a_longer_sync_period_still_flies_the_square_and_holds_hover_in_gusts(period_ms):
+    f = Flight(timing={"sync_period_ms": period_ms}, wind={"gust_std_m_s": 1.0, "mean_m_s": (2.0, 0.0, 0.0)})
+    assert f.sc.period_ns == period_ms * 1_000_000
+    f.take_off(10.0, settle_s=12.0)
+    t0 = f.t
+    f.run(8.0)
+    err = f.positions(since=t0) - (f.ap.home_enu + (0.0, 0.0, 10.0))
+    assert float(np.sqrt(np.mean(np.sum(err * err, axis=1)))) < 0.2
+    g = Flight(timing={"sync_period_ms": period_ms})
+    items, corners = square_mission(g, side=40.0, alt=10.0, hold=2.0)
+    ap = g.ap
+    assert ap.set_mission(items) == (ACCEPTED, "")
+    g.run(1.2)
+    assert ap.set_mode(Mode.GUIDED) == (ACCEPTED, "") and ap.arm() == (ACCEPTED, "")
+    assert ap.mission_start() == (ACCEPTED, "")
+    assert g.run(150.0, until=lambda: not ap.armed), "mission did not end with a disarm"
+    P = g.positions()
+    for x, y in corners:
+        assert min_dist(P, (x, y, ap.home_enu[2] + 10.0)) < 0.5, (x, y)
+    assert np.linalg.norm(P[-1][:2] - ap.home_enu[:2]) < 0.5

@@ -59,6 +59,16 @@ tau = 35 ms. The translational loops sit a factor 3..5 below (velocity
 waypoint flying: hover error in the simulated gusts is millimetres and the
 error against the moving target along a 5 m/s leg stays under 0.3 m.
 
+Longer periods (:func:`rate_loop_margins`, the same gains): 30 ms keeps
+47 deg and 16.6 dB, 40 ms 42 deg and 13.7 dB (damping 0.69; at worst 33 deg,
+11.5 dB and 0.41 with tau = 35 ms or the rotor effectiveness +-30 %), 60 ms
+34 deg and 9.5 dB, 100 ms 18 deg and 4.1 dB. A 40 ms period flies the hover
+scenario's square as well (hover error still millimetres), but buys less
+speed than it halves: on the 2-core reference the 9-UAV hover run went from
+RTF 6.5 to 9.6, because the physics steps, the telemetry streams and the
+mission layer cost the same per simulated second whatever the period
+(benchmarks/bench_lockstep.py --periods).
+
 What would need a faster loop: attitude bandwidth towards the rotor
 bandwidth (1/tau = 40 rad/s), e.g. for aggressive manoeuvres, strong
 turbulence or a much lighter airframe. With a 20 ms hold and the lag,
@@ -99,12 +109,8 @@ def discrete_gains(pole_s=(-15.0, complex(-15.0, 8.0), complex(-15.0, -8.0)), pe
     """
     import numpy as np
 
-    t, tau = period_s, tau_s
-    a = math.exp(-t / tau)
-    c = tau / t * (1 - a)
-    d2 = tau * (t - tau * (1 - a))
-    A = np.array([[1, t, d2], [0, 1, t * c], [0, 0, a]])
-    B = np.array([t * t / 2 - d2, t * (1 - c), 1 - a])
+    t = period_s
+    A, B = _zoh_model(period_s, tau_s)
     # Ackermann's formula for a single input.
     zs = [np.exp(complex(p) * t) for p in pole_s]
     coeffs = np.real(np.poly(zs))
@@ -114,6 +120,54 @@ def discrete_gains(pole_s=(-15.0, complex(-15.0, 8.0), complex(-15.0, -8.0)), pe
     kt, kw, km = (float(v) for v in k)
     return kt / kw, kw, km
 
+
+
+def _zoh_model(period_s: float, tau_s: float):
+    """(A, B) of one roll/pitch axis over one period: states (angle, rate, rotor angular
+    acceleration), input the commanded angular acceleration held for the period."""
+    import numpy as np
+
+    t, tau = period_s, tau_s
+    a = math.exp(-t / tau)
+    c = tau / t * (1 - a)
+    d2 = tau * (t - tau * (1 - a))
+    A = np.array([[1, t, d2], [0, 1, t * c], [0, 0, a]])
+    B = np.array([t * t / 2 - d2, t * (1 - c), 1 - a])
+    return A, B
+
+
+def rate_loop_margins(period_s: float = 0.02, tau_s: float = 0.025, ka: float = 5.5, kr: float = 18.0,
+                      km: float = 0.23, effectiveness: float = 1.0) -> dict[str, float]:
+    """Stability of the attitude/rate loop at a sync period (offline design aid, numpy).
+
+    The loop of one axis on the exact ZOH model (:func:`_zoh_model`), run once per
+    ``period_s`` with the gains ``ka``, ``kr``, ``km`` (the defaults are the shipped
+    ATC_ANG_*_P, ATC_RAT_*_P and rotor-state feedback) and the rotors' effectiveness
+    scaled by ``effectiveness``. Returns ``max_pole_radius`` (< 1: stable),
+    ``min_damping`` of the closed-loop poles, and, for the loop broken at the rotor
+    command, ``crossover_rad_s``, ``phase_margin_deg`` and ``gain_margin_db``
+    (inf when the phase never reaches -180 deg below the Nyquist frequency).
+    """
+    import numpy as np
+
+    t = period_s
+    A, B = _zoh_model(period_s, tau_s)
+    B = B * effectiveness
+    K = np.array([kr * ka, kr, km])
+    z = np.linalg.eigvals(A - np.outer(B, K)).astype(complex)
+    s = np.log(z) / t
+    damping = min(float(-p.real / abs(p)) for p in s)
+    w = np.linspace(1e-3, math.pi / t, 20001)
+    eye = np.eye(3)
+    loop = np.array([K @ np.linalg.solve(np.exp(1j * wi * t) * eye - A, B) for wi in w])
+    mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
+    below = np.nonzero(mag < 1.0)[0]
+    i = int(below[0]) if below.size else len(w) - 1
+    pm = 180.0 + math.degrees(float(phase[i])) if below.size else float("nan")
+    cross = np.nonzero(phase <= -math.pi)[0]
+    gm = -20.0 * math.log10(float(mag[cross[0]])) if cross.size else float("inf")
+    return {"max_pole_radius": float(np.max(np.abs(z))), "min_damping": damping,
+            "crossover_rad_s": float(w[i]), "phase_margin_deg": pm, "gain_margin_db": gm}
 
 JERK_M_S3 = 10.0  # jerk limit of the trajectory shaping (ArduCopter's PSC_JERK_XY is 5)
 
