@@ -65,9 +65,9 @@ Longer periods (:func:`rate_loop_margins`, the same gains): 30 ms keeps
 34 deg and 9.5 dB, 100 ms 18 deg and 4.1 dB. A 40 ms period flies the hover
 scenario's square as well (hover error still millimetres), but buys less
 speed than it halves: on the 2-core reference the 9-UAV hover run went from
-RTF 6.5 to 9.6 (5.1 to 10.0 in a busier run), because the physics steps, the telemetry streams and the
-mission layer cost the same per simulated second whatever the period
-(benchmarks/bench_lockstep.py --periods).
+RTF 6.5 to 9.6 (5.1 to 10.0 in a busier run), because the physics steps,
+the telemetry streams and the mission layer cost the same per simulated
+second whatever the period (benchmarks/bench_lockstep.py --periods).
 
 What would need a faster loop: attitude bandwidth towards the rotor
 bandwidth (1/tau = 40 rad/s), e.g. for aggressive manoeuvres, strong
