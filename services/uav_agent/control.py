@@ -121,7 +121,6 @@ def discrete_gains(pole_s=(-15.0, complex(-15.0, 8.0), complex(-15.0, -8.0)), pe
     return kt / kw, kw, km
 
 
-
 def _zoh_model(period_s: float, tau_s: float):
     """(A, B) of one roll/pitch axis over one period: states (angle, rate, rotor angular
     acceleration), input the commanded angular acceleration held for the period."""
@@ -136,30 +135,31 @@ def _zoh_model(period_s: float, tau_s: float):
     return A, B
 
 
-def rate_loop_margins(period_s: float = 0.02, tau_s: float = 0.025, ka: float = 5.5, kr: float = 18.0,
-                      km: float = 0.23, effectiveness: float = 1.0) -> dict[str, float]:
+def rate_loop_margins(period_s: float = 0.02, tau_s: float = 0.025, gains: "Gains | None" = None,
+                      effectiveness: float = 1.0) -> dict[str, float]:
     """Stability of the attitude/rate loop at a sync period (offline design aid, numpy).
 
-    The loop of one axis on the exact ZOH model (:func:`_zoh_model`), run once per
-    ``period_s`` with the gains ``ka``, ``kr``, ``km`` (the defaults are the shipped
-    ATC_ANG_*_P, ATC_RAT_*_P and rotor-state feedback) and the rotors' effectiveness
-    scaled by ``effectiveness``. Returns ``max_pole_radius`` (< 1: stable),
+    The roll axis on the exact ZOH model (:func:`_zoh_model`), run once per
+    ``period_s`` with ``gains`` (default: the shipped :class:`Gains`, ATC_ANG_RLL_P,
+    ATC_RAT_RLL_P and the rotor-state feedback) and the rotors' effectiveness scaled
+    by ``effectiveness``. Returns ``max_pole_radius`` (< 1: stable),
     ``min_damping`` of the closed-loop poles, and, for the loop broken at the rotor
     command, ``crossover_rad_s``, ``phase_margin_deg`` and ``gain_margin_db``
     (inf when the phase never reaches -180 deg below the Nyquist frequency).
     """
     import numpy as np
 
+    g = gains or Gains()
     t = period_s
     A, B = _zoh_model(period_s, tau_s)
     B = B * effectiveness
-    K = np.array([kr * ka, kr, km])
+    K = np.array([g.rate_roll_p * g.ang_roll_p, g.rate_roll_p, g.rate_motor_fb])
     z = np.linalg.eigvals(A - np.outer(B, K)).astype(complex)
     s = np.log(z) / t
     damping = min(float(-p.real / abs(p)) for p in s)
     w = np.linspace(1e-3, math.pi / t, 20001)
-    eye = np.eye(3)
-    loop = np.array([K @ np.linalg.solve(np.exp(1j * wi * t) * eye - A, B) for wi in w])
+    zi = np.exp(1j * w * t)[:, None, None] * np.eye(3) - A
+    loop = np.linalg.solve(zi, np.broadcast_to(B.astype(complex), (len(w), 3))[..., None])[..., 0] @ K
     mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
     below = np.nonzero(mag < 1.0)[0]
     i = int(below[0]) if below.size else len(w) - 1
@@ -168,6 +168,7 @@ def rate_loop_margins(period_s: float = 0.02, tau_s: float = 0.025, ka: float = 
     gm = -20.0 * math.log10(float(mag[cross[0]])) if cross.size else float("inf")
     return {"max_pole_radius": float(np.max(np.abs(z))), "min_damping": damping,
             "crossover_rad_s": float(w[i]), "phase_margin_deg": pm, "gain_margin_db": gm}
+
 
 JERK_M_S3 = 10.0  # jerk limit of the trajectory shaping (ArduCopter's PSC_JERK_XY is 5)
 
