@@ -12,7 +12,7 @@ times each step of a tick's UAV phase on both sides (``mtst world
 Last, the real agents at other sync periods (``--periods``, default 40 ms),
 beside the autopilot's stability margins at each period.
 
-    python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30] [--periods 40]
+    python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30] [--periods 40] [--repeat 1]
 """
 
 from __future__ import annotations
@@ -156,6 +156,8 @@ def main() -> None:
                     help="other sync periods [ms] to run the real agents at, one process per UAV, beside "
                          "hover.yaml's own (the real-time factor against the autopilot's stability margins); "
                          "'' for none")
+    ap.add_argument("--repeat", type=int, default=1, metavar="K",
+                    help="run each period K times, interleaved, and print the median RTF and its range")
     a = ap.parse_args()
     sizes = [int(x) for x in a.sizes.split(",")]
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
@@ -183,8 +185,16 @@ def main() -> None:
             null1 = null_run(sc, tmp / f"null1p{n}", n, one_process=True) if n > 1 else null
             k = max(1, -(-n // 2))  # two agent processes: one per core
             grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
-            other = {p: real_run(scenario(tmp, n, a.duration, 20000 + 100 * n, p), tmp / f"real{n}_{p}ms")
-                     for p in periods}
+            # The periods' runs, interleaved with repeats of hover.yaml's own (the load of a shared
+            # machine drifts; interleaving spreads it over all of them).
+            other: dict[int, list[dict]] = {p: [] for p in [real["barrier"]["sync_period_ms"], *periods]}
+            other[real["barrier"]["sync_period_ms"]].append(real)
+            for rep in range(a.repeat):
+                for p in periods:
+                    other[p].append(real_run(scenario(tmp, n, a.duration, 20000 + 100 * n, p),
+                                             tmp / f"real{n}_{p}ms_{rep}"))
+                if rep + 1 < a.repeat:
+                    other[real["barrier"]["sync_period_ms"]].append(real_run(sc, tmp / f"real{n}_again{rep}"))
             rows.append((n, real, null, k, grouped, null1, other))
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
@@ -238,31 +248,37 @@ def main() -> None:
         print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms "
               f"{c.get('world', float('nan')):>7.2f}ms {agents:>6.2f}ms  {g['state_digest'] == real['state_digest']}")
     if periods:
-        print_periods(rows)
+        print_periods(rows, a.repeat)
 
 
-def print_periods(rows) -> None:
-    """The real agents, one process per UAV, at each sync period: speed against the rate loop's margins."""
+def print_periods(rows, repeat: int = 1) -> None:
+    """The real agents, one process per UAV, at each sync period: speed against the rate loop's margins
+    (with ``repeat`` > 1 the median of the runs at a period, and the range of their RTF)."""
     from services.uav_agent.control import rate_loop_margins
 
     print("\nSync period: one agent process per UAV at each period (hover.yaml otherwise), and the "
           "attitude/rate loop's margins at that period (services/uav_agent/control.py, rate_loop_margins; "
-          "motor lag 25 ms, and in brackets the worst of 35 ms and rotor effectiveness +-30 %):")
+          "motor lag 25 ms, and in brackets the worst of 35 ms and rotor effectiveness +-30 %)"
+          + (f"; median of {repeat} interleaved runs, RTF range in brackets" if repeat > 1 else "") + ":")
     print(f"{'UAVs':>4} {'period':>7} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'hover RMS':>9} "
           f"{'phase margin':>12} {'gain margin':>11} {'damping':>13}")
-    for n, real, _null, _k, _g, _n1, other in rows:
-        runs = [(real["barrier"]["sync_period_ms"], real)] + sorted(other.items())
-        for period, met in runs:
+    for n, _real, _null, _k, _g, _n1, other in rows:
+        for period, runs in sorted(other.items()):
             t = period / 1000.0
             nominal = rate_loop_margins(t)
             worst = [rate_loop_margins(t, tau, effectiveness=e) for tau in (0.025, 0.035) for e in (0.7, 1.0, 1.3)]
-            b = met["barrier"]
-            rms = met.get("flight", {}).get("hover_rms_m", float("nan"))
-            print(f"{n:>4} {period:>5}ms {met['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms "
-                  f"{b['tick_wall_ms_p99']:>8.2f}ms {rms:>8.3f}m "
+            rtf = [r["rtf"] for r in runs]
+
+            def med(key: str) -> float:
+                return float(np.median([r["barrier"][key] for r in runs]))
+
+            rms = float(np.median([r.get("flight", {}).get("hover_rms_m", float("nan")) for r in runs]))
+            spread = f" ({min(rtf):.2f}-{max(rtf):.2f})" if len(runs) > 1 else ""
+            print(f"{n:>4} {period:>5}ms {float(np.median(rtf)):>7.2f} {med('tick_wall_ms_p50'):>8.2f}ms "
+                  f"{med('tick_wall_ms_p99'):>8.2f}ms {rms:>8.3f}m "
                   f"{nominal['phase_margin_deg']:>5.0f} ({min(w['phase_margin_deg'] for w in worst):>3.0f}) deg "
                   f"{nominal['gain_margin_db']:>4.1f} ({min(w['gain_margin_db'] for w in worst):>4.1f})dB "
-                  f"{nominal['min_damping']:>5.2f} ({min(w['min_damping'] for w in worst):.2f})")
+                  f"{nominal['min_damping']:>5.2f} ({min(w['min_damping'] for w in worst):.2f}){spread}")
 
 
 if __name__ == "__main__":
