@@ -187,14 +187,15 @@ def main() -> None:
             grouped = real_run(sc, tmp / f"grouped{n}", k) if n > 1 else real
             # The periods' runs, interleaved with repeats of hover.yaml's own (the load of a shared
             # machine drifts; interleaving spreads it over all of them).
-            other: dict[int, list[dict]] = {p: [] for p in [real["barrier"]["sync_period_ms"], *periods]}
-            other[real["barrier"]["sync_period_ms"]].append(real)
+            own = real["barrier"]["sync_period_ms"]
+            other: dict[int, list[dict]] = {p: [] for p in [own, *periods]}
+            other[own].append(real)
             for rep in range(a.repeat):
                 for p in periods:
                     other[p].append(real_run(scenario(tmp, n, a.duration, 20000 + 100 * n, p),
                                              tmp / f"real{n}_{p}ms_{rep}"))
                 if rep + 1 < a.repeat:
-                    other[real["barrier"]["sync_period_ms"]].append(real_run(sc, tmp / f"real{n}_again{rep}"))
+                    other[own].append(real_run(sc, tmp / f"real{n}_again{rep}"))
             rows.append((n, real, null, k, grouped, null1, other))
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
@@ -254,7 +255,7 @@ def main() -> None:
 def print_periods(rows, repeat: int = 1) -> None:
     """The real agents, one process per UAV, at each sync period: speed against the rate loop's margins
     (with ``repeat`` > 1 the median of the runs at a period, and the range of their RTF)."""
-    from services.uav_agent.control import rate_loop_margins
+    from services.uav_agent.control import rate_loop_margins, rate_loop_worst_margins
 
     print("\nSync period: one agent process per UAV at each period (hover.yaml otherwise), and the "
           "attitude/rate loop's margins at that period (services/uav_agent/control.py, rate_loop_margins; "
@@ -266,7 +267,7 @@ def print_periods(rows, repeat: int = 1) -> None:
         for period, runs in sorted(other.items()):
             t = period / 1000.0
             nominal = rate_loop_margins(t)
-            worst = [rate_loop_margins(t, tau, effectiveness=e) for tau in (0.025, 0.035) for e in (0.7, 1.0, 1.3)]
+            worst = rate_loop_worst_margins(t)
             rtf = [r["rtf"] for r in runs]
 
             def med(key: str) -> float:
@@ -276,9 +277,9 @@ def print_periods(rows, repeat: int = 1) -> None:
             spread = f" ({min(rtf):.2f}-{max(rtf):.2f})" if len(runs) > 1 else ""
             print(f"{n:>4} {period:>5}ms {float(np.median(rtf)):>7.2f} {med('tick_wall_ms_p50'):>8.2f}ms "
                   f"{med('tick_wall_ms_p99'):>8.2f}ms {rms:>8.3f}m "
-                  f"{nominal['phase_margin_deg']:>5.0f} ({min(w['phase_margin_deg'] for w in worst):>3.0f}) deg "
-                  f"{nominal['gain_margin_db']:>4.1f} ({min(w['gain_margin_db'] for w in worst):>4.1f})dB "
-                  f"{nominal['min_damping']:>5.2f} ({min(w['min_damping'] for w in worst):.2f}){spread}")
+                  f"{nominal['phase_margin_deg']:>5.0f} ({worst['phase_margin_deg']:>3.0f}) deg "
+                  f"{nominal['gain_margin_db']:>4.1f} ({worst['gain_margin_db']:>4.1f})dB "
+                  f"{nominal['min_damping']:>5.2f} ({worst['min_damping']:.2f}){spread}")
 
 
 if __name__ == "__main__":

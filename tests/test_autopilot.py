@@ -111,6 +111,18 @@ def square_mission(f: Flight, side: float = 40.0, alt: float = 10.0, hold: float
     return items, corners
 
 
+def fly_mission(f: Flight, items, seconds: float = 150.0) -> None:
+    """Upload ``items``, arm in GUIDED, start the mission (AUTO) and fly until the vehicle disarms."""
+    ap = f.ap
+    assert ap.set_mission(items) == (ACCEPTED, "")
+    f.run(1.2)
+    assert ap.set_mode(Mode.GUIDED) == (ACCEPTED, "")
+    assert ap.arm() == (ACCEPTED, "")
+    assert ap.mission_start() == (ACCEPTED, "")
+    assert ap.mode == Mode.AUTO
+    assert f.run(seconds, until=lambda: not ap.armed), "mission did not end with a disarm"
+
+
 def min_dist(points: np.ndarray, target) -> float:
     return float(np.min(np.linalg.norm(points - np.asarray(target), axis=1)))
 
@@ -209,13 +221,7 @@ def test_square_mission_holds_at_corners_then_lands_and_disarms():
     f = Flight()
     ap = f.ap
     items, corners = square_mission(f, side=40.0, alt=10.0, hold=5.0)
-    assert ap.set_mission(items) == (ACCEPTED, "")
-    f.run(1.2)
-    assert ap.set_mode(Mode.GUIDED) == (ACCEPTED, "")
-    assert ap.arm() == (ACCEPTED, "")
-    assert ap.mission_start() == (ACCEPTED, "")
-    assert ap.mode == Mode.AUTO
-    assert f.run(150.0, until=lambda: not ap.armed), "mission did not end with a disarm"
+    fly_mission(f, items)
     P = f.positions()
     alt = ap.home_enu[2] + 10.0
     for x, y in corners:
@@ -488,7 +494,7 @@ def test_low_battery_rtl_then_critical_land_and_remaining_time():
 
 # ----- the sync period against the rate loop's stability -----
 def test_rate_loop_margins_at_the_default_period_match_the_design_and_shrink_with_longer_periods():
-    from services.uav_agent.control import rate_loop_margins
+    from services.uav_agent.control import rate_loop_margins, rate_loop_worst_margins
 
     nominal = rate_loop_margins(0.02)
     # control.py's design figures at T = 20 ms, tau = 25 ms: 51 deg, 20 dB, damping 0.88.
@@ -500,9 +506,9 @@ def test_rate_loop_margins_at_the_default_period_match_the_design_and_shrink_wit
     assert pm == sorted(pm, reverse=True) and gm == sorted(gm, reverse=True), (pm, gm)
     # 40 ms still has textbook margins (> 30 deg, > 6 dB) even with the slower motor or +-30 % rotor effectiveness;
     # 100 ms does not.
-    worst40 = [rate_loop_margins(0.04, tau, effectiveness=e) for tau in (0.025, 0.035) for e in (0.7, 1.0, 1.3)]
-    assert min(w["phase_margin_deg"] for w in worst40) > 30 and min(w["gain_margin_db"] for w in worst40) > 6
-    assert max(w["max_pole_radius"] for w in worst40) < 1.0
+    worst40 = rate_loop_worst_margins(0.04)
+    assert worst40["phase_margin_deg"] > 30 and worst40["gain_margin_db"] > 6 and worst40["max_pole_radius"] < 1.0
+    assert worst40["phase_margin_deg"] < rate_loop_margins(0.04)["phase_margin_deg"]  # the worst case is worse
     slow = rate_loop_margins(0.1)
     assert slow["gain_margin_db"] < 6 and slow["min_damping"] < 0.3, slow
     # The gain margin means what it says: 10 % below it the loop is stable, 10 % above it is not.
@@ -523,11 +529,7 @@ def test_a_longer_sync_period_still_flies_the_square_and_holds_hover_in_gusts(pe
     g = Flight(timing={"sync_period_ms": period_ms})
     items, corners = square_mission(g, side=40.0, alt=10.0, hold=2.0)
     ap = g.ap
-    assert ap.set_mission(items) == (ACCEPTED, "")
-    g.run(1.2)
-    assert ap.set_mode(Mode.GUIDED) == (ACCEPTED, "") and ap.arm() == (ACCEPTED, "")
-    assert ap.mission_start() == (ACCEPTED, "")
-    assert g.run(150.0, until=lambda: not ap.armed), "mission did not end with a disarm"
+    fly_mission(g, items)
     P = g.positions()
     for x, y in corners:
         assert min_dist(P, (x, y, ap.home_enu[2] + 10.0)) < 0.5, (x, y)
