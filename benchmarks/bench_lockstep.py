@@ -9,6 +9,9 @@ router of the same kind in the same process, so the barrier's overhead is
 printed as a ratio of it. The run with every null agent in one process also
 times each step of a tick's UAV phase on both sides (``mtst world
 --barrier-trace``, ``null_agent.py --trace``) and prints where the time goes.
+Each process's CPU per tick, with the real agents and with the null ones, is
+printed against the CPU that RTF 10 leaves a tick (a tenth of the period on
+each core).
 Last, the real agents at other sync periods (``--periods``, default 40 ms),
 beside the autopilot's stability margins at each period.
 
@@ -89,21 +92,33 @@ def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
     run_id = f"null{n}{'g' if one_process else ''}"
     procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep], cwd=ROOT)]
     groups = [f"1-{n}"] if one_process else [str(i) for i in range(1, n + 1)]
+    logs = out / "logs"  # each process's log, with its CPU per tick (cpu_per_tick_ms)
+    logs.mkdir(parents=True, exist_ok=True)
+    files = []
     try:
         time.sleep(1.0)
-        out.mkdir(parents=True, exist_ok=True)
         trace = ["--trace", str(out / "null_trace.npy")] if one_process else []
-        procs += [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", g,
-                                    "--run-id", run_id, "--connect", ep, *trace], cwd=ROOT) for g in groups]
+        for g in groups:
+            files.append(open(logs / f"null{g}.log", "w"))
+            procs.append(subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "null_agent.py"), "--uav-id", g,
+                                           "--run-id", run_id, "--connect", ep, *trace], cwd=ROOT, stdout=files[-1]))
         wtrace = ["--barrier-trace", str(out / "world_trace.npz")] if one_process else []
-        subprocess.run([sys.executable, "-m", "services.cli", "--log-level", "warning", "world", str(sc),
-                        "--run-id", run_id, "--connect", ep, "--out", str(out), *wtrace], cwd=ROOT, check=False)
+        files.append(open(logs / "world.log", "w"))
+        r = subprocess.run([sys.executable, "-m", "services.cli", "world", str(sc), "--run-id", run_id,
+                            "--connect", ep, "--out", str(out), *wtrace], cwd=ROOT, check=False, stderr=files[-1])
     finally:
         for p in procs[1:]:
             p.wait(timeout=20)
         procs[0].terminate()
         procs[0].wait()
+        for f in files:
+            f.close()
+    if not (out / "metrics.json").is_file():
+        tail = (logs / "world.log").read_text(errors="replace").splitlines()[-5:]
+        raise SystemExit(f"the null-agent world for {sc.name} wrote no metrics.json (exit code {r.returncode}); "
+                         "the end of its log:\n" + "\n".join(tail))
     met = json.loads((out / "metrics.json").read_text())
+    met["_cpu_ms"] = cpu_per_tick_ms(out)
     if one_process:
         met["_critical_path"] = critical_path(out / "world_trace.npz", out / "null_trace.npy")
     return met
@@ -227,19 +242,24 @@ def main() -> None:
         print(f"  {'sum':<30} {sum(cp):>7.1f} us  = {sum(cp) / (rtt50 * 1e3):.2f}x the round trip; "
               f"the two puts and deliveries (the reply's encoding in) {(cp[1] + cp[4]) / (rtt50 * 1e3):.2f}x")
     cores = os.cpu_count() or 1
-    print(f"\nCPU per tick (each process's own figure), one agent process per UAV; {cores} cores:")
-    print(f"{'UAVs':>4} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} {'x tick wall / cores':>20}")
-    for n, real, _null, _k, _g, _n1, _o in rows:
-        c = real.get("_cpu_ms", {})
-        agents = [v for k, v in c.items() if k.startswith("uav")]
-        world = c.get("world", float("nan"))
-        total = world + sum(agents)
-        wall = real["barrier"]["tick_wall_ms_p50"]
-        mean = sum(agents) / len(agents) if agents else float("nan")
-        print(f"{n:>4} {world:>6.2f}ms {mean:>8.2f}ms {sum(agents):>6.2f}ms {total:>6.2f}ms "
-              f"{total / (wall * cores):>19.2f}x")
-    print("(total CPU per tick over the cores' time per tick: near 1 means the run is CPU-bound; "
-          "RTF 10 at a 20 ms tick needs the total under 2 ms x cores)")
+    print(f"\nCPU per tick (each process's own figure, the router's left out), one agent process per UAV: "
+          f"the real agents, and the null agents (the barrier's messaging and the world alone); {cores} cores:")
+    print(f"{'UAVs':>4} {'agents':>6} {'world':>8} {'agent mean':>10} {'agents':>8} {'total':>8} "
+          f"{'x tick wall / cores':>20} {'x RTF-10 budget':>16}")
+    for n, real, null, _k, _g, _n1, _o in rows:
+        for kind, run in (("real", real), ("null", null)):
+            c = run.get("_cpu_ms", {})
+            agents = [v for name, v in c.items() if name.startswith(("uav", "null"))]
+            world = c.get("world", float("nan"))
+            total = world + sum(agents)
+            wall = run["barrier"]["tick_wall_ms_p50"]
+            budget = run["barrier"]["sync_period_ms"] / 10.0 * cores  # CPU per tick that RTF 10 leaves
+            mean = sum(agents) / len(agents) if agents else float("nan")
+            print(f"{n:>4} {kind:>6} {world:>6.2f}ms {mean:>8.2f}ms {sum(agents):>6.2f}ms {total:>6.2f}ms "
+                  f"{total / (wall * cores):>19.2f}x {total / budget:>15.2f}x")
+    print("(total CPU per tick over the cores' time per tick: near 1 means the run is CPU-bound. RTF 10 "
+          "leaves a tick a tenth of its period on each core: the total must stay under 1x that budget, "
+          "and the null agents' total is what the barrier costs before any autopilot runs)")
     print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'CPU world':>9} "
           f"{'agents':>8}  same digest as one per process")
     for n, real, _null, k, g, _n1, _o in rows:

@@ -46,11 +46,16 @@ def main() -> None:
         tokens = [s.liveliness().declare_token(k.participant_token(m.Phase.UAV, uav_node(u)))  # noqa: F841 (held)
                   for u in ids]
         trace = []
+        cpu0 = None
+        ticks = 0
         while True:
             t_in, b = q.get()
             if b is None:
                 break
             t_main = time.perf_counter_ns()
+            if cpu0 is None:
+                cpu0 = time.process_time()  # from the first tick: not the start-up
+            ticks += 1
             tick, _t, states = codec.unpack(m.UavStates, b)
             dones = []
             for u in ids:  # validated and answered as the real agent does (its hot-path encoder)
@@ -63,6 +68,10 @@ def main() -> None:
                 pub.put(codec.encode_fields(m.PhaseDoneBatch, [host, dones]))
             if a.trace:
                 trace.append((tick, t_in, t_main, t_put, time.perf_counter_ns()))
+    if cpu0 is not None:
+        # (the line the real agents log, which bench_lockstep.py reads)
+        print(f"null agents {a.uav_id}: {ticks} ticks; process CPU "
+              f"{(time.process_time() - cpu0) * 1e6 / max(1, ticks):.1f} us per tick", flush=True)
     if a.trace:
         np.save(a.trace, np.array(trace, dtype=np.int64).reshape(-1, 5))
 

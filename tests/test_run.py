@@ -454,3 +454,6 @@ def test_the_barrier_trace_lines_up_the_world_and_a_null_agent_process(tmp_path)
     assert len(cp) == len(bl.CRITICAL_PATH) and all(np.isfinite(cp))
     # Each step's median lies within the medians of the whole UAV phase.
     assert 0 < sum(cp) <= 2 * float(np.median(ticks[50:, 3] - ticks[50:, 1])) / 1e3
+    # Both processes' CPU per tick, from the lines they log at the end (the benchmark's CPU budget).
+    cpu = met["_cpu_ms"]
+    assert set(cpu) == {"world", "null1-3"} and all(0 < v < 50 for v in cpu.values()), cpu
