@@ -11,7 +11,8 @@ times each step of a tick's UAV phase on both sides (``mtst world
 --barrier-trace``, ``null_agent.py --trace``) and prints where the time goes.
 Each process's CPU per tick, with the real agents and with the null ones, is
 printed against the CPU that RTF 10 leaves a tick (a tenth of the period on
-each core).
+each core), and so is a floor: the null agents' total plus the agents' own
+work timed in one process without the bus (``agent_work``).
 Last, the real agents at other sync periods (``--periods``, default 40 ms),
 beside the autopilot's stability margins at each period.
 
@@ -124,6 +125,65 @@ def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
     return met
 
 
+class _Count:
+    """Stands in for a Zenoh publisher in :func:`agent_work`: the payload is built and encoded, not sent."""
+
+    def __init__(self):
+        self.puts = 0
+
+    def put(self, payload: bytes) -> None:
+        self.puts += 1
+
+
+def agent_work(sc_path: Path) -> dict:
+    """The agents' own work per tick without the bus: every agent of the scenario (autopilot, MAVLink
+    endpoint and pymavlink mission layer, as in ``mtst agent``) in this one process with the world's
+    physics, for the scenario's whole duration. Only the agents' steps are timed (thread CPU): what a
+    null agent does too (decoding its state, encoding its report) is left out, so that the null
+    agents' CPU plus this is what a real agent costs at the least, with no cold cache and no other
+    process on the cores."""
+    from services.uav_agent.agent import Agent
+    from services.world.physics import Physics
+    from shared import codec, messages as m
+    from shared.scenario import load_scenario
+
+    sc = load_scenario(sc_path)
+    physics = Physics(sc)
+    agents = [Agent(sc, i) for i in range(1, sc.uavs.count + 1)]
+    opened = []
+    try:
+        for a in agents:
+            a.open()
+            opened.append(a)
+            a.pub_status, a.pub_tx, a.pub_coop = _Count(), _Count(), None
+            a.done_out = []  # the report's fields; encoded below, inside the timed part
+        cpu = 0.0
+        top = 0.0
+        ticks = int(round(sc.timing.duration_s * 1e9)) // sc.period_ns
+        for tick in range(ticks):
+            now = tick * sc.period_ns
+            states = codec.encode_fields(m.UavStates, physics.uav_states_fields(tick, now, ()))
+            _k, _t, entries = codec.unpack(m.UavStates, states)
+            for a in agents:
+                a.states[tick] = codec.from_fields(m.UavState, entries[a.uav_id - 1])
+            t0 = time.thread_time()
+            for a in agents:
+                a._try_steps()
+            cpu += time.thread_time() - t0
+            commands = {}
+            for a in agents:
+                fields = a.done_out.pop()
+                codec.encode_fields(m.PhaseDone, fields)
+                commands[a.uav_id] = (fields[7][3], fields[7][4])
+            physics.apply_all(commands)
+            physics.step_tick()
+            top = max(top, float(physics.data.qpos[physics.qadr + 2].max()))
+    finally:
+        for a in opened:
+            a.close()
+    return {"ms_per_agent_tick": cpu * 1e3 / max(1, ticks * len(agents)), "ticks": ticks, "max_alt_m": top}
+
+
 CRITICAL_PATH = (
     ("world builds the states", "and encodes them"),
     ("to the null agent's callback", "put, Zenoh delivery, into a Python thread"),
@@ -191,6 +251,7 @@ def main() -> None:
           f"p99 {np.percentile(rtt, 99):.3f} ms; through the router (client mode): "
           f"p50 {np.percentile(rtt_client, 50):.3f} ms")
     rows = []
+    work: dict[int, dict] = {}  # UAVs -> agent_work()
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         for n in sizes:
@@ -212,6 +273,7 @@ def main() -> None:
                 if rep + 1 < a.repeat:
                     other[own].append(real_run(sc, tmp / f"real{n}_again{rep}"))
             rows.append((n, real, null, k, grouped, null1, other))
+            work[n] = agent_work(sc)
     print(f"\n{'UAVs':>4} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'uav phase':>9} {'physics':>8} "
           f"| {'null RTF':>8} {'null p50':>8} {'null p99':>8} {'barrier/RTT':>11}  end")
     for n, real, null, _k, _g, _n1, _o in rows:
@@ -260,6 +322,16 @@ def main() -> None:
     print("(total CPU per tick over the cores' time per tick: near 1 means the run is CPU-bound. RTF 10 "
           "leaves a tick a tenth of its period on each core: the total must stay under 1x that budget, "
           "and the null agents' total is what the barrier costs before any autopilot runs)")
+    print("\nThe agents' own work beyond a null agent's (autopilot, MAVLink endpoint, pymavlink mission layer), "
+          "timed in one process without the bus over the same scenario (agent_work); a floor for one "
+          "process per UAV: the null agents' total plus it:")
+    print(f"{'UAVs':>4} {'per agent':>10} {'floor':>8} {'x RTF-10 budget':>16}")
+    for n, _real, null, _k, _g, _n1, _o in rows:
+        c = null.get("_cpu_ms", {})
+        barrier = sum(v for name, v in c.items() if name.startswith(("null", "world")))
+        w = work[n]["ms_per_agent_tick"]
+        budget = null["barrier"]["sync_period_ms"] / 10.0 * cores
+        print(f"{n:>4} {w:>8.3f}ms {barrier + n * w:>6.2f}ms {(barrier + n * w) / budget:>15.2f}x")
     print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'CPU world':>9} "
           f"{'agents':>8}  same digest as one per process")
     for n, real, _null, k, g, _n1, _o in rows:

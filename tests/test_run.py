@@ -457,3 +457,14 @@ def test_the_barrier_trace_lines_up_the_world_and_a_null_agent_process(tmp_path)
     # Both processes' CPU per tick, from the lines they log at the end (the benchmark's CPU budget).
     cpu = met["_cpu_ms"]
     assert set(cpu) == {"world", "null1-3"} and all(0 < v < 50 for v in cpu.values()), cpu
+
+
+def test_the_benchmarks_agent_work_flies_the_real_agents_without_the_bus(tmp_path):
+    """bench_lockstep.agent_work times real agents (autopilot, MAVLink endpoint, pymavlink mission
+    layer) stepped with the world's physics in one process: they arm and climb, and it counts every tick."""
+    from benchmarks import bench_lockstep as bl
+
+    sc = bl.scenario(tmp_path, 2, 5.0, free_port_block(2))
+    w = bl.agent_work(sc)
+    assert w["ticks"] == 250 and w["ms_per_agent_tick"] > 0.0, w
+    assert w["max_alt_m"] > 1.0, w  # taken off within 5 s (10 m is the target)
