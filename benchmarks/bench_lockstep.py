@@ -74,6 +74,12 @@ def cpu_per_tick_ms(out: Path) -> dict[str, float]:
     return res
 
 
+def cpu_split(run: dict) -> tuple[float, list[float]]:
+    """A run's world CPU per tick [ms] and each agent process's (real ``uav*`` or null ``null*`` logs)."""
+    c = run.get("_cpu_ms", {})
+    return c.get("world", float("nan")), [v for name, v in c.items() if name.startswith(("uav", "null"))]
+
+
 def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
     r = subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
                         "--agents-per-process", str(per_process)],
@@ -125,14 +131,11 @@ def null_run(sc: Path, out: Path, n: int, one_process: bool = False) -> dict:
     return met
 
 
-class _Count:
+class _Sink:
     """Stands in for a Zenoh publisher in :func:`agent_work`: the payload is built and encoded, not sent."""
 
-    def __init__(self):
-        self.puts = 0
-
     def put(self, payload: bytes) -> None:
-        self.puts += 1
+        pass
 
 
 def agent_work(sc_path: Path) -> dict:
@@ -155,8 +158,8 @@ def agent_work(sc_path: Path) -> dict:
         for a in agents:
             a.open()
             opened.append(a)
-            a.pub_status, a.pub_tx, a.pub_coop = _Count(), _Count(), None
-            a.done_out = []  # the report's fields; encoded below, inside the timed part
+            a.pub_status, a.pub_tx, a.pub_coop = _Sink(), _Sink(), None
+            a.done_out = []  # the report's fields, encoded below (outside the timed part, as its state's decoding)
         cpu = 0.0
         top = 0.0
         ticks = int(round(sc.timing.duration_s * 1e9)) // sc.period_ns
@@ -310,9 +313,7 @@ def main() -> None:
           f"{'x tick wall / cores':>20} {'x RTF-10 budget':>16}")
     for n, real, null, _k, _g, _n1, _o in rows:
         for kind, run in (("real", real), ("null", null)):
-            c = run.get("_cpu_ms", {})
-            agents = [v for name, v in c.items() if name.startswith(("uav", "null"))]
-            world = c.get("world", float("nan"))
+            world, agents = cpu_split(run)
             total = world + sum(agents)
             wall = run["barrier"]["tick_wall_ms_p50"]
             budget = run["barrier"]["sync_period_ms"] / 10.0 * cores  # CPU per tick that RTF 10 leaves
@@ -327,8 +328,8 @@ def main() -> None:
           "process per UAV: the null agents' total plus it:")
     print(f"{'UAVs':>4} {'per agent':>10} {'floor':>8} {'x RTF-10 budget':>16}")
     for n, _real, null, _k, _g, _n1, _o in rows:
-        c = null.get("_cpu_ms", {})
-        barrier = sum(v for name, v in c.items() if name.startswith(("null", "world")))
+        world, agents = cpu_split(null)
+        barrier = world + sum(agents)
         w = work[n]["ms_per_agent_tick"]
         budget = null["barrier"]["sync_period_ms"] / 10.0 * cores
         print(f"{n:>4} {w:>8.3f}ms {barrier + n * w:>6.2f}ms {(barrier + n * w) / budget:>15.2f}x")
@@ -336,10 +337,9 @@ def main() -> None:
           f"{'agents':>8}  same digest as one per process")
     for n, real, _null, k, g, _n1, _o in rows:
         b = g["barrier"]
-        c = g.get("_cpu_ms", {})
-        agents = sum(v for name, v in c.items() if name.startswith("uav"))
+        world, agents = cpu_split(g)
         print(f"{n:>4} {k:>11} {g['rtf']:>7.2f} {b['tick_wall_ms_p50']:>8.2f}ms {b['tick_wall_ms_p99']:>8.2f}ms "
-              f"{c.get('world', float('nan')):>7.2f}ms {agents:>6.2f}ms  {g['state_digest'] == real['state_digest']}")
+              f"{world:>7.2f}ms {sum(agents):>6.2f}ms  {g['state_digest'] == real['state_digest']}")
     if periods:
         print_periods(rows, a.repeat)
 
