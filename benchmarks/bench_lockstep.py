@@ -80,6 +80,11 @@ def cpu_split(run: dict) -> tuple[float, list[float]]:
     return c.get("world", float("nan")), [v for name, v in c.items() if name.startswith(("uav", "null"))]
 
 
+def rtf10_budget_ms(run: dict, cores: int) -> float:
+    """The CPU per tick [ms] that RTF 10 leaves a run: a tenth of its sync period on each core."""
+    return run["barrier"]["sync_period_ms"] / 10.0 * cores
+
+
 def real_run(sc: Path, out: Path, per_process: int = 1) -> dict:
     r = subprocess.run([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
                         "--agents-per-process", str(per_process)],
@@ -316,7 +321,7 @@ def main() -> None:
             world, agents = cpu_split(run)
             total = world + sum(agents)
             wall = run["barrier"]["tick_wall_ms_p50"]
-            budget = run["barrier"]["sync_period_ms"] / 10.0 * cores  # CPU per tick that RTF 10 leaves
+            budget = rtf10_budget_ms(run, cores)
             mean = sum(agents) / len(agents) if agents else float("nan")
             print(f"{n:>4} {kind:>6} {world:>6.2f}ms {mean:>8.2f}ms {sum(agents):>6.2f}ms {total:>6.2f}ms "
                   f"{total / (wall * cores):>19.2f}x {total / budget:>15.2f}x")
@@ -331,7 +336,7 @@ def main() -> None:
         world, agents = cpu_split(null)
         barrier = world + sum(agents)
         w = work[n]["ms_per_agent_tick"]
-        budget = null["barrier"]["sync_period_ms"] / 10.0 * cores
+        budget = rtf10_budget_ms(null, cores)
         print(f"{n:>4} {w:>8.3f}ms {barrier + n * w:>6.2f}ms {(barrier + n * w) / budget:>15.2f}x")
     print(f"\n{'UAVs':>4} {'per process':>11} {'RTF':>7} {'tick p50':>9} {'tick p99':>9} {'CPU world':>9} "
           f"{'agents':>8}  same digest as one per process")

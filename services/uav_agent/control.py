@@ -170,7 +170,6 @@ def rate_loop_margins(period_s: float = 0.02, tau_s: float = 0.025, gains: "Gain
             "crossover_rad_s": float(w[i]), "phase_margin_deg": pm, "gain_margin_db": gm}
 
 
-
 def rate_loop_worst_margins(period_s: float, taus_s=(0.025, 0.035), effectiveness=(0.7, 1.0, 1.3)) -> dict[str, float]:
     """The worst of :func:`rate_loop_margins` at ``period_s`` over the motor lags ``taus_s`` and the
     rotor effectiveness factors ``effectiveness``: the smallest margins and damping, the largest pole radius."""
@@ -178,6 +177,7 @@ def rate_loop_worst_margins(period_s: float, taus_s=(0.025, 0.035), effectivenes
     worst = {k: min(r[k] for r in runs) for k in ("phase_margin_deg", "gain_margin_db", "min_damping")}
     worst["max_pole_radius"] = max(r["max_pole_radius"] for r in runs)
     return worst
+
 
 JERK_M_S3 = 10.0  # jerk limit of the trajectory shaping (ArduCopter's PSC_JERK_XY is 5)
 
