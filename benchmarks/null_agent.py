@@ -5,6 +5,11 @@ apart from the autopilot's and the mission layer's compute. ``--uav-id 1-9``
 carries several null agents in one process: one Zenoh session, one
 PhaseDoneBatch per tick (as ``mtst run --agents-per-process`` does), which
 leaves the barrier's own cost without nine processes sharing the cores.
+
+``--stall-tick K --stall-s S`` makes it spend S s of CPU on tick K before it
+answers (a participant that is slow but alive, as a tracker rendering on a
+loaded machine): it sends progress heartbeats as every service does, so the
+barrier waits for it however long ``barrier.deadline_s`` is.
 """
 
 import argparse
@@ -15,6 +20,7 @@ import numpy as np
 
 from shared import codec, messages as m
 from shared.bus import bus_settings, open_session
+from shared.heartbeat import declare_heartbeat
 from shared.keys import Keys, uav_node
 from services.uav_agent.agent import done_fields
 
@@ -34,6 +40,8 @@ def main() -> None:
     ap.add_argument("--mode", default="peer")
     ap.add_argument("--trace", default=None, metavar="FILE.npy",
                     help="per tick: states received (callback), taken by the main thread, reply about to be put, put")
+    ap.add_argument("--stall-tick", type=int, default=None, help="spend --stall-s of CPU on this tick")
+    ap.add_argument("--stall-s", type=float, default=0.0)
     a = ap.parse_args()
     ids = parse_ids(a.uav_id)
     k = Keys(a.run_id)
@@ -43,13 +51,14 @@ def main() -> None:
         s.declare_subscriber(k.uav_states(), lambda smp: q.put((time.perf_counter_ns(), smp.payload.to_bytes())))
         s.declare_subscriber(k.run_end(), lambda smp: q.put((0, None)))
         pub = s.declare_publisher(k.phase_done(uav_node(ids[0])) if len(ids) == 1 else k.phase_done_batch(host))
+        hb = declare_heartbeat(s, k, host, [uav_node(u) for u in ids])
         tokens = [s.liveliness().declare_token(k.participant_token(m.Phase.UAV, uav_node(u)))  # noqa: F841 (held)
                   for u in ids]
         trace = []
         cpu0 = None
         ticks = 0
         while True:
-            t_in, b = q.get()
+            t_in, b = hb.get(q)
             if b is None:
                 break
             t_main = time.perf_counter_ns()
@@ -57,6 +66,11 @@ def main() -> None:
                 cpu0 = time.process_time()  # from the first tick: not the start-up
             ticks += 1
             tick, _t, states = codec.unpack(m.UavStates, b)
+            if tick == a.stall_tick:
+                t_end = time.monotonic() + a.stall_s
+                x = np.zeros(1000)
+                while time.monotonic() < t_end:  # busy, without telling the heartbeat: it sees the CPU
+                    x = np.sin(x + 1.0)
             dones = []
             for u in ids:  # validated and answered as the real agent does (its hot-path encoder)
                 st = codec.from_fields(m.UavState, states[u - 1])
@@ -68,6 +82,7 @@ def main() -> None:
                 pub.put(codec.encode_fields(m.PhaseDoneBatch, [host, dones]))
             if a.trace:
                 trace.append((tick, t_in, t_main, t_put, time.perf_counter_ns()))
+        hb.close()
     if cpu0 is not None:
         # (the line the real agents log, which bench_lockstep.py reads)
         print(f"null agents {a.uav_id}: {ticks} ticks; process CPU "

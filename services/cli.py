@@ -36,6 +36,16 @@ def _parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _deadline(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected seconds, e.g. 30") from None
+    if not (v > 0 and v < 1e9):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive, finite number of seconds")
+    return v
+
+
 def _parse_ids(text: str) -> list[int]:
     ids: list[int] = []
     for part in text.split(","):
@@ -54,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="start a whole run")
     r.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))
-    r.add_argument("--out", default=None, help="results folder (default runs/<scenario>-<seed>)")
+    r.add_argument("--out", default=None,
+                   help="results folder (default: a new folder runs/<scenario>-<date>-<time> for each run)")
     r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     r.add_argument("--rerun", default="none", metavar="spawn|connect[=URL]|none",
                    help="live view: spawn a viewer, connect to one, or none (run.rrd is always written)")
@@ -64,16 +75,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--only", default=None,
                    help="start only these services (comma-separated): router, world, netem, gcs, trackers, agents")
     r.add_argument("--uav-ids", type=_parse_ids, default=None, help="agents to start, e.g. 5-9")
-    r.add_argument("--agents-per-process", type=int, default=1, metavar="K",
-                   help="fly K UAVs per agent process (default 1: one process per UAV; more is faster on few cores)")
+    r.add_argument("--deadline", type=_deadline, default=None, metavar="S",
+                   help="lose a participant the barrier waits on after S s of wall time without a heartbeat "
+                        "(a stopped or hung process; overrides barrier.deadline_s; a slow one is never lost)")
+    r.add_argument("--agents-per-process", type=int, default=0, metavar="K",
+                   help="fly K UAVs per agent process (default 0: the fastest layout for this machine's cores; "
+                        "1 is one process per UAV); the run is the same whatever the layout")
     r.add_argument("--mavlink-out", action="append", type=_parse_host_port, default=[], metavar="udp:HOST:PORT",
                    help="every UAV also streams its telemetry here (e.g. QGroundControl on udp:127.0.0.1:14550)")
     r.add_argument("--mavlink-signing-key-file", default=None, metavar="PATH",
                    help="MAVLink 2 signing on every UAV's public port (see `mtst agent --help`)")
     r.add_argument("--trackers-per-process", type=int, default=0, metavar="K",
-                   help="onboard trackers per tracker process (default 0: split over two processes)")
+                   help="onboard trackers per tracker process (default 0: the fastest layout for this machine's "
+                        "cores)")
     r.add_argument("--run-id", default=None)
-    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
 
     ro = sub.add_parser("router", help="a Zenoh router")
     ro.add_argument("--listen", action="append", metavar="ENDPOINT", default=None)
@@ -85,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", default=None)
     w.add_argument("--seed", type=int, default=None)
     w.add_argument("--rerun", default="none")
+    w.add_argument("--deadline", type=_deadline, default=None, metavar="S",
+                   help="override barrier.deadline_s (wall time without a heartbeat before a participant is lost)")
     w.add_argument("--barrier-trace", default=None, metavar="FILE.npz",
                    help="write each tick's barrier timestamps there (benchmarks/bench_lockstep.py reads them)")
     add_bus_arguments(w)
@@ -178,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             from services.world.server import serve
 
             sc = load(args.scenario, args.seed)
+            if args.deadline is not None:
+                sc = sc.model_copy(update={"barrier": sc.barrier.model_copy(update={"deadline_s": args.deadline})})
             mode, url = _rerun_args(args.rerun)
             return serve(sc, run_id_from_args(args), settings_from_args(args),
                          Path(args.out) if args.out else None, mode, url, args.scenario,

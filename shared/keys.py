@@ -82,6 +82,10 @@ class Keys:
         """Where a process carrying several participants sends their reports together (PhaseDoneBatch)."""
         return f"{self.prefix}/barrier/done_batch/{host if host == '*' else _check(host, 'host')}"
 
+    def heartbeat(self, host: str = "*") -> str:
+        """A participant process's progress heartbeat (Heartbeat), for the barrier's liveness check."""
+        return f"{self.prefix}/barrier/heartbeat/{host if host == '*' else _check(host, 'host')}"
+
     def parse_participant_token(self, key: str) -> tuple[m.Phase, str]:
         head = f"{self.prefix}/barrier/participant/"
         if not key.startswith(head):
@@ -113,6 +117,7 @@ KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "uav/*/tracker": m.TrackerReport,
     "uav/*/coop": m.CoopEvent,
     "barrier/done/*": m.PhaseDone,
+    "barrier/heartbeat/*": m.Heartbeat,
     "net/tx/*": m.NetPacket,
     "net/rx/*": m.NetBundle,
 }

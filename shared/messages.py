@@ -249,8 +249,31 @@ class Progress(Message):
     tick: int = Field(ge=0, description="Current tick [count]")
     sim_time_ns: int = SimTime
     rtf: float = Field(description="Real-time factor so far (sim seconds per wall second)")
-    phase: str = Field(description="Phase the barrier is waiting on, or 'starting'")
+    phase: str = Field(description="Phase the barrier is waiting on, 'starting', or 'results: <step>' "
+                                   "while the world writes its results after the run")
     participants: tuple[str, ...] = Field(description="Registered participants")
+    waiting_on: tuple[str, ...] = Field(default=(), description="Participants whose report the barrier has "
+                                                                "waited on for over a second (slow or stuck)")
+    waiting_s: float = Field(default=0.0, ge=0, description="Wall time the barrier has waited on them [s]")
+    lost: tuple[str, ...] = Field(default=(), description="Participants dropped from the run so far")
+
+
+class Heartbeat(Message):
+    """A participant process's sign of life, once a second, outside simulated time.
+
+    The barrier loses a participant whose liveliness token goes (the process died) or
+    that sends no heartbeat for ``barrier.deadline_s`` of wall time (the process is
+    stopped or hung); a slow participant keeps beating and is waited for. ``busy``:
+    the process's main loop advanced or its main thread used CPU since the last
+    heartbeat; otherwise it sat waiting for input (alive, but not working on a tick).
+    """
+
+    SCHEMA_ID: ClassVar[int] = 20
+    host: str = Field(max_length=200, description="The sending process, e.g. 'uav3' or 'agents-1_2_3' (for messages)")
+    participants: tuple[str, ...] = Field(max_length=1000, description="Participant names this process carries, "
+                                                                        "as in their liveliness tokens")
+    busy: bool = Field(description="Main loop advanced or main thread used CPU since the previous heartbeat")
+    beat: int = Field(ge=0, description="Heartbeats sent by this process so far [count]")
 
 
 class StopRequest(Message):

@@ -32,6 +32,7 @@ import zenoh
 
 from shared import codec, geometry, messages as m
 from shared.bus import BusSettings, open_session
+from shared.heartbeat import declare_heartbeat
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
@@ -570,11 +571,12 @@ class GcsService:
             ]
             pub_tx = session.declare_publisher(k.net_tx(NODE))
             pub_done = session.declare_publisher(k.phase_done(NODE))
+            hb = declare_heartbeat(session, k, NODE, [NODE])
             token = session.liveliness().declare_token(k.participant_token(m.Phase.UAV, NODE))
             code = 0
             try:
                 while True:
-                    ev = self.events.get()
+                    ev = hb.get(self.events)
                     tag = ev[0]
                     if tag == "tick":
                         self.ticks[ev[1].tick] = ev[1]
@@ -595,6 +597,7 @@ class GcsService:
                             break
                         self.step(self.ticks.pop(t), pub_tx, pub_done)
             finally:
+                hb.close()
                 token.undeclare()
                 for s in subs:
                     s.undeclare()

@@ -28,6 +28,7 @@ from shared import codec, messages as m
 from shared.bus import ENV_RUN_ID, bus_settings, open_session
 from shared.keys import Keys
 from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
+from services.launcher.progress import FleetView, ProgressDisplay
 
 log = logging.getLogger("mtst.launcher")
 
@@ -41,6 +42,35 @@ WORLD_STOP_GRACE_S = 30.0
 WORLD_RESULTS_GRACE_S = 900.0
 CHILD_STOP_GRACE_S = 10.0
 _PR_SET_PDEATHSIG = 1
+
+
+EXIT_INTERRUPTED = 130  # as a shell reports a command ended by Ctrl-C
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask, which taskset and containers narrow)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def default_layout(n_uavs: int, n_tracked: int, cores: int) -> tuple[int, int]:
+    """(agents per process, trackers per process) for ``cores`` cores: one agent process and one
+    tracker process per core, so each kind keeps every core busy and the world takes one barrier
+    delivery per process instead of one per UAV. The run is the same whatever the layout."""
+    cores = max(1, cores)
+    return max(1, -(-n_uavs // cores)), max(1, -(-n_tracked // cores)) if n_tracked else 1
+
+
+def default_out_dir(sc: Scenario, root: Path = Path("runs")) -> Path:
+    """A new folder ``root/<scenario>-<YYYYmmdd-HHMMSS>`` (``-2``, ``-3`` ... if taken): one per run."""
+    stem = f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out, n = root / stem, 1
+    while out.exists():
+        n += 1
+        out = root / f"{stem}-{n}"
+    return out
 
 
 def _child_setup() -> None:  # runs in the child between fork and exec
@@ -93,7 +123,8 @@ class Child:
 class Launcher:
     def __init__(self, sc: Scenario, scenario_path: str, out: Path, run_id: str, services: set[str],
                  uav_ids: list[int], connect: list[str], router_port: int, rerun: str, quiet: bool,
-                 seed_override: int | None, agents_per_process: int = 1, trackers_per_process: int = 0):
+                 seed_override: int | None, agents_per_process: int = 1, trackers_per_process: int = 0,
+                 deadline_s: float | None = None):
         self.sc = sc
         self.scenario_path = scenario_path
         self.out = out
@@ -107,6 +138,10 @@ class Launcher:
         self.seed_override = seed_override
         self.agents_per_process = agents_per_process
         self.trackers_per_process = trackers_per_process
+        self.deadline_s = deadline_s
+        self.interrupted = False
+        self.view = FleetView(name=sc.name, bound_s=sc.timing.duration_s, n_uavs=len(uav_ids))
+        self.display = ProgressDisplay()
         self.mavlink_out: list[tuple[str, int]] = []
         self.mavlink_signing_key_file: str | None = None
         self.children: list[Child] = []
@@ -166,8 +201,9 @@ class Launcher:
         if not self.connect:
             raise ScenarioError("no router: start one (default) or give --connect ENDPOINT")
         if "world" in self.services:
+            deadline = ["--deadline", repr(self.deadline_s)] if self.deadline_s is not None else []
             self._spawn("world", ["world", self.scenario_path, "--out", str(self.out), "--rerun", self.rerun,
-                                  *self._seed_args(), *self._bus_args()])
+                                  *deadline, *self._seed_args(), *self._bus_args()])
         if "netem" in self.services and self.sc.network.emulated:
             # The world spawns the viewer; netem streams its links into the same recording.
             rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
@@ -179,8 +215,8 @@ class Launcher:
                                 *self._bus_args()])
         tracked = [u for u in self.sc.tracking.tracked(self.sc.uavs.count) if u in self.uav_ids]
         if "trackers" in self.services and tracked:
-            # Rendering is the heavy part: one tracker process per core (two here) by default.
-            k = self.trackers_per_process or max(1, -(-len(tracked) // 2))
+            # Rendering is the heavy part: one tracker process per core by default (launch()).
+            k = self.trackers_per_process or default_layout(0, len(tracked), usable_cores())[1]
             rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
                 self.rerun.partition("=")[2]
             for group in (tracked[j:j + k] for j in range(0, len(tracked), k)):
@@ -214,8 +250,23 @@ class Launcher:
             except codec.DecodeError as exc:
                 log.error("bad run/end message: %s", exc)
 
+        def on_status(sample):
+            try:
+                st = codec.decode(m.AgentStatus, sample.payload.to_bytes())
+            except codec.DecodeError:
+                return  # the world counts malformed statuses; the display only shows good ones
+            self.view.uavs[st.uav_id] = (st.mode, st.mission_phase)
+
         self._subs = [session.declare_subscriber(keys.run_progress(), on_progress),
-                      session.declare_subscriber(keys.run_end(), on_end)]
+                      session.declare_subscriber(keys.run_end(), on_end),
+                      session.declare_subscriber(keys.uav_status(), on_status)]
+
+    def _show(self) -> None:
+        p, v = self.progress, self.view
+        if p is not None:
+            v.sim_s, v.rtf, v.phase = p.sim_time_ns / 1e9, p.rtf, p.phase
+            v.participants, v.waiting_on, v.waiting_s, v.lost = len(p.participants), p.waiting_on, p.waiting_s, p.lost
+        self.display.show(v)
 
     def _open_with_retry(self, bus):
         """A router on another host may come up after us: retry for ROUTER_READY_TIMEOUT_S."""
@@ -238,9 +289,9 @@ class Launcher:
             stop_msg: m.StopRequest | None = None
             end_seen_at: float | None = None  # when the world's run/end arrived after a stop request
             last_stop = 0.0
-            last_line = 0.0
             while True:
                 if self.stop.is_set() and stop_sent_at is None:
+                    self.interrupted = True
                     stop_sent_at = last_stop = time.monotonic()
                     stop_msg = m.StopRequest(reason=m.EndReason.INTERRUPTED,
                                              detail="launcher interrupted (Ctrl-C or SIGTERM)")
@@ -248,7 +299,7 @@ class Launcher:
                     if world is None:
                         break
                     if not self.quiet:
-                        print("\nstopping: asked the world to end the run", flush=True)
+                        self.display.message("stopping: asked the world to end the run and write its results")
                 if world is not None and world.proc.poll() is not None:
                     break
                 starting = self.progress is None or self.progress.phase == "starting"
@@ -280,20 +331,17 @@ class Launcher:
                         if end_seen_at is None:
                             end_seen_at = time.monotonic()
                             if not self.quiet:
-                                print("\nthe world ended the run; waiting while it writes its results", flush=True)
+                                self.display.message("the world ended the run; waiting while it writes its results")
                         elif time.monotonic() - end_seen_at > WORLD_RESULTS_GRACE_S:
                             log.error("world did not finish writing its results within %g s of the run's end",
                                       WORLD_RESULTS_GRACE_S)
                             break
-                now = time.monotonic()
-                if not self.quiet and self.progress is not None and now - last_line > 1.0:
-                    last_line = now
-                    p = self.progress
-                    print(f"\r[sim {p.sim_time_ns / 1e9:8.2f} s | RTF {p.rtf:6.2f} | {p.phase} | "
-                          f"{len(p.participants)} participants]", end="", flush=True)
+                if not self.quiet:
+                    self._show()
                 time.sleep(0.1)
         if not self.quiet:
-            print(flush=True)
+            self._show()
+            self.display.close()
         self.shutdown()
         return self.finish(world)
 
@@ -330,7 +378,7 @@ class Launcher:
                 "scenario": self.sc.name, "seed": self.sc.seed, "uavs": self.sc.uavs.count,
                 "end_reason": reason, "end_detail": detail, "exit_codes": codes}, indent=2))
             print(f"mtst: {detail}", file=sys.stderr)
-            return 1
+            return EXIT_INTERRUPTED if self.interrupted else 1
         met = json.loads(metrics_path.read_text())
         met["exit_codes"] = codes
         net = self.out / "network.json"
@@ -356,6 +404,9 @@ class Launcher:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
                   f"  sim {met.get('sim_time_s', 0):.2f} s in {met.get('wall_time_s', 0):.2f} s "
                   f"(RTF {met.get('rtf', 0):.2f}); results in {self.out}", flush=True)
+        if self.interrupted:
+            print(f"mtst: interrupted; the results so far are in {self.out}", file=sys.stderr, flush=True)
+            return EXIT_INTERRUPTED
         return 0 if met.get("end_reason") in ("completed", "time_limit") else 1
 
 
@@ -404,23 +455,37 @@ def launch(args) -> int:
         raise ScenarioError("--only router: use `mtst router --listen tcp/0.0.0.0:7447` for a router alone")
     if args.connect and "router" in services and not args.only:
         services.discard("router")
-    if args.agents_per_process < 1:
-        raise ScenarioError(f"--agents-per-process {args.agents_per_process}: must be at least 1")
+    if args.agents_per_process < 0 or args.trackers_per_process < 0:
+        raise ScenarioError("--agents-per-process and --trackers-per-process: must be at least 1 (0: automatic)")
     uav_ids = args.uav_ids or list(range(1, sc.uavs.count + 1))
     bad = [i for i in uav_ids if not 1 <= i <= sc.uavs.count]
     if bad:
         raise ScenarioError(f"--uav-ids {bad} outside 1..{sc.uavs.count} (uavs.count)")
-    out = Path(args.out or f"runs/{sc.name}-{sc.seed}")
+    cores = usable_cores()
+    tracked = [u for u in sc.tracking.tracked(sc.uavs.count) if u in uav_ids]
+    auto_agents, auto_trackers = default_layout(len(uav_ids), len(tracked), cores)
+    agents_per_process = args.agents_per_process or auto_agents
+    trackers_per_process = args.trackers_per_process or auto_trackers
+    out = Path(args.out) if args.out else default_out_dir(sc)
     try:
+        earlier = (out / "metrics.json").exists()
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").unlink(missing_ok=True)
     except OSError as exc:
         raise ScenarioError(f"--out {out}: {exc.strerror}") from None
+    if earlier and not args.quiet:
+        print(f"mtst: {out} holds an earlier run; its results are replaced by this run's", flush=True)
     preflight(sc, uav_ids if "agents" in services else [], args.router_port if "router" in services else None)
     run_id = args.run_id or os.environ.get(ENV_RUN_ID) or f"{sc.name}-{sc.seed}-{uuid.uuid4().hex[:8]}"
     launcher = Launcher(sc, os.path.abspath(args.scenario), out.resolve(), run_id, services, uav_ids,
                         args.connect or [], args.router_port, args.rerun, args.quiet, args.seed,
-                        args.agents_per_process, args.trackers_per_process)
+                        agents_per_process, trackers_per_process, args.deadline)
+    if not args.quiet:
+        n_agents = -(-len(uav_ids) // agents_per_process) if "agents" in services else 0
+        n_trackers = -(-len(tracked) // trackers_per_process) if "trackers" in services else 0
+        print(f"mtst: {sc.name}, {len(uav_ids)} UAVs in {n_agents} agent process(es)"
+              + (f", {len(tracked)} cameras in {n_trackers} tracker process(es)" if n_trackers else "")
+              + f" ({cores} cores); results in {out}", flush=True)
     launcher.mavlink_out = list(args.mavlink_out)
     if args.mavlink_signing_key_file:
         from services.uav_agent.mavlink_endpoint import load_signing_key

@@ -33,6 +33,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
+from shared.heartbeat import declare_heartbeat
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, NetworkBackend, Scenario
@@ -210,10 +211,11 @@ class NetemService:
             ]
             pub_done = session.declare_publisher(k.phase_done(PARTICIPANT))
             pubs: dict = {}
+            hb = declare_heartbeat(session, k, PARTICIPANT, [PARTICIPANT])
             token = session.liveliness().declare_token(k.participant_token(m.Phase.NETWORK, PARTICIPANT))
             try:
                 while True:
-                    ev = self.events.get()
+                    ev = hb.get(self.events)
                     tag = ev[0]
                     if tag == "tx":
                         p = ev[1]
@@ -236,6 +238,7 @@ class NetemService:
                         for old in [x for x in self.positions if x < t]:
                             self.positions.pop(old)
             finally:
+                hb.close()
                 token.undeclare()
                 for s in subs:
                     s.undeclare()

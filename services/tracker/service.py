@@ -43,6 +43,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
+from shared.heartbeat import ProgressHeartbeat, declare_heartbeat
 from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario, Target
@@ -261,6 +262,7 @@ class TrackerService:
         self.out_dir = out_dir
         self.uav_ids = sorted(uav_ids)
         self.host_name = "trackers-" + "_".join(str(u) for u in self.uav_ids)
+        self.hb = ProgressHeartbeat(lambda _busy: None)  # replaced by a beating one in run()
         detector = make_detector(sc)
         self.onboard = {u: OnboardTracker(sc, u, detector) for u in self.uav_ids}
         self.renderer = SceneRenderer(sc)
@@ -318,6 +320,7 @@ class TrackerService:
             gt = self.renderer.gt_box(uid, 1) if self.n_targets and image is not None else None
             true_xy = tuple(truths[0].position_m) if truths else None
             ob.frame(now, s, image, gt, true_xy, self.viz)
+            self.hb.advance()
         dones = []
         for uid in self.uav_ids:
             pubs[uid].put(codec.encode(self.onboard[uid].report(tick, now)))
@@ -344,11 +347,12 @@ class TrackerService:
                     pub_done = session.declare_publisher(k.phase_done(participant(self.uav_ids[0])))
                 else:  # one PhaseDoneBatch for all the UAVs this process serves
                     pub_done = session.declare_publisher(k.phase_done_batch(self.host_name))
+                self.hb = declare_heartbeat(session, k, self.host_name, [participant(u) for u in self.uav_ids])
                 tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, participant(u)))
                           for u in self.uav_ids]
                 try:
                     while True:
-                        ev = self.events.get()
+                        ev = self.hb.get(self.events)
                         tag = ev[0]
                         if tag == "states":
                             self.states[ev[1].tick] = ev[1]
@@ -370,6 +374,7 @@ class TrackerService:
                                 break
                             self.step(t, pubs, pub_done)
                 finally:
+                    self.hb.close()
                     for tok in tokens:
                         tok.undeclare()
                     for s in subs:

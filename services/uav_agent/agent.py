@@ -29,6 +29,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
+from shared.heartbeat import ProgressHeartbeat, declare_heartbeat
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
@@ -406,6 +407,7 @@ class AgentHost:
         # Several agents: their PhaseDone reports of a pass go out as one PhaseDoneBatch (one
         # delivery to the world per process, not per UAV); one agent keeps the plain PhaseDone.
         self.host_name = "agents-" + "_".join(str(u) for u in self.agents)
+        self.hb = ProgressHeartbeat(lambda _busy: None)  # replaced by a beating one in run()
         self.batch: list | None = [] if len(self.agents) > 1 else None
         for a in self.agents.values():
             a.done_out = self.batch
@@ -477,12 +479,16 @@ class AgentHost:
                     a.attach(session, k)
                 if self.batch is not None:
                     self.pub_batch = session.declare_publisher(k.phase_done_batch(self.host_name))
+                self.hb = declare_heartbeat(session, k, self.host_name if self.batch is not None else
+                                            next(iter(self.agents.values())).node,
+                                            [a.node for a in self.agents.values()])
                 # Registered last: the world may start the moment it sees the tokens.
                 tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, a.node))
                           for a in self.agents.values()]
                 try:
                     return self._loop()
                 finally:
+                    self.hb.close()
                     for t in tokens:
                         t.undeclare()
                     for s in subs:
@@ -494,7 +500,7 @@ class AgentHost:
     def _loop(self) -> int:
         names = ",".join(str(u) for u in self.agents)
         while True:
-            ev = self.events.get()
+            ev = self.hb.get(self.events)
             tag = ev[0]
             if tag == "states":
                 if self.cpu0 is None:

@@ -12,10 +12,15 @@ One sync period k:
      with none registered the world itself hands each packet over unchanged at
      the start of tick k+1 (the pass-through used until netem exists).
 
-Participants register with liveliness tokens. A token that disappears, or a
-report later than ``barrier.deadline_s`` of wall time, names the participant;
-the scenario decides whether the run ends or goes on without it (its UAV is
-then marked lost and falls).
+Participants register with liveliness tokens. The barrier waits for a slow
+participant as long as it takes: a participant is lost only when its token
+disappears (the process died), or when the barrier waits on it and it sends no
+progress heartbeat (:mod:`shared.heartbeat`) for ``barrier.deadline_s`` of wall
+time (the process is stopped or hung); a phase on which no participant made
+progress for that long (every process alive but waiting for input) loses the
+participants it waits on too. Each loss is named; the scenario decides whether
+the run ends or goes on without the participant (its UAV is then marked lost
+and falls).
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ from services.world.physics import Physics
 log = logging.getLogger("mtst.world")
 
 GCS_NODE = "gcs"
+# The barrier checks the liveness of the participants it waits on this often [s of wall time].
+LIVENESS_CHECK_S = 0.5
 
 
 def _versions() -> dict[str, str]:
@@ -151,6 +158,11 @@ class WorldServer:
         self.cpu0 = 0.0
         self.wall_end = 0.0
         self.trace: BarrierTrace | None = None
+        # Liveness (wall clock, never in a simulated path): when each participant was last heard
+        # from (registration, report or heartbeat), and when any participant last made progress.
+        self.heard: dict[str, float] = {}
+        self.progress_at = 0.0
+        self.pub_progress = None
 
     # ----- bus callbacks (zenoh threads) -----
     # Phase reports and packets go straight into the barrier (under the lock) and
@@ -179,6 +191,7 @@ class WorldServer:
                 return
             if self.trace is not None and tag == "done":
                 self.trace.reports.append((msg.tick, t_in, time.perf_counter_ns()))
+            self.progress_at = self.heard[msg.participant if tag == "done" else msg.src] = time.monotonic()
             with self.lock:
                 if tag == "done":
                     self.barrier.report(msg)
@@ -195,6 +208,9 @@ class WorldServer:
             return
         if self.trace is not None:
             self.trace.reports.append((batch.reports[0].tick, t_in, time.perf_counter_ns()))
+        self.progress_at = now = time.monotonic()
+        for done in batch.reports:
+            self.heard[done.participant] = now
         with self.lock:
             for done in batch.reports:
                 self.barrier.report(done)
@@ -209,6 +225,16 @@ class WorldServer:
     def _post(self, ev: tuple) -> None:
         self.events.put(ev)
         self.wake.set()
+
+    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
+        hb = self._decode(m.Heartbeat, sample)
+        if hb is None:
+            return
+        now = time.monotonic()
+        for name in hb.participants:
+            self.heard[name] = now
+        if hb.busy:
+            self.progress_at = now
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:
@@ -229,6 +255,7 @@ class WorldServer:
                 return
             with self.lock:
                 self.barrier.register(phase, name)
+            self.heard[name] = time.monotonic()
             log.info("participant %s registered for the %s phase", name, phase.value)
         elif tag == "leave":
             _, _phase, name = ev
@@ -283,7 +310,12 @@ class WorldServer:
             return self.barrier.missing(phase, self.uav_of)
 
     def _wait_phase(self, phase: m.Phase) -> None:
-        deadline = time.monotonic() + self.sc.barrier.deadline_s
+        """Until every registered participant of ``phase`` has reported, or a stop request.
+
+        Waits as long as the participants it waits on show signs of life (see the module
+        docstring); checks liveness twice a second once the phase has taken half a second.
+        """
+        start = time.monotonic()
         with self.lock:
             self._waiting = phase
         try:
@@ -295,18 +327,32 @@ class WorldServer:
                 with self.lock:
                     if self.barrier.complete(phase, self.uav_of):
                         return
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    for name in self._missing(phase):
-                        self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
-                                   f"participant {name} missed the {phase.value}-phase deadline of tick "
-                                   f"{self.tick} ({self.sc.barrier.deadline_s:g} s of wall time)")
-                    deadline = time.monotonic() + self.sc.barrier.deadline_s
-                    continue
-                self.wake.wait(left)
+                now = time.monotonic()
+                if now - start >= LIVENESS_CHECK_S:
+                    self._check_liveness(phase, start, now)
+                    self._publish_progress(self.pub_progress, "running", waited_since=start)
+                self.wake.wait(LIVENESS_CHECK_S)
         finally:
             with self.lock:
                 self._waiting = None
+
+    def _check_liveness(self, phase: m.Phase, start: float, now: float) -> None:
+        """Lose the participants ``phase`` waits on that are silent, or all of them if none progresses."""
+        d = self.sc.barrier.deadline_s
+        missing = self._missing(phase)
+        silent = [n for n in missing if now - max(start, self.heard.get(n, start)) > d]
+        for name in silent:
+            quiet = now - max(start, self.heard.get(name, start))
+            self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
+                       f"participant {name} sent no heartbeat for {quiet:.1f} s while the {phase.value} phase of "
+                       f"tick {self.tick} waited on it (barrier.deadline_s = {d:g} s): stopped or hung")
+        if silent or now - max(start, self.progress_at) <= d:
+            return
+        for name in self._missing(phase):
+            self._lose(name, m.EndReason.PARTICIPANT_TIMEOUT,
+                       f"participant {name} has not reported the {phase.value} phase of tick {self.tick}, and no "
+                       f"participant made progress for {d:g} s (barrier.deadline_s): every process is alive but "
+                       "waiting for input")
 
     def _wait_startup(self) -> None:
         deadline = time.monotonic() + self.sc.barrier.startup_timeout_s
@@ -359,12 +405,13 @@ class WorldServer:
                 session.declare_subscriber(k.coop_event(), self._on(m.CoopEvent, "coop")),
                 session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
                 session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
+                session.declare_subscriber(k.heartbeat(), self._on_heartbeat),
             ]
             pub_clock = session.declare_publisher(k.clock(m.Phase.UAV))
             self.pub_net_clock = session.declare_publisher(k.clock(m.Phase.NETWORK))
             pub_state = session.declare_publisher(k.uav_states())
             pub_truth = {j: session.declare_publisher(k.target_truth(j)) for j in range(1, len(sc.targets) + 1)}
-            pub_progress = session.declare_publisher(k.run_progress())
+            pub_progress = self.pub_progress = session.declare_publisher(k.run_progress())
             pub_rx: dict[str, zenoh.Publisher] = {}
             try:
                 self._publish_progress(pub_progress, "starting", force=True)
@@ -487,16 +534,24 @@ class WorldServer:
     _last_progress = 0.0
     _swaps_logged = 0
 
-    def _publish_progress(self, pub, phase: str, force: bool = False) -> None:
+    def _publish_progress(self, pub, phase: str, force: bool = False, waited_since: float | None = None) -> None:
+        """At most twice a second (``force``: now); ``waited_since``: the barrier waits since then."""
         now = time.monotonic()
-        if not force and now - self._last_progress < 0.5:
+        if pub is None or (not force and now - self._last_progress < 0.5):
             return
         self._last_progress = now
-        wall = now - self.wall_start if self.wall_start else 0.0
+        wall = (self.wall_end or now) - self.wall_start if self.wall_start else 0.0
         sim = self.tick * self.sc.period_ns / 1e9
+        waiting: tuple[str, ...] = ()
+        if waited_since is not None and self._waiting is not None:
+            waiting = tuple(self._missing(self._waiting))
+        with self.lock:
+            participants = self.barrier.participants()
         pub.put(codec.encode(m.Progress(tick=self.tick, sim_time_ns=self.tick * self.sc.period_ns,
                                         rtf=sim / wall if wall > 0 else 0.0, phase=phase,
-                                        participants=self.barrier.participants())))
+                                        participants=participants, waiting_on=waiting,
+                                        waiting_s=now - waited_since if waiting else 0.0,
+                                        lost=tuple(sorted(self.lost)))))
 
     def _setup_viz(self) -> None:
         v = self.viz
