@@ -26,7 +26,8 @@ from services.netem import DcfLinkModel  # noqa: E402
 from services.netem.link import BROADCAST  # noqa: E402
 from services.netem.traffic import Packet, poisson_times_ns, run_contention  # noqa: E402
 
-REFERENCE = Path("/work/shared/reference/ns3/contention.csv")
+# The ns-3.44 reference rows this benchmark compares with (measured for this project; see the file's header).
+REFERENCE = Path(__file__).resolve().parent / "data" / "ns3_contention.csv"
 VARIANTS = {"uni": "80211b_DSSS11_uni_ring_R0.4", "bcast": "80211b_DSSS11_bcast11_R0.4"}
 
 
@@ -35,7 +36,7 @@ def load_reference(path: Path) -> dict[tuple[str, float], dict[str, float]]:
     if not path.exists():
         return rows
     with path.open() as fh:
-        for r in csv.DictReader(fh):
+        for r in csv.DictReader(line for line in fh if not line.startswith("#")):
             for cast, variant in VARIANTS.items():
                 if r["variant"] == variant:
                     rows[(cast, float(r["pps_per_node"]))] = {

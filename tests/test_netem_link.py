@@ -1,5 +1,5 @@
-"""The network emulator's pure core against ns-3.44 reference numbers
-(/work/shared/reference/ns3/): range cliff, light-load latency, 10-node contention."""
+"""The network emulator's pure core against the ns-3.44 reference figures measured for this
+project (docs/network.md): range cliff, light-load latency, 10-node contention."""
 
 from __future__ import annotations
 

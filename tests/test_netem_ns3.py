@@ -1,5 +1,5 @@
 """The optional ns-3 backend (services/netem/ns3_backend.py) against the ns-3.44
-reference (/work/shared/reference/ns3/): range cliff, light-load latency,
+reference measured for this project (docs/network.md): range cliff, light-load latency,
 broadcast, determinism. `make test` installs the ``ns3`` extra, so these always run."""
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ The parts, each behind one small interface so they can be swapped:
   FIFO queues, unicast retries, broadcast) and the ``LinkModel.step`` that the
   network service calls once per network phase.
 
-Calibrated against ns-3.44 measurements in /work/shared/reference/ns3/.
+Calibrated against the ns-3.44 reference figures measured for this project (docs/network.md;
+the contention rows are in benchmarks/data/ns3_contention.csv).
 """
 
 from .link import Delivery, DcfLinkModel, Drop, DropReason, LinkCounters, LinkModel, StepResult

@@ -4,7 +4,7 @@ Needs the PyPI package ``ns3`` (official cppyy bindings; ``pip install
 'cf-uavs-mtst[ns3]'``). The first import of ``ns`` takes 10-60 s (cling parses
 the ns-3 headers); this module imports it only when a model is built.
 
-The network is the ns-3 reference's (/work/shared/reference/ns3/): ad hoc
+The network is that of the ns-3 reference measured for this project (docs/network.md): ad hoc
 802.11b, ``ConstantRateWifiManager`` at one DSSS rate (11 Mb/s by default) for
 data, control and broadcast (``NonUnicastMode``; ns-3 would otherwise send
 broadcasts at 1 Mb/s), YansWifiChannel with constant-speed propagation delay and

@@ -27,7 +27,7 @@ Each link is an ArduPilot-style *channel* with its own sequence numbers and
 message rates, so an external tool asking for other rates never changes what
 the mission layer receives.
 
-Conventions (ArduCopter's, see ``/work/shared/reference/mavlink.md``): system
+Conventions (ArduCopter's, as MAVProxy, pymavlink and MAVSDK expect them): system
 id = UAV number, component 1; HEARTBEAT carries the ArduCopter mode number as
 custom_mode and SAFETY_ARMED while armed; mission item 0 is home; LOCAL_NED
 is relative to the world origin (the scenario's geodetic home, announced as
