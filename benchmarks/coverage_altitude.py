@@ -15,8 +15,8 @@ This samples the *planned* waypoint path flown at constant speed, transit from
 the start excluded. ``--flown`` instead runs the whole paper scenario
 (`mtst run scenarios/paper_search.yaml`, the GCS uploading the missions over
 MAVLink) once per altitude and planner and reports the world's coverage of the
-*flown* trajectories and each UAV's measured sweep time (slow: a 10 m run is
-about 3 minutes of wall time on 2 cores, a 5 m run twice that).
+*flown* trajectories and each UAV's measured sweep time (slow: one whole search
+run per altitude and planner, longer the lower the altitude).
 
 Columns: coverage of the region [%]; the worst UAV's sub-area coverage [%]
 (seen by any UAV); planned sweep time = max over UAVs of the planner's estimate

@@ -97,9 +97,9 @@ class UavState(Message):
 class UavStates(Message):
     """Every UAV's state at the start of a tick, in one message (the agents' start signal).
 
-    One message instead of one per UAV: on the 2-core reference machine a Zenoh
-    delivery costs about 90 us of CPU, so per-UAV keys would cost the world
-    N deliveries per tick (see benchmarks/bench_lockstep.py). Entry i is UAV i+1.
+    One message instead of one per UAV: each Zenoh delivery costs CPU in every
+    process, so per-UAV keys would cost the world N deliveries per tick
+    (benchmarks/bench_lockstep.py measures it). Entry i is UAV i+1.
     """
 
     SCHEMA_ID: ClassVar[int] = 14

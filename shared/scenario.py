@@ -76,20 +76,20 @@ class Timing(_Section):
     - ``physics_rate_hz=500`` (10 steps per tick): the fastest dynamics in the
       model are the 25 ms motor lag and the attitude modes (~15 rad/s);
       explicit Euler at 2 ms resolves both with margin and stays stable for
-      ground contact. 1000 Hz doubles the cost (~130 -> ~260 us per tick for 9
-      airborne UAVs) and changes the flown paths by millimetres.
+      ground contact. 1000 Hz doubles the physics cost per tick and changes the
+      flown paths by millimetres.
     - ``sync_period_ms=20`` (50 Hz barrier; the autopilot runs once per tick):
       the lowest rate at which the rate loop, designed on the exact discrete
       model with the motor lag, keeps ~50 degrees of phase margin
       (services/uav_agent/control.py explains the design); a 10 ms tick would
-      double the barrier's cost per simulated second, which dominates the run
-      time (each Zenoh delivery costs ~90 us of CPU on the 2-core reference).
-      Longer periods keep the loop stable with thinner margins (40 ms: 42 deg,
-      13.7 dB) and run faster, but not in proportion (9 UAVs, one process
-      each: RTF 6.5 at 20 ms, 8.1 at 30 ms, 9.6 at 40 ms, measured together by
-      ``benchmarks/bench_lockstep.py --periods 30,40``).
+      double the barrier's cost per simulated second (a fixed number of Zenoh
+      deliveries per tick), which dominates the run time. Longer periods keep
+      the loop stable with thinner margins (40 ms: 42 deg, 13.7 dB) and run
+      faster, but not in proportion: the physics, the telemetry and the mission
+      layer cost the same per simulated second (``benchmarks/bench_lockstep.py
+      --periods``; the measured figures are in docs/results.md).
     - ``mission_rate_hz=10``: the companion-computer rate of DroneKit-style
-      mission layers; each exchange costs ~150 us of MAVLink packing and parsing.
+      mission layers; each exchange costs MAVLink packing and parsing on both sides.
     """
 
     sync_period_ms: int = Field(
@@ -131,7 +131,8 @@ class LossPolicy(str, Enum):
 
 class Barrier(_Section):
     startup_timeout_s: float = Field(120.0, gt=0, description="Wall time to wait for all participants to register [s]")
-    deadline_s: float = Field(10.0, gt=0, description="Wall time a participant may take for one phase [s]")
+    deadline_s: float = Field(10.0, gt=0, description="Wall time without a heartbeat after which the barrier loses "
+                              "a participant it waits on (a stopped or hung process; a slow one is waited for) [s]")
     on_participant_loss: LossPolicy = Field(
         LossPolicy.END,
         description="'end': the run ends naming the participant; 'drop': it is removed and its UAV marked lost",

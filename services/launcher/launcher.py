@@ -34,10 +34,10 @@ log = logging.getLogger("mtst.launcher")
 
 ROUTER_READY_TIMEOUT_S = 20.0
 # After a stop request the world ends the run within a tick or two; it then writes its results
-# (flight, search and tracking evaluations, plots, trajectory): the coverage evaluation alone took
-# 50 s after a 450 s paper run on a loaded 2-core machine and 188 s after a whole one (2319 s of
-# simulated time, 626139 camera frames). The short grace runs until its run/end arrives, the
-# long one from then on: a world busy writing is not killed (its results would be lost).
+# (flight, search and tracking evaluations, plots, trajectory), which can take minutes after a
+# long run on a loaded machine (docs/results.md has the times measured). The short grace runs
+# until its run/end arrives, the long one from then on: a world busy writing is not killed (its
+# results would be lost).
 WORLD_STOP_GRACE_S = 30.0
 WORLD_RESULTS_GRACE_S = 900.0
 CHILD_STOP_GRACE_S = 10.0

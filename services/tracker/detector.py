@@ -338,7 +338,7 @@ class CascadeDetector(Detector):
     def _within_range(self, dets: list[Detection], ctx: FrameContext) -> list[Detection]:
         """The whole-frame detections whose feet (the box's bottom centre) stand on the ground
         within ``search_range_m`` of the camera: beyond it a cascade trained on nearer views can
-        fire on ground texture (measured on the paper scenario's grass, 12.5-16.6 m ahead); with
+        fire on ground texture (as on the paper scenario's grass: docs/detection.md); with
         ``search_ahead_min_m``, also at least that far ahead of it."""
         feet = np.array([(d.box_px[0] + d.box_px[2] / 2.0, d.box_px[1] + d.box_px[3]) for d in dets])
         g = pixel_to_ground(feet, ctx.position_enu, ctx.yaw_rad, ctx.gimbal_pitch_rad, ctx.camera, 0.0)

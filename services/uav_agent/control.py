@@ -63,11 +63,11 @@ Longer periods (:func:`rate_loop_margins`, the same gains): 30 ms keeps
 47 deg and 16.6 dB, 40 ms 42 deg and 13.7 dB (damping 0.69; at worst 33 deg,
 11.5 dB and 0.41 with tau = 35 ms or the rotor effectiveness +-30 %), 60 ms
 34 deg and 9.5 dB, 100 ms 18 deg and 4.1 dB. A 40 ms period flies the hover
-scenario's square as well (hover error still millimetres), but buys less
-speed than it halves: on the 2-core reference the 9-UAV hover run went from
-RTF 6.5 to 9.6 (5.1 to 10.0 in a busier run), because the physics steps,
-the telemetry streams and the mission layer cost the same per simulated
-second whatever the period (benchmarks/bench_lockstep.py --periods).
+scenario's square as well (hover error still millimetres), but gains less
+speed than the halved tick count suggests, because the physics steps, the
+telemetry streams and the mission layer cost the same per simulated second
+whatever the period (benchmarks/bench_lockstep.py --periods; the measured
+figures are in docs/results.md).
 
 What would need a faster loop: attitude bandwidth towards the rotor
 bandwidth (1/tau = 40 rad/s), e.g. for aggressive manoeuvres, strong

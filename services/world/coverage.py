@@ -201,8 +201,8 @@ class DetectableFootprint:
 
     A ground point counts when the image box of an upright cylinder ``height_m`` tall and
     ``width_m`` across standing there lies wholly inside the image and its longer side is at
-    least ``min_px`` (a cascade's smallest reliable size; the issue's measured cascades find
-    targets from about 30 px). The region is computed on a ``step_m`` grid in the camera's
+    least ``min_px`` [px] (a cascade's smallest reliable size: ``search.detect_min_px``, 30 by
+    default; docs/detection.md). The region is computed on a ``step_m`` grid in the camera's
     heading frame (x forward, y left; origin under the camera) once per altitude (rounded to
     ``ALT_STEP_M``) and gimbal pitch (rounded to ``PITCH_STEP_DEG``: the tracking guidance moves
     the gimbal continuously), traced into polygon edges with OpenCV, then moved to each frame's

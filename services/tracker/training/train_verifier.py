@@ -15,8 +15,8 @@ marks, trees, buildings, pedestrians of random size and clothing):
   (:func:`fleet_poses`: parked on the home grid seen from a UAV climbing out of it,
   neighbours in the air): every detection is a negative. The verifier rejects what it
   was shown: the sets above render the other UAVs far away, and a verifier trained on them
-  alone kept detections on parked UAVs (the whole paper run of 2026-12-22 confirmed two
-  false tracks on them). Views of seed ``--seed`` are trained on (all negatives, so none is
+  alone kept detections on parked UAVs (a whole paper run confirmed false tracks on them:
+  docs/detection.md). Views of seed ``--seed`` are trained on (all negatives, so none is
   held back for the threshold), as many of ``--heldout-seed`` are evaluated (``fleet`` in the
   report: false positives per frame, and ``airframe_detections``, those on another UAV).
 
