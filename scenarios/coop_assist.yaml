@@ -13,7 +13,7 @@ timing: {duration_s: 200}
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:
   region_m: [[0, 0], [120, 0], [120, 60], [0, 60]]
-  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (README, Detection)
+  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (docs/detection.md)
 network: {backend: netem}
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5}
 cooperation: {enabled: true}
@@ -32,5 +32,5 @@ scene:
   tree_height_m: [4.0, 7.0]
   clear_radius_m: 6.0
 geofence: {enabled: true, radius_m: 500, alt_max_m: 60}
-# The search camera looks 30 degrees forward (README, Detection).
+# The search camera looks 30 degrees forward (docs/detection.md).
 camera: {gimbal_pitch_deg: 30}

@@ -19,7 +19,7 @@ timing: {duration_s: 330}
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:
   region_m: [[0, 0], [120, 0], [120, 60], [0, 60]]
-  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (README, Detection)
+  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (docs/detection.md)
   return_reserve: null
 gcs: {replan: false}
 network: {backend: netem}

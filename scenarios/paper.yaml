@@ -10,9 +10,8 @@
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
 # alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
 # timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends
-# well after 1485 s: the last whole run completed at 2319 s (README); 3000 s bounds it. Nine
-# cameras make it compute-bound: RTF ~0.15 on 2 cores while they track with one process per UAV,
-# 0.43-0.49 over the whole run with --agents-per-process 5 (79-90 minutes);
+# well after 1485 s: the last recorded whole run completed at 2319 s (docs/results.md); 3000 s
+# bounds it. Nine cameras make it compute-bound (its wall time on 2 cores: README);
 # tests/test_paper_run.py checks its first 450 s, scenarios/paper_search.yaml is the search alone.
 name: paper
 seed: 7
@@ -33,7 +32,7 @@ mission:
   altitude_m: 10
   speed_m_s: 8
 # The search camera looks 30 degrees forward: the shipped cascades find the upright figure of an
-# oblique view far better than the figure seen from straight above (README, Detection).
+# oblique view far better than the figure seen from straight above (docs/detection.md).
 camera: {hfov_rad: 2.0, width_px: 640, height_px: 480, fps: 30, gimbal_pitch_deg: 30}
 search:
   region_m: [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]
@@ -54,7 +53,7 @@ network: {backend: netem}
 # (benchmarks/bench_search_scan.py, seeds 5 and 6): the band costs 0.35 times the detection CPU of the
 # 12 m range scan and finds the target about as often: at least one hit in 60 passes (range: 57), at
 # least two, as a track needs, in 43 (range: 45): 30 of 35 passes within 4 m of the lane, 13 of 47 at
-# 4-8 m, none of 38 farther (README, Detection).
+# 4-8 m, none of 38 farther (docs/detection.md).
 # Whole-frame scans use the oblique cascade's first 12 stages at window scales 1.05 apart
 # (search_stages, search_scale_factor): they find the walker in more views than all 15 stages at 1.1
 # (verified recall on 800 views of this scene 0.9675 against 0.7375) and fire on more clutter for the

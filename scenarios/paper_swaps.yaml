@@ -1,10 +1,8 @@
 # The paper scenario (scenarios/paper.yaml, everything on) with every UAV starting on a near-empty
 # battery (28-32 %): each flies home on the energy-aware return within its first minute, gets a fresh
 # battery (60 s) and climbs out of the home grid again past neighbours parked on their pads, the view
-# in which the whole paper runs of 2026-12-22 and -23 confirmed false tracks on parked UAVs. All nine
-# have climbed out by about 200 s. Measured 2026-12-23 with --agents-per-process 5 (stopped at 226 s,
-# RTF 0.25 beside the 450 s paper test): no false track, one verified detection near a parked UAV in
-# 10188 frames, never confirmed (services/tracker/data/README.md).
+# in which earlier whole paper runs confirmed false tracks on parked UAVs (docs/detection.md). The
+# recorded run of this scenario is in docs/results.md.
 name: paper_swaps
 seed: 7
 home:

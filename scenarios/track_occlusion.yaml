@@ -12,7 +12,7 @@ timing: {duration_s: 220}
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:
   region_m: [[0, 0], [60, 0], [60, 50], [0, 50]]
-  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (README, Detection)
+  plan_band_m: [3.0, 12.0, 8.0]  # where the oblique cascade finds the target (docs/detection.md)
 tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 6, standoff_m: 5}
 targets:
   # A lap of about 70 m (50 s at 1.4 m/s, plus stops): east along y = 20, north along x = 45,
@@ -32,7 +32,7 @@ scene:
   clear_radius_m: 6.0
 geofence: {enabled: true, radius_m: 500, alt_max_m: 60}
 # The search camera looks 30 degrees forward: the shipped cascades find the upright figure of an
-# oblique view (the tracking view) far better than the figure seen from straight above (README,
-# Detection; tracking.cascade: null leaves nadir views, during take-off, undetected); the lanes
+# oblique view (the tracking view) far better than the figure seen from straight above (docs/detection.md;
+# tracking.cascade: null leaves nadir views, during take-off, undetected); the lanes
 # are planned for the band where it does find it (search.plan_band_m).
 camera: {gimbal_pitch_deg: 30}

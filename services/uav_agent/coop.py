@@ -539,7 +539,7 @@ class Cooperation:
                        cfg.target_max_speed_m_s)
         # The camera looks ahead (the search gimbal pitch): fly to where the goal lies at the
         # image centre, look_m short of it, facing it; a camera pitched forward finds a standing
-        # figure far better than one looking straight down at it (README, Detection).
+        # figure far better than one looking straight down at it (docs/detection.md).
         if task.purpose == "handover":
             alt = cfg.altitude_m + cfg.relieve_climb_m
             self.command = self._look_at(goal, position_m, alt)
