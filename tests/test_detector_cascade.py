@@ -143,7 +143,7 @@ def test_cascades_few_false_positives_without_target(rendered):
 
 
 def test_nadir_cascade_false_positives_stay_rare(rendered):
-    # The nadir cascade finds few targets yet (README: Detection) but must not flood the tracker.
+    # The nadir cascade finds few targets yet (docs/detection.md) but must not flood the tracker.
     det, frames, rendered_visible = rendered
     nadir = frames[:len(NADIR)] + [f for f, p in zip(frames[len(WITH_TARGET):], TARGET_FREE) if p[2] == 0.0]
     fps = [match_detections([d.box_px for d in det.detect(img, ctx)], gt)[1] for img, ctx, gt in nadir]

@@ -2,7 +2,7 @@
 detection, tracking for two minutes and a forced low-battery handover among 9 UAVs over the
 emulated radio.
 
-It takes about 40 minutes on 2 cores (9 onboard cameras: README, Detection and tracking), so the
+It takes about 40 minutes on 2 cores (9 onboard cameras: docs/detection.md), so the
 default test run deselects it (marker ``paper``); ``make test-paper`` (``pytest -m paper``) runs it.
 The whole run, until every sweep is flown (marker ``paper_full``; about 80 minutes here with five
 UAVs per process, which gives the same run as one process each), runs with ``make test-paper-full``.
