@@ -1,7 +1,7 @@
 # The paper's search alone (CF-UAVs-MTST, sections 6.1 and 7; scenarios/paper.yaml is the whole
-# scenario, with tracking, the radio and cooperation, and takes hours on 2 cores; this one
-# takes about 10 minutes: the sweeps, the energy-aware returns, battery swaps and resumed sweeps
-# end at about 1485 s of simulated time): 9 UAVs sweep a
+# scenario, with tracking, the radio and cooperation, and costs far more wall time; here the
+# sweeps, the energy-aware returns, battery swaps and resumed sweeps end at about 1485 s of
+# simulated time, docs/results.md): 9 UAVs sweep a
 # 1000 x 1000 m region at 10 m and 8 m/s with the default camera (640 x 480,
 # 2.0 rad horizontal field of view, 30 frames/s) pointing straight down. The GCS
 # splits the region into 9 sub-areas, plans a lawnmower for each from the camera
