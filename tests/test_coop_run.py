@@ -6,17 +6,15 @@ import json
 
 import pytest
 
-from tests.test_run import run_to_end, write_scenario
-
 pytestmark = pytest.mark.slow
 
 
-def test_low_battery_handover_during_a_chase(tmp_path):
+def test_low_battery_handover_during_a_chase(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_handover.yaml: UAV 1 (36 % charge) finds and tracks the target, asks for a
     handover when its energy runs short, UAV 2 takes the track over, UAV 1 lands at home with
     charge left; every message went through the network emulator."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "h", base="coop_handover"), out, timeout=1500)
+    met = run_to_end(make_scenario("h", base="coop_handover"), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     coop = met["coop"]
     ho = coop["handover"]
@@ -43,12 +41,12 @@ def test_low_battery_handover_during_a_chase(tmp_path):
     assert (out / "timeline.png").stat().st_size > 1000
 
 
-def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path):
+def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_recovery.yaml: when UAV 1's energy runs short, UAV 2 has flown its sweep and
     landed; it does not offer by itself, the request expires, the GCS activates it as a recovery
     UAV; it takes off, takes the track over, and UAV 1 lands at home with charge left."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "r", base="coop_recovery"), out, timeout=1500)
+    met = run_to_end(make_scenario("r", base="coop_recovery"), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     gcs = json.loads((out / "gcs.json").read_text())
     rec = gcs["recovery"]
@@ -105,7 +103,7 @@ def _track_errors_after(out, uid, t0, t1):
     return errs
 
 
-def test_assist_when_the_target_hides_longer_than_p(tmp_path):
+def test_assist_when_the_target_hides_longer_than_p(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_assist.yaml: the target walks through a building (x 45..55, y 25..35) and is
     hidden for about 7 s, longer than tracking.lost_after_s (4 s). The UAV tracking it asks for
     help over the emulated radio; its neighbour offers, is assigned, and the target is re-acquired
@@ -113,7 +111,7 @@ def test_assist_when_the_target_hides_longer_than_p(tmp_path):
     import numpy as np
 
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "a", base="coop_assist"), out, timeout=1500)
+    met = run_to_end(make_scenario("a", base="coop_assist"), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     traj = np.load(out / "trajectory.npz")
     t, target = traj["t_ns"] / 1e9, traj["target_pos"][:, 0, :2]
@@ -156,14 +154,14 @@ def _request_hearing_by_distance(out):
     return rows
 
 
-def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path):
+def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_fast.yaml: a 5 m/s runner, three 4 m/s UAVs along a 300 m strip. The tracking
     UAV falls behind and asks for a hand-along; a UAV ahead on the path takes the target over; the
     one left behind goes back to its search. Continuity (fleet time with the target in view) is
     reported; two UAVs never both follow the target for long; no request crosses more than the
     radio range directly."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "f", base="coop_fast"), out, timeout=2400)
+    met = run_to_end(make_scenario("f", base="coop_fast"), out, timeout=2400)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     coop = met["coop"]
     ha = coop["hand_along"]

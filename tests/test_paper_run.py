@@ -10,24 +10,16 @@ UAVs per process, which gives the same run as one process each), runs with ``mak
 
 from __future__ import annotations
 
-import csv
 import json
 
 import numpy as np
 import pytest
 
-from services.tracker.metrics import iou
-from tests.test_run import run_to_end, write_scenario
+from tests.helpers import false_tracks, frames
 
 pytestmark = [pytest.mark.slow]
 
 FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 70 % charge
-FALSE_TRACK_M = 5.0  # a confirmed estimate this far from the target is a false track [m]
-
-
-def _frames(path):
-    with open(path) as fh:
-        return list(csv.DictReader(fh))
 
 
 def _box(r, which):
@@ -35,39 +27,20 @@ def _box(r, which):
 
 
 @pytest.mark.paper
-def test_paper_scenario_search_track_and_hand_over(tmp_path):
+def test_paper_scenario_search_track_and_hand_over(tmp_path, make_scenario, run_to_end):
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "paper", base="paper", timing__duration_s=450), out, timeout=3600)
+    met = run_to_end(make_scenario("paper", base="paper", timing__duration_s=450), out, timeout=3600)
     check_paper_run(met, out)
 
 
 @pytest.mark.paper_full
-def test_full_paper_scenario_end_to_end(tmp_path):
+def test_full_paper_scenario_end_to_end(tmp_path, make_scenario, run_to_end):
     """``scenarios/paper.yaml`` as shipped, to its end (about 80 minutes here; ``make test-paper-full``):
     the run completes with every sweep flown, besides everything the 450 s test checks."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "paper", base="paper"), out, "--agents-per-process", "5",
+    met = run_to_end(make_scenario("paper", base="paper"), out, "--agents-per-process", "5",
                      timeout=6 * 3600)
     check_full_paper_run(met, out)
-
-
-def false_tracks(out, uavs) -> dict:
-    """The confirmed tracks (a UAV's track id in ``camera_frames_uav<i>.csv``) that are not on the
-    target: its estimate at confirmation or its median estimate farther than FALSE_TRACK_M from the
-    target. (A track of the target may coast a few metres off it while it is out of view.)
-    {(uav, track id): (confirmed at [s], estimate E, N [m], distance then [m], median [m])}."""
-    false = {}
-    for uid in uavs:
-        tracks: dict[str, list] = {}
-        for r in _frames(out / f"camera_frames_uav{uid}.csv"):
-            if r["confirmed"] == "1" and r["est_e"] and r["true_e"]:
-                d = np.hypot(float(r["est_e"]) - float(r["true_e"]), float(r["est_n"]) - float(r["true_n"]))
-                tracks.setdefault(r["track_id"], []).append((r["sim_time_s"], r["est_e"], r["est_n"], float(d)))
-        for tid, est in tracks.items():
-            med = float(np.median([e[3] for e in est]))
-            if est[0][3] > FALSE_TRACK_M or med > FALSE_TRACK_M:
-                false[(uid, tid)] = (*est[0][:3], round(est[0][3], 1), round(med, 1))
-    return false
 
 
 def check_full_paper_run(met: dict, out) -> None:
@@ -84,6 +57,8 @@ def check_full_paper_run(met: dict, out) -> None:
 
 
 def check_paper_run(met: dict, out) -> None:
+    from services.tracker.metrics import iou
+
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     assert met["uavs"] == 9
     det, trk = met["detection"][str(FINDER)], met["tracking"][str(FINDER)]
@@ -97,7 +72,7 @@ def check_paper_run(met: dict, out) -> None:
     assert first["requester"] == FINDER and first["gap_s"] <= 5.0, first
     # The finder tracked the target for at least 120 s before it handed it over, and the track met
     # issue 5's figures against the ground truth over that time.
-    rows = _frames(out / f"camera_frames_uav{FINDER}.csv")
+    rows = frames(out / f"camera_frames_uav{FINDER}.csv")
     hits = [r for r in rows if iou(_box(r, "meas"), _box(r, "gt")) >= 0.5]
     assert hits, "the finder never detected the target"
     t_det = float(hits[0]["sim_time_s"])

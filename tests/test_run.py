@@ -5,96 +5,21 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-import zenoh
-from pymavlink import mavutil
 
-from shared import codec, messages as m
-from shared.bus import BusSettings, open_session
-from shared.keys import Keys
-from services.uav_agent.mission_layer import load_qgc_wpl
-from tests.helpers import MavProxy, alive, children_of, free_port_block, free_tcp_port
+from tests.helpers import (MavProxy, StateWatch, agent_pid, alive, children_of, free_port_block, rerun_print,
+                           wait_for, world_log_says)
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def write_scenario(tmp: Path, name: str, base: str = "hover", **overrides) -> Path:
-    data = yaml.safe_load((ROOT / "scenarios" / f"{base}.yaml").read_text())
-    for dotted, value in overrides.items():
-        node = data
-        parts = dotted.split("__")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
-    data.setdefault("uavs", {})["mavlink_base_port"] = free_port_block(data["uavs"].get("count", 9))
-    path = tmp / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-class Run:
-    """`mtst run` in a subprocess."""
-
-    def __init__(self, scenario: Path, out: Path, *extra: str, router_port: int | None = None,
-                 run_id: str | None = None):
-        self.out = out
-        self.router_port = router_port or free_tcp_port()
-        self.run_id = run_id or f"t{os.getpid()}-{time.monotonic_ns() % 10**9}"
-        self.cmd = [sys.executable, "-m", "services.cli", "run", str(scenario), "--out", str(out), "--quiet",
-                    "--router-port", str(self.router_port), "--run-id", self.run_id, *extra]
-        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env={**os.environ, "MUJOCO_GL": "egl"})
-        self.output = ""
-
-    def wait(self, timeout: float = 600) -> int:
-        out, _ = self.proc.communicate(timeout=timeout)
-        self.output += out
-        return self.proc.returncode
-
-    def metrics(self) -> dict:
-        return json.loads((self.out / "metrics.json").read_text())
-
-    def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.router_port}"
-
-
-def agent_pid(r: Run, uav_id: int, timeout: float, poll_s: float) -> int:
-    """PID of the launcher's child that flies ``uav_id`` (``mtst agent ... --uav-id N``)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for pid in children_of(r.proc.pid):
-            try:
-                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"agent" in cmdline and b"--uav-id" in cmdline and \
-                    cmdline[cmdline.index(b"--uav-id") + 1] == str(uav_id).encode():
-                return pid
-        time.sleep(poll_s)
-    raise AssertionError(f"agent {uav_id} never started")
-
-
-def run_to_end(scenario: Path, out: Path, *extra: str, timeout: float = 600) -> dict:
-    r = Run(scenario, out, *extra)
-    code = r.wait(timeout)
-    assert (out / "metrics.json").exists(), r.output
-    met = r.metrics()
-    met["_exit"] = code
-    met["_output"] = r.output
-    return met
-
-
 # --------------------------------------------------------------------------- hover: the full default fleet
-def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
-    sc = write_scenario(tmp_path, "hover")
+def test_hover_nine_uavs_fly_the_square_and_land(tmp_path, make_scenario, run_to_end):
+    sc = make_scenario("hover")
     met = run_to_end(sc, tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
     assert met["_exit"] == 0
@@ -118,11 +43,7 @@ def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
         assert f["final_phase"] == "done", (uid, f)
     # Every UAV heard its neighbours' beacons through the network phase.
     assert met["network"]["delivered"] == met["network"]["sent"] * 8
-    rrd = tmp_path / "out" / "run.rrd"
-    rerun_cli = str(Path(sys.executable).with_name("rerun"))
-    subprocess.run([rerun_cli, "rrd", "verify", str(rrd)], check=True, capture_output=True, timeout=120)
-    printed = subprocess.run([rerun_cli, "rrd", "print", str(rrd)], check=True, capture_output=True, text=True,
-                             timeout=120).stdout
+    printed = rerun_print(tmp_path / "out" / "run.rrd")
     for entity in ("/world/ground", "/world/uav/9", "/world/paths/uav9/", "/world/truth/target/1"):
         assert entity in printed, entity
     traj = np.load(tmp_path / "out" / "trajectory.npz")
@@ -131,14 +52,14 @@ def test_hover_nine_uavs_fly_the_square_and_land(tmp_path):
 
 
 # --------------------------------------------------------------------------- determinism
-def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path):
+def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path, make_scenario, run_to_end):
     small = dict(uavs__count=3, timing__duration_s=25.0, mission__square_side_m=10.0, mission__hover_s=1.0)
-    a = run_to_end(write_scenario(tmp_path, "a", **small), tmp_path / "a")
-    b = run_to_end(write_scenario(tmp_path, "b", **small), tmp_path / "b")
-    c = run_to_end(write_scenario(tmp_path, "c", **small), tmp_path / "c", "--seed", "2")
-    d = run_to_end(write_scenario(tmp_path, "d", **{**small, "mission__speed_m_s": 4.0}), tmp_path / "d")
+    a = run_to_end(make_scenario("a", **small), tmp_path / "a")
+    b = run_to_end(make_scenario("b", **small), tmp_path / "b")
+    c = run_to_end(make_scenario("c", **small), tmp_path / "c", "--seed", "2")
+    d = run_to_end(make_scenario("d", **{**small, "mission__speed_m_s": 4.0}), tmp_path / "d")
     # Three agents in one process: the same run as one process each.
-    e = run_to_end(write_scenario(tmp_path, "e", **small), tmp_path / "e", "--agents-per-process", "3")
+    e = run_to_end(make_scenario("e", **small), tmp_path / "e", "--agents-per-process", "3")
     assert e["exit_codes"].keys() == {"router", "world", "uav1-3"}
     assert e["state_digest"] == a["state_digest"]
     for r in (a, b, c, d, e):
@@ -160,22 +81,22 @@ def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path):
      "tracking.search_stages=16 for tracking.cascade_oblique: search_stages=16 for"),
     ({"tracking__enabled": True, "tracking__verifier": "missing.npz"}, "tracking.verifier='missing.npz': no such file"),
 ])
-def test_broken_scenario_fails_before_any_process(tmp_path, overrides, needle):
-    sc = write_scenario(tmp_path, "broken", **overrides)
-    r = Run(sc, tmp_path / "out")
+def test_broken_scenario_fails_before_any_process(tmp_path, overrides, needle, make_scenario, start_run):
+    sc = make_scenario("broken", **overrides)
+    r = start_run(sc, tmp_path / "out")
     assert r.wait(60) == 2
     assert needle in r.output, r.output
     assert not (tmp_path / "out" / "logs").exists()  # nothing was started
 
 
-def test_port_in_use_fails_before_any_process(tmp_path):
+def test_port_in_use_fails_before_any_process(tmp_path, make_scenario, start_run):
     import socket
 
-    sc = write_scenario(tmp_path, "ports", uavs__count=3)
+    sc = make_scenario("ports", uavs__count=3)
     base = yaml.safe_load(sc.read_text())["uavs"]["mavlink_base_port"]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("0.0.0.0", base + 2))
-        r = Run(sc, tmp_path / "out")
+        r = start_run(sc, tmp_path / "out")
         assert r.wait(60) == 2
     assert f"port {base + 2} (UAV 2 MAVLink" in r.output, r.output
     assert not (tmp_path / "out" / "logs").exists()
@@ -183,10 +104,10 @@ def test_port_in_use_fails_before_any_process(tmp_path):
 
 # --------------------------------------------------------------------------- process loss
 @pytest.mark.parametrize("policy", ["end", "drop"])
-def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy):
-    sc = write_scenario(tmp_path, "kill", uavs__count=3, timing__duration_s=40.0, timing__realtime_factor_max=4.0,
-                        barrier__on_participant_loss=policy, barrier__deadline_s=5.0)
-    r = Run(sc, tmp_path / "out")
+def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy, make_scenario, start_run):
+    sc = make_scenario("kill", uavs__count=3, timing__duration_s=40.0, timing__realtime_factor_max=4.0,
+                       barrier__on_participant_loss=policy, barrier__deadline_s=5.0)
+    r = start_run(sc, tmp_path / "out")
     deadline = time.monotonic() + 60
     victim = agent_pid(r, 2, timeout=60, poll_s=0.2)
     # Let the run get going, then kill the agent the hard way.
@@ -210,44 +131,16 @@ def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy):
 
 
 # --------------------------------------------------------------------------- external MAVLink tools during a run
-class StateWatch:
-    """Subscribes to the world's published UAV states, as any other bus client could."""
+def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path, make_scenario, start_run):
+    from pymavlink import mavutil
 
-    def __init__(self, endpoint: str, run_id: str, uav_ids: list[int]):
-        self.latest: dict[int, m.UavState] = {}
-        self.max_z: dict[int, float] = {i: -1.0 for i in uav_ids}
-        self.session = open_session(BusSettings(mode="client", connect=(endpoint,)))
-        k = Keys(run_id)
-        self.ids = uav_ids
-        self.subs = [self.session.declare_subscriber(k.uav_states(), self._on)]
+    from shared.geometry import enu_to_geodetic
+    from services.uav_agent.mission_layer import load_qgc_wpl
 
-    def _on(self, sample: zenoh.Sample) -> None:
-        msg = codec.decode(m.UavStates, sample.payload.to_bytes())
-        for st in msg.states:
-            if st.uav_id in self.ids:
-                self.latest[st.uav_id] = st
-                self.max_z[st.uav_id] = max(self.max_z[st.uav_id], st.position_m[2])
-
-    def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
-        self.session.close()
-
-
-def wait_for(cond, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
-    sc_path = write_scenario(tmp_path, "external", uavs__count=3, mission__kind="idle",
-                             timing__duration_s=600.0, timing__realtime_factor_max=1.0)
+    sc_path = make_scenario("external", uavs__count=3, mission__kind="idle",
+                            timing__duration_s=600.0, timing__realtime_factor_max=1.0)
     base = yaml.safe_load(sc_path.read_text())["uavs"]["mavlink_base_port"]
-    r = Run(sc_path, tmp_path / "out")
+    r = start_run(sc_path, tmp_path / "out")
     watch = None
     mp = None
     try:
@@ -272,7 +165,6 @@ def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
         wpl = tmp_path / "square.waypoints"
         st2 = watch.latest[2]
         lat0, lon0 = 47.397742, 8.545594
-        from shared.geometry import enu_to_geodetic
         pts = [(st2.position_m[0] + dx, st2.position_m[1] + dy) for dx, dy in ((8, 0), (8, 8))]
         lines = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.7f}\t{lon0:.7f}\t488.0\t1",
                  "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t6.0\t1"]
@@ -336,12 +228,15 @@ def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path):
     assert not [p for p in children if alive(p)], "children left behind after Ctrl-C"
 
 
-def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
-    sc = write_scenario(tmp_path, "garbage", uavs__count=2, timing__duration_s=20.0,
-                        timing__realtime_factor_max=4.0, mission__square_side_m=5.0, mission__hover_s=1.0)
-    r = Run(sc, tmp_path / "out")
-    wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
-             and "registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 60, "the run to start")
+def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path, make_scenario, start_run):
+    from shared import codec, messages as m
+    from shared.bus import BusSettings, open_session
+    from shared.keys import Keys
+
+    sc = make_scenario("garbage", uavs__count=2, timing__duration_s=20.0,
+                       timing__realtime_factor_max=4.0, mission__square_side_m=5.0, mission__hover_s=1.0)
+    r = start_run(sc, tmp_path / "out")
+    wait_for(lambda: world_log_says(tmp_path / "out", "registered"), 60, "the run to start")
     k = Keys(r.run_id)
     with open_session(BusSettings(mode="client", connect=(r.endpoint(),))) as s:
         time.sleep(1.0)
@@ -363,10 +258,10 @@ def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path):
     assert "PhaseDoneBatch.reports" in log
 
 
-def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path):
-    sc = write_scenario(tmp_path, "apart", uavs__count=2, mission__idle_uavs=[2], mission__square_side_m=300.0,
-                        mission__speed_m_s=12.0, mission__hover_s=1.0, timing__duration_s=200.0,
-                        network__backend="netem")
+def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path, make_scenario, run_to_end):
+    sc = make_scenario("apart", uavs__count=2, mission__idle_uavs=[2], mission__square_side_m=300.0,
+                       mission__speed_m_s=12.0, mission__hover_s=1.0, timing__duration_s=200.0,
+                       network__backend="netem")
     met = run_to_end(sc, tmp_path / "out")
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     assert met["exit_codes"].get("netem") == 0, met["exit_codes"]
@@ -391,9 +286,9 @@ def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path
     assert 0.30 < met["network"]["latency_ms_p50"] < 0.40, met["network"]
 
 
-def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path):
-    sc = write_scenario(tmp_path, "dies", uavs__count=2)
-    r = Run(sc, tmp_path / "out")
+def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path, make_scenario, start_run):
+    sc = make_scenario("dies", uavs__count=2)
+    r = start_run(sc, tmp_path / "out")
     victim = agent_pid(r, 2, timeout=30, poll_s=0.01)  # kill agent 2 while it is still starting
     os.kill(victim, signal.SIGKILL)
     t0 = time.monotonic()
@@ -404,12 +299,16 @@ def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path):
     assert time.monotonic() - t0 < 30  # far below the 120 s startup timeout
 
 
-def test_netem_counts_malformed_and_oversized_packets_by_sender_and_keeps_running(tmp_path):
-    sc = write_scenario(tmp_path, "netbad", uavs__count=2, timing__duration_s=15.0, timing__realtime_factor_max=4.0,
-                        mission__square_side_m=5.0, mission__hover_s=1.0, network__backend="netem")
-    r = Run(sc, tmp_path / "out")
-    wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
-             and "netem registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 60, "netem to register")
+def test_netem_counts_malformed_and_oversized_packets_by_sender_and_keeps_running(tmp_path, make_scenario,
+                                                                                  start_run):
+    from shared import codec, messages as m
+    from shared.bus import BusSettings, open_session
+    from shared.keys import Keys
+
+    sc = make_scenario("netbad", uavs__count=2, timing__duration_s=15.0, timing__realtime_factor_max=4.0,
+                       mission__square_side_m=5.0, mission__hover_s=1.0, network__backend="netem")
+    r = start_run(sc, tmp_path / "out")
+    wait_for(lambda: world_log_says(tmp_path / "out", "netem registered"), 60, "netem to register")
     k = Keys(r.run_id)
     with open_session(BusSettings(mode="client", connect=(r.endpoint(),))) as s:
         time.sleep(1.0)

@@ -3,28 +3,28 @@ the world scores coverage from their true trajectories."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
-from shared.scenario import load_scenario
-from services.gcs.search import mission_items, plan_search
-from services.uav_agent.mission_layer import load_qgc_wpl
-from tests.test_run import ROOT, Run, StateWatch, agent_pid, run_to_end, wait_for, write_scenario
+from tests.helpers import ROOT, StateWatch, agent_pid, free_port_block, rerun_print, wait_for, world_log_says
 
 pytestmark = pytest.mark.slow
 
 
-def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path):
-    sc_path = write_scenario(tmp_path, "s", base="search_small")
+def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path, make_scenario, run_to_end):
+    import cv2
+
+    from shared.scenario import load_scenario
+    from services.gcs.search import mission_items, plan_search
+    from services.uav_agent.mission_layer import load_qgc_wpl
+
+    sc_path = make_scenario("s", base="search_small")
     a = run_to_end(sc_path, tmp_path / "a")
     assert a["end_reason"] == "completed", a["_output"]
     assert "every UAV swept" in a["end_detail"]
@@ -60,9 +60,7 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path)
         assert [(i.command, i.x, i.y) for i in items] == [(i.command, i.x, i.y) for i in expected]
     img = cv2.imread(str(tmp_path / "a" / "coverage.png"))
     assert img.shape[:2] == (160, 240)  # 80 x 120 m at 0.5 m, north up
-    rerun_cli = str(Path(sys.executable).with_name("rerun"))
-    printed = subprocess.run([rerun_cli, "rrd", "print", str(tmp_path / "a" / "run.rrd")], check=True,
-                             capture_output=True, text=True, timeout=120).stdout
+    printed = rerun_print(tmp_path / "a" / "run.rrd")
     for entity in ("/coverage/map", "/coverage/fraction", "/world/search/subarea/2", "/world/search/plan/1"):
         assert entity in printed, entity
     b = run_to_end(sc_path, tmp_path / "b")
@@ -70,8 +68,8 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path)
     assert b["coverage"] == a["coverage"]
 
 
-def test_search_through_netem_and_a_gcs_out_of_range(tmp_path):
-    near = run_to_end(write_scenario(tmp_path, "near", base="search_small", network__backend="netem"),
+def test_search_through_netem_and_a_gcs_out_of_range(tmp_path, make_scenario, run_to_end):
+    near = run_to_end(make_scenario("near", base="search_small", network__backend="netem"),
                       tmp_path / "near")
     assert near["end_reason"] == "completed", near["_output"]
     links = near["network"]["links"]
@@ -81,13 +79,11 @@ def test_search_through_netem_and_a_gcs_out_of_range(tmp_path):
         assert links[f"uav{uid}->gcs"]["delivered"] > 100, links
     assert near["coverage"]["fraction"] >= 0.99
     assert near["network"]["phase_ms_p99"] >= near["network"]["phase_ms_p50"] > 0
-    rerun_cli = str(Path(sys.executable).with_name("rerun"))
-    printed = subprocess.run([rerun_cli, "rrd", "print", str(tmp_path / "near" / "network.rrd")], check=True,
-                             capture_output=True, text=True, timeout=120).stdout
+    printed = rerun_print(tmp_path / "near" / "network.rrd")
     assert "/world/network/links" in printed and "/network/pdr" in printed
     # A GCS 600 m away is out of radio range (250 m): the upload cannot happen and the run says so.
-    far = run_to_end(write_scenario(tmp_path, "far", base="search_small", network__backend="netem",
-                                    gcs__position_m=[0.0, -600.0, 2.0]), tmp_path / "far")
+    far = run_to_end(make_scenario("far", base="search_small", network__backend="netem",
+                                   gcs__position_m=[0.0, -600.0, 2.0]), tmp_path / "far")
     assert far["end_reason"] == "error", far["_output"]
     assert "UAV 1: no heartbeat and position within gcs.link_timeout_s=30 s" in far["end_detail"], far
     assert "UAV 2" in far["end_detail"]
@@ -105,9 +101,9 @@ def test_search_through_netem_and_a_gcs_out_of_range(tmp_path):
     ({"uavs__count": 9, "search__region_m": [[0, 0], [60, 0], [60, 40], [0, 40]]}, "holds only 3 camera footprints"),
     ({"search__keep_out_m": [[[200, 0], [210, 0], [210, 10]]]}, "search.keep_out_m[0] is not inside"),
 ])
-def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle):
-    sc = write_scenario(tmp_path, "bad", base="search_small", **overrides)
-    r = Run(sc, tmp_path / "out")
+def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle, make_scenario, start_run):
+    sc = make_scenario("bad", base="search_small", **overrides)
+    r = start_run(sc, tmp_path / "out")
     assert r.wait(60) == 2
     assert needle in r.output, r.output
     assert not (tmp_path / "out" / "logs").exists()  # nothing was started
@@ -116,8 +112,8 @@ def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle):
     assert check.returncode == 2 and needle in check.stderr, check.stderr
 
 
-def test_concave_region_with_seven_uavs_is_covered(tmp_path):
-    met = run_to_end(write_scenario(tmp_path, "c7", base="search_concave7"), tmp_path / "out")
+def test_concave_region_with_seven_uavs_is_covered(tmp_path, make_scenario, run_to_end):
+    met = run_to_end(make_scenario("c7", base="search_concave7"), tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
     cov = met["coverage"]
     assert cov["sweeps_completed"] == 7
@@ -127,8 +123,8 @@ def test_concave_region_with_seven_uavs_is_covered(tmp_path):
     assert max(areas) / min(areas) < 1.1, areas  # balanced
 
 
-def test_search_through_the_ns3_backend(tmp_path):
-    met = run_to_end(write_scenario(tmp_path, "ns3", base="search_small", network__backend="ns3"), tmp_path / "out")
+def test_search_through_the_ns3_backend(tmp_path, make_scenario, run_to_end):
+    met = run_to_end(make_scenario("ns3", base="search_small", network__backend="ns3"), tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
     net = met["network"]
     assert net["link_model"] == "ns3" and net["links"]["gcs->uav1"]["delivered"] > 0, net
@@ -136,19 +132,17 @@ def test_search_through_the_ns3_backend(tmp_path):
     assert met["coverage"]["fraction"] >= 0.99
 
 
-def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path):
+def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path, make_scenario, start_run):
     import socket
 
     from pymavlink.dialects.v20 import ardupilotmega as mav
-
-    from tests.helpers import free_port_block
 
     port = free_port_block(1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
-    sc = write_scenario(tmp_path, "qgc", base="search_small")
-    r = Run(sc, tmp_path / "out", "--mavlink-out", f"udp:127.0.0.1:{port}")
+    sc = make_scenario("qgc", base="search_small")
+    r = start_run(sc, tmp_path / "out", "--mavlink-out", f"udp:127.0.0.1:{port}")
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     seen: set[int] = set()
@@ -167,19 +161,19 @@ def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path
     assert r.wait(300) == 0, r.output
     bad_key = tmp_path / "key"
     bad_key.write_text("not a key")
-    r = Run(sc, tmp_path / "bad", "--mavlink-signing-key-file", str(bad_key))
+    r = start_run(sc, tmp_path / "bad", "--mavlink-signing-key-file", str(bad_key))
     assert r.wait(60) == 2
     assert "--mavlink-signing-key-file" in r.output and str(bad_key) in r.output, r.output
     assert not (tmp_path / "bad" / "logs").exists()
 
 
-def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
+def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path, make_scenario, run_to_end):
     # UAV 1 starts at 21.5 % charge: the energy-aware return (search.return_reserve 25 %) sends it
     # home as soon as it climbs out, and it lands with its sweep unflown; with no ground crew
     # (uavs.battery_swap_s null) it stays there. The GCS gives the rest of that sweep to UAV 2 once UAV 2
     # has flown its own and landed, and the region is still covered.
-    sc_path = write_scenario(tmp_path, "r", base="search_small", uavs__battery_initial=[0.215],
-                             timing__duration_s=400)
+    sc_path = make_scenario("r", base="search_small", uavs__battery_initial=[0.215],
+                            timing__duration_s=400)
     met = run_to_end(sc_path, tmp_path / "out", timeout=900)
     assert met["end_reason"] == "completed", met["_output"]
     gcs = met["gcs"]
@@ -194,13 +188,13 @@ def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path):
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 
 
-def test_energy_aware_return_battery_swap_and_resume(tmp_path):
+def test_energy_aware_return_battery_swap_and_resume(tmp_path, make_scenario, run_to_end):
     # Both UAVs start at 34 % on a field twice search_small's: too little for their sweeps. Each leaves its sweep for home when its
     # charge less the energy to fly home would fall below search.return_reserve (0.25), lands home
     # before the autopilot's BATT_LOW (20 %) failsafe, gets a full battery from the ground crew
     # (uavs.battery_swap_s) and flies the rest of its own sweep: the region is still covered.
-    sc_path = write_scenario(tmp_path, "e", base="search_small", uavs__battery_initial=[0.34, 0.34],
-                             search__region_m=[[0, 0], [240, 0], [240, 80], [0, 80]], uavs__battery_swap_s=20, timing__duration_s=600)
+    sc_path = make_scenario("e", base="search_small", uavs__battery_initial=[0.34, 0.34],
+                            search__region_m=[[0, 0], [240, 0], [240, 80], [0, 80]], uavs__battery_swap_s=20, timing__duration_s=600)
     out = tmp_path / "out"
     met = run_to_end(sc_path, out, timeout=1200)
     assert met["end_reason"] == "completed", met["_output"]
@@ -227,21 +221,20 @@ def test_energy_aware_return_battery_swap_and_resume(tmp_path):
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 
 
-def test_a_uav_lost_mid_sweep_is_presumed_down_and_its_sweep_replanned(tmp_path):
+def test_a_uav_lost_mid_sweep_is_presumed_down_and_its_sweep_replanned(tmp_path, make_scenario, start_run):
     # UAV 2's agent is SIGKILLed once it is up (barrier.on_participant_loss: drop, so the run goes on
     # and UAV 2 falls). The GCS cannot tell a dead UAV from one beyond its radio range, so it waits
     # for as long as UAV 2 could still have flown (BATTERY_STATUS time remaining when last heard,
     # 40 % charge) plus gcs.link_timeout_s, then presumes it lost and gives its unflown sweep to
     # UAV 1, which has flown its own and landed.
-    sc_path = write_scenario(tmp_path, "lost", base="search_small", uavs__battery_initial=[1.0, 0.4],
-                             barrier__on_participant_loss="drop", barrier__deadline_s=5.0,
-                             gcs__link_timeout_s=10.0, timing__duration_s=900)
-    r = Run(sc_path, tmp_path / "out")
+    sc_path = make_scenario("lost", base="search_small", uavs__battery_initial=[1.0, 0.4],
+                            barrier__on_participant_loss="drop", barrier__deadline_s=5.0,
+                            gcs__link_timeout_s=10.0, timing__duration_s=900)
+    r = start_run(sc_path, tmp_path / "out")
     victim = agent_pid(r, 2, timeout=120, poll_s=0.2)
     watch = None
     try:
-        wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists()
-                 and "registered" in (tmp_path / "out" / "logs" / "world.log").read_text(), 120, "the world")
+        wait_for(lambda: world_log_says(tmp_path / "out", "registered"), 120, "the world")
         watch = StateWatch(r.endpoint(), r.run_id, [2])
         wait_for(lambda: watch.max_z[2] > 9.0, 300, "UAV 2 to climb to its search altitude")
         time.sleep(1.0)

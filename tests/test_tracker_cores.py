@@ -4,25 +4,34 @@ from __future__ import annotations
 
 import json
 import math
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 import pytest
 
-from services.tracker.detector import CascadeDetector, Detection, FrameContext
-from services.tracker.estimator import (EstimatorConfig, Measurement, MotionModel, TargetTracker, TrackStatus,
-                                        ground_from_box, measurement_from_detection)
-from services.tracker.guidance import (GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState,
-                                       aim_angles)
-from services.tracker.metrics import (FrameRecord, center_error_px, evaluate_tracking, iou, precision_curve,
-                                      precision_success, success_curve, write_plots)
 from shared.camera import Camera, project
+
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from services.tracker.detector import Detection, FrameContext
 
 FPS = 30
 DT_NS = 1_000_000_000 // FPS
 CAM = Camera()
-NADIR = FrameContext(0, (0.0, 0.0, 10.0), 0.0, 0.0, CAM)
-FACE_XML = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
+MOTION_MODELS = ("cv", "ca")  # services.tracker.estimator.MotionModel's values
+
+
+def nadir() -> FrameContext:
+    """A frame of the nadir camera at 10 m over the origin, at t = 0."""
+    from services.tracker.detector import FrameContext
+
+    return FrameContext(0, (0.0, 0.0, 10.0), 0.0, 0.0, CAM)
+
+
+def face_xml() -> str:
+    """OpenCV's frontal face cascade: a real cascade to drive the detector with drawn faces."""
+    import cv2
+
+    return cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
 PERSON_OFFSETS = np.array([(a, b, z) for a in (-0.15, 0.15) for b in (-0.225, 0.225)
                            for z in np.linspace(0.0, 1.75, 8)])  # depth, width, height [m]
 
@@ -38,17 +47,24 @@ def person_box(ground_xy, ctx: FrameContext, heading_rad: float = 0.3) -> tuple[
     return float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])
 
 
-def ctx_at(k: int, base: FrameContext = NADIR) -> FrameContext:
+def ctx_at(k: int, base: FrameContext | None = None) -> FrameContext:
+    from services.tracker.detector import FrameContext
+
+    base = nadir() if base is None else base
     return FrameContext(k * DT_NS, base.position_enu, base.yaw_rad, base.gimbal_pitch_rad, base.camera)
 
 
 def noisy_det(p, ctx, rng, std_px=3.0) -> Detection:
+    from services.tracker.detector import Detection
+
     x, y, w, h = person_box(p, ctx)
     return Detection((x + rng.normal(0, std_px), y + rng.normal(0, std_px), w, h))
 
 
 def assert_followed(statuses, min_updated=0.97, max_coast_frames=3):
     """Confirmed throughout on one track; a 0.99 gate rejects ~1 % of true measurements."""
+    from services.tracker.estimator import TrackStatus
+
     assert all(s in (TrackStatus.TRACKING, TrackStatus.COASTING) for s in statuses)
     assert sum(s is TrackStatus.TRACKING for s in statuses) >= min_updated * len(statuses)
     run = longest = 0
@@ -66,6 +82,9 @@ def straight(k: int, start=(2.0, -10.0), vel=(0.0, 1.4)) -> np.ndarray:
 @pytest.mark.parametrize("pitch_deg", [0.0, 30.0])
 @pytest.mark.parametrize("ground_xy", [(0.0, 0.0), (4.0, 3.0), (-6.0, 5.0), (8.0, -9.0), (12.0, 2.0)])
 def test_box_maps_back_to_ground_point(pitch_deg, ground_xy):
+    from services.tracker.detector import FrameContext
+    from services.tracker.estimator import ground_from_box
+
     ctx = FrameContext(0, (0.0, 0.0, 10.0), 0.0, math.radians(pitch_deg), CAM)
     box = person_box(ground_xy, ctx)
     g, jac = ground_from_box(box, ctx)
@@ -74,15 +93,27 @@ def test_box_maps_back_to_ground_point(pitch_deg, ground_xy):
 
 
 def test_measurement_covariance_grows_with_range():
+    from services.tracker.detector import Detection
+    from services.tracker.estimator import EstimatorConfig, measurement_from_detection
+
     cfg = EstimatorConfig()
-    near = measurement_from_detection(Detection(person_box((0.0, 0.0), NADIR)), NADIR, cfg)
-    far = measurement_from_detection(Detection(person_box((10.0, 10.0), NADIR)), NADIR, cfg)
+    near = measurement_from_detection(Detection(person_box((0.0, 0.0), nadir())), nadir(), cfg)
+    far = measurement_from_detection(Detection(person_box((10.0, 10.0), nadir())), nadir(), cfg)
     assert np.trace(far.cov_m2) > np.trace(near.cov_m2) > 0
 
 
 # ----------------------------------------------------------------------------- Kalman tracking
-@pytest.mark.parametrize("model", list(MotionModel))
+def test_every_motion_model_is_tested():
+    from services.tracker.estimator import MotionModel
+
+    assert {m.value for m in MotionModel} == set(MOTION_MODELS)
+
+
+@pytest.mark.parametrize("model", MOTION_MODELS)
 def test_kf_converges_on_straight_walk(model):
+    from services.tracker.estimator import EstimatorConfig, MotionModel, TargetTracker
+
+    model = MotionModel(model)
     rng = np.random.default_rng(1)
     tr = TargetTracker(EstimatorConfig(motion_model=model))
     err, statuses, vel = [], [], []
@@ -102,6 +133,8 @@ def test_kf_converges_on_straight_walk(model):
 
 
 def test_gap_of_3s_is_bridged_and_reacquired_in_gate():
+    from services.tracker.estimator import measurement_from_detection, TargetTracker, TrackStatus
+
     rng = np.random.default_rng(2)
     tr = TargetTracker()
     gap = range(5 * FPS, 8 * FPS)
@@ -137,6 +170,9 @@ def test_clutter_in_the_gate_of_a_coasting_track_neither_moves_it_nor_keeps_it()
     """The target vanishes; a static false detection 2 m off its prediction fires once a second.
     The wide gate of the coasting track holds it, but single hits do not update the track, so the
     estimate stays on the prediction and the track is deleted after max_coast_s."""
+    from services.tracker.detector import Detection
+    from services.tracker.estimator import Measurement, TargetTracker, TrackStatus
+
     rng = np.random.default_rng(12)
     tr = TargetTracker()
     last = 4 * FPS
@@ -164,6 +200,9 @@ def test_clutter_in_the_gate_of_a_coasting_track_neither_moves_it_nor_keeps_it()
 
 
 def test_outlier_is_gated_out():
+    from services.tracker.detector import Detection
+    from services.tracker.estimator import TargetTracker, TrackStatus
+
     rng = np.random.default_rng(3)
     tr = TargetTracker()
     for k in range(3 * FPS):
@@ -180,6 +219,8 @@ def test_outlier_is_gated_out():
 
 
 def test_90_degree_turn_is_followed():
+    from services.tracker.estimator import TargetTracker
+
     rng = np.random.default_rng(4)
     tr = TargetTracker()
     corner = np.array([-6.0, -6.0]) + (1.4 * 6.0, 0.0)
@@ -203,11 +244,15 @@ def test_90_degree_turn_is_followed():
 
 
 def _false_detection(ctx, rng) -> Detection:
+    from services.tracker.detector import Detection
+
     g = rng.uniform((-10.0, -14.0), (10.0, 14.0))
     return Detection(person_box(g, ctx))
 
 
 def test_sporadic_false_detections_never_confirm():
+    from services.tracker.estimator import TargetTracker, TrackStatus
+
     rng = np.random.default_rng(5)
     tr = TargetTracker()
     for k in range(3000):
@@ -219,6 +264,9 @@ def test_sporadic_false_detections_never_confirm():
 def test_a_blob_of_clutter_shorter_than_the_minimum_age_never_confirms():
     """Clutter that fires in every frame for 0.4 s (more than M of N) and then stops is not
     confirmed when its candidate comes of age (0.5 s) on a miss; the same for 0.6 s is."""
+    from services.tracker.detector import Detection
+    from services.tracker.estimator import TargetTracker
+
     for seconds, confirmed in ((0.4, False), (0.6, True)):
         tr = TargetTracker()
         blob = np.array([3.0, -2.0])
@@ -231,6 +279,8 @@ def test_a_blob_of_clutter_shorter_than_the_minimum_age_never_confirms():
 
 
 def test_false_detections_do_not_steal_the_track():
+    from services.tracker.estimator import TargetTracker
+
     rng = np.random.default_rng(6)
     tr = TargetTracker()
     for k in range(20 * FPS):
@@ -246,6 +296,8 @@ def test_false_detections_do_not_steal_the_track():
 
 
 def test_confirmed_track_is_deleted_after_miss_time():
+    from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
+
     rng = np.random.default_rng(7)
     cfg = EstimatorConfig(max_coast_s=2.0, max_position_std_m=100.0)
     tr = TargetTracker(cfg)
@@ -259,6 +311,8 @@ def test_confirmed_track_is_deleted_after_miss_time():
 
 
 def test_time_must_not_go_back_and_config_errors_name_parameter():
+    from services.tracker.estimator import EstimatorConfig, TargetTracker
+
     tr = TargetTracker()
     tr.step(ctx_at(10), [])
     with pytest.raises(ValueError, match="sim_time_ns"):
@@ -271,6 +325,8 @@ def test_time_must_not_go_back_and_config_errors_name_parameter():
 
 
 def test_step_measurements_without_camera():
+    from services.tracker.estimator import Measurement, TargetTracker, TrackStatus
+
     tr = TargetTracker()
     for k in range(20):  # confirmation needs confirm_hits and a track age of confirm_min_age_s
         out = tr.step_measurements(k * DT_NS, [Measurement(np.array([1.0, 2.0]), 0.01 * np.eye(2))])
@@ -280,6 +336,8 @@ def test_step_measurements_without_camera():
 
 # ----------------------------------------------------------------------------- detector
 def _draw_face(img, cx, cy, s):
+    import cv2
+
     cv2.ellipse(img, (cx, cy), (int(0.42 * s), int(0.55 * s)), 0, 0, 360, 200, -1)
     for dx in (-0.2, 0.2):
         cv2.ellipse(img, (int(cx + dx * s), int(cy - 0.12 * s)), (int(0.1 * s), int(0.05 * s)), 0, 0, 360, 40, -1)
@@ -290,6 +348,9 @@ def _draw_face(img, cx, cy, s):
 
 
 def test_cascade_size_bounds_follow_altitude_and_contain_the_target():
+    import cv2
+    from services.tracker.detector import CascadeDetector, FrameContext
+
     det = CascadeDetector(cv2.data.haarcascades + "haarcascade_fullbody.xml")
     w0, h0 = det.window_size_px
     prev = None
@@ -306,22 +367,27 @@ def test_cascade_size_bounds_follow_altitude_and_contain_the_target():
 
 
 def test_cascade_detects_within_size_bounds_only():
+    import cv2
+    from services.tracker.detector import CascadeDetector, FrameContext
+
     g = np.full((480, 640), 120, np.uint8)
     _draw_face(g, 160, 240, 40)   # ~53 px box
     _draw_face(g, 440, 240, 120)  # ~149 px box
     g = cv2.GaussianBlur(g, (3, 3), 0)
-    raw, _ = cv2.CascadeClassifier(FACE_XML).detectMultiScale2(g, 1.1, 3)
+    raw, _ = cv2.CascadeClassifier(face_xml()).detectMultiScale2(g, 1.1, 3)
     assert len(raw) == 2
-    det = CascadeDetector(FACE_XML, 1.1, 3, equalize=False)
+    det = CascadeDetector(face_xml(), 1.1, 3, equalize=False)
     img = cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)
-    found = det.detect(img, NADIR)  # at 10 m the largest expected target box is ~115 px
+    found = det.detect(img, nadir())  # at 10 m the largest expected target box is ~115 px
     assert len(found) == 1 and found[0].box_px[0] < 320 and found[0].score > 0
-    assert det.detect(g, NADIR) == found  # grey input too
+    assert det.detect(g, nadir()) == found  # grey input too
     assert det.detect(img, FrameContext(0, (0.0, 0.0, 40.0), 0.0, 0.0, CAM)) == []
-    assert isinstance(CascadeDetector(FACE_XML).detect(img, NADIR), list)  # equalised path
+    assert isinstance(CascadeDetector(face_xml()).detect(img, nadir()), list)  # equalised path
 
 
 def test_cascade_load_errors_name_the_path(tmp_path):
+    from services.tracker.detector import CascadeDetector
+
     with pytest.raises(FileNotFoundError, match="xml_path"):
         CascadeDetector(tmp_path / "missing.xml")
     bad = tmp_path / "bad.xml"
@@ -329,11 +395,13 @@ def test_cascade_load_errors_name_the_path(tmp_path):
     with pytest.raises(ValueError, match="xml_path"):
         CascadeDetector(bad)
     with pytest.raises(ValueError, match="scale_factor"):
-        CascadeDetector(FACE_XML, scale_factor=1.0)
+        CascadeDetector(face_xml(), scale_factor=1.0)
 
 
 # ----------------------------------------------------------------------------- metrics
 def test_identical_boxes_give_perfect_scores():
+    from services.tracker.metrics import precision_success
+
     boxes = [(100.0 + i, 50.0, 40.0, 40.0) for i in range(20)]
     r = precision_success(boxes, boxes)
     assert r["precision_at_20px"] == 1.0 and r["success_auc"] == pytest.approx(1.0)
@@ -341,6 +409,8 @@ def test_identical_boxes_give_perfect_scores():
 
 
 def test_shifted_boxes_give_known_precision_and_success():
+    from services.tracker.metrics import center_error_px, iou, precision_curve, precision_success, success_curve
+
     ref = [(100.0, 100.0, 40.0, 40.0)] * 10
     cand = [(110.0, 100.0, 40.0, 40.0)] * 5 + [(130.0, 100.0, 40.0, 40.0)] * 5  # 10 px and 30 px
     r = precision_success(cand, ref)
@@ -354,6 +424,8 @@ def test_shifted_boxes_give_known_precision_and_success():
 
 
 def test_missing_candidates_fail_and_missing_references_are_skipped():
+    from services.tracker.metrics import precision_success
+
     ref = [(0.0, 0.0, 10.0, 10.0), None, (0.0, 0.0, 10.0, 10.0), (0.0, 0.0, 10.0, 10.0)]
     cand = [(0.0, 0.0, 10.0, 10.0), (500.0, 0.0, 10.0, 10.0), None, (0.0, 0.0, 10.0, 10.0)]
     r = precision_success(cand, ref)
@@ -362,6 +434,8 @@ def test_missing_candidates_fail_and_missing_references_are_skipped():
 
 
 def test_evaluate_tracking_run_summary(tmp_path):
+    from services.tracker.metrics import evaluate_tracking, FrameRecord, write_plots
+
     gt = (100.0, 100.0, 20.0, 40.0)
     frames = []
     for k in range(10):
@@ -400,6 +474,9 @@ def _centre_error_px(sp, target_xy, aim_h=0.875) -> float:
 
 
 def test_guidance_centres_the_target_behind_it():
+    from services.tracker.guidance import (aim_angles, GuidanceConfig, GuidanceMode, TargetEstimate,
+                                           TrackingGuidance, UavState)
+
     cfg = GuidanceConfig(standoff_m=5.0, altitude_m=10.0)
     g = TrackingGuidance(cfg)
     vel = np.array([1.0, 1.0])  # 1.41 m/s towards north-east
@@ -417,6 +494,8 @@ def test_guidance_centres_the_target_behind_it():
 
 
 def test_guidance_converges_from_search_state():
+    from services.tracker.guidance import TargetEstimate, TrackingGuidance, UavState
+
     g = TrackingGuidance()
     uav = UavState((10.0, -8.0, 12.0), (6.0, 0.0, 0.0), 0.0, 0.0)  # flying a search lane
     for k in range(40 * FPS):
@@ -428,6 +507,8 @@ def test_guidance_converges_from_search_state():
 
 
 def test_guidance_setpoints_are_continuous():
+    from services.tracker.guidance import GuidanceConfig, TargetEstimate, TrackingGuidance, UavState
+
     cfg = GuidanceConfig()
     g = TrackingGuidance(cfg)
     uav = UavState((3.0, -4.0, 10.0), (5.0, 0.0, 0.0), 1.0, 0.0)
@@ -456,6 +537,8 @@ def test_guidance_setpoints_are_continuous():
 
 
 def test_guidance_lost_after_p_seconds():
+    from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
+
     cfg = GuidanceConfig(lost_after_s=3.0)
     g = TrackingGuidance(cfg)
     uav = UavState((0.0, -5.0, 10.0), (0.0, 1.0, 0.0), math.pi / 2, 0.5)
@@ -477,6 +560,8 @@ def test_guidance_lost_after_p_seconds():
 def test_the_scenario_target_size_reaches_detector_tracker_and_detectable_model():
     """One target size (shared.scenario.Target.extent_m) for every camera model: a taller figure
     gives taller expected boxes in the detector, the tracker's projections and the detectable footprint."""
+    from services.tracker.detector import FrameContext
+
     from services.tracker.service import OnboardTracker, make_detector
     from services.world.search_eval import detectable_footprint
     from shared.camera import Camera as Cam
@@ -506,10 +591,12 @@ def test_the_scenario_target_size_reaches_detector_tracker_and_detectable_model(
 
 
 def test_the_paper_run_s_false_track_check_is_per_track(tmp_path):
-    # tests/test_paper_run.py::false_tracks: a track of the target that coasts off it for a moment
+    # tests/helpers.py::false_tracks (the paper run's check): a track of the target that coasts off it for a moment
     # is not a false track; one confirmed on something else is, and so is one that drifts onto it.
+    from services.tracker.metrics import FrameRecord
+
     from services.tracker.metrics import write_frames_csv
-    from tests.test_paper_run import false_tracks
+    from tests.helpers import false_tracks
 
     def rec(t, tid, est, true=(0.0, 0.0)):
         return FrameRecord(sim_time_ns=int(t * 1e9), confirmed=tid is not None, track_id=tid, status="tracking",

@@ -5,16 +5,15 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
 import pytest
 
-from tests.test_run import run_to_end, write_scenario
+from tests.helpers import frames
 
 pytestmark = pytest.mark.slow
 
 
-def test_one_uav_finds_and_tracks_a_walking_target(tmp_path):
-    met = run_to_end(write_scenario(tmp_path, "t", base="track_small"), tmp_path / "out", timeout=1500)
+def test_one_uav_finds_and_tracks_a_walking_target(tmp_path, make_scenario, run_to_end):
+    met = run_to_end(make_scenario("t", base="track_small"), tmp_path / "out", timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     det, trk = met["detection"]["1"], met["tracking"]["1"]
     assert det["time_to_first_detection_s"] is not None, det
@@ -32,13 +31,6 @@ def test_one_uav_finds_and_tracks_a_walking_target(tmp_path):
         assert (tmp_path / "out" / f).stat().st_size > 1000
 
 
-def _frames(path):
-    import csv
-
-    with open(path) as fh:
-        return list(csv.DictReader(fh))
-
-
 def _hidden_by_crown(cam, target_xy, centre, radius, height):
     """True when the crown ellipsoid (radii r, r, 0.9 r, top at ``height``) cuts the lines of
     sight from the camera to the target's feet, waist and shoulders (0.3, 0.9 and 1.5 m)."""
@@ -52,7 +44,7 @@ def _hidden_by_crown(cam, target_xy, centre, radius, height):
     return True
 
 
-def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
+def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path, make_scenario, run_to_end):
     """scenarios/track_occlusion.yaml: the target walks a lap with a 90 and a ~150 degree corner,
     stops now and then, and passes under a tree crown (radius 2.5 m at (32, 20), 5 m tall) that
     hides it for about 3 s, from above and from the tracking UAV behind it. Each time the crown
@@ -62,9 +54,9 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     keeps it hidden longer than tracking.lost_after_s is the cooperative case (assist requests,
     tests/test_coop_run.py), not counted here."""
     out = tmp_path / "out"
-    met = run_to_end(write_scenario(tmp_path, "t", base="track_occlusion"), out, timeout=1500)
+    met = run_to_end(make_scenario("t", base="track_occlusion"), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
-    rows = _frames(out / "camera_frames_uav1.csv")
+    rows = frames(out / "camera_frames_uav1.csv")
     traj = np.load(out / "trajectory.npz")
     t_traj = traj["t_ns"] / 1e9
     target = traj["target_pos"][:, 0, :2]
@@ -107,14 +99,14 @@ def test_track_survives_a_sharp_turn_a_stop_and_an_occlusion(tmp_path):
     assert trk["world_rmse_m"] <= 1.5, trk
 
 
-def test_the_sweep_of_a_uav_gone_tracking_is_flown_by_another(tmp_path):
+def test_the_sweep_of_a_uav_gone_tracking_is_flown_by_another(tmp_path, make_scenario, run_to_end):
     # coop_handover's field and walker with full batteries, no cooperation, and a tracker on UAV 1
     # only (the one whose sub-area holds the walker: it confirms it at about 65 s). UAV 1 leaves
     # its sweep to track; UAV 2 flies its own sweep, lands, and the GCS gives it UAV 1's unflown
     # rest, so the search completes while UAV 1 goes on tracking.
     tracker, other = 1, 2
-    met = run_to_end(write_scenario(tmp_path, "t2", base="coop_handover", uavs__battery_initial=[],
-                                    cooperation__enabled=False, tracking__uavs=[tracker], timing__duration_s=360),
+    met = run_to_end(make_scenario("t2", base="coop_handover", uavs__battery_initial=[],
+                                   cooperation__enabled=False, tracking__uavs=[tracker], timing__duration_s=360),
                      tmp_path / "out", timeout=2400)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     assert met["tracking"][str(tracker)]["time_to_first_confirmation_s"] is not None, met["tracking"]
