@@ -9,33 +9,34 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 
 from shared.geometry import enu_to_geodetic
-from shared.scenario import Scenario
-from services.world.physics import Physics
-from services.uav_agent.agent import autopilot_config, sensors_from_state
-from services.uav_agent.autopilot import (
-    ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, MissionItem, Mode, Sensors,
-)
+
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from services.uav_agent.autopilot import Autopilot, MissionItem, Sensors
 
 NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
 DO_CHANGE_SPEED, DO_MOUNT_CONTROL = 178, 205
 REL_ALT_INT, GLOBAL_INT, LOCAL_NED, LOCAL_ENU, MISSION = 6, 5, 1, 4, 2
 
 
-config = autopilot_config
-
 
 class Flight:
     """The sync loop for ``count`` UAVs; ``log[i]`` holds (t, position, velocity) of UAV i+1 per tick."""
 
     def __init__(self, count: int = 1, seed: int = 0, **scenario):
+        from shared.scenario import Scenario
+        from services.world.physics import Physics
+        from services.uav_agent.agent import autopilot_config
+        from services.uav_agent.autopilot import Autopilot
+
         self.sc = Scenario.model_validate({"uavs": {"count": count}, "seed": seed, "targets": [], **scenario})
         self.phys = Physics(self.sc)
-        self.aps = [Autopilot(config(self.sc, i)) for i in range(1, count + 1)]
+        self.aps = [Autopilot(autopilot_config(self.sc, i)) for i in range(1, count + 1)]
         self.tick = 0
         self.t = 0.0
         self.log: list[list[tuple[float, np.ndarray, np.ndarray]]] = [[] for _ in self.aps]
@@ -48,6 +49,8 @@ class Flight:
         return self.aps[0]
 
     def run(self, seconds: float, until=None) -> bool:
+        from services.uav_agent.agent import sensors_from_state
+
         for _ in range(int(round(seconds * 1e9 / self.sc.period_ns))):
             now = self.tick * self.sc.period_ns
             self.t = now / 1e9
@@ -82,6 +85,8 @@ class Flight:
         return [e.seq for _, e in self.events[uav - 1] if e.kind == kind]
 
     def take_off(self, alt: float = 10.0, settle_s: float = 10.0, ap: Autopilot | None = None) -> None:
+        from services.uav_agent.autopilot import ACCEPTED, Mode
+
         ap = ap or self.ap
         if self.t < 1.2:
             self.run(1.2 - self.t)
@@ -96,12 +101,16 @@ class Flight:
         return int(round(lat * 1e7)), int(round(lon * 1e7))
 
     def home_item(self) -> MissionItem:
+        from services.uav_agent.autopilot import MissionItem
+
         h = self.sc.home
         return MissionItem(0, 0, NAV_WAYPOINT, x=int(round(h.lat_deg * 1e7)), y=int(round(h.lon_deg * 1e7)),
                            z=h.alt_m)
 
 
 def square_mission(f: Flight, side: float = 40.0, alt: float = 10.0, hold: float = 5.0):
+    from services.uav_agent.autopilot import MissionItem
+
     items = [f.home_item(), MissionItem(1, REL_ALT_INT, NAV_TAKEOFF, z=alt)]
     corners = [(side, 0.0), (side, side), (0.0, side), (0.0, 0.0)]
     for x, y in corners:
@@ -113,6 +122,8 @@ def square_mission(f: Flight, side: float = 40.0, alt: float = 10.0, hold: float
 
 def fly_mission(f: Flight, items, seconds: float = 150.0) -> None:
     """Upload ``items``, arm in GUIDED, start the mission (AUTO) and fly until the vehicle disarms."""
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     ap = f.ap
     assert ap.set_mission(items) == (ACCEPTED, "")
     f.run(1.2)
@@ -130,6 +141,8 @@ def min_dist(points: np.ndarray, target) -> float:
 # ----- commands and arming checks -----
 
 def test_mode_and_arming_checks():
+    from services.uav_agent.autopilot import ACCEPTED, DENIED, FAILED, Mode, UNSUPPORTED
+
     f = Flight()
     ap = f.ap
     assert ap.set_mode(2)[0] == UNSUPPORTED  # ALT_HOLD is not implemented
@@ -177,10 +190,14 @@ def test_mode_and_arming_checks():
 
 
 def f_sensors(f: Flight) -> Sensors:
+    from services.uav_agent.agent import sensors_from_state
+
     return sensors_from_state(f.phys.uav_state(1, f.tick, f.tick * f.sc.period_ns))
 
 
 def test_disarmed_motors_are_off_and_auto_disarm_follows_param():
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     f = Flight()
     f.run(1.2)
     ap = f.ap
@@ -242,6 +259,8 @@ def test_square_mission_holds_at_corners_then_lands_and_disarms():
 
 
 def test_wpnav_speed_changes_flight_time():
+    from services.uav_agent.autopilot import ACCEPTED
+
     def leg_time(speed_cm_s: float) -> float:
         f = Flight()
         f.take_off(5.0, settle_s=6.0)
@@ -259,6 +278,8 @@ def test_wpnav_speed_changes_flight_time():
 
 
 def test_rtl_returns_home_lands_and_disarms():
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     f = Flight()
     f.take_off(8.0, settle_s=6.0)
     ap = f.ap
@@ -278,6 +299,8 @@ def test_rtl_returns_home_lands_and_disarms():
 def test_homeward_while_a_mission_flies_its_rtl_item_and_in_rtl():
     """``homeward`` (what the cooperative layer reads to not offer help): the last item of a sweep
     (NAV_RETURN_TO_LAUNCH) counts as on the way home, the waypoints before it do not."""
+    from services.uav_agent.autopilot import ACCEPTED, MissionItem, Mode
+
     f = Flight()
     ap = f.ap
     items, _ = square_mission(f, side=10.0, alt=6.0, hold=0.0)
@@ -301,6 +324,8 @@ def test_homeward_while_a_mission_flies_its_rtl_item_and_in_rtl():
 
 
 def test_land_descends_at_land_speed_and_disarms():
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     f = Flight()
     f.take_off(6.0, settle_s=8.0)
     ap = f.ap
@@ -317,6 +342,8 @@ def test_land_descends_at_land_speed_and_disarms():
 
 
 def test_fence_breach_triggers_rtl_once():
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     f = Flight()
     ap = f.ap
     ap.params["FENCE_RADIUS"] = 15.0
@@ -334,6 +361,8 @@ def test_fence_breach_triggers_rtl_once():
 
 
 def test_mission_frames_do_items_and_pass_through_waypoint():
+    from services.uav_agent.autopilot import ACCEPTED, MissionItem, Mode
+
     f = Flight()
     ap = f.ap
     h = f.sc.home
@@ -372,6 +401,8 @@ def test_mission_frames_do_items_and_pass_through_waypoint():
 
 
 def test_set_mission_current_jumps_and_mission_end_holds():
+    from services.uav_agent.autopilot import ACCEPTED, DENIED, Mode
+
     f = Flight()
     ap = f.ap
     items, corners = square_mission(f, side=20.0, alt=5.0, hold=0.0)
@@ -394,6 +425,8 @@ def test_set_mission_current_jumps_and_mission_end_holds():
 
 
 def test_guided_velocity_target_and_timeout():
+    from services.uav_agent.autopilot import ACCEPTED
+
     f = Flight()
     f.take_off(5.0, settle_s=6.0)
     ap = f.ap
@@ -408,6 +441,8 @@ def test_guided_velocity_target_and_timeout():
 
 
 def test_determinism_and_multi_uav():
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     def run() -> np.ndarray:
         f = Flight(count=3, seed=7)
         f.run(1.2)
@@ -446,6 +481,8 @@ def test_hover_in_gusts(gust):
 
 
 def test_yaw_target_and_heading_hold():
+    from services.uav_agent.autopilot import ACCEPTED
+
     from shared.geometry import euler_enu_flu
     f = Flight()
     f.take_off(5.0, settle_s=6.0)
@@ -459,6 +496,8 @@ def test_yaw_target_and_heading_hold():
 
 
 def test_leaning_vehicle_may_not_arm():
+    from services.uav_agent.autopilot import FAILED, Mode, Sensors
+
     f = Flight()
     ap = f.ap
     s = f_sensors(f)
@@ -472,6 +511,8 @@ def test_leaning_vehicle_may_not_arm():
 
 def test_low_battery_rtl_then_critical_land_and_remaining_time():
     # A 2 Wh pack: about 48 s of hover at ~150 W, so both failsafes come within a minute.
+    from services.uav_agent.autopilot import ACCEPTED, Mode
+
     f = Flight(uavs={"count": 1, "airframe": {"battery_capacity_wh": 2.0}})
     ap = f.ap
     ap.params["BATT_CAPACITY"] = 2.0

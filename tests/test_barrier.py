@@ -1,26 +1,35 @@
 """The barrier's bookkeeping as plain functions."""
 
-from shared import messages as m
-from services.world.barrier import Barrier
 
 UAV_OF = {"uav1": 1, "uav2": 2}
 
 
-def done(name, tick, phase=m.Phase.UAV, net_tx=0, finished=False, with_act=True):
+def done(name, tick, phase=None, net_tx=0, finished=False, with_act=True):
+    """A participant's PhaseDone for ``tick`` (``phase`` None: the UAV phase)."""
+    from shared import messages as m
+
     uid = UAV_OF.get(name)
+    phase = m.Phase.UAV if phase is None else phase
     return m.PhaseDone(participant=name, phase=phase, tick=tick, sim_time_ns=tick * 20, net_tx=net_tx,
                        finished=finished, actuators=act(uid, tick) if (uid and with_act) else None)
 
 
 def act(uid, tick):
+    from shared import messages as m
+
     return m.ActuatorCommand(uav_id=uid, tick=tick, sim_time_ns=tick * 20, motors=(0.5, 0.5, 0.5, 0.5))
 
 
 def pkt(src, seq, tick):
+    from shared import messages as m
+
     return m.NetPacket(src=src, dst="*", seq=seq, channel="coop", sim_time_ns=tick * 20, payload=b"")
 
 
 def test_tick_waits_for_every_registered_participant_and_its_actuators():
+    from shared import messages as m
+    from services.world.barrier import Barrier
+
     b = Barrier()
     b.register(m.Phase.UAV, "uav1")
     b.register(m.Phase.UAV, "uav2")
@@ -39,6 +48,9 @@ def test_tick_waits_for_every_registered_participant_and_its_actuators():
 
 
 def test_early_reports_carry_over_and_stale_ones_are_counted():
+    from shared import messages as m
+    from services.world.barrier import Barrier
+
     b = Barrier()
     b.register(m.Phase.UAV, "uav1")
     b.start_tick(0)
@@ -51,6 +63,9 @@ def test_early_reports_carry_over_and_stale_ones_are_counted():
 
 
 def test_network_phase_and_unregister():
+    from shared import messages as m
+    from services.world.barrier import Barrier
+
     b = Barrier()
     b.register(m.Phase.UAV, "uav1")
     b.register(m.Phase.NETWORK, "netem")
@@ -63,6 +78,9 @@ def test_network_phase_and_unregister():
 
 
 def test_finished_needs_everyone():
+    from shared import messages as m
+    from services.world.barrier import Barrier
+
     b = Barrier()
     b.register(m.Phase.UAV, "uav1")
     b.register(m.Phase.UAV, "uav2")
@@ -75,6 +93,8 @@ def test_finished_needs_everyone():
 
 def test_world_hot_path_state_fields_decode_to_the_models():
     """The world builds UavStates as positional fields; they must be exactly the UavState models."""
+    from shared import messages as m
+
     import numpy as np
 
     from shared import codec

@@ -11,18 +11,21 @@ the protocol, the whole runs in tests/test_coop_run.py use the real tracker.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import pytest
 
-from shared.messages import CoopMessage, DetectionReport, TrackerReport
-from services.gcs.recovery import DISPATCH_ID_BASE, Recovery
-from services.gcs.service import AssistRelay
-from services.uav_agent.coop import CoopConfig, Cooperation, predict
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from shared.messages import CoopMessage, TrackerReport
+    from services.gcs.recovery import Recovery
+
 
 TICK_NS = 20_000_000
 
 
 def report(uid: int, t_ns: int, tracking: bool, pos=(50.0, 50.0, 0.0), vel=(1.0, 0.0, 0.0)) -> TrackerReport:
+    from shared.messages import TrackerReport
+
     return TrackerReport(uav_id=uid, tick=t_ns // TICK_NS, sim_time_ns=t_ns,
                          status="tracking" if tracking else "searching", guidance="track" if tracking else "idle",
                          target_position_m=pos if tracking else None, target_velocity_m_s=vel if tracking else None,
@@ -32,8 +35,13 @@ def report(uid: int, t_ns: int, tracking: bool, pos=(50.0, 50.0, 0.0), vel=(1.0,
 class Fleet:
     """UAVs with a cooperative layer each, stepped in lockstep on a list radio."""
 
-    def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=CoopConfig(), cut=(),
+    def __init__(self, positions: dict[int, tuple], endurance: dict[int, float], cfg=None, cut=(),
                  gcs: bool = False, recovery: Recovery | None = None):
+        from shared.messages import CoopMessage, TrackerReport
+        from services.gcs.service import AssistRelay
+        from services.uav_agent.coop import CoopConfig, Cooperation
+
+        cfg = CoopConfig() if cfg is None else cfg
         self.coops = {u: Cooperation(u, cfg, (0.0, 0.0, 0.0)) for u in positions}
         self.relay = AssistRelay(set(positions)) if gcs or recovery else None  # in range of every UAV
         self.recovery = recovery
@@ -47,6 +55,8 @@ class Fleet:
         self.t_ns = 0
 
     def step(self) -> None:
+        from shared.messages import DetectionReport
+
         now = self.t_ns
         deliver, self.in_flight = self.in_flight, []
         for src, dst, msg in deliver:
@@ -101,6 +111,8 @@ class Fleet:
 
 
 def test_prediction_caps_the_speed():
+    from services.uav_agent.coop import predict
+
     p = predict((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), 0, 2_000_000_000, 3.0)
     assert p == (6.0, 0.0, 0.0)
 
@@ -109,6 +121,8 @@ def test_handover_on_low_energy():
     # UAV 1 tracks with 200 s of flight left (reserve 240 s): it asks for a handover. UAV 2
     # (near, 800 s left) is chosen over UAV 3 (far); once UAV 2's tracker has the target the
     # handover is done and UAV 1 returns home.
+    from services.uav_agent.coop import CoopConfig
+
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0), 3: (400.0, 400.0, 10.0)},
               {1: 200.0, 2: 800.0, 3: 800.0}, CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0,
                                                         camera_pitch_rad=math.radians(30.0)))
@@ -156,6 +170,8 @@ def test_a_handover_nobody_takes_ends_with_the_tracker_flying_home_in_time():
     requests expire again and again. When its flight time left before BATT_LOW, less the way home,
     falls under home_reserve_s it gives the target up and flies home (RTL), instead of tracking on
     into the battery failsafes; its open request closes left_for_home, and it offers no help after."""
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(handover_reserve_s=60.0, home_reserve_s=0.0)
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (600.0, 600.0, 10.0)}, {1: 90.0, 2: 800.0}, cfg, cut=[(1, 2)])
     c1 = f.coops[1]
@@ -187,6 +203,8 @@ def test_a_uav_done_with_its_target_takes_part_again_on_its_next_sortie():
     (grounded), its sortie is over: the command stops, and on its next sortie (the GCS's, after a
     battery swap) it answers requests and takes a track again, as in the whole paper run, where
     the finder flies the rest of its sweep after its handover."""
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0)
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0)}, {1: 200.0, 2: 800.0}, cfg)
     f.run(3.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
@@ -228,6 +246,8 @@ def test_home_reserve_must_be_below_the_handover_reserve():
 
 
 def test_assist_after_loss_and_reacquisition_by_a_helper():
+    from services.uav_agent.coop import CoopConfig
+
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0), 3: (60.0, 20.0, 10.0)},
               {1: 800.0, 2: 800.0, 3: 800.0}, CoopConfig(assist_helpers=2))
     f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
@@ -248,6 +268,9 @@ def test_assist_after_loss_and_reacquisition_by_a_helper():
 
 
 def test_out_of_range_request_expires_and_duplicates_change_nothing():
+    from shared.messages import CoopMessage
+    from services.uav_agent.coop import CoopConfig, Cooperation
+
     cfg = CoopConfig(request_retries=2, retry_s=0.5)
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (600.0, 600.0, 10.0)}, {1: 800.0, 2: 800.0}, cfg, cut=[(1, 2)])
     f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
@@ -283,6 +306,9 @@ def test_out_of_range_neighbours_meet_through_the_gcs_relay():
     """UAVs 1 and 2 cannot hear each other; both hear the GCS. The request reaches UAV 2 only as
     the GCS's copy, its offer and ack go back through the GCS, the assign comes the same way, and
     the request is answered and closed; the metrics see 'gcs', not 'direct'."""
+    from shared.messages import CoopMessage
+    from services.uav_agent.coop import CoopConfig
+
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (330.0, 60.0, 10.0)}, {1: 800.0, 2: 800.0}, CoopConfig(), cut=[(1, 2)],
               gcs=True)
     f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
@@ -315,6 +341,9 @@ def test_a_handover_nobody_takes_gets_a_recovery_uav_from_the_gcs():
     UAV 3 flies far away: nobody offers (a grounded UAV does not offer by itself), the request
     expires, the GCS activates UAV 2 (its nearest grounded UAV) under its own request number;
     UAV 2 flies to the estimate, takes the track, and UAV 1 hands over and returns home."""
+    from services.gcs.recovery import DISPATCH_ID_BASE, Recovery
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0, max_helper_distance_m=300.0)
     rec = Recovery(speed_m_s=8.0, assist_search_s=cfg.assist_search_s)
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (0.0, 5.0, 0.0), 4: (-4.0, 5.0, 0.0), 3: (900.0, 900.0, 10.0)},
@@ -358,6 +387,9 @@ def test_a_handover_whose_target_is_lost_closes_target_lost_and_an_assist_follow
     the handover closes 'target_lost' (not 'expired': nobody failed to answer), an assist request
     follows with the last estimate, and the GCS, which sends a recovery UAV for an expired
     handover, sends none (UAV 3 stands ready at home)."""
+    from services.gcs.recovery import Recovery
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(handover_reserve_s=240.0, min_helper_endurance_s=300.0)
     rec = Recovery(speed_m_s=8.0, assist_search_s=cfg.assist_search_s)
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (100.0, 80.0, 10.0), 3: (0.0, 5.0, 0.0)}, {1: 200.0, 2: 800.0, 3: 800.0},
@@ -376,6 +408,9 @@ def test_a_handover_whose_target_is_lost_closes_target_lost_and_an_assist_follow
 
 
 def test_a_recovery_uav_that_refuses_is_replaced_and_a_lost_track_closes_the_dispatch():
+    from shared.messages import CoopMessage, DetectionReport
+    from services.gcs.recovery import Recovery
+
     rec = Recovery(speed_m_s=8.0, assist_search_s=60.0)
     expired = CoopMessage(kind="done", purpose="handover", request_id=3, requester=1, sender="uav1",
                           sim_time_ns=0, outcome="expired")
@@ -403,6 +438,8 @@ def test_a_recovery_uav_that_refuses_is_replaced_and_a_lost_track_closes_the_dis
 
 
 def test_a_helper_without_energy_does_not_offer():
+    from services.uav_agent.coop import CoopConfig
+
     f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0)}, {1: 800.0, 2: 100.0}, CoopConfig())
     f.run(1.0, each=lambda fl: fl.reports.__setitem__(1, report(1, fl.t_ns, True)))
     f.reports[1] = report(1, f.t_ns, False)
@@ -413,6 +450,8 @@ def test_a_helper_without_energy_does_not_offer():
 def test_a_helper_on_its_way_home_does_not_offer():
     """A UAV flying home (RTL, or its sweep's last item) or on the ground does not offer; the same UAV
     searching does."""
+    from services.uav_agent.coop import CoopConfig
+
     for homebound, grounded, offers in ((True, False, False), (False, True, False), (False, False, True)):
         f = Fleet({1: (45.0, 50.0, 10.0), 2: (80.0, 60.0, 10.0)}, {1: 800.0, 2: 800.0}, CoopConfig())
         f.coops[2].homebound, f.coops[2].grounded = homebound, grounded
@@ -423,6 +462,8 @@ def test_a_helper_on_its_way_home_does_not_offer():
 
 
 def test_scenario_values_reach_the_cooperative_layer():
+    from services.uav_agent.coop import predict
+
     from shared.scenario import load_scenario
     from services.uav_agent.agent import coop_config
 
@@ -446,6 +487,8 @@ def test_hand_along_when_the_target_outruns_its_tracker():
     # 100 m ahead on the runner's path, offers; UAV 3, behind it, does not (it could never catch
     # up). UAV 2 waits ahead on the path facing along it; when its tracker has the runner, UAV 1
     # leaves it to UAV 2 and goes back to its search.
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(track_speed_m_s=4.0, target_max_speed_m_s=8.0, speed_m_s=4.0,
                      camera_pitch_rad=math.radians(30.0))
     f = Fleet({1: (40.0, 50.0, 10.0), 2: (150.0, 53.0, 10.0), 3: (0.0, 50.0, 10.0)},
@@ -486,6 +529,8 @@ def test_hand_along_when_the_target_outruns_its_tracker():
 
 
 def test_hand_along_helper_gives_up_when_the_target_gets_past():
+    from services.uav_agent.coop import CoopConfig
+
     cfg = CoopConfig(track_speed_m_s=4.0, target_max_speed_m_s=8.0, speed_m_s=4.0, outrun_pass_m=10.0)
     f = Fleet({1: (40.0, 50.0, 10.0), 2: (120.0, 50.0, 10.0)}, {1: 800.0, 2: 800.0}, cfg)
 

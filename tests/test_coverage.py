@@ -2,10 +2,11 @@ import pytest
 from shapely.geometry import Polygon, box
 
 from shared.camera import Camera, footprint_corners
-from services.world.coverage import CoverageGrid, evaluate_coverage, sample_path
 
 
 def test_single_footprint_rasterises_to_its_area():
+    from services.world.coverage import CoverageGrid
+
     cam = Camera()
     region = box(-50, -50, 50, 50)
     grid = CoverageGrid(region, 0.5)
@@ -15,6 +16,8 @@ def test_single_footprint_rasterises_to_its_area():
 
 
 def test_per_subarea_and_rejected_samples():
+    from services.world.coverage import evaluate_coverage, sample_path
+
     cam = Camera()
     region = box(0, 0, 100, 40)
     subs = [box(0, 0, 50, 40), box(50, 0, 100, 40)]
@@ -29,6 +32,8 @@ def test_per_subarea_and_rejected_samples():
 
 
 def test_cell_size_bound():
+    from services.world.coverage import CoverageGrid
+
     with pytest.raises(ValueError, match="cell_m"):
         CoverageGrid(box(0, 0, 1, 1), 1.0)
 

@@ -16,8 +16,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.cli import build_parser
-from services.launcher import health
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "deploy" / "compose.yaml"
@@ -91,6 +89,8 @@ def test_compose_file_is_the_generated_default(flags):
 
 @BOTH
 def test_every_mtst_service_command_parses(compose):
+    from services.cli import build_parser
+
     parser = build_parser()
     subcommands = set(parser._subparsers._group_actions[0].choices)
     seen = set()
@@ -115,6 +115,8 @@ def test_every_mtst_service_command_parses(compose):
 
 @BOTH
 def test_agents_match_the_scenario_and_are_distinct(compose):
+    from services.cli import build_parser
+
     from shared.scenario import load_scenario
 
     svcs = services(compose=compose)
@@ -141,6 +143,8 @@ def test_agents_match_the_scenario_and_are_distinct(compose):
 
 @BOTH
 def test_healthchecks_are_health_probes(compose):
+    from services.launcher import health
+
     hp = health.build_parser()
     for name, svc in services(compose=compose).items():
         test = svc.get("healthcheck", {}).get("test")
@@ -203,6 +207,8 @@ def test_make_compose_for_another_fleet(tmp_path):
 @BOTH
 def test_trackers_cover_every_uav_once(compose):
     # Two tracker processes, as the launcher splits them; each UAV's tracker runs in exactly one.
+    from services.cli import build_parser
+
     parser = build_parser()
     trackers = {n: parser.parse_args([str(c) for c in s["command"]]) for n, s in services(compose=compose).items()
                 if n.startswith("tracker")}
@@ -225,6 +231,8 @@ def test_tracker_steps_aside_when_the_scenario_tracks_nothing():
 
 
 def test_secure_compose_uses_the_acl_and_secrets():
+    from services.cli import build_parser
+
     svcs = services(compose=SECURE)
     router = [str(c) for c in svcs["router"]["command"]]
     args = build_parser().parse_args(router)
@@ -260,6 +268,8 @@ def test_dockerfile():
 
 
 def test_health_probe_keys():
+    from services.launcher import health
+
     p = health.build_parser()
     assert health.key_from_args(p.parse_args(["--world", "--run-id", "r1"])) == "mtst/r1/world/alive"
     assert health.key_from_args(p.parse_args(["--uav", "3", "--run-id", "r1"])) == \
@@ -270,6 +280,8 @@ def test_health_probe_keys():
 
 def test_health_probe_against_a_router():
     """0 with the token alive, 1 without it, 2 with no router."""
+    from services.launcher import health
+
     from shared.bus import BusSettings, open_session
     from tests.helpers import free_tcp_port
 

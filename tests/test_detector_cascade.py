@@ -23,10 +23,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from shared.scenario import parse_scenario  # noqa: E402
-from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
-from services.tracker.metrics import match_detections  # noqa: E402
-from services.tracker.render import SceneRenderer  # noqa: E402
 from tests.helpers import quat_yaw, truth  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "services/tracker/data"
@@ -83,6 +79,10 @@ TARGET_FREE = [
 def rendered():
     """(detector, [(image, ctx, true box or None)] for every frame above, visible fraction of the
     target in each OBLIQUE frame)."""
+    from shared.scenario import parse_scenario
+    from services.tracker.detector import CascadeDetector, FrameContext, ViewSwitchingDetector
+    from services.tracker.render import SceneRenderer
+
     det = ViewSwitchingDetector(CascadeDetector(XML, min_neighbors=2), CascadeDetector(XML_OBLIQUE, min_neighbors=2),
                                 math.radians(15.0))
     sc = parse_scenario(SCENE, "cascade test")
@@ -102,6 +102,8 @@ def rendered():
 
 
 def test_shipped_cascades_load():
+    from services.tracker.detector import CascadeDetector, FrameContext
+
     det = CascadeDetector(XML)
     assert det.window_size_px == (16, 16)
     ctx = FrameContext(0, (0.0, 0.0, 10.0), 0.0, 0.0)
@@ -111,6 +113,9 @@ def test_shipped_cascades_load():
 
 
 def _hits(det, frames, poses, window: bool):
+    from services.tracker.detector import SearchWindow
+    from services.tracker.metrics import match_detections
+
     hits = []
     for (img, ctx, gt), _pose in zip(frames, poses):
         win = None
@@ -144,6 +149,8 @@ def test_cascades_few_false_positives_without_target(rendered):
 
 def test_nadir_cascade_false_positives_stay_rare(rendered):
     # The nadir cascade finds few targets yet (docs/detection.md) but must not flood the tracker.
+    from services.tracker.metrics import match_detections
+
     det, frames, rendered_visible = rendered
     nadir = frames[:len(NADIR)] + [f for f, p in zip(frames[len(WITH_TARGET):], TARGET_FREE) if p[2] == 0.0]
     fps = [match_detections([d.box_px for d in det.detect(img, ctx)], gt)[1] for img, ctx, gt in nadir]
@@ -162,6 +169,9 @@ def _feet_range_m(d, ctx):
 def test_whole_frame_scan_keeps_only_detections_within_the_search_range(rendered):
     # tracking.search_range_m: the oblique targets stand 4.5-8 m ahead. Within 12 m they are found
     # as before; a 3 m range drops them, and nothing a scan keeps stands beyond its range.
+    from services.tracker.detector import CascadeDetector
+    from services.tracker.metrics import match_detections
+
     _, frames, _ = rendered
     obl = frames[len(NADIR):len(WITH_TARGET)]
     near = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0)
@@ -188,6 +198,9 @@ def test_a_band_scan_looks_at_fewer_rows_and_keeps_only_the_band(rendered):
     # tracking.search_ahead_min_m: the oblique targets stand 4.5-8 m ahead. A band from 3 m ahead
     # out to 12 m scans fewer rows than the 12 m range alone and finds the same targets; a band
     # from 8.5 m finds none of them; nothing a band keeps stands outside it.
+    from services.tracker.detector import CascadeDetector
+    from services.tracker.metrics import match_detections
+
     _, frames, _ = rendered
     obl = frames[len(NADIR):len(WITH_TARGET)]
     rng = CascadeDetector(XML_OBLIQUE, min_neighbors=2, search_range_m=12.0)
@@ -212,6 +225,8 @@ def test_a_band_scan_looks_at_fewer_rows_and_keeps_only_the_band(rendered):
 
 
 def test_a_band_needs_a_range_beyond_it():
+    from services.tracker.detector import CascadeDetector
+
     with pytest.raises(ValueError, match="search_ahead_min_m needs search_range_m"):
         CascadeDetector(XML_OBLIQUE, search_ahead_min_m=3.0)
     with pytest.raises(ValueError, match=r"search_ahead_min_m=12.0 must be in \[0, search_range_m=12.0\)"):
@@ -222,6 +237,8 @@ def test_search_min_neighbors_applies_to_whole_frame_scans_only(rendered):
     # tracking.search_min_neighbors: a whole-frame scan keeps weaker groups (more true and more
     # false detections, for a verifier to sort out); a scan of a track's search window keeps
     # tracking.min_neighbors.
+    from services.tracker.detector import CascadeDetector, SearchWindow
+
     _, frames, _ = rendered
     strict = CascadeDetector(XML_OBLIQUE, min_neighbors=3, search_range_m=12.0)
     loose = CascadeDetector(XML_OBLIQUE, min_neighbors=3, search_range_m=12.0, search_min_neighbors=0)
@@ -241,6 +258,8 @@ def test_search_min_neighbors_applies_to_whole_frame_scans_only(rendered):
 def test_search_scale_factor_applies_to_whole_frame_scans_only(rendered):
     # tracking.search_scale_factor: a whole-frame scan steps the window scale more finely (more
     # windows tried, more raw windows kept); a scan of a track's search window keeps scale_factor.
+    from services.tracker.detector import CascadeDetector, SearchWindow
+
     _, frames, _ = rendered
     coarse = CascadeDetector(XML_OBLIQUE, min_neighbors=0, search_range_m=12.0)
     fine = CascadeDetector(XML_OBLIQUE, min_neighbors=0, search_range_m=12.0, search_scale_factor=1.05)
@@ -259,6 +278,8 @@ def test_search_scale_factor_applies_to_whole_frame_scans_only(rendered):
 def test_truncated_cascade_keeps_its_first_stages(rendered, tmp_path):
     # services/tracker/training/truncate_cascade.py: the first N stages of a cascade, readable by
     # OpenCV; fewer stages keep more windows (each stage only rejects).
+    from services.tracker.detector import CascadeDetector
+
     from services.tracker.training.truncate_cascade import main, truncate
 
     text = XML_OBLIQUE.read_text()
@@ -282,6 +303,8 @@ def test_truncated_cascade_keeps_its_first_stages(rendered, tmp_path):
 def test_search_stages_cut_whole_frame_scans_only(rendered, tmp_path):
     # tracking.search_stages: a whole-frame scan uses the cascade's first N stages (the same
     # detections as the file truncate_cascade.py writes); a track's search window, all of them.
+    from services.tracker.detector import CascadeDetector, SearchWindow
+
     from services.tracker.training.truncate_cascade import main
 
     assert main([str(XML_OBLIQUE), "10", str(tmp_path / "ten.xml")]) == 0

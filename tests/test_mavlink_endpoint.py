@@ -14,21 +14,16 @@ import socket
 import struct
 from collections import deque
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
 from tests.helpers import MavProxy, free_udp_port
 
-from services.uav_agent.mission_layer import IdlePlan, load_qgc_wpl  # sets MAVLINK20 before mavutil is imported
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mav
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from services.uav_agent.sitl import Sitl
 
-from services.uav_agent.autopilot import Autopilot, Mode
-from services.uav_agent.agent import autopilot_config
-from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, MissionLinkError
-from services.uav_agent.sitl import Sitl
-from shared import geometry
-from shared.scenario import parse_scenario
+
 
 
 WPL_MISSION = """QGC WPL 110
@@ -42,6 +37,8 @@ WPL_MISSION = """QGC WPL 110
 
 
 def scenario(**mission):
+    from shared.scenario import parse_scenario
+
     return parse_scenario({
         "uavs": {"count": 1},
         "mission": {"kind": "idle", **mission},
@@ -51,6 +48,9 @@ def scenario(**mission):
 
 @pytest.fixture
 def sitl():
+    from services.uav_agent.mission_layer import IdlePlan
+    from services.uav_agent.sitl import Sitl
+
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
              bind_host="127.0.0.1")
     with s:
@@ -61,6 +61,8 @@ class Gcs:
     """A pymavlink ground station (system 255, component 190) on the UAV's public port."""
 
     def __init__(self, sitl: Sitl, source_component: int = 190):
+        from pymavlink import mavutil
+
         self.sitl = sitl
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.ports[1][0]}", source_system=255,
                                                source_component=source_component, dialect="ardupilotmega")
@@ -70,6 +72,8 @@ class Gcs:
         self.heartbeat()
 
     def heartbeat(self) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
         self.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     def drain(self) -> None:
@@ -127,6 +131,8 @@ class Gcs:
 
 
 def fly_to_altitude(gcs: Gcs, alt: float) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     ap = gcs.sitl.autopilots[1]
     gcs.run(1.5)  # the autopilot wants a position estimate for 1 s before arming
     assert gcs.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == 0
@@ -137,6 +143,8 @@ def fly_to_altitude(gcs: Gcs, alt: float) -> None:
 
 # ---------------------------------------------------------------------- telemetry
 def test_default_streams_without_any_request(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     got = gcs.run(3.0)
     types = {m.get_type() for m in got}
@@ -173,6 +181,10 @@ def test_default_streams_without_any_request(sitl):
 
 
 def test_outputs_get_telemetry_without_sending_anything():
+    from services.uav_agent.mission_layer import IdlePlan
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from services.uav_agent.sitl import Sitl
+
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     out.bind(("127.0.0.1", 0))
     out.settimeout(0.0)
@@ -192,6 +204,8 @@ def test_outputs_get_telemetry_without_sending_anything():
 
 
 def test_message_interval_request_message_and_data_streams(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     gcs.run(1.2)
     # SET_MESSAGE_INTERVAL: ATTITUDE at 25 Hz (interval in microseconds), simulated time.
@@ -241,6 +255,8 @@ def test_timesync_request_is_answered_in_simulated_time(sitl):
 
 # ---------------------------------------------------------------------- commands
 def test_unknown_command_gets_unsupported(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     gcs.run(0.2)
     ack = gcs.command(mav.MAV_CMD_USER_1, 1, 2, 3)
@@ -251,6 +267,9 @@ def test_unknown_command_gets_unsupported(sitl):
 
 
 def test_commands_to_component_0_nan_params_and_other_targets(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from services.uav_agent.autopilot import Mode
+
     gcs = Gcs(sitl)
     gcs.run(1.2)
     ap = sitl.autopilots[1]
@@ -273,6 +292,8 @@ def test_commands_to_component_0_nan_params_and_other_targets(sitl):
 
 
 def test_refused_arming_and_mode_change_explain_themselves(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     gcs.run(0.2)  # the autopilot has no position estimate for a second
     ack = gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -292,6 +313,9 @@ def test_refused_arming_and_mode_change_explain_themselves(sitl):
 
 
 def test_guided_flight_takeoff_reposition_and_position_targets(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from shared import geometry
+
     gcs = Gcs(sitl)
     ap = sitl.autopilots[1]
     fly_to_altitude(gcs, 10.0)
@@ -349,6 +373,8 @@ def test_guided_flight_takeoff_reposition_and_position_targets(sitl):
 
 # ---------------------------------------------------------------------- parameters and MAVFTP
 def test_parameter_list_read_and_set(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     ap = sitl.autopilots[1]
     gcs.run(0.1)
@@ -419,6 +445,10 @@ def wpl_file(tmp_path) -> Path:
 
 def test_qgc_wpl_mission_upload_and_auto_flight(sitl, tmp_path):
     """pymavlink loads a QGC WPL 110 file and uploads it; the vehicle flies it in AUTO and lands."""
+    from services.uav_agent.mission_layer import load_qgc_wpl
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from shared import geometry
+
     from pymavlink import mavwp
     loader = mavwp.MAVWPLoader(target_system=1, target_component=1)
     assert loader.load(str(wpl_file(tmp_path))) == 6
@@ -443,6 +473,9 @@ def test_qgc_wpl_mission_upload_and_auto_flight(sitl, tmp_path):
 
 
 def test_mission_upload_falls_back_to_mission_item_and_times_out_to_rerequest(sitl, tmp_path):
+    from services.uav_agent.mission_layer import load_qgc_wpl
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     from pymavlink import mavwp
     loader = mavwp.MAVWPLoader(target_system=1, target_component=1)
     loader.load(str(wpl_file(tmp_path)))
@@ -463,6 +496,8 @@ def test_mission_upload_falls_back_to_mission_item_and_times_out_to_rerequest(si
 
 
 def test_mission_download_clear_and_set_current(sitl, tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     ap = sitl.autopilots[1]
     gcs.run(0.2)
@@ -508,6 +543,8 @@ def test_mission_download_clear_and_set_current(sitl, tmp_path):
 
 # ---------------------------------------------------------------------- robustness
 def test_malformed_and_unknown_input_is_counted_and_the_endpoint_carries_on(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     gcs = Gcs(sitl)
     gcs.run(0.1)
     port = sitl.ports[1][0]
@@ -532,6 +569,8 @@ def test_malformed_and_unknown_input_is_counted_and_the_endpoint_carries_on(sitl
 
 
 def test_peers_beyond_the_limit_evict_the_stalest(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     from services.uav_agent.mavlink_endpoint import MAX_PEERS
     gcs = Gcs(sitl)
     gcs.run(0.1)
@@ -551,6 +590,10 @@ def test_peers_beyond_the_limit_evict_the_stalest(sitl):
 
 
 def test_open_names_the_port_in_use():
+    from services.uav_agent.autopilot import Autopilot
+    from services.uav_agent.agent import autopilot_config
+    from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
+
     ap = Autopilot(autopilot_config(scenario(), 1))
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     busy.bind(("127.0.0.1", 0))
@@ -562,6 +605,10 @@ def test_open_names_the_port_in_use():
 
 
 def test_read_mission_link_times_out_with_a_clear_error():
+    from services.uav_agent.autopilot import Autopilot
+    from services.uav_agent.agent import autopilot_config
+    from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, MissionLinkError
+
     ap = Autopilot(autopilot_config(scenario(), 1))
     mission_port = free_udp_port()
     with MavlinkEndpoint(ap, 1, free_udp_port(), mission_port, bind_host="127.0.0.1") as ep:
@@ -574,6 +621,10 @@ def test_read_mission_link_times_out_with_a_clear_error():
 @pytest.mark.slow
 def test_real_mavproxy_guided_takeoff_and_mission_load(tmp_path):
     """Real MAVProxy against the SITL paced at real time: params, wp load, mode GUIDED, arm, takeoff 15, wp list."""
+    from services.uav_agent.mission_layer import IdlePlan, load_qgc_wpl
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+
     wpl = wpl_file(tmp_path)
     pub = free_udp_port()
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (pub, free_udp_port())}, realtime_factor=1.0,

@@ -11,20 +11,14 @@ import hashlib
 import logging
 import socket
 import struct
+from typing import TYPE_CHECKING
 
 import pytest
 
-from services.uav_agent.mission_layer import IdlePlan  # sets MAVLINK20 before mavutil is imported
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
-from services.cli import build_parser
 from tests.helpers import MavProxy, free_udp_port
-from services.uav_agent.agent import autopilot_config
-from services.uav_agent.autopilot import Autopilot, Mode
-from services.uav_agent.mavlink_endpoint import SIGNING_LINK_ID, MavlinkEndpoint, load_signing_key
-from services.uav_agent.sitl import Sitl
-from shared.scenario import parse_scenario
+
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from services.uav_agent.sitl import Sitl
 
 KEY = hashlib.sha256(b"correct horse battery staple").digest()  # MAVProxy's 'signing key <passphrase>'
 OTHER_KEY = hashlib.sha256(b"wrong").digest()
@@ -33,10 +27,15 @@ GUIDED, LOITER = 4, 5
 
 
 def scenario():
+    from shared.scenario import parse_scenario
+
     return parse_scenario({"uavs": {"count": 1}, "mission": {"kind": "idle"}, "wind": {"gust_std_m_s": 0.1}})
 
 
 def make_sitl(key: bytes | None, outputs=()) -> Sitl:
+    from services.uav_agent.mission_layer import IdlePlan
+    from services.uav_agent.sitl import Sitl
+
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())}, outputs=outputs,
              bind_host="127.0.0.1")
     s.endpoints[1].set_signing_key(key)
@@ -55,6 +54,8 @@ def signing_timestamp(frame: bytes) -> int:
 
 
 def is_signed(frame: bytes) -> bool:
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     return frame[0] == mav.PROTOCOL_MARKER_V2 and bool(frame[2] & mav.MAVLINK_IFLAG_SIGNED)
 
 
@@ -62,6 +63,9 @@ class Peer:
     """A pymavlink tool (system 255, component 190) on the UAV's public port; signing with ``key`` if given."""
 
     def __init__(self, sitl: Sitl, key: bytes | None = None, **signing):
+        from pymavlink import mavutil
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
         self.sitl = sitl
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.ports[1][0]}", source_system=255,
                                                source_component=190, dialect="ardupilotmega")
@@ -89,6 +93,8 @@ class Peer:
 
     def set_mode(self, custom_mode: int, sim_s: float = 0.3):
         """DO_SET_MODE; the COMMAND_ACK for it, or None if none came within sim_s of simulated time."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
         self.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                    custom_mode, 0, 0, 0, 0, 0)
         acks = [m for m in self.run(sim_s)
@@ -107,6 +113,10 @@ def raw_frames(sock: socket.socket) -> list[bytes]:
 
 # ---------------------------------------------------------------------- with a key
 def test_signed_peer_gets_signed_telemetry_and_its_commands_are_obeyed(signed):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.mavlink_endpoint import SIGNING_LINK_ID
+
     ap, ep = signed.autopilots[1], signed.endpoints[1]
     peer = Peer(signed, KEY)
     got = peer.run(1.5)
@@ -129,6 +139,9 @@ def test_signed_peer_gets_signed_telemetry_and_its_commands_are_obeyed(signed):
 
 
 def test_unsigned_wrong_key_and_replayed_frames_are_refused_and_counted(signed, caplog):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from services.uav_agent.autopilot import Mode
+
     caplog.set_level(logging.WARNING, logger="services.uav_agent.mavlink_endpoint")
     ap, ep = signed.autopilots[1], signed.endpoints[1]
     mode0 = ap.mode
@@ -172,6 +185,8 @@ def test_unsigned_wrong_key_and_replayed_frames_are_refused_and_counted(signed, 
 
 
 def test_setup_signing_from_a_signed_peer_replaces_the_key(signed):
+    from services.uav_agent.autopilot import Mode
+
     ap, ep = signed.autopilots[1], signed.endpoints[1]
     peer = Peer(signed, KEY)
     peer.run(0.2)
@@ -196,6 +211,8 @@ def test_setup_signing_from_a_signed_peer_replaces_the_key(signed):
 
 
 def test_signed_output_stream_follows_simulation_time_and_is_reproducible():
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     def run() -> list[bytes]:
         out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         out.bind(("127.0.0.1", 0))
@@ -219,6 +236,8 @@ def test_signed_output_stream_follows_simulation_time_and_is_reproducible():
 
 # ---------------------------------------------------------------------- without a key
 def test_without_a_key_nothing_is_signed_or_required():
+    from services.uav_agent.autopilot import Mode
+
     with make_sitl(None) as s:
         ap, ep = s.autopilots[1], s.endpoints[1]
         peer = Peer(s)
@@ -239,6 +258,11 @@ def test_without_a_key_nothing_is_signed_or_required():
 
 # ---------------------------------------------------------------------- the key file
 def test_load_signing_key_and_the_agent_flag(tmp_path):
+    from services.cli import build_parser
+    from services.uav_agent.agent import autopilot_config
+    from services.uav_agent.autopilot import Autopilot
+    from services.uav_agent.mavlink_endpoint import load_signing_key, MavlinkEndpoint
+
     hexfile = tmp_path / "key.hex"
     hexfile.write_text(KEY.hex().upper() + "\n")
     assert load_signing_key(hexfile) == KEY
@@ -268,6 +292,10 @@ def test_load_signing_key_and_the_agent_flag(tmp_path):
 def test_real_mavproxy_with_a_signing_keys_file(tmp_path):
     """MAVProxy 1.8.75 signs from its first frame with ~/.mavproxy/signing.keys ("HOST:PORT passphrase",
     the key is sha256(passphrase)), accepts only signed frames with 'set allow_unsigned 0', and is obeyed."""
+    from services.uav_agent.mission_layer import IdlePlan
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+
     pub = free_udp_port()
     (tmp_path / ".mavproxy").mkdir()
     (tmp_path / ".mavproxy" / "signing.keys").write_text(f"127.0.0.1:{pub} correct-horse\n")

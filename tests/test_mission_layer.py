@@ -7,20 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from services.uav_agent.mission_layer import (
-    IdlePlan, MissionLayer, MissionLayerError, SquarePlan, load_qgc_wpl, write_qgc_wpl,
-)
-from pymavlink import mavwp
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
-from services.uav_agent.autopilot import MissionItem, Mode
-from services.uav_agent.sitl import Sitl, run_sitl
-from shared import geometry
-from shared.scenario import parse_scenario
 from tests.helpers import free_udp_port
 
 
 def scenario(count: int = 1, **mission):
+    from shared.scenario import parse_scenario
+
     mission = {"kind": "square", "altitude_m": 8.0, "square_side_m": 15.0, "speed_m_s": 4.0, "hover_s": 1.0,
                **mission}
     return parse_scenario({"uavs": {"count": count}, "mission": mission, "seed": 3})
@@ -31,23 +23,31 @@ def ports(count: int = 1) -> dict[int, tuple[int, int]]:
 
 
 # ---------------------------------------------------------------------- QGC WPL 110
-ITEMS = [
-    MissionItem(seq=0, frame=0, command=16, x=473977420, y=85455940, z=488.0),
-    MissionItem(seq=1, frame=3, command=22, z=10.0),
-    MissionItem(seq=2, frame=2, command=178, param1=1.0, param2=4.5, param3=-1.0),
-    MissionItem(seq=3, frame=3, command=16, param1=2.0, x=473979219, y=85458589, z=10.0),
-    MissionItem(seq=4, frame=1, command=16, x=12.5, y=-3.25, z=-10.0),
-    MissionItem(seq=5, frame=3, command=21, autocontinue=1),
-]
+def mission_items() -> list:
+    """A mission with items in four MAVLink frames (global, relative altitude, mission, local NED)."""
+    from services.uav_agent.autopilot import MissionItem
+
+    return [
+        MissionItem(seq=0, frame=0, command=16, x=473977420, y=85455940, z=488.0),
+        MissionItem(seq=1, frame=3, command=22, z=10.0),
+        MissionItem(seq=2, frame=2, command=178, param1=1.0, param2=4.5, param3=-1.0),
+        MissionItem(seq=3, frame=3, command=16, param1=2.0, x=473979219, y=85458589, z=10.0),
+        MissionItem(seq=4, frame=1, command=16, x=12.5, y=-3.25, z=-10.0),
+        MissionItem(seq=5, frame=3, command=21, autocontinue=1),
+    ]
 
 
 def test_qgc_wpl_round_trip_and_pymavlink_reads_it(tmp_path):
+    from services.uav_agent.mission_layer import load_qgc_wpl, write_qgc_wpl
+    from pymavlink import mavwp
+
     path = tmp_path / "m.waypoints"
-    write_qgc_wpl(path, ITEMS)
+    items = mission_items()
+    write_qgc_wpl(path, items)
     assert path.read_text().splitlines()[0] == "QGC WPL 110"
-    assert load_qgc_wpl(path) == ITEMS
+    assert load_qgc_wpl(path) == items
     loader = mavwp.MAVWPLoader()
-    assert loader.load(str(path)) == len(ITEMS)
+    assert loader.load(str(path)) == len(items)
     wp = loader.wp(3)
     assert (wp.command, wp.frame, wp.param1) == (16, 3, 2.0)
     assert wp.x == pytest.approx(47.3979219, abs=1e-9) and wp.y == pytest.approx(8.5458589, abs=1e-9)
@@ -55,8 +55,12 @@ def test_qgc_wpl_round_trip_and_pymavlink_reads_it(tmp_path):
 
 
 def test_load_qgc_wpl_reads_what_pymavlink_writes(tmp_path):
+    from services.uav_agent.mission_layer import load_qgc_wpl, write_qgc_wpl
+    from pymavlink import mavwp
+
     src, out = tmp_path / "a.waypoints", tmp_path / "b.waypoints"
-    write_qgc_wpl(src, ITEMS)
+    items = mission_items()
+    write_qgc_wpl(src, items)
     loader = mavwp.MAVWPLoader()
     loader.load(str(src))
     loader.save(str(out))  # MAVProxy's writer: %f, six decimals
@@ -64,8 +68,8 @@ def test_load_qgc_wpl_reads_what_pymavlink_writes(tmp_path):
     def key(i):
         return i.seq, i.frame, i.command, i.param2
 
-    assert [key(g) for g in got] == [key(i) for i in ITEMS]
-    assert abs(got[3].x - ITEMS[3].x) <= 10  # 1e-6 degree resolution of '%f'
+    assert [key(g) for g in got] == [key(i) for i in items]
+    assert abs(got[3].x - items[3].x) <= 10  # 1e-6 degree resolution of '%f'
 
 
 @pytest.mark.parametrize("text, match", [
@@ -75,6 +79,8 @@ def test_load_qgc_wpl_reads_what_pymavlink_writes(tmp_path):
     ("QGC WPL 110\n1\t0\t0\t16\t0\t0\t0\t0\t47.3\t8.5\t488\t1\n", "out of sequence"),
 ])
 def test_load_qgc_wpl_errors_name_the_file_and_line(tmp_path, text, match):
+    from services.uav_agent.mission_layer import load_qgc_wpl
+
     path = tmp_path / "bad.waypoints"
     path.write_text(text)
     with pytest.raises(ValueError, match=match) as exc:
@@ -84,6 +90,10 @@ def test_load_qgc_wpl_errors_name_the_file_and_line(tmp_path, text, match):
 
 # ---------------------------------------------------------------------- plans in the loop
 def test_square_plan_flies_the_square_and_lands():
+    from services.uav_agent.mission_layer import SquarePlan
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import run_sitl, Sitl
+
     sc = scenario()
     track = []
 
@@ -119,6 +129,8 @@ def test_square_plan_flies_the_square_and_lands():
 
 
 def test_square_plan_retries_arming_after_a_prearm_refusal():
+    from services.uav_agent.sitl import Sitl
+
     s = Sitl(scenario(), ports=ports(), bind_host="127.0.0.1")
     ap = s.autopilots[1]
     ap.params["BATT_LOW"] = 101.0  # every arming check fails: "PreArm: Battery below 101%"
@@ -135,6 +147,8 @@ def test_square_plan_retries_arming_after_a_prearm_refusal():
 
 def test_the_exchange_is_deterministic():
     """Two runs of the same scenario give bit-identical trajectories and phase timelines."""
+    from services.uav_agent.sitl import run_sitl, Sitl
+
     def run():
         rows = []
 
@@ -152,6 +166,9 @@ def test_the_exchange_is_deterministic():
 
 
 def test_idle_plan_only_does_the_exchange():
+    from services.uav_agent.mission_layer import IdlePlan
+    from services.uav_agent.sitl import run_sitl
+
     s = run_sitl(scenario(kind="idle"), until=lambda s: s.sim_time_ns >= 3_000_000_000, ports=ports(),
                  bind_host="127.0.0.1")
     ml, ep = s.missions[1], s.endpoints[1]
@@ -161,6 +178,11 @@ def test_idle_plan_only_does_the_exchange():
 
 
 def test_vehicle_view_comes_from_mavlink():
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+    from shared import geometry
+
     s = Sitl(scenario(kind="idle"), ports=ports(), bind_host="127.0.0.1")
     with s:
         s.run(max_sim_s=2.5)
@@ -179,6 +201,8 @@ def test_vehicle_view_comes_from_mavlink():
 
 
 def test_mission_layer_step_without_an_autopilot_times_out():
+    from services.uav_agent.mission_layer import IdlePlan, MissionLayer, MissionLayerError
+
     port = free_udp_port()
     with MissionLayer(1, port, IdlePlan(), timeout_s=0.2) as ml:
         with pytest.raises(MissionLayerError, match=f"127.0.0.1:{port}"):
@@ -190,6 +214,10 @@ def test_tracking_plan_obeys_the_cooperative_layer():
     command 'search' it ignores its tracker's 'track' setpoints (another UAV holds the target) and
     keeps searching in AUTO; a 'guided' velocity command (a hand-along helper's) is flown in GUIDED
     at that velocity, not faster."""
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+    from shared.scenario import parse_scenario
+
     from services.uav_agent.coop import Command
     from services.uav_agent.mission_layer import TrackingPlan
     from shared.messages import TrackerReport
@@ -236,6 +264,11 @@ def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flyin
     UAV's): it arms, takes off and flies the task in GUIDED. When the task ends it goes home and lands
     (RTL), and never re-enters AUTO, which would fly the finished mission again from its first item;
     on the ground it can be launched again."""
+    from services.uav_agent.mission_layer import IdlePlan, SquarePlan
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+    from shared.scenario import parse_scenario
+
     from services.uav_agent.coop import Command
     from services.uav_agent.mission_layer import TrackingPlan
 
@@ -292,6 +325,11 @@ def test_tracking_plan_after_its_handover_watches_the_next_sortie():
     battery swap) the energy-aware return watches again and sends it home before BATT_LOW. (In the
     whole paper run the finder flew the rest of its sweep unwatched into BATT_LOW's RTL and the
     CRITICAL LAND, far from home.)"""
+    from services.uav_agent.mission_layer import SquarePlan
+    from services.uav_agent.autopilot import Mode
+    from services.uav_agent.sitl import Sitl
+    from shared.scenario import parse_scenario
+
     from services.uav_agent.coop import Command
     from services.uav_agent.mission_layer import EnergyReturnPlan, TrackingPlan
 

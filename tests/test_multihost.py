@@ -25,15 +25,15 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 import yaml
-import zenoh
 
-from services.cli import build_parser
-from shared.bus import SECURITY_ENV, BusSettings, bus_settings, open_session, settings_from_args, zenoh_config
-from shared.scenario import ScenarioError
 from tests.helpers import free_tcp_port
+
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 ACL = ROOT / "deploy" / "security" / "acl.json5"
@@ -90,6 +90,9 @@ def users(creds) -> dict[str, str]:
 
 
 def test_security_settings_come_from_flags_then_environment(pki, users):
+    from services.cli import build_parser
+    from shared.bus import bus_settings, SECURITY_ENV, settings_from_args
+
     env = {"MTST_ZENOH_TLS_ROOT_CA": pki["ca"], "MTST_ZENOH_USER": "uav", "MTST_ZENOH_PASSWORD_FILE": users["uav"],
            "MTST_ZENOH_TLS_MTLS": "0"}
     s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env)
@@ -110,6 +113,8 @@ def test_security_settings_come_from_flags_then_environment(pki, users):
 
 
 def test_zenoh_config_carries_the_security_settings(pki, users):
+    from shared.bus import BusSettings, zenoh_config
+
     s = BusSettings(mode="router", listen=("tls/0.0.0.0:7447",), tls_root_ca=pki["ca"], tls_cert=pki["cert"],
                     tls_key=pki["key"], tls_mtls=True, user="world", password_file=users["world"],
                     auth_dictionary=users["dictionary"], acl_file=str(ACL))
@@ -136,6 +141,10 @@ def test_zenoh_config_carries_the_security_settings(pki, users):
     (["--tls-root-ca", "/nonexistent/ca.pem"], "is not a readable file"),
 ])
 def test_incomplete_security_settings_are_refused(pki, argv, message):
+    from services.cli import build_parser
+    from shared.bus import settings_from_args
+    from shared.scenario import ScenarioError
+
     argv = [pki["cert"] if a == "CERT" else a for a in argv]
     args = build_parser().parse_args(["world", "scenarios/hover.yaml", *argv])
     with pytest.raises(ScenarioError, match=message):
@@ -191,10 +200,14 @@ class Router:
 
 
 def client(endpoint: str, **security) -> zenoh.Session:
+    from shared.bus import BusSettings, open_session
+
     return open_session(BusSettings(mode="client", connect=(endpoint,), **security))
 
 
 def refused(endpoint: str, **security) -> bool:
+    import zenoh
+
     try:
         client(endpoint, **security).close()
     except zenoh.ZError:
@@ -230,6 +243,8 @@ def test_wrong_credentials_are_refused(users):
 
 def test_only_the_world_user_may_publish_the_clock(users):
     """With the ACL, a uav-user session's clock never reaches a subscriber; the world's does."""
+    import zenoh
+
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     with Router(ep, "--auth-dictionary", users["dictionary"], "--acl", str(ACL)):

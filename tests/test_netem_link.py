@@ -6,18 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.netem import (
-    DcfLinkModel,
-    DropReason,
-    LogDistance,
-    NakagamiFading,
-    NoFading,
-    RayleighFading,
-    dsss,
-    ht_mcs,
-)
-from services.netem.link import BROADCAST
-from services.netem.traffic import Packet, run_contention
 
 NS3_LIGHT_LOAD_LATENCY_MS = 0.661   # contention.csv R0.4, 1 pkt/s; reference_pdr at 0..240 m
 NS3_SATURATION_GOODPUT_MBPS = 3.82  # contention.csv R0.4 unicast, 100..1000 pkt/s per node
@@ -27,6 +15,8 @@ STEP_NS = 10_000_000
 def _pair_run(model, distance_m, *, n_packets=200, interval_ns=50_000_000, dst="b", payload_bytes=512,
               others=None):
     """'a' sends n_packets to dst every interval_ns; returns (deliveries, drops)."""
+    from services.netem.traffic import Packet
+
     positions = {"a": (0.0, 0.0, 10.0), "b": (distance_m, 0.0, 10.0)}
     positions.update(others or {})
     sends = {k * interval_ns + 1_234: k for k in range(n_packets)}
@@ -51,6 +41,8 @@ def _pair_run(model, distance_m, *, n_packets=200, interval_ns=50_000_000, dst="
 
 @pytest.mark.parametrize("distance_m", [1.0, 50.0, 150.0, 200.0, 240.0, 245.0])
 def test_pdr_inside_range(distance_m):
+    from services.netem import DcfLinkModel
+
     deliveries, drops = _pair_run(DcfLinkModel(seed=1), distance_m)
     assert len(deliveries) / 200 >= 0.99
     assert not drops
@@ -58,6 +50,8 @@ def test_pdr_inside_range(distance_m):
 
 @pytest.mark.parametrize("distance_m", [255.0, 300.0, 1000.0])
 def test_pdr_beyond_range(distance_m):
+    from services.netem import DcfLinkModel, DropReason
+
     model = DcfLinkModel(seed=1)
     deliveries, drops = _pair_run(model, distance_m)
     assert len(deliveries) / 200 <= 0.01
@@ -67,12 +61,16 @@ def test_pdr_beyond_range(distance_m):
 
 
 def test_cliff_at_250m_for_11b_11mbps():
+    from services.netem import dsss, LogDistance
+
     prop = LogDistance()
     budget = 16.0206 - dsss(11.0).min_rx_dbm
     assert prop.range_m(budget) == pytest.approx(250.4, abs=0.5)  # ns-3 cal250: 250.41 m
 
 
 def test_light_load_latency_matches_ns3():
+    from services.netem import DcfLinkModel
+
     model = DcfLinkModel(seed=1)
     deliveries, _ = _pair_run(model, 10.0)
     lat_ms = np.array([d.delivered_ns - d.sent_ns for d in deliveries]) * 1e-6
@@ -84,6 +82,9 @@ def test_light_load_latency_matches_ns3():
 
 def test_traffic_in_flight_carries_over_and_is_never_early():
     """Steps shorter than one frame: the delivery comes in a later step, at its arrival time."""
+    from services.netem import DcfLinkModel, dsss
+    from services.netem.traffic import Packet
+
     model = DcfLinkModel(seed=1)
     positions = {"a": (0.0, 0.0, 0.0), "b": (10.0, 0.0, 0.0)}
     step_ns = 100_000
@@ -102,6 +103,9 @@ def test_traffic_in_flight_carries_over_and_is_never_early():
 
 
 def test_contention_saturation_goodput_and_latency_growth():
+    from services.netem import DcfLinkModel
+    from services.netem.traffic import run_contention
+
     results = {pps: run_contention(DcfLinkModel(seed=2), pps, duration_s=3.0, warmup_s=0.5)
                for pps in (5, 50, 75, 150, 500)}
     sat = results[500]
@@ -116,6 +120,9 @@ def test_contention_saturation_goodput_and_latency_growth():
 
 
 def test_queue_age_and_full_drops_are_reported():
+    from services.netem import DcfLinkModel, DropReason
+    from services.netem.traffic import run_contention
+
     model = DcfLinkModel(seed=3, queue_limit=20)
     run_contention(model, 1000, duration_s=1.0, warmup_s=0.0)
     reasons = {}
@@ -130,29 +137,41 @@ def test_queue_age_and_full_drops_are_reported():
     assert max(lat) <= 500_000_000 + 2_000_000
 
 
+def _fading(name):
+    """The fading model a test is parametrized with, by name."""
+    from services.netem import NakagamiFading, NoFading, RayleighFading
+
+    return {"rayleigh": lambda: RayleighFading(), "nakagami2": lambda: NakagamiFading(m=2.0),
+            "nakagami3": lambda: NakagamiFading(m=3.0), "none": lambda: NoFading()}[name]()
+
+
 def _fading_run(seed, fading):
+    from services.netem import DcfLinkModel
+
     model = DcfLinkModel(seed=seed, fading=fading)
     deliveries, drops = _pair_run(model, 265.0, n_packets=100)
     return [(d.seq, d.delivered_ns) for d in deliveries], [(d.seq, d.reason) for d in drops]
 
 
-@pytest.mark.parametrize("fading", [RayleighFading(), NakagamiFading(m=2.0)], ids=["rayleigh", "nakagami2"])
+@pytest.mark.parametrize("fading", ["rayleigh", "nakagami2"])
 def test_same_seed_same_result_other_seed_differs(fading):
+    fading = _fading(fading)
     a = _fading_run(7, fading)
     assert a == _fading_run(7, fading)
     assert a != _fading_run(8, fading)
     assert 0 < len(a[0]) < 100  # soft edge: some delivered, some not
 
 
-@pytest.mark.parametrize("fading", [RayleighFading(), NakagamiFading(m=3.0), NoFading()],
-                         ids=["rayleigh", "nakagami3", "none"])
+@pytest.mark.parametrize("fading", ["rayleigh", "nakagami3", "none"])
 def test_fading_has_unit_mean_power(fading):
-    g = fading.gain_db(np.random.Generator(np.random.PCG64(0)), 200_000)
+    g = _fading(fading).gain_db(np.random.Generator(np.random.PCG64(0)), 200_000)
     assert np.mean(10 ** (g / 10)) == pytest.approx(1.0, rel=0.02)
 
 
 def test_rayleigh_soft_edge_like_ns3():
     """ns-3 cal250_rayleigh, 11b unicast: PDR 0.956 at 250 m, 90% crossing at 280 m."""
+    from services.netem import DcfLinkModel, RayleighFading
+
     d250, _ = _pair_run(DcfLinkModel(seed=4, fading=RayleighFading()), 250.0, n_packets=300)
     d330, _ = _pair_run(DcfLinkModel(seed=4, fading=RayleighFading()), 330.0, n_packets=300)
     assert len(d250) / 300 == pytest.approx(0.956, abs=0.04)
@@ -161,6 +180,9 @@ def test_rayleigh_soft_edge_like_ns3():
 
 def test_broadcast_has_no_retries():
     """Same fading edge: unicast retries up to 7 times, broadcast goes out once."""
+    from services.netem import DcfLinkModel, DropReason, RayleighFading
+    from services.netem.link import BROADCAST
+
     uni, _ = _pair_run(DcfLinkModel(seed=5, fading=RayleighFading()), 250.0, n_packets=300)
     model = DcfLinkModel(seed=5, fading=RayleighFading())
     far = {"c": (2000.0, 0.0, 10.0)}
@@ -177,6 +199,9 @@ def test_broadcast_has_no_retries():
 
 def test_broadcast_contention_pdr_like_ns3():
     """contention.csv bcast11 R0.4: per-receiver PDR 0.998 at 20 pkt/s, 0.95 at 100."""
+    from services.netem import DcfLinkModel
+    from services.netem.traffic import run_contention
+
     r20 = run_contention(DcfLinkModel(seed=6), 20, duration_s=2.0, warmup_s=0.2, broadcast=True)
     r100 = run_contention(DcfLinkModel(seed=6), 100, duration_s=2.0, warmup_s=0.2, broadcast=True)
     assert r20.pdr >= 0.98
@@ -185,6 +210,9 @@ def test_broadcast_contention_pdr_like_ns3():
 
 def test_separate_channels_do_not_contend():
     """Two saturated pairs 2 km apart each get a full channel; 100 m apart they share one."""
+    from services.netem import DcfLinkModel
+    from services.netem.traffic import Packet
+
     def goodput(sep_m):
         model = DcfLinkModel(seed=9)
         pos = {"a": (0.0, 0, 0), "b": (5.0, 0, 0), "c": (sep_m, 0, 0), "d": (sep_m + 5.0, 0, 0)}
@@ -201,6 +229,8 @@ def test_separate_channels_do_not_contend():
 
 
 def test_ht_mcs_modes():
+    from services.netem import DcfLinkModel, dsss, ht_mcs, LogDistance
+
     m1, m7 = ht_mcs(1), ht_mcs(7)
     assert m7.data_ns(512) < m1.data_ns(512) < dsss(11.0).data_ns(512)
     prop = LogDistance()
@@ -217,6 +247,9 @@ def test_ht_mcs_modes():
 
 
 def test_rejects_packets_outside_the_step_and_unknown_senders():
+    from services.netem import DcfLinkModel
+    from services.netem.traffic import Packet
+
     model = DcfLinkModel()
     pos = {"a": (0.0, 0, 0), "b": (1.0, 0, 0)}
     with pytest.raises(ValueError):
@@ -229,12 +262,17 @@ def test_rejects_packets_outside_the_step_and_unknown_senders():
 
 
 def test_unknown_destination_is_a_range_drop():
+    from services.netem import DcfLinkModel, DropReason
+    from services.netem.traffic import Packet
+
     model = DcfLinkModel()
     res = model.step(0, STEP_NS, {"a": (0.0, 0, 0)}, [Packet("a", "ghost", 0, "x", 5, b"hi")])
     assert [d.reason for d in res.drops] == [DropReason.RANGE]
 
 
 def test_accepts_shared_netpacket():
+    from services.netem import DcfLinkModel
+
     from shared.messages import NetPacket
     model = DcfLinkModel()
     p = NetPacket(src="uav1", dst="gcs", seq=0, channel="mavlink", sim_time_ns=1000, payload=b"x" * 40)
@@ -243,6 +281,8 @@ def test_accepts_shared_netpacket():
 
 
 def test_scenario_network_section_builds_the_model():
+    from services.netem.link import BROADCAST
+
     from shared.scenario import ScenarioError, parse_scenario
     from services.netem.service import link_model
 

@@ -8,10 +8,6 @@ import pytest
 
 # `make test` installs the ns3 extra: a missing ns-3 is a failure here, not a skip.
 
-from services.netem import DropReason  # noqa: E402
-from services.netem.link import BROADCAST  # noqa: E402
-from services.netem.ns3_backend import Ns3LinkModel  # noqa: E402
-from services.netem.traffic import Packet, run_contention  # noqa: E402
 
 NS3_LIGHT_LOAD_LATENCY_MS = 0.661  # contention.csv R0.4 at 1 pkt/s; reference_pdr at 0..240 m
 STEP_NS = 10_000_000
@@ -42,11 +38,15 @@ def _pair(distance_m):
 
 
 def _unicasts(n, payload_bytes=512, interval_ns=50_000_000):
+    from services.netem.traffic import Packet
+
     return [Packet("a", "b", k, "test", FIRST_SEND_NS + k * interval_ns + 1_234, bytes([k % 256]) * payload_bytes)
             for k in range(n)]
 
 
 def test_delivers_at_200m():
+    from services.netem.ns3_backend import Ns3LinkModel
+
     sends = _unicasts(20)
     deliveries, drops = _run(Ns3LinkModel(seed=1), _pair(200.0), sends)
     assert [d.seq for d in deliveries] == list(range(20))
@@ -55,6 +55,9 @@ def test_delivers_at_200m():
 
 
 def test_nothing_at_300m_and_drops_say_range():
+    from services.netem import DropReason
+    from services.netem.ns3_backend import Ns3LinkModel
+
     model = Ns3LinkModel(seed=1)
     deliveries, drops = _run(model, _pair(300.0), _unicasts(20))
     assert not deliveries
@@ -65,12 +68,19 @@ def test_nothing_at_300m_and_drops_say_range():
 
 
 def test_light_load_latency_of_one_512_byte_packet():
+    from services.netem.ns3_backend import Ns3LinkModel
+
     deliveries, _ = _run(Ns3LinkModel(seed=1), _pair(100.0), _unicasts(1))
     (d,) = deliveries
     assert (d.delivered_ns - d.sent_ns) * 1e-6 == pytest.approx(NS3_LIGHT_LOAD_LATENCY_MS, abs=0.005)
 
 
 def test_broadcast_reaches_nodes_in_range_only():
+    from services.netem import DropReason
+    from services.netem.link import BROADCAST
+    from services.netem.ns3_backend import Ns3LinkModel
+    from services.netem.traffic import Packet
+
     positions = {"a": (0.0, 0.0, 10.0), "b": (100.0, 0.0, 10.0), "c": (0.0, 200.0, 10.0), "far": (400.0, 0.0, 10.0)}
     sends = [Packet("a", BROADCAST, k, "beacon", FIRST_SEND_NS + k * 100_000_000, bytes(120)) for k in range(5)]
     model = Ns3LinkModel(seed=1)
@@ -82,6 +92,10 @@ def test_broadcast_reaches_nodes_in_range_only():
 
 
 def test_unicast_to_an_unseen_node_is_a_range_drop():
+    from services.netem import DropReason
+    from services.netem.ns3_backend import Ns3LinkModel
+    from services.netem.traffic import Packet
+
     deliveries, drops = _run(Ns3LinkModel(seed=1), {"a": (0.0, 0.0, 10.0)},
                              [Packet("a", "ghost", 0, "test", FIRST_SEND_NS, bytes(64))])
     assert not deliveries
@@ -89,12 +103,17 @@ def test_unicast_to_an_unseen_node_is_a_range_drop():
 
 
 def test_same_seed_same_result():
+    from services.netem.ns3_backend import Ns3LinkModel
+    from services.netem.traffic import run_contention
+
     a = run_contention(Ns3LinkModel(seed=3), 50, duration_s=1.0, warmup_s=0.2)
     b = run_contention(Ns3LinkModel(seed=3), 50, duration_s=1.0, warmup_s=0.2)
     assert a == b
 
 
 def test_stepping_a_replaced_model_raises():
+    from services.netem.ns3_backend import Ns3LinkModel
+
     old = Ns3LinkModel(seed=1)
     Ns3LinkModel(seed=1)
     with pytest.raises(RuntimeError, match="closed"):

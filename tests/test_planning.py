@@ -3,14 +3,10 @@ import time
 
 import numpy as np
 import pytest
-from scipy.optimize import linear_sum_assignment
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
 
 from shared.camera import Camera, CameraGeometryError, footprint_extent
-from services.gcs.decomposition import _CutFrames, _edges, _lsap, _strip_parts, assign, decompose, plan_mission
-from services.gcs.planning import CoveragePlanner, PaperPlanner, PlanningError
-from services.world.coverage import evaluate_coverage, sample_path
 
 CAM = Camera()
 SUB = box(0, 0, 1000 / 3, 1000 / 3)
@@ -18,10 +14,14 @@ L_SHAPE = Polygon([(0, 0), (300, 0), (300, 120), (120, 120), (120, 300), (0, 300
 
 
 def _coverage(area, plan, alt=10.0, speed=8.0):
+    from services.world.coverage import evaluate_coverage, sample_path
+
     return evaluate_coverage(area, sample_path(plan.waypoints, alt, speed, CAM.fps), CAM, 0.5).total
 
 
 def test_paper_equations_reproduce_reference():
+    from services.gcs.planning import PaperPlanner
+
     p = PaperPlanner().plan(SUB, (0.0, 0.0), CAM, 10.0, 8.0)
     assert p.lanes == 11
     assert p.length_m == pytest.approx(4008.95, abs=0.1)
@@ -30,6 +30,8 @@ def test_paper_equations_reproduce_reference():
 
 
 def test_paper_pattern_coverage_about_reference():
+    from services.gcs.planning import PaperPlanner
+
     p = PaperPlanner().plan(SUB, (0.0, 0.0), CAM, 10.0, 8.0)
     cov = _coverage(SUB, p)
     print(f"paper pattern coverage at 10 m: {cov:.4f}")
@@ -38,6 +40,8 @@ def test_paper_pattern_coverage_about_reference():
 
 @pytest.mark.parametrize("area, minimum", [(SUB, 0.995), (L_SHAPE, 0.99)])
 def test_coverage_planner_covers(area, minimum):
+    from services.gcs.planning import CoveragePlanner
+
     p = CoveragePlanner().plan(area, (0.0, 0.0), CAM, 10.0, 8.0)
     cov = _coverage(area, p)
     print(f"coverage planner: {cov:.5f}, {p.lanes} lanes, L={p.length_m:.0f} m, T={p.time_s:.0f} s")
@@ -47,6 +51,8 @@ def test_coverage_planner_covers(area, minimum):
 
 
 def test_coverage_planner_square_figures():
+    from services.gcs.planning import CoveragePlanner
+
     p = CoveragePlanner().plan(SUB, None, CAM, 10.0, 8.0)
     assert p.lanes == 12 and p.spacing_m == pytest.approx(27.471, abs=1e-3)
     assert p.length_m == pytest.approx(4194.3, abs=1.0)  # reference "better_8pct_overlap"
@@ -55,6 +61,8 @@ def test_coverage_planner_square_figures():
 
 
 def test_sweep_along_long_side():
+    from services.gcs.planning import CoveragePlanner
+
     rect = box(0, 0, 100, 600)
     p = CoveragePlanner().plan(rect, None, CAM, 10.0, 8.0)
     assert p.lanes == 4
@@ -68,6 +76,8 @@ def test_sweep_along_long_side():
     (Polygon([(0, 0), (800, 0), (800, 800), (0, 800)], [[(300, 300), (500, 300), (500, 500), (300, 500)]]), 5),
 ])
 def test_decomposition_balanced(region, n):
+    from services.gcs.decomposition import decompose
+
     subs = decompose(region, n, CAM, 10.0)
     assert len(subs) == n
     areas = [s.area for s in subs]
@@ -78,6 +88,8 @@ def test_decomposition_balanced(region, n):
 
 
 def test_paper_scenario_nine_grid_and_timing():
+    from services.gcs.decomposition import plan_mission
+
     region = box(0, 0, 1000, 1000)
     starts = [(i * 5.0, -20.0) for i in range(9)]
     t0 = time.perf_counter()
@@ -91,11 +103,16 @@ def test_paper_scenario_nine_grid_and_timing():
 
 
 def test_assignment_minimises_transit():
+    from services.gcs.decomposition import assign
+
     subs = [box(0, 0, 10, 10), box(100, 0, 110, 10)]
     assert assign([(120.0, 5.0), (-5.0, 5.0)], subs) == [1, 0]
 
 
 def test_bad_inputs():
+    from services.gcs.decomposition import decompose
+    from services.gcs.planning import CoveragePlanner, PlanningError
+
     bowtie = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
     with pytest.raises(PlanningError, match="self-intersecting"):
         decompose(bowtie, 2)
@@ -117,6 +134,9 @@ U_SHAPE = Polygon([(0, 0), (600, 0), (600, 600), (420, 600), (420, 200), (180, 2
 
 
 def test_concave_region_seven_uavs_balanced_connected_and_covered():
+    from services.gcs.decomposition import plan_mission
+    from services.world.coverage import evaluate_coverage, sample_path
+
     starts = [(8.0 * (i % 3), 8.0 * (i // 3)) for i in range(7)]
     tasks = plan_mission(U_SHAPE, starts, CAM, 10.0, 8.0)
     subs = [t.subarea for t in tasks]
@@ -136,6 +156,8 @@ def test_concave_region_seven_uavs_balanced_connected_and_covered():
 @pytest.mark.parametrize("region, n", [(U_SHAPE, 7), (L_SHAPE, 3),
                                        (Polygon([(0, 0), (700, 300), (500, 800), (-100, 600), (100, 300)]), 6)])
 def test_closed_form_cuts_match_bisection_reference(region, n):
+    from services.gcs.decomposition import decompose
+
     fast = decompose(region, n, CAM, 10.0)
     ref = decompose(region, n, CAM, 10.0, cut_method="bisect")
     for p in fast:
@@ -143,6 +165,8 @@ def test_closed_form_cuts_match_bisection_reference(region, n):
 
 
 def test_cut_frames_area_and_perimeter_match_shapely():
+    from services.gcs.decomposition import _CutFrames, _edges, _strip_parts
+
     poly = Polygon([(0, 0), (800, 0), (800, 800), (0, 800)], [[(300, 300), (500, 300), (500, 500), (300, 500)]])
     angles = [0.0, 0.3, 1.2, math.pi / 2]
     frames = _CutFrames(_edges(poly), angles, (400.0, 400.0))
@@ -156,6 +180,9 @@ def test_cut_frames_area_and_perimeter_match_shapely():
 
 @pytest.mark.parametrize("n", [1, 2, 5, 8, 23])
 def test_assignment_is_exact(n):
+    from scipy.optimize import linear_sum_assignment
+    from services.gcs.decomposition import _lsap
+
     rng = np.random.default_rng(n)
     cost = rng.uniform(0, 100, (n, n))
     cost[:, : n // 2] = np.round(cost[:, : n // 2])  # some ties
@@ -166,6 +193,9 @@ def test_assignment_is_exact(n):
 
 
 def test_bad_mission_inputs_fail_before_planning():
+    from services.gcs.decomposition import decompose, plan_mission
+    from services.gcs.planning import PlanningError
+
     starts = [(0.0, 0.0), (8.0, 0.0)]
     bowtie = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
     with pytest.raises(PlanningError, match="self-intersecting"):
@@ -178,8 +208,12 @@ def test_bad_mission_inputs_fail_before_planning():
         decompose(SUB, 2, cut_method="exact")
 
 
-@pytest.mark.parametrize("planner", [CoveragePlanner(), PaperPlanner()])
+@pytest.mark.parametrize("planner", ["coverage", "paper"])
 def test_impossible_tilt_raises_camera_geometry_error(planner):
+    from services.gcs.decomposition import plan_mission
+    from services.gcs.planning import CoveragePlanner, PaperPlanner
+
+    planner = {"coverage": CoveragePlanner, "paper": PaperPlanner}[planner]()
     tilt = math.radians(45)  # VFOV/2 ~ 49.4 deg: the far edge is beyond the horizon
     with pytest.raises(CameraGeometryError, match="gimbal_pitch_from_nadir_rad"):
         footprint_extent(CAM, 10.0, tilt)

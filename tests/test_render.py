@@ -13,17 +13,17 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import math  # noqa: E402
+from typing import TYPE_CHECKING  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from shared.camera import project  # noqa: E402
-from shared.messages import TargetTruth  # noqa: E402
-from shared.scenario import ScenarioError, parse_scenario  # noqa: E402
-from services.tracker.render import SceneRenderer  # noqa: E402
-from services.world.model import build_mjcf, gait_pose, ground_texture, scene_objects  # noqa: E402
-from services.world.physics import Physics  # noqa: E402
 from tests.helpers import quat_yaw, truth  # noqa: E402
+
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from services.tracker.render import SceneRenderer
+    from services.world.physics import Physics
 
 W, H = 640, 480
 
@@ -43,6 +43,9 @@ SCENE = {
 
 @pytest.fixture(scope="module")
 def rend():
+    from shared.scenario import parse_scenario
+    from services.tracker.render import SceneRenderer
+
     r = SceneRenderer(parse_scenario(SCENE, "test"))
     yield r
     r.close()
@@ -125,6 +128,9 @@ def test_building_corners_project_where_drawn(rend):
 
 
 def test_sensor_camera_with_unequal_focal_lengths():
+    from shared.scenario import parse_scenario
+    from services.tracker.render import SceneRenderer
+
     sc = parse_scenario({**SCENE, "camera": {"sensor_width_mm": 6.17, "sensor_height_mm": 4.55,
                                              "focal_length_mm": 3.0}})
     with SceneRenderer(sc) as r:
@@ -177,6 +183,8 @@ def test_gait_phase_moves_the_limbs(rend):
 
 
 def test_gait_pose_keeps_a_foot_on_the_ground():
+    from services.world.model import gait_pose
+
     q0, sink0 = gait_pose(0.0, 0.0)
     assert all(v == 0.0 for v in q0.values()) and sink0 == 0.0
     for phase in np.linspace(0, 1, 9):
@@ -209,6 +217,9 @@ def test_vehicle_target(rend):
 
 
 def test_bad_arguments_and_close():
+    from shared.scenario import parse_scenario
+    from services.tracker.render import SceneRenderer
+
     sc = parse_scenario({"uavs": {"count": 1}, "targets": [{"motion": "still"}]})
     r = SceneRenderer(sc, width=320, height=240)
     assert r.render(1).shape == (240, 320, 3)
@@ -230,6 +241,9 @@ def test_bad_arguments_and_close():
 
 # ----------------------------------------------------------------------------- scene and model
 def test_scene_is_seeded_and_keeps_clear():
+    from shared.scenario import parse_scenario
+    from services.world.model import ground_texture, scene_objects
+
     data = {**SCENE, "seed": 4, "scene": {"random_trees": 30, "random_buildings": 4, "clear_radius_m": 8.0,
                                           "area_m": [[-60, -60], [60, 60]]}}
     sc = parse_scenario(data)
@@ -247,6 +261,9 @@ def test_scene_is_seeded_and_keeps_clear():
 
 def test_world_model_is_unchanged_by_the_scene():
     """The physics model has no scenery or joints for targets: mocap bodies only."""
+    from shared.scenario import parse_scenario
+    from services.world.model import build_mjcf
+
     import mujoco
 
     sc = parse_scenario({**SCENE, "scene": {"random_trees": 20}})
@@ -257,6 +274,9 @@ def test_world_model_is_unchanged_by_the_scene():
 
 
 def test_same_scenario_same_image():
+    from shared.scenario import parse_scenario
+    from services.tracker.render import SceneRenderer
+
     sc = parse_scenario(SCENE)
     imgs = []
     for _ in range(2):
@@ -280,6 +300,8 @@ def test_same_scenario_same_image():
     ({"heading_noise": 1.0}, "targets.0.heading_noise: unknown key"),
 ])
 def test_target_fields_validate(target, needle):
+    from shared.scenario import parse_scenario, ScenarioError
+
     with pytest.raises(ScenarioError, match="targets.0") as exc:
         parse_scenario({"targets": [target]})
     assert needle in str(exc.value)
@@ -294,12 +316,17 @@ def test_target_fields_validate(target, needle):
     ({"area_m": [[0, 0], [0, 10]]}, "area_m"),
 ])
 def test_scene_fields_validate(scene, needle):
+    from shared.scenario import parse_scenario, ScenarioError
+
     with pytest.raises(ScenarioError, match="scene") as exc:
         parse_scenario({"scene": scene})
     assert needle in str(exc.value)
 
 
 def test_defaults_are_backward_compatible():
+    from shared.messages import TargetTruth
+    from shared.scenario import parse_scenario
+
     sc = parse_scenario({"targets": [{"motion": "random_waypoints", "start_m": [1, 2]}]})
     t = sc.targets[0]
     assert t.kind.value == "pedestrian" and t.speed_range_m_s is None and t.waypoints_m == ()
@@ -310,6 +337,9 @@ def test_defaults_are_backward_compatible():
 
 # ----------------------------------------------------------------------------- motion models
 def run_targets(targets, ticks, seed=0) -> tuple[Physics, np.ndarray, np.ndarray]:
+    from shared.scenario import parse_scenario
+    from services.world.physics import Physics
+
     sc = parse_scenario({"seed": seed, "uavs": {"count": 1}, "targets": targets,
                          "wind": {"gust_std_m_s": 0.0}})
     ph = Physics(sc)

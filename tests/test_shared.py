@@ -7,17 +7,20 @@ import sys
 import msgpack
 import pytest
 
-from shared import codec, messages as m
-from shared.keys import KEY_SCHEMAS, Keys, schema_for
-from shared.scenario import ScenarioError, load_scenario, parse_scenario
 
-STATE = m.UavState(uav_id=3, tick=7, sim_time_ns=140_000_000, position_m=(1.0, 2.0, 3.0), velocity_m_s=(0.1, 0, 0),
-                   quaternion_wxyz=(1, 0, 0, 0), angular_velocity_rad_s=(0, 0, 0.1),
-                   specific_force_m_s2=(0, 0, 9.81), battery_voltage_v=12.4, battery_current_a=11.0,
-                   battery_remaining=0.9, gimbal_pitch_rad=0.0, on_ground=False)
+def uav_state():
+    """One UAV's state at tick 7."""
+    from shared import messages as m
+
+    return m.UavState(uav_id=3, tick=7, sim_time_ns=140_000_000, position_m=(1.0, 2.0, 3.0),
+                      velocity_m_s=(0.1, 0, 0), quaternion_wxyz=(1, 0, 0, 0), angular_velocity_rad_s=(0, 0, 0.1),
+                      specific_force_m_s2=(0, 0, 9.81), battery_voltage_v=12.4, battery_current_a=11.0,
+                      battery_remaining=0.9, gimbal_pitch_rad=0.0, on_ground=False)
 
 
 def all_models():
+    from shared import messages as m
+
     return [c for c in vars(m).values() if isinstance(c, type) and issubclass(c, m.Message) and c is not m.Message]
 
 
@@ -34,7 +37,9 @@ def test_every_model_is_frozen_strict_and_documented():
 
 
 def test_codec_round_trip_nested_and_flat():
-    assert codec.decode(m.UavState, codec.encode(STATE)) == STATE
+    from shared import codec, messages as m
+
+    assert codec.decode(m.UavState, codec.encode(uav_state())) == uav_state()
     bundle = m.NetBundle(dst="uav2", tick=3, sim_time_ns=60, packets=(
         m.NetDelivery(src="uav1", seq=0, channel="coop", sent_ns=40, delivered_ns=60, payload=b"\x00\xff"),))
     assert codec.decode(m.NetBundle, codec.encode(bundle)) == bundle
@@ -48,18 +53,22 @@ def test_codec_round_trip_nested_and_flat():
 
 
 def test_partial_decode_validates_the_part():
-    bundle = m.UavStates(tick=7, sim_time_ns=140_000_000, states=(STATE, STATE))
+    from shared import codec, messages as m
+
+    bundle = m.UavStates(tick=7, sim_time_ns=140_000_000, states=(uav_state(), uav_state()))
     tick, t, states = codec.unpack(m.UavStates, codec.encode(bundle))
-    assert tick == 7 and codec.from_fields(m.UavState, states[1]) == STATE
+    assert tick == 7 and codec.from_fields(m.UavState, states[1]) == uav_state()
     states[1][0] = 0
     with pytest.raises(codec.DecodeError, match=r"UavState\.uav_id"):
         codec.from_fields(m.UavState, states[1])
     with pytest.raises(codec.DecodeError, match="schema id"):
-        codec.unpack(m.UavStates, codec.encode(STATE))
+        codec.unpack(m.UavStates, codec.encode(uav_state()))
 
 
 def test_codec_is_compact():
-    assert len(codec.encode(STATE)) < 0.7 * len(STATE.model_dump_json())
+    from shared import codec
+
+    assert len(codec.encode(uav_state())) < 0.7 * len(uav_state().model_dump_json())
 
 
 @pytest.mark.parametrize("payload, needle", [
@@ -69,18 +78,25 @@ def test_codec_is_compact():
     (msgpack.packb([2, 1, 2]), "expected an array of"),
 ])
 def test_codec_rejects_malformed(payload, needle):
+    from shared import codec, messages as m
+
     with pytest.raises(codec.DecodeError, match=needle):
         codec.decode(m.UavState, payload)
 
 
 def test_codec_validation_error_names_field():
-    arr = msgpack.unpackb(codec.encode(STATE))
+    from shared import codec, messages as m
+
+    arr = msgpack.unpackb(codec.encode(uav_state()))
     arr[1] = -5  # uav_id must be >= 1
     with pytest.raises(codec.DecodeError, match=r"UavState\.uav_id"):
         codec.decode(m.UavState, msgpack.packb(arr))
 
 
 def test_keys_have_schemas_and_wildcards_match():
+    from shared import messages as m
+    from shared.keys import KEY_SCHEMAS, Keys, schema_for
+
     k = Keys("run-1")
     assert schema_for(k, k.uav_states()) is m.UavStates
     assert schema_for(k, k.clock()) is m.Tick
@@ -101,6 +117,8 @@ def test_keys_have_schemas_and_wildcards_match():
 
 
 def test_scenarios_in_repo_are_valid():
+    from shared.scenario import load_scenario
+
     for name in ("hover", "paper"):
         sc = load_scenario(f"scenarios/{name}.yaml")
         assert sc.uavs.count == 9
@@ -122,6 +140,8 @@ def test_scenarios_in_repo_are_valid():
     ([1, 2], "top level must be a mapping"),
 ])
 def test_broken_scenarios_name_the_field(data, needle):
+    from shared.scenario import parse_scenario, ScenarioError
+
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace("(", r"\(")):
         parse_scenario(data, "test.yaml")
 
@@ -133,6 +153,8 @@ def test_schema_command_prints_json_schema():
 
 
 def test_yaml_errors_name_the_file(tmp_path):
+    from shared.scenario import load_scenario, ScenarioError
+
     p = tmp_path / "broken.yaml"
     p.write_text("uavs: [unclosed\n")
     with pytest.raises(ScenarioError, match="broken.yaml: not valid YAML"):
@@ -142,6 +164,8 @@ def test_yaml_errors_name_the_file(tmp_path):
 
 
 def test_agent_hot_path_done_payload_equals_the_models():
+    from shared import codec, messages as m
+
     from services.uav_agent.agent import done_fields
 
     def done_payload(*args):
@@ -158,6 +182,8 @@ def test_agent_hot_path_done_payload_equals_the_models():
 
 
 def test_a_host_of_several_agents_sends_their_reports_as_one_batch():
+    from shared import codec, messages as m
+
     from services.uav_agent.agent import done_fields
 
     fields = [done_fields(f"uav{u}", u, 7, 140_000_000, 0, False, (0.5,) * 4, 0.0) for u in (2, 3)]

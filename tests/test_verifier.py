@@ -21,12 +21,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from shared.scenario import ScenarioError, load_scenario, parse_scenario  # noqa: E402
-from services.tracker.detector import CascadeDetector, FrameContext, SearchWindow, ViewSwitchingDetector  # noqa: E402
-from services.tracker.metrics import iou, match_detections  # noqa: E402
-from services.tracker.render import SceneRenderer  # noqa: E402
-from services.tracker.service import make_detector, target_extent  # noqa: E402
-from services.tracker.verifier import PATCH, BoxVerifier, VerifiedDetector, features, patch  # noqa: E402
 from tests.helpers import truth  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,6 +31,8 @@ N_TARGET, N_FREE = 30, 40
 
 
 def test_patch_resamples_the_widened_box_and_repeats_the_edge():
+    from services.tracker.verifier import features, patch, PATCH
+
     img = np.zeros((480, 640, 3), np.uint8)
     img[100:124, 200:212] = (0, 0, 255)  # a red 12 x 24 box
     p = patch(img, (200.0, 100.0, 12.0, 24.0))
@@ -51,6 +47,8 @@ def test_patch_resamples_the_widened_box_and_repeats_the_edge():
 
 
 def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
+    from services.tracker.verifier import BoxVerifier, PATCH
+
     v = BoxVerifier(MODEL)
     assert v.weights.shape == (948,) and 0.0 < v.threshold < 1.0
     with pytest.raises(FileNotFoundError, match="nope.npz"):
@@ -88,6 +86,11 @@ def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
 
 
 def test_scenario_verifier_wraps_the_oblique_detector():
+    from shared.scenario import parse_scenario, ScenarioError
+    from services.tracker.detector import CascadeDetector, ViewSwitchingDetector
+    from services.tracker.service import make_detector
+    from services.tracker.verifier import BoxVerifier, VerifiedDetector
+
     base = {"tracking": {"enabled": True, "cascade": None}, "targets": [{"motion": "still"}]}
     plain = make_detector(parse_scenario(base, "t"))  # cascade null: no nadir detection, the oblique unverified
     assert isinstance(plain, ViewSwitchingDetector) and plain.nadir is None
@@ -149,6 +152,11 @@ def _poses(rng, region, n, with_target):
 @pytest.fixture(scope="module")
 def paper_frames():
     """[(image, ctx, true box or None)]: N_TARGET frames with the target, then N_FREE without."""
+    from shared.scenario import load_scenario
+    from services.tracker.detector import CascadeDetector, FrameContext
+    from services.tracker.render import SceneRenderer
+    from services.tracker.service import target_extent
+
     sc = load_scenario(PAPER)
     region = np.array(sc.search.region_m, float)
     rng = np.random.default_rng(2026)
@@ -173,6 +181,9 @@ def paper_frames():
 
 
 def test_verifier_keeps_the_target_and_drops_ground_texture_in_the_paper_scene(paper_frames):
+    from services.tracker.metrics import match_detections
+    from services.tracker.verifier import BoxVerifier, VerifiedDetector
+
     cascade, frames = paper_frames
     verified = VerifiedDetector(cascade, BoxVerifier(MODEL))
     with_t, free = frames[:N_TARGET], frames[N_TARGET:]
@@ -194,6 +205,9 @@ def test_verifier_keeps_the_target_and_drops_ground_texture_in_the_paper_scene(p
 
 def test_the_fleet_stage_keeps_the_walker(paper_frames):
     # The fleet stage's threshold is high (0.98): the walker's boxes must still pass it.
+    from services.tracker.metrics import iou
+    from services.tracker.verifier import BoxVerifier, features, patch
+
     cascade, frames = paper_frames
     v = BoxVerifier(MODEL)
     boxes = [(img, d.box_px) for img, ctx, gt in frames[:N_TARGET] for d in cascade.detect(img, ctx)
@@ -204,6 +218,9 @@ def test_the_fleet_stage_keeps_the_walker(paper_frames):
 
 
 def test_verified_detector_passes_window_detections_and_needs_colour(paper_frames):
+    from services.tracker.detector import SearchWindow
+    from services.tracker.verifier import BoxVerifier, VerifiedDetector
+
     cascade, frames = paper_frames
     verified = VerifiedDetector(cascade, BoxVerifier(MODEL))
     img, ctx, gt = frames[0]
@@ -272,6 +289,12 @@ def fleet_views():
     of train_verifier.fleet_poses (the fleet on its home grid from a climbing UAV, neighbours in the
     air; seed 2027, not a training seed): (image, ctx, airframe flag per detection of the cascade alone,
     the cascade's detections, the verified ones)."""
+    from shared.scenario import load_scenario, parse_scenario
+    from services.tracker.detector import FrameContext, ViewSwitchingDetector
+    from services.tracker.render import SceneRenderer
+    from services.tracker.service import make_detector
+    from services.tracker.verifier import VerifiedDetector
+
     from services.tracker.training.train_verifier import airframe_flags, fleet_poses, pose_fleet
 
     raw = load_scenario(PAPER).model_dump(mode="json")
