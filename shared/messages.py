@@ -24,19 +24,31 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+# Physical bounds every reader enforces (a payload outside them is malformed, dropped and counted):
+# coordinates, velocities and rates within +-WORLD_BOUND (metres, m/s, rad/s), times and ticks
+# within what a run can reach, every string within STR_MAX characters.
+WORLD_BOUND = 1.0e7
+SIM_TIME_MAX_NS = 2**62
+TICK_MAX = 2**40
+STR_MAX = 4096
+PAYLOAD_MAX_BYTES = 65536
+UAV_ID_MAX = 10000
+
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
+Coord = Annotated[float, Field(ge=-WORLD_BOUND, le=WORLD_BOUND)]
+Vec3 = tuple[Coord, Coord, Coord]
+QuatC = Annotated[float, Field(ge=-1.001, le=1.001)]
+Quat = tuple[QuatC, QuatC, QuatC, QuatC]
 
 
 class Message(BaseModel):
-    """Base of all Zenoh payloads: frozen, no unknown fields."""
+    """Base of all Zenoh payloads: frozen, no unknown fields, every float finite, strings bounded."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, str_max_length=STR_MAX)
     SCHEMA_ID: ClassVar[int] = 0
 
 
-SimTime = Field(ge=0, description="Simulation time of this message [ns], world clock")
+SimTime = Field(ge=0, le=SIM_TIME_MAX_NS, description="Simulation time of this message [ns], world clock")
 
 
 class Phase(str, Enum):
@@ -54,7 +66,7 @@ class Tick(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 1
-    tick: int = Field(ge=0, description="Sync period index k [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period index k [count]")
     phase: Phase = Field(default=Phase.UAV, description="Phase of the period that starts now")
     sim_time_ns: int = SimTime
     period_ns: int = Field(gt=0, description="Length of one sync period [ns]")
@@ -72,8 +84,8 @@ class UavState(Message):
     """True vehicle state from the world's physics at the start of a tick (the sensors)."""
 
     SCHEMA_ID: ClassVar[int] = 2
-    uav_id: int = Field(ge=1, description="UAV number (1-based) [count]")
-    tick: int = Field(ge=0, description="Sync period index this state opens [count]")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="UAV number (1-based) [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period index this state opens [count]")
     sim_time_ns: int = SimTime
     position_m: Vec3 = Field(description="Body origin position, world ENU [m]")
     velocity_m_s: Vec3 = Field(description="Linear velocity, world ENU [m/s]")
@@ -103,7 +115,7 @@ class UavStates(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 14
-    tick: int = Field(ge=0, description="Sync period index these states open [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period index these states open [count]")
     sim_time_ns: int = SimTime
     states: tuple[UavState, ...] = Field(description="UAV states ordered by uav_id, UAV 1 first")
 
@@ -112,8 +124,8 @@ class ActuatorCommand(Message):
     """Motor commands from a UAV's autopilot, held by the world for one sync period."""
 
     SCHEMA_ID: ClassVar[int] = 3
-    uav_id: int = Field(ge=1, description="UAV number (1-based) [count]")
-    tick: int = Field(ge=0, description="Sync period these commands apply to [count]")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="UAV number (1-based) [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period these commands apply to [count]")
     sim_time_ns: int = SimTime
     motors: tuple[Unit, Unit, Unit, Unit] = Field(
         description="Normalised thrust command per motor, ArduCopter quad-X order [0..1]"
@@ -128,7 +140,7 @@ class PhaseDone(Message):
     SCHEMA_ID: ClassVar[int] = 4
     participant: str = Field(description="Participant name, as in its liveliness token")
     phase: Phase = Field(description="Which phase of the sync period was finished")
-    tick: int = Field(ge=0, description="Sync period index [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period index [count]")
     sim_time_ns: int = SimTime
     net_tx: int = Field(
         default=0, ge=0,
@@ -170,7 +182,7 @@ class NetPacket(Message):
     seq: int = Field(ge=0, description="Per-sender sequence number [count]")
     channel: str = Field(description="Application channel (e.g. 'mavlink', 'coop')")
     sim_time_ns: int = SimTime
-    payload: bytes = Field(description="Opaque application bytes")
+    payload: bytes = Field(max_length=PAYLOAD_MAX_BYTES, description="Opaque application bytes")
 
 
 class NetDelivery(Message):
@@ -180,7 +192,7 @@ class NetDelivery(Message):
     channel: str = Field(description="Application channel")
     sent_ns: int = Field(ge=0, description="Simulation time the packet was sent [ns]")
     delivered_ns: int = Field(ge=0, description="Simulated arrival time [ns]")
-    payload: bytes = Field(description="Opaque application bytes")
+    payload: bytes = Field(max_length=PAYLOAD_MAX_BYTES, description="Opaque application bytes")
 
 
 class NetBundle(Message):
@@ -188,7 +200,7 @@ class NetBundle(Message):
 
     SCHEMA_ID: ClassVar[int] = 7
     dst: str = Field(description="Receiving node id")
-    tick: int = Field(ge=0, description="Tick whose network phase delivered these [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Tick whose network phase delivered these [count]")
     sim_time_ns: int = SimTime
     packets: tuple[NetDelivery, ...] = Field(description="Deliveries in arrival order")
 
@@ -198,7 +210,7 @@ class TargetTruth(Message):
 
     SCHEMA_ID: ClassVar[int] = 8
     target_id: int = Field(ge=1, description="Target number (1-based)")
-    tick: int = Field(ge=0, description="Sync period index [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Sync period index [count]")
     sim_time_ns: int = SimTime
     position_m: Vec3 = Field(description="Target reference point, world ENU [m]")
     velocity_m_s: Vec3 = Field(description="Target velocity, world ENU [m/s]")
@@ -214,7 +226,7 @@ class AgentStatus(Message):
     """A UAV agent's mode and mission-layer phase, published when either changes."""
 
     SCHEMA_ID: ClassVar[int] = 9
-    uav_id: int = Field(ge=1, description="UAV number (1-based)")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="UAV number (1-based)")
     sim_time_ns: int = SimTime
     mode: str = Field(description="Autopilot flight mode name (ArduCopter naming)")
     armed: bool = Field(description="Motors armed")
@@ -236,7 +248,7 @@ class RunEnd(Message):
     """Published once by the world when the run ends; every participant then exits."""
 
     SCHEMA_ID: ClassVar[int] = 10
-    tick: int = Field(ge=0, description="Last tick started [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Last tick started [count]")
     sim_time_ns: int = SimTime
     reason: EndReason = Field(description="Why the run ended")
     detail: str = Field(default="", description="Human-readable cause (names participants)")
@@ -246,7 +258,7 @@ class Progress(Message):
     """World progress for the launcher's display (wall-clock figures are for humans only)."""
 
     SCHEMA_ID: ClassVar[int] = 11
-    tick: int = Field(ge=0, description="Current tick [count]")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Current tick [count]")
     sim_time_ns: int = SimTime
     rtf: float = Field(description="Real-time factor so far (sim seconds per wall second)")
     phase: str = Field(description="Phase the barrier is waiting on, 'starting', or 'results: <step>' "
@@ -288,7 +300,7 @@ class Beacon(Message):
     """Cooperative-awareness broadcast a UAV sends its neighbours (channel 'coop')."""
 
     SCHEMA_ID: ClassVar[int] = 13
-    uav_id: int = Field(ge=1, description="Sender UAV number")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="Sender UAV number")
     sim_time_ns: int = SimTime
     position_m: Vec3 = Field(description="Sender position, world ENU [m]")
     velocity_m_s: Vec3 = Field(description="Sender velocity, world ENU [m/s]")
@@ -305,8 +317,8 @@ class TrackerReport(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 15
-    uav_id: int = Field(ge=1, description="UAV the tracker rides on")
-    tick: int = Field(ge=0, description="Tick whose UAV phase produced it [count]")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="UAV the tracker rides on")
+    tick: int = Field(ge=0, le=TICK_MAX, description="Tick whose UAV phase produced it [count]")
     sim_time_ns: int = SimTime
     status: str = Field(description="Track status: searching, tentative, tracking, coasting or lost")
     guidance: str = Field(description="Guidance mode: idle (keep searching), track, or lost (give up, resume)")
@@ -327,7 +339,7 @@ class DetectionReport(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 16
-    uav_id: int = Field(ge=1, description="Reporting UAV")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="Reporting UAV")
     sim_time_ns: int = SimTime
     status: str = Field(description="'tracking' or 'lost'")
     uav_position_m: Vec3 = Field(description="Reporter position, world ENU [m]")
@@ -388,7 +400,7 @@ class CoopEvent(Message):
     """
 
     SCHEMA_ID: ClassVar[int] = 18
-    uav_id: int = Field(ge=1, description="UAV whose cooperative layer logged it")
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="UAV whose cooperative layer logged it")
     sim_time_ns: int = SimTime
     event: str = Field(description="What happened")
     role: str = Field(description="The UAV's role after it: search, track, assist, relieve or return")

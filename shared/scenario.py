@@ -14,8 +14,32 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
+# Limits every scenario file is held to (a file beyond them gets an error naming the cause):
+MAX_FILE_BYTES = 1 << 20  # 1 MiB of YAML
+MAX_DEPTH = 32  # nesting of mappings and lists
+MAX_ABS_NUMBER = 1.0e9  # any number in the file [its field's unit]; coordinates are far smaller
+MAX_REGION_KM2 = 1000.0  # search region area: larger plans are refused [km^2]
+MAX_POLYGON_VERTICES = 10000
+
+
+def _bool_for_number(cls: type[BaseModel], data: object) -> object:
+    """A YAML boolean (``yes``, ``on``, ``true``) where a number belongs is an error, not 1."""
+    if isinstance(data, dict):
+        for name, f in cls.model_fields.items():
+            v = data.get(name)
+            if isinstance(v, bool) and f.annotation in (int, float, int | None, float | None):
+                raise ValueError(f"{name}: {v!r} is a boolean (YAML reads yes/no/on/off as booleans), "
+                                 "not a number")
+    return data
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, str_max_length=4096)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_numbers(cls, data: object) -> object:
+        return _bool_for_number(cls, data)
 
 
 class ScenarioError(ValueError):
@@ -659,8 +683,8 @@ class Rerun(_Section):
 
 
 class Scenario(_Section):
-    name: str = Field("unnamed", pattern=r"^[A-Za-z0-9_\-]+$", description="Scenario name")
-    seed: int = Field(0, ge=0, description="Seed of every random process in the run")
+    name: str = Field("unnamed", pattern=r"^[A-Za-z0-9_\-]+$", max_length=64, description="Scenario name")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="Seed of every random process in the run")
     home: Home = Field(default_factory=Home)
     uavs: Uavs = Field(default_factory=Uavs)
     timing: Timing = Field(default_factory=Timing)
@@ -748,6 +772,8 @@ def _polygon(points, what: str):
 
     if len(points) < 3:
         raise ValueError(f"{what}: a polygon needs at least 3 vertices, got {len(points)}")
+    if len(points) > MAX_POLYGON_VERTICES:
+        raise ValueError(f"{what}: {len(points)} vertices, more than the {MAX_POLYGON_VERTICES} allowed")
     poly = Polygon(points)
     if not poly.is_valid:
         raise ValueError(f"{what} is not a simple polygon: {explain_validity(poly)}")
@@ -763,6 +789,9 @@ def _check_search(sc: "Scenario") -> None:
     from shared.camera import CameraGeometryError, footprint_extent
 
     region = _polygon(sc.search.region_m, "search.region_m")
+    if region.area > MAX_REGION_KM2 * 1e6:
+        raise ValueError(f"search.region_m covers {region.area / 1e6:.4g} km^2, more than the {MAX_REGION_KM2:g} km^2 "
+                         "a plan may cover")
     for i, zone in enumerate(sc.search.keep_out_m):
         z = _polygon(zone, f"search.keep_out_m[{i}]")
         if not region.contains(z):
@@ -786,9 +815,31 @@ def _format_error(exc: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
+def _check_tree(data: object, source: str) -> None:
+    """Depth, number magnitudes and key types of the loaded YAML, without recursion."""
+    stack: list[tuple[object, int, str]] = [(data, 0, "")]
+    while stack:
+        node, depth, where = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ScenarioError(f"scenario {source} is invalid: nested deeper than {MAX_DEPTH} levels at "
+                                f"{where or '(top level)'}")
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if not isinstance(k, str):
+                    raise ScenarioError(f"scenario {source} is invalid: key {k!r} at {where or '(top level)'} "
+                                        "is not a string")
+                stack.append((v, depth + 1, f"{where}.{k}" if where else k))
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1, f"{where}[{i}]") for i, v in enumerate(node))
+        elif isinstance(node, float) and not abs(node) <= MAX_ABS_NUMBER:
+            raise ScenarioError(f"scenario {source} is invalid:\n  {where}: {node!r} is not a finite number "
+                                f"within +-{MAX_ABS_NUMBER:g}")
+
+
 def parse_scenario(data: object, source: str = "<data>") -> Scenario:
     if data is None:
         data = {}
+    _check_tree(data, source)
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario {source} is invalid: the top level must be a mapping, got {type(data).__name__}")
     try:
@@ -797,17 +848,70 @@ def parse_scenario(data: object, source: str = "<data>") -> Scenario:
         raise ScenarioError(_format_error(exc, source)) from None
 
 
+class _ScenarioLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that refuses a key given twice in one mapping."""
+
+
+def _construct_mapping(loader: _ScenarioLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: dict = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            hash(key)
+        except TypeError:
+            raise yaml.constructor.ConstructorError(None, None, f"unhashable key {key!r}",
+                                                    key_node.start_mark) from None
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r} (first at line {seen[key].line + 1})", key_node.start_mark)
+        seen[key] = key_node.start_mark
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+def _construct_int(loader: _ScenarioLoader, node: yaml.ScalarNode) -> int:
+    try:
+        return yaml.SafeLoader.construct_yaml_int(loader, node)
+    except ValueError as exc:  # more digits than Python converts
+        raise yaml.constructor.ConstructorError(None, None, f"integer of {len(node.value)} characters cannot be "
+                                                f"read ({exc})", node.start_mark) from None
+
+
+_ScenarioLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+_ScenarioLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; ScenarioError names the file and the field."""
+    """Read and validate a scenario file; ScenarioError names the file and the field.
+
+    The file must be UTF-8 YAML text of at most ``MAX_FILE_BYTES`` holding a mapping, with no key
+    twice, nested at most ``MAX_DEPTH`` levels, every number finite and within ``MAX_ABS_NUMBER``.
+    """
     p = Path(path)
     try:
-        text = p.read_text()
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ScenarioError(f"scenario {p}: cannot read ({exc.strerror})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(f"scenario {p}: larger than {MAX_FILE_BYTES // 1024} KiB; not a scenario file")
+    if b"\0" in raw:
+        raise ScenarioError(f"scenario {p}: a binary file (NUL byte at offset {raw.index(0)}), not YAML text")
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenario {p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") \
+            from None
+    try:
+        data = yaml.load(text, Loader=_ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ScenarioError(f"scenario {p}: not valid YAML ({exc})") from None
+    except RecursionError:
+        raise ScenarioError(f"scenario {p}: nested too deeply to read (more than {MAX_DEPTH} levels allowed)") \
+            from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ScenarioError(f"scenario {p}: a value cannot be read: {exc}") from None
+    if data is None:
+        raise ScenarioError(f"scenario {p}: empty (no settings); write at least `name: <name>`")
     return parse_scenario(data, str(p))
 
 

@@ -804,10 +804,23 @@ class MavlinkEndpoint:
             addrs = [p.addr for p in self._peers.values() if p.valid]
             if not addrs:
                 return
-        self._sendto(channel, channel.pack(msg), addrs)
+        buf = self._pack(channel, msg)
+        if buf is not None:
+            self._sendto(channel, buf, addrs)
 
     def _send_to(self, peer: _Peer, msg) -> None:
-        self._sendto(peer.channel, peer.channel.pack(msg), [peer.addr])
+        buf = self._pack(peer.channel, msg)
+        if buf is not None:
+            self._sendto(peer.channel, buf, [peer.addr])
+
+    def _pack(self, channel: _Channel, msg) -> bytes | None:
+        """The frame, or None (counted as ``unpackable``) for a value outside its MAVLink field's range
+        (a state beyond what the protocol can carry must not stop the agent)."""
+        try:
+            return channel.pack(msg)
+        except (struct.error, ValueError, OverflowError, TypeError) as exc:
+            self._error("unpackable", msg.get_type(), f"{msg.get_type()} not sent: {exc}")
+            return None
 
     def _broadcast(self, msg) -> None:
         """Both channels (STATUSTEXT, MISSION_ITEM_REACHED...), as ArduPilot sends to every link."""

@@ -19,6 +19,10 @@ from dataclasses import dataclass, field
 
 from shared import messages as m
 
+# A report or packet more than this many ticks ahead of the barrier cannot come from a participant
+# that follows the clock: it is dropped and counted (kept, it would only fill memory).
+EARLY_TICKS = 2
+
 
 @dataclass
 class _PhaseState:
@@ -36,6 +40,7 @@ class Barrier:
         self._early_tx: list[m.NetPacket] = []
         self.finished: set[str] = set()
         self.stale_reports = 0
+        self.future_reports = 0
 
     # ----- membership -----
     def register(self, phase: m.Phase, name: str) -> None:
@@ -76,12 +81,17 @@ class Barrier:
     def add_tx(self, pkt: m.NetPacket, tick_of_packet: int) -> None:
         if tick_of_packet == self.tick:
             self.tx.setdefault(pkt.src, []).append(pkt)
+        elif tick_of_packet > self.tick + EARLY_TICKS:
+            self.future_reports += 1
         elif tick_of_packet > self.tick:
             self._early_tx.append(pkt)
         else:
             self.stale_reports += 1
 
     def report(self, done: m.PhaseDone) -> None:
+        if done.tick > self.tick + EARLY_TICKS:
+            self.future_reports += 1
+            return
         if done.tick > self.tick:
             self._early.append(done)
             return

@@ -133,6 +133,7 @@ class WorldServer:
             self.search_plan = plan_search(sc)
             self.expected.add(GCS_NODE)
         self.expected |= {f"tracker{u}" for u in sc.tracking.tracked(sc.uavs.count)}
+        self.allowed = frozenset(self.expected)  # the scenario's participants: no other token is registered
         self.lost: dict[str, str] = {}
         self.status: dict[int, m.AgentStatus] = {}
         self.status_log: list[dict] = []
@@ -181,6 +182,22 @@ class WorldServer:
             msg = self._decode(model, sample)
             if msg is not None:
                 self._post((tag, msg))
+        return cb
+
+    def _on_uav(self, model: type[m.Message], tag: str):
+        """A message on ``uav/<id>/...`` from a UAV of this scenario, about that same UAV."""
+        n = self.sc.uavs.count
+
+        def cb(sample: zenoh.Sample) -> None:
+            msg = self._decode(model, sample)
+            if msg is None:
+                return
+            key = str(sample.key_expr)
+            if not 1 <= msg.uav_id <= n or key.split("/")[-2] != str(msg.uav_id):
+                self._post(("bad", key, ValueError(f"{model.__name__} of UAV {msg.uav_id} on {key} "
+                                                   f"(this scenario has UAVs 1-{n})")))
+                return
+            self._post((tag, msg))
         return cb
 
     def _on_report(self, model: type[m.Message], tag: str):
@@ -241,6 +258,10 @@ class WorldServer:
             phase, name = self.keys.parse_participant_token(str(sample.key_expr))
         except ValueError as exc:
             self._post(("bad", str(sample.key_expr), exc))
+            return
+        if name not in self.allowed:
+            self._post(("bad", str(sample.key_expr), ValueError(
+                f"participant {name!r} is not one of this scenario's ({len(self.allowed)} expected); ignored")))
             return
         kind = "join" if sample.kind == zenoh.SampleKind.PUT else "leave"
         self._post((kind, phase, name))
@@ -401,8 +422,8 @@ class WorldServer:
                 session.declare_subscriber(k.phase_done(), self._on_report(m.PhaseDone, "done")),
                 session.declare_subscriber(k.phase_done_batch(), self._on_done_batch),
                 session.declare_subscriber(k.net_tx(), self._on_report(m.NetPacket, "tx")),
-                session.declare_subscriber(k.uav_status(), self._on(m.AgentStatus, "status")),
-                session.declare_subscriber(k.coop_event(), self._on(m.CoopEvent, "coop")),
+                session.declare_subscriber(k.uav_status(), self._on_uav(m.AgentStatus, "status")),
+                session.declare_subscriber(k.coop_event(), self._on_uav(m.CoopEvent, "coop")),
                 session.declare_subscriber(k.run_stop(), self._on(m.StopRequest, "stop")),
                 session.liveliness().declare_subscriber(k.participant_tokens(), self._on_token, history=True),
                 session.declare_subscriber(k.heartbeat(), self._on_heartbeat),
@@ -620,6 +641,7 @@ class WorldServer:
                 "split_ms_p50": self._split_p50(),
                 "participants": list(self.barrier.participants()),
                 "stale_reports": self.barrier.stale_reports,
+                "future_reports": self.barrier.future_reports,
             },
             "lost": self.lost,
             "malformed_messages": dict(self.counters.malformed),
