@@ -119,6 +119,21 @@ class ProgressHeartbeat:
                     log.warning("heartbeat not sent (further failures are silent): %s", exc)
 
 
+def publish_counts(session, keys, host: str, counts: dict[str, int], sim_time_ns: int = 0) -> None:
+    """Put a process's counts of rejected input (:class:`~shared.messages.Counts`) once, as it ends.
+
+    Best effort: a session already closing is not an error (the counts are in the process's log too).
+    """
+    from shared import codec, messages as m
+
+    pairs = tuple(sorted((str(k)[:1000], int(v)) for k, v in counts.items()))[:10000]
+    try:
+        session.put(keys.run_counts(host), codec.encode(m.Counts(host=host, sim_time_ns=max(0, sim_time_ns),
+                                                                 counts=pairs)))
+    except Exception as exc:  # noqa: BLE001
+        log.warning("counts of rejected input not sent: %s", exc)
+
+
 def declare_heartbeat(session, keys, host: str, participants, period_s: float = PERIOD_S) -> ProgressHeartbeat:
     """A started :class:`ProgressHeartbeat` putting :class:`~shared.messages.Heartbeat` on ``keys.heartbeat(host)``.
 

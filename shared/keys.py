@@ -53,6 +53,10 @@ class Keys:
     def run_progress(self) -> str:
         return f"{self.prefix}/run/progress"
 
+    def run_counts(self, host: str = "*") -> str:
+        """A process's counts of rejected input, sent once as it ends (Counts)."""
+        return f"{self.prefix}/run/counts/{host if host == '*' else _check(host, 'host')}"
+
     def run_stop(self) -> str:
         return f"{self.prefix}/run/stop"
 
@@ -113,6 +117,7 @@ KEY_SCHEMAS: dict[str, type[m.Message]] = {
     "run/end": m.RunEnd,
     "run/progress": m.Progress,
     "run/stop": m.StopRequest,
+    "run/counts/*": m.Counts,
     "uav/*/status": m.AgentStatus,
     "uav/*/tracker": m.TrackerReport,
     "uav/*/coop": m.CoopEvent,

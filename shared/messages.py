@@ -288,6 +288,19 @@ class Heartbeat(Message):
     beat: int = Field(ge=0, description="Heartbeats sent by this process so far [count]")
 
 
+class Counts(Message):
+    """What one process rejected over the run, sent once as it ends (metrics.json ``rejected``).
+
+    ``counts``: (what, how many), e.g. ``("malformed:mtst/r/uav/*/status", 3)`` for payloads that did
+    not validate on a key, ``("mavlink:uav2:bad_crc", 40)`` for refused MAVLink input.
+    """
+
+    SCHEMA_ID: ClassVar[int] = 21
+    host: str = Field(max_length=200, description="The reporting process, e.g. 'uav3', 'agents-1_2', 'gcs'")
+    sim_time_ns: int = SimTime
+    counts: tuple[tuple[str, int], ...] = Field(max_length=10000, description="(what, count) pairs [count]")
+
+
 class StopRequest(Message):
     """Ask the world to end the run (e.g. the launcher on Ctrl-C)."""
 

@@ -666,3 +666,27 @@ def test_real_mavproxy_guided_takeoff_and_mission_load(tmp_path):
     assert ep.received.get("FILE_TRANSFER_PROTOCOL", 0) >= 1  # it asked over MAVFTP first, then fell back
     assert ep.received.get("PARAM_REQUEST_LIST", 0) >= 1
     assert ep.errors == {}
+
+
+def test_a_datagram_flood_costs_each_tick_a_bounded_share_and_is_counted(sitl):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from services.uav_agent.mavlink_endpoint import MAX_EXTERNAL_DISCARD, MAX_EXTERNAL_PER_POLL
+
+    gcs = Gcs(sitl)
+    gcs.run(0.1)
+    ep = sitl.endpoints[1]
+    port = sitl.ports[1][0]
+    n = 3000
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 22)
+        for i in range(n):
+            raw.sendto(b"\xfd" + bytes([i % 256]) * 20, ("127.0.0.1", port))
+    before = ep._datagrams
+    sitl.step()  # one tick: at most MAX_EXTERNAL_PER_POLL parsed, the rest of the queue dropped unparsed
+    parsed = ep._datagrams - before
+    assert 0 < parsed <= MAX_EXTERNAL_PER_POLL
+    dropped = ep.errors.get("flood_dropped", 0)
+    assert 0 < dropped <= MAX_EXTERNAL_DISCARD and parsed + dropped <= n
+    # The autopilot still answers its ground station once the flood is over.
+    assert gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == 0

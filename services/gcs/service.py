@@ -32,7 +32,7 @@ import zenoh
 
 from shared import codec, geometry, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import declare_heartbeat
+from shared.heartbeat import declare_heartbeat, publish_counts
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
@@ -597,6 +597,10 @@ class GcsService:
                             break
                         self.step(self.ticks.pop(t), pub_tx, pub_done)
             finally:
+                counts = {f"malformed:{key}": n for key, n in self.bad.items()}
+                for uid, link in self.links.items():
+                    counts.update({f"mavlink:uav{uid}:{r}": n for r, n in link.errors.items()})
+                publish_counts(session, k, NODE, counts)
                 hb.close()
                 token.undeclare()
                 for s in subs:

@@ -147,6 +147,7 @@ class Launcher:
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.progress: m.Progress | None = None
+        self.counts: dict[str, dict[str, int]] = {}  # host -> its rejected input (run/counts)
         self.end: m.RunEnd | None = None
 
     def _spawn(self, name: str, args: list[str]) -> Child:
@@ -257,9 +258,18 @@ class Launcher:
                 return  # the world counts malformed statuses; the display only shows good ones
             self.view.uavs[st.uav_id] = (st.mode, st.mission_phase)
 
+        def on_counts(sample):
+            try:
+                c = codec.decode(m.Counts, sample.payload.to_bytes())
+            except codec.DecodeError as exc:
+                log.error("bad run/counts message: %s", exc)
+                return
+            self.counts[c.host] = dict(c.counts)
+
         self._subs = [session.declare_subscriber(keys.run_progress(), on_progress),
                       session.declare_subscriber(keys.run_end(), on_end),
-                      session.declare_subscriber(keys.uav_status(), on_status)]
+                      session.declare_subscriber(keys.uav_status(), on_status),
+                      session.declare_subscriber(keys.run_counts(), on_counts)]
 
     def _show(self) -> None:
         p, v = self.progress, self.view
@@ -339,10 +349,10 @@ class Launcher:
                 if not self.quiet:
                     self._show()
                 time.sleep(0.1)
-        if not self.quiet:
-            self._show()
-            self.display.close()
-        self.shutdown()
+            if not self.quiet:
+                self._show()
+                self.display.close()
+            self.shutdown()  # with the session open: the participants' last counts arrive meanwhile
         return self.finish(world)
 
     def shutdown(self) -> None:
@@ -381,6 +391,7 @@ class Launcher:
             return EXIT_INTERRUPTED if self.interrupted else 1
         met = json.loads(metrics_path.read_text())
         met["exit_codes"] = codes
+        met["rejected"] = {host: self.counts[host] for host in sorted(self.counts)}
         net = self.out / "network.json"
         if net.exists():
             met["network"] = json.loads(net.read_text())

@@ -33,7 +33,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import declare_heartbeat
+from shared.heartbeat import declare_heartbeat, publish_counts
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, NetworkBackend, Scenario
@@ -238,6 +238,7 @@ class NetemService:
                         for old in [x for x in self.positions if x < t]:
                             self.positions.pop(old)
             finally:
+                publish_counts(session, k, PARTICIPANT, {f"malformed:{key}": n for key, n in self.bad.items()})
                 hb.close()
                 token.undeclare()
                 for s in subs:

@@ -43,7 +43,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import ProgressHeartbeat, declare_heartbeat
+from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts
 from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario, Target
@@ -374,6 +374,7 @@ class TrackerService:
                                 break
                             self.step(t, pubs, pub_done)
                 finally:
+                    publish_counts(session, k, self.host_name, {f"malformed:{key}": n for key, n in self.bad.items()})
                     self.hb.close()
                     for tok in tokens:
                         tok.undeclare()

@@ -29,7 +29,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import ProgressHeartbeat, declare_heartbeat
+from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
@@ -488,6 +488,7 @@ class AgentHost:
                 try:
                     return self._loop()
                 finally:
+                    publish_counts(session, k, self.host_name, self.counts())
                     self.hb.close()
                     for t in tokens:
                         t.undeclare()
@@ -496,6 +497,13 @@ class AgentHost:
         finally:
             for a in opened:
                 a.close()
+
+    def counts(self) -> dict[str, int]:
+        """Rejected input of this process: malformed bus payloads per key, refused MAVLink per UAV and reason."""
+        out = {f"malformed:{key}": n for key, n in self.malformed.items()}
+        for uid, a in self.agents.items():
+            out.update({f"mavlink:uav{uid}:{reason}": n for reason, n in a.endpoint.errors.items()})
+        return out
 
     def _loop(self) -> int:
         names = ",".join(str(u) for u in self.agents)

@@ -105,6 +105,12 @@ COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
 MISSION_LINK_HOST = "127.0.0.1"
 FORCE_MAGIC = (2989.0, 21196.0)  # COMPONENT_ARM_DISARM param2 values that force the action
 MAX_PEERS = 16
+# External MAVLink per call of poll_external (once per tick): at most this many datagrams are
+# parsed and handled (at 50 Hz, 1600 a second: far beyond what a GCS or MAVProxy sends); up to
+# MAX_EXTERNAL_DISCARD more are read and dropped unparsed (counted as ``flood_dropped``), so a
+# flood costs each tick a bounded time; what is left waits in the socket or the kernel drops it.
+MAX_EXTERNAL_PER_POLL = 32
+MAX_EXTERNAL_DISCARD = 4096
 PARAM_BURST = 20  # PARAM_VALUEs sent per peer and publish_telemetry() call
 MISSION_RETRY_NS = 2_000_000_000  # re-request a missing upload item after this much simulated time
 MISSION_MAX_RETRIES = 5
@@ -741,19 +747,38 @@ class MavlinkEndpoint:
         if self._public is None:
             return
         poll = self._public_poll.poll
+        handled = 0
         while poll(0):  # (cheaper than a recvfrom that raises on the usual empty socket)
+            if handled >= MAX_EXTERNAL_PER_POLL:
+                self._discard_flood()
+                break
             try:
                 data, addr = self._public.recvfrom(UDP_MAX)
             except BlockingIOError:
                 break
             except (ConnectionResetError, ConnectionRefusedError):
                 continue
+            handled += 1
             peer = self._peers.get(addr) or self._admit(addr)
             self._datagrams += 1
             peer.last_heard = self._datagrams
             for msg in self._parse(peer, data):
                 self._handle(peer, msg)
         self._drain_events()
+
+    def _discard_flood(self) -> None:
+        """Read and drop (counted) what is queued beyond this poll's share, up to MAX_EXTERNAL_DISCARD."""
+        sock, n = self._public, 0
+        while n < MAX_EXTERNAL_DISCARD:
+            try:
+                sock.recv(1)  # (a datagram is consumed whole, whatever the buffer size)
+            except BlockingIOError:
+                break
+            except (ConnectionResetError, ConnectionRefusedError):
+                continue
+            n += 1
+        if n:
+            self._count(self.errors, "flood_dropped", n)
 
     # ------------------------------------------------------------------ peers and sending
     def _new_peer(self, name: str, addr: tuple[str, int], channel: _Channel) -> _Peer:
@@ -871,8 +896,8 @@ class MavlinkEndpoint:
         return out
 
     # ------------------------------------------------------------------ diagnostics
-    def _count(self, table: dict[str, int], key: str) -> None:
-        table[key] = table.get(key, 0) + 1
+    def _count(self, table: dict[str, int], key: str, n: int = 1) -> None:
+        table[key] = table.get(key, 0) + n
 
     def _error(self, reason: str, sender: str, detail: str) -> None:
         """Malformed or refused input: counted per reason, logged once per (reason, sender)."""
