@@ -19,6 +19,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 BAR_WIDTH = 28
+# The fleet line names the participants the barrier waits on once it has waited this long [s]
+# (shorter waits are the ordinary pace of a loaded machine).
+SLOW_WAIT_S = 5.0
 
 
 def human_s(seconds: float) -> str:
@@ -66,7 +69,7 @@ def fleet_line(v: FleetView) -> str:
     line = head + (": " + ", ".join(parts) if parts else "")
     if v.lost:
         line += " | lost: " + ", ".join(v.lost)
-    if v.waiting_on:
+    if v.waiting_on and v.waiting_s >= SLOW_WAIT_S:
         line += f" | waiting on {', '.join(v.waiting_on[:4])}{' ...' if len(v.waiting_on) > 4 else ''} " \
                 f"for {human_s(v.waiting_s)}"
     return line
