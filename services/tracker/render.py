@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import cv2
@@ -121,10 +121,14 @@ class SceneRenderer:
     the sky is black); it costs 1-2 ms of a ~15 ms frame on llvmpipe
     (benchmarks/bench_render.py). Holds an OpenGL context (``gl_backend``, see
     the module notes): call :meth:`close` (or use it as a context manager).
+    ``mjcf_edit``: a function of the render model's MJCF text that returns the text to compile
+    (the training renders add scenery and change light and shadow settings with it); it must
+    keep the scenario's bodies, joints, the camera and the ground texture by their names.
     """
 
     def __init__(self, sc: Scenario, width: int | None = None, height: int | None = None, fast: bool = True,
-                 skybox: bool | None = None, gl_backend: GlBackend | None = None):
+                 skybox: bool | None = None, gl_backend: GlBackend | None = None,
+                 mjcf_edit: Callable[[str], str] | None = None):
         w = sc.camera.width_px if width is None else int(width)
         h = sc.camera.height_px if height is None else int(height)
         if not (16 <= w <= 8192):
@@ -142,7 +146,8 @@ class SceneRenderer:
         self.sc = sc
         self.width, self.height = w, h
         self.fast = fast
-        m = mujoco.MjModel.from_xml_string(build_mjcf(sc, render=True, fast=fast, camera=self.camera))
+        xml = build_mjcf(sc, render=True, fast=fast, camera=self.camera)
+        m = mujoco.MjModel.from_xml_string(xml if mjcf_edit is None else mjcf_edit(xml))
         if sc.scene.ground == "grass":
             tid = m.texture(GROUND_TEXTURE).id
             adr, n = m.tex_adr[tid], m.tex_width[tid] * m.tex_height[tid] * m.tex_nchannel[tid]
