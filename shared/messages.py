@@ -78,6 +78,11 @@ class Tick(Message):
         default=(),
         description="Network phase: (node, packets it put on net/tx during the UAV phase) [count]",
     )
+    lost: tuple[str, ...] = Field(
+        default=(),
+        description="UAV phase: participants the barrier has dropped so far (barrier.on_participant_loss: drop); "
+        "the GCS re-plans a dropped UAV's sweep from this notice",
+    )
 
 
 class UavState(Message):

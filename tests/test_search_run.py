@@ -221,12 +221,13 @@ def test_energy_aware_return_battery_swap_and_resume(tmp_path, make_scenario, ru
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 
 
-def test_a_uav_lost_mid_sweep_is_presumed_down_and_its_sweep_replanned(tmp_path, make_scenario, start_run):
+def test_a_uav_lost_mid_sweep_is_replanned_from_the_worlds_notice(tmp_path, make_scenario, start_run):
     # UAV 2's agent is SIGKILLed once it is up (barrier.on_participant_loss: drop, so the run goes on
-    # and UAV 2 falls). The GCS cannot tell a dead UAV from one beyond its radio range, so it waits
-    # for as long as UAV 2 could still have flown (BATTERY_STATUS time remaining when last heard,
-    # 40 % charge) plus gcs.link_timeout_s, then presumes it lost and gives its unflown sweep to
-    # UAV 1, which has flown its own and landed.
+    # and UAV 2 falls). The world drops it from the barrier at once (its liveliness token went) and
+    # says so on every clock tick; the GCS takes that notice, marks UAV 2 lost and gives its unflown
+    # sweep to UAV 1, which has flown its own and landed, within 5 s of simulated time. (Without the
+    # notice, as for a UAV beyond radio range, the GCS would wait for as long as UAV 2 could still
+    # have flown.)
     sc_path = make_scenario("lost", base="search_small", uavs__battery_initial=[1.0, 0.4],
                             barrier__on_participant_loss="drop", barrier__deadline_s=5.0,
                             gcs__link_timeout_s=10.0, timing__duration_s=900)
@@ -246,13 +247,13 @@ def test_a_uav_lost_mid_sweep_is_presumed_down_and_its_sweep_replanned(tmp_path,
     met = r.metrics()
     assert met["end_reason"] == "completed", r.output[-3000:]
     assert "uav2" in met["lost"], met["lost"]
+    dropped_s = int(met["lost"]["uav2"].rsplit("tick ", 1)[1].split()[0]) * 0.02
     gcs = met["gcs"]
     u2 = gcs["uavs"]["2"]
-    assert u2["phase"] == "lost" and "silent since" in u2["lost"], u2
+    assert u2["phase"] == "lost" and "dropped by the world" in u2["lost"], u2
     (rp,) = gcs["replans"]
     assert (rp["from_uav"], rp["to_uav"], rp["why"]) == (2, 1, "lost"), rp
-    # Not before UAV 2 could have run dry: at least 2 minutes of silence at 40 % charge.
-    assert u2["times_s"]["lost"] - u2["times_s"]["transit"] > 120, u2["times_s"]
+    assert 0 <= u2["times_s"]["lost"] - dropped_s <= 5.0, (u2["times_s"], dropped_s)
     assert "sweep_done" in gcs["uavs"]["1"]["times_s"], gcs["uavs"]["1"]  # the re-planned sweep
-    assert "presumed lost" in (tmp_path / "out" / "logs" / "gcs.log").read_text()
+    assert "UAV 2 lost: dropped by the world" in (tmp_path / "out" / "logs" / "gcs.log").read_text()
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]

@@ -114,6 +114,7 @@ class Sortie(Plan):
         self.sweep_done = False
         self.abandoned_from_seq: int | None = None  # mission item at which it left for good
         self.lost_detail: str | None = None
+        self.dropped_ns: int | None = None  # when the world's clock first named this UAV dropped
 
     def _enter(self, phase: str, now_ns: int) -> None:
         self.times_ns.setdefault(phase, now_ns)
@@ -136,6 +137,14 @@ class Sortie(Plan):
             if self.end_after_sweep:
                 self.finished = True
         ph = self.phase
+        if ph in ("transit", "sweep", "return", "reassigned") and self.dropped_ns is not None:
+            self.lost_detail = (f"dropped by the world's barrier (its process died or stopped) by t="
+                                f"{self.dropped_ns / 1e9:.1f} s, during the {ph}")
+            log.error("UAV %d lost: %s", link.uav_id, self.lost_detail)
+            self.abandoned_from_seq = v.mission_seq
+            self.finished = True
+            self._enter("lost", now_ns)
+            return
         if ph in ("transit", "sweep", "return", "reassigned") and self._presumed_down(v, now_ns):
             silent_s = (now_ns - v.last_heard_ns) / 1e9
             self.lost_detail = (f"silent since t={v.last_heard_ns / 1e9:.1f} s ({silent_s:.0f} s) during the {ph}, "
@@ -341,6 +350,10 @@ class GcsService:
 
     def step(self, tick: m.Tick, pub_tx, pub_done) -> None:
         now = tick.sim_time_ns
+        for name in tick.lost:  # the world's notice: that UAV's agent is gone from the run
+            uid = self._uav_of(name)
+            if uid is not None and isinstance(self.links[uid].plan, Sortie) and self.links[uid].plan.dropped_ns is None:
+                self.links[uid].plan.dropped_ns = now
         for link in self.links.values():
             link.begin_batch(now)
         bundle = self.bundles.pop(tick.tick - 1, None)

@@ -504,8 +504,9 @@ class WorldServer:
             states = codec.encode_fields(m.UavStates, self.physics.uav_states_fields(tick, now_ns, rx_nodes))
             t_put_ns = time.perf_counter_ns()
             pub_state.put(states)
+            lost = tuple(sorted(self.lost))
             pub_clock.put(codec.encode(m.Tick(tick=tick, phase=m.Phase.UAV, sim_time_ns=now_ns,
-                                              period_ns=period, rx_nodes=rx_nodes)))
+                                              period_ns=period, rx_nodes=rx_nodes, lost=lost)))
             for j, pub in pub_truth.items():
                 pub.put(codec.encode(self.physics.target_truth(j - 1, tick, now_ns)))
             self._record(tick, now_ns, viz_every)
