@@ -87,7 +87,10 @@ def make_detector(sc: Scenario) -> Detector:
     pair switched by gimbal pitch (:class:`ViewSwitchingDetector`), sized for :func:`target_extent`;
     with ``tracking.verifier`` the oblique view's detector (or the single one) is verified
     (:class:`services.tracker.verifier.VerifiedDetector`), and ``tracking.search_stages`` cuts its
-    whole-frame scans to the cascade's first stages."""
+    whole-frame scans to the cascade's first stages. ``tracking.detector: learned``: the learned
+    detector of ``tracking.learned_model`` instead (:func:`learned_detector`)."""
+    if sc.tracking.detector == "learned":
+        return learned_detector(sc)
     paths = {}
     for which in ("cascade", "cascade_oblique"):
         path = cascade_path(sc, which)
@@ -106,6 +109,24 @@ def make_detector(sc: Scenario) -> Detector:
     nadir = CascadeDetector(paths["cascade"], **kw) if paths["cascade"] is not None else None
     oblique = _cascade(sc, "cascade_oblique", paths, verified_kw)
     return ViewSwitchingDetector(nadir, _verified(sc, oblique), math.radians(sc.tracking.oblique_from_deg))
+
+
+def learned_detector(sc: Scenario) -> Detector:
+    """The scenario's learned detector: ``tracking.learned_model`` (relative to the repository root or
+    absolute) with ``tracking.learned_threshold``, for the scenario camera and the first target's
+    kind and size (:func:`target_extent`)."""
+    from services.tracker.learned import LearnedDetector
+
+    value = sc.tracking.learned_model
+    path = Path(value) if Path(value).is_absolute() else ROOT / value
+    if not path.is_file():
+        raise FileNotFoundError(f"tracking.learned_model={value!r}: no such file ({path})")
+    kind = sc.targets[0].kind.value if sc.targets else "pedestrian"
+    try:
+        return LearnedDetector(sc.camera.model(), target_extent(sc), sc.tracking.learned_threshold, kind=kind,
+                               model_path=path)
+    except ValueError as exc:
+        raise ValueError(f"tracking.learned_model={value!r}: {exc}") from exc
 
 
 def _cascade(sc: Scenario, which: str, paths: dict, kw: dict) -> CascadeDetector:

@@ -15,7 +15,7 @@ drawn from a **scene family** and a seed:
   UAVs; held out: ``yard``: barrels, posts, fences, bins, hay bales, cones).
 
 Each scene also draws the light (sun elevation 15-90 deg and azimuth, its
-diffuse and ambient light, the camera headlight), shadows (on in a fifth of
+diffuse and ambient light, the camera headlight), shadows (on in an eighth of
 the scenes: a 1024 px shadow map; the simulation renders without), the sky
 (none, as the simulation renders, or a gradient of random colours), the lens
 (the scenario camera's 640 x 480 with hfov 2.0 rad in most scenes, else 1.2,
@@ -56,8 +56,8 @@ use disjoint ``--seed`` values per split (the defaults of the commands below).
 Usage (``MUJOCO_GL=egl``)::
 
     python services/tracker/training/render_dataset.py --split train --seed 1 --frames 10000 --out build/learned/train1
-    python services/tracker/training/render_dataset.py --split val --seed 50 --frames 600 --out build/learned/val
-    python services/tracker/training/render_dataset.py --split heldout --seed 90 --frames 1500 --out build/learned/heldout
+    python services/tracker/training/render_dataset.py --split val --seed 50 --frames 500 --out build/learned/val
+    python services/tracker/training/render_dataset.py --split heldout --seed 90 --frames 1200 --out build/learned/heldout
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ MIN_VISIBLE = 0.5  # below this share of its silhouette seen, a target is an ign
 MIN_INSIDE = 0.6  # below this share of its box inside the image, likewise
 CROP_W, CROP_H = 320, 240
 FRAMES_PER_SCENE = 40
-SHADOW_SHARE = 0.2  # scenes whose sun casts shadows (a 1024 px shadow map: about 4x the render time)
+SHADOW_SHARE = 0.12  # scenes whose sun casts shadows (a 1024 px shadow map: several times the render time)
 LENSES = ((2.0, 0.7), (1.2, 0.1), (1.6, 0.1), (2.2, 0.1))  # (hfov [rad], share of scenes)
 
 
@@ -577,6 +577,19 @@ def _segment_ids(r: SceneRenderer, option, hide) -> np.ndarray:
     return lut[np.minimum(seg, scn.ngeom)]
 
 
+def _near_line(obstacles: np.ndarray, cam_xyz, target_xyz, target_r: float) -> bool:
+    """Whether any obstacle (x, y, radius) [m] other than the target itself comes within 1 m of the
+    ground segment from below the camera to the target."""
+    if not len(obstacles):
+        return False
+    a, b = np.asarray(cam_xyz[:2], float), np.asarray(target_xyz[:2], float)
+    ab = b - a
+    t = np.clip(((obstacles[:, :2] - a) @ ab) / max(float(ab @ ab), 1e-9), 0.0, 1.0)
+    d = np.linalg.norm(obstacles[:, :2] - (a + t[:, None] * ab), axis=1)
+    self_ = np.linalg.norm(obstacles[:, :2] - b, axis=1) < 1e-6
+    return bool(((d < obstacles[:, 2] + 1.0) & ~self_).any())
+
+
 def render_frame(s: FamilyScene, rng: np.random.Generator, *, with_targets: bool | None = None) -> Frame:
     """A random view of scene ``s`` (module notes): pose, targets, other UAVs, and the labels."""
     r = s.r
@@ -641,17 +654,24 @@ def render_frame(s: FamilyScene, rng: np.random.Generator, *, with_targets: bool
     image = r.render(1).copy()
     objects = []
     if truths:
-        own = r._uav_geoms[0]
-        flags = r._scene.flags
-        keep = flags[mujoco.mjtRndFlag.mjRND_SHADOW], flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
-        seg_all = _segment_ids(r, r._opt, own)
-        seen_ids = seg_all[seg_all >= 0]
-        seen = np.bincount(r.geom_target[seen_ids], minlength=r.n_targets + 1)
-        alone_ids = _segment_ids(r, r._opt_target, own)
-        alone_ids = alone_ids[alone_ids >= 0]
-        alone = np.bincount(r.geom_target[alone_ids], minlength=r.n_targets + 1)
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW], flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = keep
+        # what may hide a target: scenery, the other shown targets and UAVs near its line of sight
+        others = [(p[0], p[1], 0.6) for p in pos[1:]] + [(p[0], p[1], p[2] + 0.3) for p in placed]
+        blockers = np.vstack([s.cam_obstacles[:, :3], np.array(s.clutter.footprints, float).reshape(-1, 3),
+                              np.array(others, float).reshape(-1, 3)])  # trees by their crowns
+        blocked = any(_near_line(blockers, xyz, t.position_m, own_r) for t, (_, _, own_r) in zip(truths, placed))
+        seen = alone = None
+        if blocked:  # measured: two segmentation passes
+            own = r._uav_geoms[0]
+            flags = r._scene.flags
+            keep = flags[mujoco.mjtRndFlag.mjRND_SHADOW], flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+            seg_all = _segment_ids(r, r._opt, own)
+            seen_ids = seg_all[seg_all >= 0]
+            seen = np.bincount(r.geom_target[seen_ids], minlength=r.n_targets + 1)
+            alone_ids = _segment_ids(r, r._opt_target, own)
+            alone_ids = alone_ids[alone_ids >= 0]
+            alone = np.bincount(r.geom_target[alone_ids], minlength=r.n_targets + 1)
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW], flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = keep
         for t in truths:
             j = t.target_id
             box = r.gt_box(1, j)
@@ -663,7 +683,10 @@ def render_frame(s: FamilyScene, rng: np.random.Generator, *, with_targets: bool
             uv = uv[depth > 0.1]
             full = (uv[:, 0].max() - uv[:, 0].min()) * (uv[:, 1].max() - uv[:, 1].min()) if len(uv) else 0.0
             inside = box[2] * box[3] / full if full > 0 else 0.0
-            vis = float(seen[j]) / float(alone[j]) if alone[j] > 0 else 0.0
+            if seen is None:  # nothing near any line of sight
+                vis = 1.0
+            else:
+                vis = float(seen[j]) / float(alone[j]) if alone[j] > 0 else 0.0
             objects.append({"class": kinds[j - 1], "box": [round(float(c), 3) for c in box],
                             "visible": round(min(vis, 1.0), 4), "inside": round(float(min(inside, 1.0)), 4),
                             "ignore": bool(vis < MIN_VISIBLE or inside < MIN_INSIDE),

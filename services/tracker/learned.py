@@ -1,0 +1,191 @@
+"""The learned target detector: a small fully convolutional network (ONNX) run by OpenCV's ``cv2.dnn``.
+
+The network (``services/tracker/training/train_learned.py``; recipe and figures
+in ``services/tracker/data/README.md``) takes the BGR camera image at its own
+resolution and gives, on a grid of 8 x 8 px cells, a centre heatmap per class
+(0 pedestrian, 1 vehicle), the centre's offset in its cell and the box's log
+size: a detection is a local maximum (3 x 3 cells) of the target class's
+heatmap at or above ``threshold``, its box ``(x, y, w, h)`` [px] in OpenCV's
+image frame (:mod:`services.tracker.detector`), its score the heatmap value
+(a probability, 0..1).
+
+Contracts:
+
+* a whole-frame scan needs no camera pose: ``ctx`` may be None;
+* with a :class:`SearchWindow` only the window (plus 32 px of context, cut to
+  whole 32 px blocks) is run through the network, and only detections centred
+  in the window whose size is within ``window_size_ratio`` of the expected
+  box's are kept;
+* :meth:`LearnedDetector.scan` returns the raw detections (every peak at or
+  above ``threshold``, before the window's position and size gate) beside the
+  kept ones;
+* single-threaded (``cv2.setNumThreads(threads)`` at construction; OpenCV's
+  setting is process-wide) and deterministic: the same image gives the same
+  boxes (rounded to 1/1000 px, scores to 1e-6) on every run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shared.camera import Camera
+from services.tracker.detector import Detection, Detector, FrameContext, SearchWindow, TargetExtent
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_MODEL = ROOT / "services" / "tracker" / "data" / "learned_detector.onnx"
+CLASSES = ("pedestrian", "vehicle")
+STRIDE = 8  # px per heatmap cell
+BLOCK = 32  # the network's input sides must be multiples of this [px]
+WINDOW_CONTEXT_PX = 32  # context around a search window given to the network [px]
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One image's detections: ``kept`` (the result of :meth:`LearnedDetector.detect`) and ``raw``
+    (every heatmap peak at or above the threshold, before any position or size gate)."""
+
+    kept: list[Detection]
+    raw: list[Detection]
+
+
+def model_meta(model_path: str | Path) -> dict:
+    """The JSON beside the model (same stem, ``.json``): its threshold and how it was trained; {} if none."""
+    p = Path(model_path).with_suffix(".json")
+    return json.loads(p.read_text()) if p.is_file() else {}
+
+
+class LearnedDetector(Detector):
+    """The learned detector (module notes) for one target ``kind`` ('pedestrian' or 'vehicle').
+
+    ``camera``: the camera model whose images are scanned (their size must be
+    ``camera.width_px`` x ``camera.height_px``); ``extent``: the target's size [m] (the
+    expected box of a search window comes from it via the tracker); ``threshold``: the heatmap
+    value a detection needs (None: the model's own for ``kind``, from the JSON beside it, else 0.5);
+    ``window_size_ratio`` (low, high): the sizes (square root of the box area relative to the
+    window's expected box) a detection inside a search window may have; ``max_detections``:
+    at most this many per image, best first.
+    """
+
+    def __init__(self, camera: Camera = Camera(), extent: TargetExtent = TargetExtent(),
+                 threshold: float | None = None, *, kind: str = "pedestrian",
+                 model_path: str | Path = DEFAULT_MODEL, window_size_ratio: tuple[float, float] = (0.4, 2.5),
+                 max_detections: int = 10, threads: int = 1):
+        path = Path(model_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"model_path={str(model_path)!r}: no such model file")
+        kind = getattr(kind, "value", kind)
+        if kind not in CLASSES:
+            raise ValueError(f"kind={kind!r} must be one of {CLASSES}")
+        meta = model_meta(path)
+        if threshold is None:
+            threshold = float(meta.get("thresholds", {}).get(kind, meta.get("threshold", 0.5)))
+        if not 0.0 < threshold < 1.0:
+            raise ValueError(f"threshold={threshold!r} must be in (0, 1)")
+        lo, hi = (float(v) for v in window_size_ratio)
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"window_size_ratio={window_size_ratio!r} must be (low, high), 0 < low <= 1 <= high")
+        if int(max_detections) != max_detections or max_detections < 1:
+            raise ValueError(f"max_detections={max_detections!r} must be a positive integer")
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera={camera!r} must be a shared.camera.Camera")
+        if not isinstance(extent, TargetExtent):
+            raise TypeError(f"extent={extent!r} must be a TargetExtent")
+        cv2.setNumThreads(int(threads))
+        try:
+            self._net = cv2.dnn.readNetFromONNX(str(path))
+        except cv2.error as exc:
+            raise ValueError(f"model_path={str(model_path)!r}: OpenCV could not load the network: {exc}") from exc
+        self._net.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
+        self._net.setPreferableTarget(cv2.dnn.DNN_TARGET_CPU)
+        self.model_path = path
+        self.camera = camera
+        self.extent = extent
+        self.kind = kind
+        self.class_index = CLASSES.index(kind)
+        self.threshold = float(threshold)
+        self.window_size_ratio = (lo, hi)
+        self.max_detections = int(max_detections)
+        self.last_scan: Scan | None = None
+
+    # ----- the network -----
+    def _maps(self, bgr: np.ndarray) -> np.ndarray:
+        """(6, H/8, W/8) float32 maps of a BGR image whose sides are multiples of 32 px."""
+        blob = np.ascontiguousarray(bgr.transpose(2, 0, 1), dtype=np.float32)[None]
+        self._net.setInput(blob)
+        return self._net.forward()[0]
+
+    def _peaks(self, maps: np.ndarray, ox: float, oy: float) -> list[Detection]:
+        logit = maps[self.class_index]
+        floor = math.log(self.threshold / (1.0 - self.threshold))  # sigmoid(logit) >= threshold
+        peak = (logit >= floor) & (logit >= cv2.dilate(logit, np.ones((3, 3), np.uint8)))
+        rows, cols = np.nonzero(peak)
+        if not len(rows):
+            return []
+        nc = len(CLASSES)
+        lg = logit[rows, cols].astype(np.float64)
+        score = 1.0 / (1.0 + np.exp(-lg))
+        cx = (cols + maps[nc, rows, cols]) * STRIDE + ox
+        cy = (rows + maps[nc + 1, rows, cols]) * STRIDE + oy
+        w = np.exp(np.clip(maps[nc + 2, rows, cols], -3.0, 5.0)) * STRIDE
+        h = np.exp(np.clip(maps[nc + 3, rows, cols], -3.0, 5.0)) * STRIDE
+        out = [Detection((round(float(a - bw / 2), 3), round(float(b - bh / 2), 3), round(float(bw), 3),
+                          round(float(bh), 3)), round(float(s), 6))
+               for a, b, bw, bh, s in zip(cx, cy, w, h, score)]
+        out.sort(key=lambda d: (-d.score, d.box_px))
+        return out[:self.max_detections]
+
+    # ----- the interface -----
+    def scan(self, image_bgr: np.ndarray, ctx: FrameContext | None = None, window: SearchWindow | None = None) -> Scan:
+        """:meth:`detect`'s detections and the raw ones (:class:`Scan`); ``ctx`` is not needed."""
+        img = np.asarray(image_bgr)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
+            raise ValueError(f"image_bgr must be (H, W[, 3|4]) uint8, got shape {img.shape} dtype {img.dtype}")
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        elif img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        H, W = img.shape[:2]
+        if (W, H) != (self.camera.width_px, self.camera.height_px):
+            raise ValueError(f"image is {W}x{H} px, the camera {self.camera.width_px}x{self.camera.height_px}")
+        if window is None:
+            x0, y0, x1, y1 = 0, 0, W, H
+        else:
+            rx, ry, rw, rh = window.roi_px
+            x0, y0 = max(0, rx - WINDOW_CONTEXT_PX), max(0, ry - WINDOW_CONTEXT_PX)
+            x1, y1 = min(W, rx + rw + WINDOW_CONTEXT_PX), min(H, ry + rh + WINDOW_CONTEXT_PX)
+            # whole blocks, grown towards the image's inside where the edge stops them
+            bw, bh = -(-(x1 - x0) // BLOCK) * BLOCK, -(-(y1 - y0) // BLOCK) * BLOCK
+            x0, y0 = max(0, min(x0, W - bw)), max(0, min(y0, H - bh))
+            x1, y1 = x0 + bw, y0 + bh
+        part = img[y0:y1, x0:x1]
+        ph, pw = -(-part.shape[0] // BLOCK) * BLOCK, -(-part.shape[1] // BLOCK) * BLOCK
+        if (ph, pw) != part.shape[:2]:
+            part = cv2.copyMakeBorder(part, 0, ph - part.shape[0], 0, pw - part.shape[1], cv2.BORDER_REPLICATE)
+        raw = self._peaks(self._maps(part), float(x0), float(y0))
+        kept = raw if window is None else self._in_window(raw, window)
+        return Scan(kept, raw)
+
+    def _in_window(self, dets: list[Detection], window: SearchWindow) -> list[Detection]:
+        rx, ry, rw, rh = window.roi_px
+        ew, eh = window.box_px[2], window.box_px[3]
+        size = math.sqrt(max(ew * eh, 1e-6))
+        lo, hi = self.window_size_ratio
+        out = []
+        for d in dets:
+            cx, cy = d.center_px
+            r = math.sqrt(d.box_px[2] * d.box_px[3]) / size
+            if rx <= cx < rx + rw and ry <= cy < ry + rh and lo <= r <= hi:
+                out.append(d)
+        return out
+
+    def detect(self, image_bgr: np.ndarray, ctx: FrameContext | None = None, window: SearchWindow | None = None
+               ) -> list[Detection]:
+        s = self.scan(image_bgr, ctx, window)
+        self.last_scan = s
+        return s.kept
