@@ -26,6 +26,7 @@ from pathlib import Path
 
 from shared import codec, messages as m
 from shared.bus import ENV_RUN_ID, bus_settings, open_session
+from shared.checkpoint import recover as recover_partial
 from shared.keys import Keys
 from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
 from services.launcher.progress import FleetView, ProgressDisplay
@@ -312,6 +313,7 @@ class Launcher:
                         self.display.message("stopping: asked the world to end the run and write its results")
                 if world is not None and world.proc.poll() is not None:
                     break
+                self._check_router()
                 starting = self.progress is None or self.progress.phase == "starting"
                 dead = [c for c in self.children if c.name not in ("world", "router") and c.proc.poll() is not None
                         and c.proc.returncode != 0]
@@ -355,6 +357,21 @@ class Launcher:
             self.shutdown()  # with the session open: the participants' last counts arrive meanwhile
         return self.finish(world)
 
+    router_lost: str | None = None
+
+    def _check_router(self) -> None:
+        """Name the run's router once if it goes (the bus between the processes goes with it)."""
+        if self.router_lost is not None or self.stop.is_set():
+            return
+        r = next((c for c in self.children if c.name == "router"), None)
+        if r is None or r.proc.poll() is None:
+            return
+        self.router_lost = (f"the run's Zenoh router exited with code {r.proc.returncode} (see {r.log_path}); "
+                            "processes that reached each other through it lose the bus")
+        log.error("%s", self.router_lost)
+        if not self.quiet:
+            self.display.message(f"mtst: {self.router_lost}")
+
     def shutdown(self) -> None:
         """Agents end on the world's run/end; whatever is still running is terminated, then killed."""
         deadline = time.monotonic() + CHILD_STOP_GRACE_S
@@ -384,13 +401,23 @@ class Launcher:
         if not metrics_path.exists():
             reason = self.end.reason.value if self.end else m.EndReason.ERROR.value
             detail = f"world exited with code {world.proc.returncode} without writing results; see {world.log_path}"
+            try:
+                recovered = recover_partial(self.out)  # what the world checkpointed as it ran
+            except Exception as exc:  # noqa: BLE001 - the stub metrics below must still be written
+                log.exception("recovering the world's checkpoints failed")
+                recovered = [f"(recovery failed: {type(exc).__name__}: {exc})"]
             metrics_path.write_text(json.dumps({
                 "scenario": self.sc.name, "seed": self.sc.seed, "uavs": self.sc.uavs.count,
-                "end_reason": reason, "end_detail": detail, "exit_codes": codes}, indent=2))
-            print(f"mtst: {detail}", file=sys.stderr)
+                "end_reason": reason, "end_detail": detail, "exit_codes": codes,
+                "recovered_from_checkpoints": recovered, **({"router_lost": self.router_lost} if self.router_lost else {}),
+                "rejected": {host: self.counts[host] for host in sorted(self.counts)}}, indent=2))
+            print(f"mtst: {detail}" + (f"; recovered {', '.join(recovered)} from its checkpoints" if recovered
+                                       else ""), file=sys.stderr)
             return EXIT_INTERRUPTED if self.interrupted else 1
         met = json.loads(metrics_path.read_text())
         met["exit_codes"] = codes
+        if self.router_lost:
+            met["router_lost"] = self.router_lost
         met["rejected"] = {host: self.counts[host] for host in sorted(self.counts)}
         net = self.out / "network.json"
         if net.exists():

@@ -39,6 +39,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
+from shared.checkpoint import ChunkWriter, discard as discard_partial
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import LossPolicy, MissionKind, Scenario
@@ -51,6 +52,9 @@ log = logging.getLogger("mtst.world")
 GCS_NODE = "gcs"
 # The barrier checks the liveness of the participants it waits on this often [s of wall time].
 LIVENESS_CHECK_S = 0.5
+# The trajectory and the status and coop logs so far go to DIR/partial/ this often [s of wall time],
+# so a world killed mid-run loses at most that much of them (shared/checkpoint.py).
+CHECKPOINT_S = 5.0
 
 
 def _versions() -> dict[str, str]:
@@ -164,6 +168,9 @@ class WorldServer:
         self.heard: dict[str, float] = {}
         self.progress_at = 0.0
         self.pub_progress = None
+        self._ckpt = ChunkWriter(out_dir, "trajectory") if out_dir is not None else None
+        self._ckpt_rows = 0
+        self._ckpt_at = time.monotonic()
 
     # ----- bus callbacks (zenoh threads) -----
     # Phase reports and packets go straight into the barrier (under the lock) and
@@ -483,7 +490,7 @@ class WorldServer:
         period = sc.period_ns
         last_tick = int(round(sc.timing.duration_s * 1e9)) // period
         rx_nodes: tuple[str, ...] = ()
-        self.wall_start = time.monotonic()
+        self.wall_start = self._ckpt_at = time.monotonic()
         self.cpu0 = time.process_time()
         pace = sc.timing.realtime_factor_max
         viz_every = max(1, int(round(1e9 / sc.rerun.rate_hz / period)))
@@ -552,9 +559,29 @@ class WorldServer:
             self.tick_wall_s.append(t_now - t_prev)
             t_prev = t_now
             self._publish_progress(pub_progress, "running")
+            if self._ckpt is not None and time.monotonic() - self._ckpt_at >= CHECKPOINT_S:
+                self._checkpoint()
 
     _last_progress = 0.0
     _swaps_logged = 0
+
+    def _checkpoint(self) -> None:
+        """The trajectory rows since the last checkpoint, and the status and coop logs so far."""
+        self._ckpt_at = time.monotonic()
+        lo, hi = self._ckpt_rows, len(self.traj_t)
+        try:
+            if hi > lo:
+                self._ckpt.append(t_ns=np.array(self.traj_t[lo:hi], dtype=np.int64),
+                                  uav_pos=np.array(self.traj_pos[lo:hi]), uav_quat=np.array(self.traj_quat[lo:hi]),
+                                  target_pos=np.array(self.traj_target[lo:hi]),
+                                  gimbal_pitch=np.array(self.traj_gimbal[lo:hi]),
+                                  battery_soc=np.array(self.traj_soc[lo:hi]))
+                self._ckpt_rows = hi
+            self._ckpt.json("status_log", self.status_log)
+            if self.coop_log:
+                self._ckpt.json("coop_log", sorted(self.coop_log, key=lambda e: (e["t_s"], e["uav_id"])))
+        except OSError as exc:  # a full disk must not end the run; the final write will say more
+            log.error("checkpoint of the results so far failed: %s", exc)
 
     def _publish_progress(self, pub, phase: str, force: bool = False, waited_since: float | None = None) -> None:
         """At most twice a second (``force``: now); ``waited_since``: the barrier waits since then."""
@@ -679,6 +706,7 @@ class WorldServer:
                                 uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
                                 target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal),
                                 battery_soc=np.array(self.traj_soc))
+        discard_partial(out)  # the final status log and trajectory are written
         try:
             from services.world.evaluate import flight_metrics
             met["flight"] = flight_metrics(self.sc, out)
