@@ -63,7 +63,9 @@ def bar_line(v: FleetView, width: int = BAR_WIDTH) -> str:
 
 def fleet_line(v: FleetView) -> str:
     groups = Counter(v.uavs.values())
-    parts = [f"{n} {mode} {phase}" for (mode, phase), n in sorted(groups.items(), key=lambda kv: (-kv[1], kv[0]))]
+    # (A mission phase of 'idle' is a mission layer the GCS drives: the mode says what the UAV does.)
+    parts = [f"{n} {mode}" + (f" {phase}" if phase != "idle" else "")
+             for (mode, phase), n in sorted(groups.items(), key=lambda kv: (-kv[1], kv[0]))]
     heard = len(v.uavs)
     head = f"{v.n_uavs} UAVs" + (f" ({v.n_uavs - heard} not heard yet)" if heard < v.n_uavs else "")
     line = head + (": " + ", ".join(parts) if parts else "")
