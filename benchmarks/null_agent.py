@@ -45,7 +45,7 @@ def main() -> None:
     a = ap.parse_args()
     ids = parse_ids(a.uav_id)
     k = Keys(a.run_id)
-    host = f"null-{ids[0]}_{ids[-1]}"
+    host = "agents-" + "_".join(str(u) for u in ids)  # the host key of the agents it stands for
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(bus_settings(mode=a.mode, connect=[a.connect])) as s:
         s.declare_subscriber(k.uav_states(), lambda smp: q.put((time.perf_counter_ns(), smp.payload.to_bytes())))

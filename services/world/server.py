@@ -71,6 +71,19 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def batch_members(host: str) -> frozenset[str]:
+    """The participants a PhaseDoneBatch host key may carry: ``agents-1_2_3`` UAVs 1-3,
+    ``trackers-4_5`` the trackers of UAVs 4 and 5; nothing for any other name."""
+    kind, _, ids = host.partition("-")
+    prefix = {"agents": "uav", "trackers": "tracker"}.get(kind)
+    if prefix is None or not ids:
+        return frozenset()
+    parts = ids.split("_")
+    if not all(p.isdigit() and len(p) <= 6 for p in parts):
+        return frozenset()
+    return frozenset(f"{prefix}{int(p)}" for p in parts)
+
+
 class RunEnded(Exception):
     def __init__(self, reason: m.EndReason, detail: str):
         super().__init__(detail)
@@ -215,7 +228,12 @@ class WorldServer:
                 return
             if self.trace is not None and tag == "done":
                 self.trace.reports.append((msg.tick, t_in, time.perf_counter_ns()))
-            self.progress_at = self.heard[msg.participant if tag == "done" else msg.src] = time.monotonic()
+            who = msg.participant if tag == "done" else msg.src
+            key = str(sample.key_expr)
+            if key[key.rfind("/") + 1:] != who:  # a report or packet for another participant than its key's
+                self._post(("bad", key, ValueError(f"{model.__name__} of {who!r} on {key}")))
+                return
+            self.progress_at = self.heard[who] = time.monotonic()
             with self.lock:
                 if tag == "done":
                     self.barrier.report(msg)
@@ -232,6 +250,12 @@ class WorldServer:
             return
         if self.trace is not None:
             self.trace.reports.append((batch.reports[0].tick, t_in, time.perf_counter_ns()))
+        key = str(sample.key_expr)
+        carried = batch_members(key[key.rfind("/") + 1:])
+        stray = [d.participant for d in batch.reports if d.participant not in carried]
+        if stray:  # the access control lets a process put only its own batch key: its members only
+            self._post(("bad", key, ValueError(f"PhaseDoneBatch on {key} carries {stray}, not its own participants")))
+            return
         self.progress_at = now = time.monotonic()
         for done in batch.reports:
             self.heard[done.participant] = now
