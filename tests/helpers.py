@@ -245,7 +245,8 @@ class Run:
 
 
 def agent_pid(r: Run, uav_id: int, timeout: float, poll_s: float) -> int:
-    """PID of the launcher's child that flies ``uav_id`` (``mtst agent ... --uav-id N``)."""
+    """PID of the launcher's child that flies ``uav_id`` alone (``mtst agent ... --uav-id N``: a run started
+    with ``--agents-per-process 1``; by default the launcher groups agents, one process per core)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for pid in children_of(r.proc.pid):

@@ -107,7 +107,7 @@ def test_port_in_use_fails_before_any_process(tmp_path, make_scenario, start_run
 def test_sigkill_of_an_agent_is_named_and_results_are_written(tmp_path, policy, make_scenario, start_run):
     sc = make_scenario("kill", uavs__count=3, timing__duration_s=40.0, timing__realtime_factor_max=4.0,
                        barrier__on_participant_loss=policy, barrier__deadline_s=5.0)
-    r = start_run(sc, tmp_path / "out")
+    r = start_run(sc, tmp_path / "out", "--agents-per-process", "1")  # agent 2 in a process of its own
     deadline = time.monotonic() + 60
     victim = agent_pid(r, 2, timeout=60, poll_s=0.2)
     # Let the run get going, then kill the agent the hard way.
@@ -140,7 +140,7 @@ def test_mavproxy_and_pymavlink_fly_uavs_during_a_run_then_ctrl_c(tmp_path, make
     sc_path = make_scenario("external", uavs__count=3, mission__kind="idle",
                             timing__duration_s=600.0, timing__realtime_factor_max=1.0)
     base = yaml.safe_load(sc_path.read_text())["uavs"]["mavlink_base_port"]
-    r = start_run(sc_path, tmp_path / "out")
+    r = start_run(sc_path, tmp_path / "out", "--agents-per-process", "1")
     watch = None
     mp = None
     try:
@@ -288,7 +288,7 @@ def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path
 
 def test_an_agent_dying_at_startup_ends_the_run_at_once_naming_it(tmp_path, make_scenario, start_run):
     sc = make_scenario("dies", uavs__count=2)
-    r = start_run(sc, tmp_path / "out")
+    r = start_run(sc, tmp_path / "out", "--agents-per-process", "1")
     victim = agent_pid(r, 2, timeout=30, poll_s=0.01)  # kill agent 2 while it is still starting
     os.kill(victim, signal.SIGKILL)
     t0 = time.monotonic()

@@ -231,7 +231,7 @@ def test_a_uav_lost_mid_sweep_is_replanned_from_the_worlds_notice(tmp_path, make
     sc_path = make_scenario("lost", base="search_small", uavs__battery_initial=[1.0, 0.4],
                             barrier__on_participant_loss="drop", barrier__deadline_s=5.0,
                             gcs__link_timeout_s=10.0, timing__duration_s=900)
-    r = start_run(sc_path, tmp_path / "out")
+    r = start_run(sc_path, tmp_path / "out", "--agents-per-process", "1")
     victim = agent_pid(r, 2, timeout=120, poll_s=0.2)
     watch = None
     try:
