@@ -119,6 +119,28 @@ class ProgressHeartbeat:
                     log.warning("heartbeat not sent (further failures are silent): %s", exc)
 
 
+def world_gone_cause(session, keys, timeout_s: float = 8.0) -> str:
+    """Why this process saw the world's liveliness token go: the world ended, or this process was cut off.
+
+    Asks the bus for the world's token: still there means the world runs on without this process
+    (it was stopped, or its link was down, for longer than the Zenoh session lease, and the barrier
+    dropped it), not that the world went away.
+    """
+    end = time.monotonic() + timeout_s
+    alive = False
+    while not alive and time.monotonic() < end:  # (a session back from a lapse reconnects first)
+        try:
+            alive = any(True for _ in session.liveliness().get(keys.world_alive(), timeout=1.0))
+        except Exception:  # noqa: BLE001 - a closing session: the plain reading
+            break
+        if not alive:
+            time.sleep(0.5)
+    if alive:
+        return ("this process was cut off from the run (stopped, or its link down, for longer than the Zenoh "
+                "session lease) and the world went on without it")
+    return "the world server went away"
+
+
 def publish_counts(session, keys, host: str, counts: dict[str, int], sim_time_ns: int = 0) -> None:
     """Put a process's counts of rejected input (:class:`~shared.messages.Counts`) once, as it ends.
 

@@ -118,3 +118,38 @@ def test_a_stopped_agent_is_named_after_the_deadline(tmp_path):
     assert "uav2" in met["end_detail"] and "no heartbeat" in met["end_detail"], met["end_detail"]
     assert t_end - t_stop >= 3.0
     assert launcher.returncode == 1
+
+
+def test_a_stopped_agent_dropped_and_resumed_says_it_was_cut_off(tmp_path):
+    # Under barrier.on_participant_loss: drop the run goes on without a stopped agent. Resumed after
+    # its Zenoh lease has run out (10 s), the agent sees the world's token go from its session,
+    # but the world is still there: it says it was cut off, not that the world went away.
+    sc, port, run_id = _scenario(tmp_path, count=2, duration_s=120.0), free_tcp_port(), f"live{os.getpid()}c"
+    data = yaml.safe_load(sc.read_text())
+    data["barrier"]["on_participant_loss"] = "drop"
+    sc.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    launcher = _launch(sc, out, port, run_id, "--deadline", "3", "--agents-per-process", "1")
+    victim = None
+    try:
+        _wait_log(out / "logs" / "world.log", "registered", 120)
+        time.sleep(2.0)
+        victim = _agent_pid(run_id, 2)
+        os.kill(victim, signal.SIGSTOP)
+        _wait_log(out / "logs" / "world.log", "uav2 sent no heartbeat", 60)
+        time.sleep(12.0)  # past the Zenoh lease
+        os.kill(victim, signal.SIGCONT)
+        _wait_log(out / "logs" / "uav2.log", "exiting", 60)
+        text, _ = launcher.communicate(timeout=300)
+    finally:
+        if victim is not None:
+            try:
+                os.kill(victim, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        if launcher.poll() is None:
+            launcher.kill()
+    log = (out / "logs" / "uav2.log").read_text()
+    assert "cut off from the run" in log and "the world server went away" not in log, log[-2000:]
+    met = json.loads((out / "metrics.json").read_text())
+    assert "uav2" in met["lost"] and met["end_reason"] in ("completed", "time_limit"), met

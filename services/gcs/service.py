@@ -32,7 +32,7 @@ import zenoh
 
 from shared import codec, geometry, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import declare_heartbeat, publish_counts
+from shared.heartbeat import declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
@@ -600,7 +600,7 @@ class GcsService:
                         if self.bad[ev[1]] == 1:
                             log.error("malformed message on %s (further ones are only counted): %s", ev[1], ev[2])
                     elif tag == "world_gone":
-                        log.error("the world server went away; exiting")
+                        log.error("%s; exiting", world_gone_cause(session, k))
                         code = 1
                         break
                     elif tag in ("end", "stop"):

@@ -29,7 +29,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts
+from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import MissionKind, Scenario
@@ -466,6 +466,7 @@ class AgentHost:
                 a.open()
                 opened.append(a)
             with open_session(self.bus) as session:
+                self.session = session
                 subs = [
                     session.declare_subscriber(k.uav_states(), self._on_states),
                     session.declare_subscriber(k.run_end(), self._on_end),
@@ -532,7 +533,7 @@ class AgentHost:
                          cpu * 1e6 / max(1, self.ticks), self.malformed or "none")
                 return 0
             elif tag == "world_gone":
-                log.error("UAV %s: the world server went away; exiting", names)
+                log.error("UAV %s: %s; exiting", names, world_gone_cause(self.session, self.keys))
                 return 1
             elif tag == "stop":
                 return 0
