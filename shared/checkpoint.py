@@ -3,8 +3,9 @@
 A writer appends its rows in numbered chunk files under ``DIR/partial/`` (``<name>-<k>.npz``,
 each holding the rows since the previous chunk) and rewrites small JSON documents there whole
 (``<name>.json``, written to a temporary file and renamed, so a reader never sees half of one).
-At a normal end the service writes its final files and removes ``partial/``; after a crash
-:func:`recover` turns what is left into the final files' names.
+At a normal end the service writes its final files and removes its own checkpoints
+(:meth:`ChunkWriter.discard`; ``partial/`` goes with the last); after a crash :func:`recover`
+turns what is left into the final files' names.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class ChunkWriter:
         self.dir = Path(out_dir) / PARTIAL
         self.name = name
         self.k = 0
+        self._written: set[Path] = set()
 
     def append(self, **arrays: np.ndarray) -> Path:
         """One chunk of rows (every array the same length along axis 0); returns its file."""
@@ -41,22 +43,24 @@ class ChunkWriter:
         tmp = path.with_name(path.stem + ".tmp.npz")
         np.savez(tmp, **arrays)
         os.replace(tmp, path)
+        self._written.add(path)
         self.k += 1
         return path
 
     def json(self, name: str, doc: object) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.dir / f"{name}.json", doc)
+        self._written.add(self.dir / f"{name}.json")
 
-
-def discard(out_dir: Path) -> None:
-    """Remove ``partial/`` after the final files are written."""
-    d = Path(out_dir) / PARTIAL
-    if not d.is_dir():
-        return
-    for f in d.iterdir():
-        f.unlink(missing_ok=True)
-    d.rmdir()
+    def discard(self) -> None:
+        """Remove this writer's checkpoints once the final files are written (``partial/`` too, if empty)."""
+        for f in self._written:
+            f.unlink(missing_ok=True)
+        self._written.clear()
+        try:
+            self.dir.rmdir()
+        except OSError:  # not empty (another service's checkpoints) or already gone
+            pass
 
 
 def recover(out_dir: Path) -> list[str]:

@@ -33,6 +33,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
+from shared.checkpoint import ChunkWriter
 from shared.heartbeat import declare_heartbeat, publish_counts
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
@@ -43,6 +44,8 @@ from services.netem.link import DcfLinkModel, DropReason
 log = logging.getLogger("mtst.netem")
 
 PARTICIPANT = "netem"
+# network.json so far goes to DIR/partial/ this often [s of wall time] (shared/checkpoint.py).
+CHECKPOINT_S = 5.0
 MAX_PAYLOAD_BYTES = 2304  # 802.11 MSDU limit
 VIZ_WINDOW_NS = 1_000_000_000  # links are drawn per second of simulated time
 
@@ -235,6 +238,7 @@ class NetemService:
                         if not self._ready(self.ticks[t]):
                             break
                         self._run_phase(self.ticks.pop(t), pub_done, pubs, session)
+                        self._checkpoint()
                         for old in [x for x in self.positions if x < t]:
                             self.positions.pop(old)
             finally:
@@ -281,12 +285,29 @@ class NetemService:
             "model_step_ms_p99": float(np.percentile(mo, 99)),
         }
 
+    _ckpt: ChunkWriter | None = None
+    _ckpt_at = 0.0
+
+    def _checkpoint(self) -> None:
+        """network.json so far into DIR/partial/, every CHECKPOINT_S of wall time (a killed netem keeps it)."""
+        if self.out_dir is None or time.monotonic() - self._ckpt_at < CHECKPOINT_S:
+            return
+        if self._ckpt is None:
+            self._ckpt = ChunkWriter(self.out_dir, "network")
+        self._ckpt_at = time.monotonic()
+        try:
+            self._ckpt.json("network", self.metrics())
+        except OSError as exc:
+            log.error("network checkpoint failed: %s", exc)
+
     def write_results(self) -> None:
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "network.json").write_text(json.dumps(self.metrics(), indent=2))
         (self.out_dir / "network_events.json").write_text(json.dumps(self.log_events))
+        if self._ckpt is not None:
+            self._ckpt.discard()
 
 
 def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str = "none",

@@ -263,9 +263,10 @@ FRAME_CSV_COLUMNS = (
     "true_e", "true_n", "est_e", "est_n")
 
 
-def write_frames_csv(frames: Sequence[FrameRecord], path: Path) -> Path:
+def write_frames_csv(frames: Sequence[FrameRecord], path: Path, append: bool = False) -> Path:
     """One row per camera frame (columns :data:`FRAME_CSV_COLUMNS`; boxes [px], positions [m,
-    world ENU]; empty cells where absent), for checks and plots after the run."""
+    world ENU]; empty cells where absent), for checks and plots after the run. ``append``: add
+    the rows to a file already written this way (the header only if the file is new)."""
 
     def box(b):
         return ["" if b is None else f"{v:.2f}" for v in (b if b is not None else (None,) * 4)]
@@ -274,9 +275,11 @@ def write_frames_csv(frames: Sequence[FrameRecord], path: Path) -> Path:
         return ["", ""] if p is None else [f"{p[0]:.3f}", f"{p[1]:.3f}"]
 
     path = Path(path)
-    with path.open("w", newline="") as fh:
+    new = not append or not path.exists()
+    with path.open("w" if new else "a", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(FRAME_CSV_COLUMNS)
+        if new:
+            w.writerow(FRAME_CSV_COLUMNS)
         for f in frames:
             w.writerow([f"{f.sim_time_ns / _NS:.3f}", f.status, "" if f.track_id is None else f.track_id,
                         int(f.confirmed), len(f.detections_px), *box(f.gt_box_px), *box(f.measured_box_px),

@@ -36,6 +36,7 @@ import json
 import logging
 import math
 import queue
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,8 @@ from services.tracker.verifier import BoxVerifier, VerifiedDetector
 log = logging.getLogger("mtst.tracker")
 
 ROOT = Path(__file__).resolve().parents[2]
+# The frame logs so far are appended to DIR/camera_frames_uav<i>.csv this often [s of wall time].
+CHECKPOINT_S = 5.0
 
 
 def participant(uav_id: int) -> str:
@@ -284,6 +287,8 @@ class TrackerService:
         self.uav_ids = sorted(uav_ids)
         self.host_name = "trackers-" + "_".join(str(u) for u in self.uav_ids)
         self.hb = ProgressHeartbeat(lambda _busy: None)  # replaced by a beating one in run()
+        self._frames_flushed: dict[int, int] = {}  # frames already in each camera_frames_uav<i>.csv
+        self._ckpt_at = time.monotonic()
         detector = make_detector(sc)
         self.onboard = {u: OnboardTracker(sc, u, detector) for u in self.uav_ids}
         self.renderer = SceneRenderer(sc)
@@ -394,6 +399,7 @@ class TrackerService:
                             if not self._ready(t):
                                 break
                             self.step(t, pubs, pub_done)
+                        self._checkpoint()
                 finally:
                     publish_counts(session, k, self.host_name, {f"malformed:{key}": n for key, n in self.bad.items()})
                     self.hb.close()
@@ -420,6 +426,24 @@ class TrackerService:
             out[str(uid)] = res
         return out
 
+    def _flush_frames(self, uid: int, ob) -> None:
+        """Append the frames since the last flush to camera_frames_uav<uid>.csv."""
+        lo = self._frames_flushed.get(uid, 0)
+        write_frames_csv(ob.frames[lo:], self.out_dir / f"camera_frames_uav{uid}.csv", append=lo > 0)
+        self._frames_flushed[uid] = len(ob.frames)
+
+    def _checkpoint(self) -> None:
+        """The frame logs so far, every CHECKPOINT_S of wall time: a tracker killed mid-run keeps them."""
+        if self.out_dir is None or time.monotonic() - self._ckpt_at < CHECKPOINT_S:
+            return
+        self._ckpt_at = time.monotonic()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            for uid, ob in self.onboard.items():
+                self._flush_frames(uid, ob)
+        except OSError as exc:
+            log.error("frame log checkpoint failed: %s", exc)
+
     def write_results(self) -> None:
         if self.out_dir is None:
             return
@@ -429,7 +453,7 @@ class TrackerService:
                              f"_{self.uav_ids[0]}-{self.uav_ids[-1]}")
         (self.out_dir / f"{name}.json").write_text(json.dumps(met, indent=2, default=float))
         for uid, ob in self.onboard.items():
-            write_frames_csv(ob.frames, self.out_dir / f"camera_frames_uav{uid}.csv")
+            self._flush_frames(uid, ob)
         best = max(self.onboard.values(), key=lambda ob: sum(1 for f in ob.frames if f.gt_box_px is not None))
         if best.frames and any(f.gt_box_px is not None for f in best.frames):
             try:

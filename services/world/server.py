@@ -39,7 +39,7 @@ import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.checkpoint import ChunkWriter, discard as discard_partial
+from shared.checkpoint import ChunkWriter
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import LossPolicy, MissionKind, Scenario
@@ -55,6 +55,9 @@ LIVENESS_CHECK_S = 0.5
 # The trajectory and the status and coop logs so far go to DIR/partial/ this often [s of wall time],
 # so a world killed mid-run loses at most that much of them (shared/checkpoint.py).
 CHECKPOINT_S = 5.0
+# The search coverage takes the camera frames recorded so far this often [s of simulated time],
+# so that little is left to evaluate after the last tick (services/world/search_eval.py).
+COVERAGE_EVERY_S = 10.0
 
 
 def _versions() -> dict[str, str]:
@@ -149,6 +152,14 @@ class WorldServer:
             # The same pure plan the GCS computes: the evaluator scores each UAV on its sub-area.
             self.search_plan = plan_search(sc)
             self.expected.add(GCS_NODE)
+        self.coverage = None  # the search's SearchEvaluation, fed as the run goes (_advance_coverage)
+        self._coverage_from = 0  # the first recorded tick it still needs
+        if self.search_plan is not None and out_dir is not None:
+            from services.world.search_eval import SearchEvaluation, detectable_footprint
+
+            self.coverage = SearchEvaluation(self.search_plan, sc.search.cell_m,
+                                             detectable_footprint(sc, self.search_plan.camera))
+        self._coverage_every = max(1, int(round(COVERAGE_EVERY_S * 1e9 / sc.period_ns)))
         self.expected |= {f"tracker{u}" for u in sc.tracking.tracked(sc.uavs.count)}
         self.allowed = frozenset(self.expected)  # the scenario's participants: no other token is registered
         self.lost: dict[str, str] = {}
@@ -651,6 +662,8 @@ class WorldServer:
         self.traj_target.append(ph.target_pos.copy())
         self.traj_gimbal.append(ph.gimbal.copy())
         self.traj_soc.append(ph.energy_j / ph.capacity_j)
+        if self.coverage is not None and tick and tick % self._coverage_every == 0:
+            self._advance_coverage()
         chunk_ticks = viz_every * 20
         if self.viz.enabled and tick and tick % chunk_ticks == 0:
             # Visual log in chunks of 20 samples: columns cost one Rerun call per
@@ -718,6 +731,7 @@ class WorldServer:
             return
         out = self.out_dir
         out.mkdir(parents=True, exist_ok=True)
+        self._results_phase("metrics")
         met = self.metrics()
         # Write what is certain first, so that a failure below loses nothing.
         (out / "metrics.json").write_text(json.dumps(met, indent=2))
@@ -726,13 +740,16 @@ class WorldServer:
             log_sorted = sorted(self.coop_log, key=lambda e: (e["t_s"], e["uav_id"]))
             (out / "coop_log.json").write_text(json.dumps(log_sorted, indent=1))
         if self.traj_t:
+            self._results_phase("trajectory")
             np.savez_compressed(out / "trajectory.npz", t_ns=np.array(self.traj_t, dtype=np.int64),
                                 uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
                                 target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal),
                                 battery_soc=np.array(self.traj_soc))
-        discard_partial(out)  # the final status log and trajectory are written
+        if self._ckpt is not None:
+            self._ckpt.discard()  # the final status log and trajectory are written
         try:
             from services.world.evaluate import flight_metrics
+            self._results_phase("flight")
             met["flight"] = flight_metrics(self.sc, out)
         except Exception as exc:  # evaluation must not lose the run's results
             log.exception("flight evaluation failed")
@@ -746,19 +763,47 @@ class WorldServer:
                 met["coverage"] = {"error": f"{type(exc).__name__}: {exc}"}
             (out / "metrics.json").write_text(json.dumps(met, indent=2))
 
+    def _results_phase(self, step: str) -> None:
+        """Tell the launcher's display which results step the world is on (after the last tick)."""
+        self._publish_progress(self.pub_progress, f"results: {step}", force=True)
+
+    def _advance_coverage(self, final: bool = False) -> None:
+        """Feed the coverage evaluation the ticks recorded since it last needed one (during the run:
+        its cost spread over the run; ``final``: the last frames). A failure is logged and leaves
+        the evaluation to the results step, from the whole trajectory."""
+        ev, i0 = self.coverage, self._coverage_from
+        try:
+            used = ev.advance(np.array(self.traj_t[i0:], dtype=np.int64), np.array(self.traj_pos[i0:]),
+                              np.array(self.traj_quat[i0:]), np.array(self.traj_gimbal[i0:]), final=final)
+        except Exception:
+            log.exception("coverage evaluation during the run failed; evaluating at the end instead")
+            self.coverage = None
+            return
+        self._coverage_from = i0 + used
+
     def _evaluate_search(self, out: Path) -> dict:
         from services.world.search_eval import SearchEvaluation, detectable_footprint
 
         t0 = time.perf_counter()
+        self._results_phase("coverage")
         t = np.array(self.traj_t, dtype=np.int64)
         pos = np.array(self.traj_pos)
-        ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m, detectable_footprint(self.sc, self.search_plan.camera))
-        ev.run(t, pos, np.array(self.traj_quat), np.array(self.traj_gimbal))
+        if self.coverage is not None:
+            self._advance_coverage(final=True)
+        ev = self.coverage
+        if ev is None:  # not fed during the run (or that failed): every frame now
+            ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m,
+                                  detectable_footprint(self.sc, self.search_plan.camera))
+            ev.run(t, pos, np.array(self.traj_quat), np.array(self.traj_gimbal))
         res = ev.metrics(t, pos)
-        ev.write_png(out / "coverage.png", pos)
+        t_eval = time.perf_counter() - t0
+        self._results_phase("plots")
+        ev.write_png(out / "coverage.png", pos, title=f"Search coverage: {self.sc.name} (seed {self.sc.seed})")
+        self._results_phase("rerun")
         ev.log_rerun(self.viz)
-        log.info("coverage %.2f %% of %.0f m^2 (%d camera frames, evaluated in %.1f s)", 100 * res["fraction"],
-                 res["region_m2"], res["camera_frames"], time.perf_counter() - t0)
+        log.info("coverage %.2f %% of %.0f m^2 (%d camera frames; %.1f s after the last tick, plots %.1f s)",
+                 100 * res["fraction"], res["region_m2"], res["camera_frames"], t_eval,
+                 time.perf_counter() - t0 - t_eval)
         if res["detectable"] is not None:
             log.info("coverage where a target would be detectable (>= %.0f px): %.2f %%",
                      res["detectable"]["min_px"], 100 * res["detectable"]["fraction"])
