@@ -110,6 +110,38 @@ def footprint_corners(position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad:
     return out
 
 
+def footprint_corners_many(position_enu, yaw_rad, gimbal_pitch_from_nadir_rad,
+                           camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`footprint_corners` for n camera poses at once.
+
+    ``position_enu`` (n, 3) [m, world ENU], ``yaw_rad`` and ``gimbal_pitch_from_nadir_rad`` (n,)
+    [rad]. Returns ``(corners, ok)``: corners (n, 4, 2) [m, world ENU x/y] in the same order and
+    from the same arithmetic as :func:`footprint_corners`, and ok (n,) bool, False where that
+    function raises :class:`CameraGeometryError` (those rows of ``corners`` are NaN).
+    """
+    p = np.asarray(position_enu, dtype=float).reshape(-1, 3)
+    yaw = np.asarray(yaw_rad, dtype=float).reshape(-1)
+    pitch = np.asarray(gimbal_pitch_from_nadir_rad, dtype=float).reshape(-1)
+    tx = math.tan(camera.hfov_rad / 2.0)
+    ty = math.tan(camera.vfov_rad / 2.0)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    out = np.empty((len(p), 4, 2))
+    ok = p[:, 2] > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i, (a, b) in enumerate(_CORNERS):
+            at, bt = a * tx, b * ty
+            dx = sp * cy + at * sy + bt * (cp * cy)
+            dy = sp * sy + at * -cy + bt * (cp * sy)
+            dz = -cp + at * 0.0 + bt * sp
+            ok &= dz < -_MIN_DOWN
+            t = -p[:, 2] / dz
+            out[:, i, 0] = p[:, 0] + t * dx
+            out[:, i, 1] = p[:, 1] + t * dy
+    out[~ok] = np.nan
+    return out, ok
+
+
 def ground_footprint(position_enu, yaw_rad: float, gimbal_pitch_from_nadir_rad: float,
                      camera: Camera) -> Polygon:
     """Ground footprint polygon [m, world ENU] of the camera: a rectangle looking

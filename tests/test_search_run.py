@@ -58,8 +58,8 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path,
         items = load_qgc_wpl(tmp_path / "a" / "missions" / f"uav{uid}.waypoints")
         expected = mission_items(sc, plan, uid).items
         assert [(i.command, i.x, i.y) for i in items] == [(i.command, i.x, i.y) for i in expected]
-    img = cv2.imread(str(tmp_path / "a" / "coverage.png"))
-    assert img.shape[:2] == (160, 240)  # 80 x 120 m at 0.5 m, north up
+    img = cv2.imread(str(tmp_path / "a" / "coverage.png"))  # a map in metres with legend (tests/test_report.py)
+    assert img is not None and img.shape[1] >= 600 and img.std() > 10
     printed = rerun_print(tmp_path / "a" / "run.rrd")
     for entity in ("/coverage/map", "/coverage/fraction", "/world/search/subarea/2", "/world/search/plan/1"):
         assert entity in printed, entity

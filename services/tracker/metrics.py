@@ -223,36 +223,34 @@ def evaluate_tracking(frames: Sequence[FrameRecord], out_dir: str | Path | None 
 def write_plots(report: dict, out_dir: str | Path) -> tuple[Path, Path]:
     """Write ``precision.png`` and ``success.png`` into ``out_dir`` from ``report["curves"]``
     (as returned by :func:`evaluate_tracking`); returns their paths."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from shared import plotting
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     curves = report["curves"]
     paths = []
-    for kind, xs, key, score, xlabel, ylabel, title in (
+    for kind, xs, key, score, xlabel, ylabel, title, sub in (
             ("precision", PRECISION_THRESHOLDS_PX, "precision_curve", "precision_at_20px",
-             "Location error threshold [px]", "Precision", "Precision plot"),
+             "Location error threshold [px]", "Precision", "Precision plot",
+             "frames whose box centre is within the threshold [precision at 20 px]"),
             ("success", SUCCESS_THRESHOLDS, "success_curve", "success_auc",
-             "Overlap threshold", "Success rate", "Success plot")):
-        fig = Figure(figsize=(5.0, 4.0), dpi=100)
-        FigureCanvasAgg(fig)
-        ax = fig.add_subplot(1, 1, 1)
-        for name, c in curves.items():
+             "Overlap threshold", "Success rate", "Success plot",
+             "frames whose box overlap (IoU) exceeds the threshold [area under the curve]")):
+        fig, ax = plotting.new_figure(5.5, 4.2)
+        for i, (name, c) in enumerate(curves.items()):
             if c.get(key) is None:
                 continue
-            ax.plot(xs, c[key], label=f"{name.replace('_', ' ')} [{c[score]:.3f}]")
+            ax.plot(xs, c[key], color=plotting.UAV_COLORS[i % len(plotting.UAV_COLORS)], lw=1.4,
+                    label=f"{name.replace('_', ' ')} [{c[score]:.3f}]")
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        ax.set_title(title)
+        plotting.title(ax, title, sub)
         ax.set_xlim(float(xs[0]), float(xs[-1]))
         ax.set_ylim(0.0, 1.02)
-        ax.grid(True, alpha=0.3)
+        ax.grid(True, color=plotting.COLORS["grid"], lw=0.5)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="lower right" if kind == "precision" else "lower left", fontsize=8)
-        p = out / f"{kind}.png"
-        fig.savefig(p)
-        paths.append(p)
+            plotting.legend(ax, loc="lower right" if kind == "precision" else "lower left")
+        paths.append(plotting.save(fig, out / f"{kind}.png"))
     return paths[0], paths[1]
 
 

@@ -203,14 +203,12 @@ def evaluate(sc: Scenario, out: Path, end_s: float) -> dict:
 def write_timeline(roles, in_view, reqs, path: Path, end_s: float) -> Path:
     """Mission timeline: one row per UAV, its role over time, a black line while it has the target in
     view; requests marked where they were opened (A assist, H handover, O hand-along) and closed."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
+    from shared import plotting
+
     n = len(roles)
-    fig = Figure(figsize=(10, 1.0 + 0.55 * n))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, ax = plotting.new_figure(10, 2.0 + 0.55 * n)
     for uid, spans in roles.items():
         for a, b, role in spans:
             ax.barh(uid, b - a, left=a, height=0.6, color=ROLE_COLORS.get(role, "#000000"))
@@ -227,10 +225,11 @@ def write_timeline(roles, in_view, reqs, path: Path, end_s: float) -> Path:
     ax.set_xlim(0, end_s)
     ax.set_xlabel("simulated time [s]")
     ax.invert_yaxis()
-    ax.legend(handles=[Patch(color=c, label=r) for r, c in ROLE_COLORS.items()]
-              + [Patch(color="black", label="target in view")], loc="upper center", ncol=6, fontsize=8,
-              bbox_to_anchor=(0.5, 1.02 + 0.3 / max(n, 1)))
-    ax.set_title("Mission timeline", pad=24)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=100)
-    return path
+    ax.grid(True, axis="x", color=plotting.COLORS["grid"], lw=0.5)
+    ax.set_axisbelow(True)
+    plotting.legend(ax, [Patch(color=c, label=r) for r, c in ROLE_COLORS.items()]
+                    + [Patch(color="black", label="target in view")], loc="upper left",
+                    bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    plotting.title(ax, "Mission timeline", "each UAV's role over the run; requests opened and closed: "
+                   "A assist, H handover, O hand-along")
+    return plotting.save(fig, path)

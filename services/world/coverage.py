@@ -11,11 +11,19 @@ lies wholly inside the image and its longer side is at least ``min_px``. It is n
 convex (at nadir it is a ring: straight below, a figure seen from above is a few
 pixels across), so it is kept as polygon edges (outer boundaries and holes) and
 rasterised with the even-odd rule.
+
+Two ways to rasterise, one cell rule: :meth:`CoverageGrid.add_polygon`,
+:meth:`CoverageGrid.add_edges` and :meth:`CoverageGrid.add_sample` take one frame at a time
+(the reference); :meth:`CoverageGrid.add_frames` and :meth:`CoverageGrid.add_region_edges` take
+thousands of frames in one call (numpy over every edge's crossings with the cell rows, a winding
+number per cell summed over frames: a cell is covered where the sum is positive). The two agree
+cell for cell except where a cell centre lies on an edge to within rounding (a few 1e-12 m).
 Frames: world ENU [m].
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass
@@ -25,11 +33,72 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from shared.camera import Camera, CameraGeometryError, cylinder_boxes_px, footprint_corners
+from shared.camera import (Camera, CameraGeometryError, cylinder_boxes_px, footprint_corners,
+                           footprint_corners_many)
 
 log = logging.getLogger(__name__)
 
 MAX_CELL_M = 0.5
+
+
+# Edges reaching farther than this outside the grid [cells] take the clipped path,
+# _crossing_counts_clipped (a nearly horizontal camera's footprint reaches kilometres).
+_WINDOW_MARGIN_CELLS = 512
+
+
+def _stepping_order(n: np.ndarray) -> np.ndarray:
+    """Indices that sort ``n`` (row counts, >= 1) longest first; a radix sort when they fit 16 bits."""
+    top = int(n.max())
+    if top < 32768:
+        return np.argsort((top - n).astype(np.int16), kind="stable")
+    return np.argsort(-n, kind="stable")
+
+
+def _crossing_counts(x: np.ndarray, step: np.ndarray, n: np.ndarray, size: int) -> np.ndarray:
+    """Count, into ``size`` bins, ceil(x[e] + k step[e]) for every edge e and k < n[e].
+
+    The caller folds each crossing's window cell into x: x[e] is edge e's crossing column at its
+    first row plus that row's and its sign's offset in the flat window, step[e] its slope plus the
+    window width, so ceil gives the flat index directly. The edges are stepped one row at a time,
+    longest first: step k works on the edges longer than k, a prefix, so it is two numpy calls on a
+    contiguous slice whatever the number of edges."""
+    order = _stepping_order(n)
+    n = n[order]
+    x = x[order]
+    s = step[order]
+    longer = np.searchsorted(-n, -np.arange(1, int(n[0]) + 1), side="right")  # edges with n > k
+    out = np.empty(int(n.sum()))
+    pos = 0
+    for m in longer.tolist():
+        np.ceil(x[:m], out=out[pos:pos + m])
+        x[:m] += s[:m]
+        pos += m
+    return np.bincount(out.astype(np.int64), minlength=size)
+
+
+def _crossing_counts_clipped(u: np.ndarray, slope: np.ndarray, n: np.ndarray, off: np.ndarray, wc: int,
+                             c_lo: int, c_hi: int, size: int) -> np.ndarray:
+    """:func:`_crossing_counts` for edges reaching far outside the window: each crossing's column
+    ceil(u[e] + k slope[e]) is clipped to [c_lo, c_hi] before its row's offset is added."""
+    order = _stepping_order(n)
+    n = n[order]
+    x = u[order]
+    s = slope[order]
+    base = off[order]
+    longer = np.searchsorted(-n, -np.arange(1, int(n[0]) + 1), side="right")
+    out = np.empty(int(n.sum()))
+    col = np.empty(len(n))
+    pos = 0
+    for m in longer.tolist():
+        cv = col[:m]
+        np.ceil(x[:m], out=cv)
+        np.maximum(cv, c_lo, out=cv)
+        np.minimum(cv, c_hi, out=cv)
+        np.add(cv, base[:m], out=out[pos:pos + m])
+        x[:m] += s[:m]
+        base[:m] += wc
+        pos += m
+    return np.bincount(out.astype(np.int64), minlength=size)
 
 
 @dataclass(frozen=True)
@@ -67,10 +136,27 @@ class CoverageGrid:
         self.yc = miny + (np.arange(self.ny) + 0.5) * cell_m
         gx, gy = np.meshgrid(self.xc, self.yc)
         self.inside = shapely.contains_xy(region, gx, gy)
-        self.sub_masks = [shapely.contains_xy(s, gx, gy) & self.inside for s in subareas]
+        self.sub_masks = [self._mask(s) & self.inside for s in subareas]
         self.covered = np.zeros((self.ny, self.nx), dtype=bool)
         self.samples = 0
         self.rejected = 0
+
+    def _mask(self, poly: Polygon) -> np.ndarray:
+        """Cells whose centre ``poly`` contains (tested within its bounding box only)."""
+        out = np.zeros((self.ny, self.nx), dtype=bool)
+        span = self._cell_span(np.asarray(poly.bounds, dtype=float).reshape(2, 2))
+        if span is not None:
+            i0, i1, j0, j1 = span
+            gx, gy = np.meshgrid(self.xc[i0:i1 + 1], self.yc[j0:j1 + 1])
+            out[j0:j1 + 1, i0:i1 + 1] = shapely.contains_xy(poly, gx, gy)
+        return out
+
+    def empty_like(self) -> "CoverageGrid":
+        """A grid over the same region and sub-areas (sharing their cell masks), nothing covered."""
+        other = copy.copy(self)
+        other.covered = np.zeros_like(self.covered)
+        other.samples = other.rejected = 0
+        return other
 
     def _cell_span(self, pts: np.ndarray) -> tuple[int, int, int, int] | None:
         """(i0, i1, j0, j1): the cell columns and rows whose centres the bounding box of the points
@@ -151,6 +237,94 @@ class CoverageGrid:
         for pos, yaw, pitch in samples:
             self.add_sample(pos, yaw, pitch, camera)
 
+    # ----- many frames per call -----
+    def add_frames(self, position_enu, yaw_rad, gimbal_pitch_from_nadir_rad, camera: Camera) -> np.ndarray:
+        """:meth:`add_sample` for n frames at once: ``position_enu`` (n, 3) [m], ``yaw_rad`` and
+        ``gimbal_pitch_from_nadir_rad`` (n,) [rad]. Returns ok (n,) bool, False for the frames
+        that cannot see the ground (counted in ``rejected``, as add_sample does)."""
+        corners, ok = footprint_corners_many(position_enu, yaw_rad, gimbal_pitch_from_nadir_rad, camera)
+        self.samples += len(ok)
+        bad = int((~ok).sum())
+        if bad:
+            if self.rejected == 0:
+                i = int(np.flatnonzero(~ok)[0])
+                p = np.asarray(position_enu, dtype=float).reshape(-1, 3)[i]
+                log.warning("coverage sample without footprint (logged once): camera at z=%.3f m, "
+                            "gimbal pitch %.3f rad: no corner-ray ground hit", p[2],
+                            float(np.asarray(gimbal_pitch_from_nadir_rad).reshape(-1)[i]))
+            self.rejected += bad
+        c = corners[ok]
+        if len(c):
+            # Footprints are counter-clockwise (shared.camera); orient any that are not, so that
+            # each one's interior lies to the left of its edges.
+            x, y = c[:, :, 0], c[:, :, 1]
+            area2 = (x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1)
+            c[area2 < 0] = c[area2 < 0, ::-1]
+            inv = 1.0 / self.cell_m
+            u = (c[:, :, 0] - self.x0) * inv - 0.5
+            v = (c[:, :, 1] - self.y0) * inv - 0.5
+            self.add_cell_edges(u.ravel(), v.ravel(), np.roll(u, -1, axis=1).ravel(), np.roll(v, -1, axis=1).ravel())
+        return ok
+
+    def add_region_edges(self, a: np.ndarray, b: np.ndarray) -> None:
+        """Mark the cells whose centre is inside any of the regions bounded by the directed edges
+        ``a[i] -> b[i]`` ((m, 2) each [m]). Each region lies to the left of its edges (outer
+        boundaries counter-clockwise, holes clockwise: winding number 1 inside, 0 outside); the
+        edges of any number of regions (frames) may come in one call, overlapping or not.
+
+        The cell rule is that of :meth:`add_polygon` and :meth:`add_edges`: a cell row counts an
+        edge when ``min(ya, yb) <= y < max(ya, yb)`` at the row's centre line, a cell is inside
+        when its centre lies between crossings, edges included. Per edge and row crossed, the
+        cell where the edge's winding contribution starts (+1 for an edge going down, -1 going
+        up) is counted into a window array spanning the edges' bounding box; the running sum
+        along each row is the number of regions holding the cell's centre.
+        """
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        if not len(a):
+            return
+        inv = 1.0 / self.cell_m
+        self.add_cell_edges((a[:, 0] - self.x0) * inv - 0.5, (a[:, 1] - self.y0) * inv - 0.5,
+                            (b[:, 0] - self.x0) * inv - 0.5, (b[:, 1] - self.y0) * inv - 0.5)
+
+    def add_cell_edges(self, ua: np.ndarray, va: np.ndarray, ub: np.ndarray, vb: np.ndarray) -> None:
+        """:meth:`add_region_edges` with the edges in cell units: (u, v) = ((x - x0) / cell_m - 0.5,
+        (y - y0) / cell_m - 0.5), so that cell (row j, column i) has its centre at (i, j)."""
+        r0 = np.ceil(np.minimum(va, vb))
+        r1 = np.ceil(np.maximum(va, vb))
+        np.clip(r0, 0, self.ny, out=r0)
+        np.clip(r1, 0, self.ny, out=r1)
+        keep = np.flatnonzero(r1 > r0)  # the edges that cross a row centre line inside the grid
+        if not len(keep):
+            return
+        ua, va, ub, vb, r0, r1 = ua[keep], va[keep], ub[keep], vb[keep], r0[keep], r1[keep]
+        slope = (ub - ua) / (vb - va)  # columns per row; vb != va where a row is crossed
+        u = ua + (r0 - va) * slope  # the crossing at row r0
+        row0, row1 = int(r0.min()), int(r1.max())
+        lo = min(float(ua.min()), float(ub.min()))
+        hi = max(float(ua.max()), float(ub.max()))
+        clipped = lo < -_WINDOW_MARGIN_CELLS or hi > self.nx + _WINDOW_MARGIN_CELLS
+        if clipped:  # far outside the grid: columns clipped to the grid one crossing at a time
+            c_lo = int(np.clip(math.floor(lo) - 2, 0, self.nx))
+            c_hi = int(np.clip(math.ceil(hi) + 2, 0, self.nx))
+        else:  # the window spans the edges (2 columns of margin for rounding): nothing to clip
+            c_lo, c_hi = int(math.floor(lo)) - 2, int(math.ceil(hi)) + 2
+        wc = c_hi - c_lo + 1
+        size = (row1 - row0) * wc
+        n = (r1 - r0).astype(np.int64)
+        # An edge going down enters the region to its left (+1 from its crossing rightwards), one
+        # going up leaves it (-1): counted in the window's second half.
+        off = (r0 - row0) * wc - c_lo + np.where(vb < va, 0, size)
+        if clipped:
+            counts = _crossing_counts_clipped(u, slope, n, off, wc, c_lo, c_hi, 2 * size)
+        else:
+            counts = _crossing_counts(u + off, slope + wc, n, 2 * size)
+        delta = counts[:size] - counts[size:]
+        inside = np.cumsum(delta.reshape(row1 - row0, wc), axis=1) > 0
+        g0, g1 = max(c_lo, 0), min(c_hi, self.nx - 1)  # grid columns in the window
+        if g1 >= g0:
+            self.covered[row0:row1, g0:g1 + 1] |= inside[:, g0 - c_lo:g1 - c_lo + 1]
+
     def result(self) -> CoverageResult:
         n_in = int(self.inside.sum())
         cov = self.covered & self.inside
@@ -220,30 +394,35 @@ class DetectableFootprint:
         self.camera, self.min_px = camera, float(min_px)
         self.height_m, self.width_m, self.step_m = float(height_m), float(width_m), float(step_m)
         self._cache: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
+        self._contour_lengths: dict[tuple[int, int], tuple[int, ...]] = {}
+        self._vertex_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
 
     def local(self, altitude_m: float, pitch_rad: float) -> tuple[np.ndarray, float]:
         """(edges (e, 2, 2) [m] in the heading frame, area [m^2]) at this altitude and pitch."""
         key = (int(round(altitude_m / self.ALT_STEP_M)), int(round(math.degrees(pitch_rad) / self.PITCH_STEP_DEG)))
         hit = self._cache.get(key)
         if hit is None:
-            hit = self._cache[key] = self._trace(key[0] * self.ALT_STEP_M, math.radians(key[1] * self.PITCH_STEP_DEG))
+            edges, area, lengths = self._trace(key[0] * self.ALT_STEP_M, math.radians(key[1] * self.PITCH_STEP_DEG))
+            hit = self._cache[key] = (edges, area)
+            self._contour_lengths[key] = lengths
         return hit
 
-    def _trace(self, alt: float, pitch: float) -> tuple[np.ndarray, float]:
+    def _trace(self, alt: float, pitch: float) -> tuple[np.ndarray, float, tuple[int, ...]]:
+        """(edges, area, the number of edges of each contour, in the order of ``edges``)."""
         import cv2
 
         if alt < self.MIN_ALT_M:
-            return np.zeros((0, 2, 2)), 0.0
+            return np.zeros((0, 2, 2)), 0.0, ()
         try:
             corners = footprint_corners((0.0, 0.0, alt), 0.0, pitch, self.camera)
         except CameraGeometryError:
-            return np.zeros((0, 2, 2)), 0.0
+            return np.zeros((0, 2, 2)), 0.0, ()
         s = self.step_m
         reach = self.max_reach_m()
         lo = np.maximum(corners.min(axis=0) - 2 * s, -reach)
         hi = np.minimum(corners.max(axis=0) + 2 * s, reach)
         if np.any(hi <= lo):
-            return np.zeros((0, 2, 2)), 0.0
+            return np.zeros((0, 2, 2)), 0.0, ()
         xs = np.arange(lo[0], hi[0] + s, s)
         ys = np.arange(lo[1], hi[1] + s, s)
         gx, gy = np.meshgrid(xs, ys)
@@ -260,22 +439,27 @@ class DetectableFootprint:
         mask = ok.reshape(gx.shape)
         area = float(mask.sum()) * s * s
         if not mask.any():
-            return np.zeros((0, 2, 2)), 0.0
+            return np.zeros((0, 2, 2)), 0.0, ()
         # Trace the boundaries (outer and holes) of the cell mask upsampled 2x: the contour
         # of the upsampled mask runs along the original cells' outer edges.
         m2 = np.kron(mask.astype(np.uint8), np.ones((2, 2), np.uint8))
         m2 = np.pad(m2, 1)
-        contours, _ = cv2.findContours(m2, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        contours, hierarchy = cv2.findContours(m2, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         edges = []
-        for c in contours:
+        for c, h in zip(contours, hierarchy[0] if hierarchy is not None else ()):
             c = cv2.approxPolyDP(c, 1.0, True)[:, 0, :].astype(float)  # within half a cell
             if len(c) < 3:
                 continue
             # upsampled pixel (u, v) -> metres: original cell (u - 1) / 2, centred, corner at -s/2
             pts = np.column_stack([xs[0] + ((c[:, 0] - 1) / 2.0) * s, ys[0] + ((c[:, 1] - 1) / 2.0) * s])
             pts -= s / 4.0
+            # Outer boundaries counter-clockwise, holes (a parent in the two-level hierarchy)
+            # clockwise: the winding number is 1 inside, as CoverageGrid.add_region_edges needs.
+            area2 = float((pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]).sum())
+            if (area2 < 0) == (h[3] < 0):
+                pts = pts[::-1]
             edges.append(np.stack([pts, np.roll(pts, -1, axis=0)], axis=1))
-        return (np.concatenate(edges) if edges else np.zeros((0, 2, 2))), area
+        return (np.concatenate(edges) if edges else np.zeros((0, 2, 2))), area, tuple(len(e) for e in edges)
 
     def max_reach_m(self) -> float:
         """Horizontal distance [m] beyond which no target's box can reach ``min_px``.
@@ -292,6 +476,54 @@ class DetectableFootprint:
         d = math.hypot(self.height_m, self.width_m)
         z_max = max(fx * math.sqrt(1.0 + th * th), fy * math.sqrt(1.0 + tv * tv)) * d / self.min_px
         return z_max * math.sqrt(1.0 + th * th + tv * tv) + d
+
+    def add_frames_to(self, grid: CoverageGrid, position_enu, yaw_rad, pitch_rad) -> None:
+        """Mark in ``grid`` the detectable regions of n camera poses (``position_enu`` (n, 3) [m],
+        ``yaw_rad`` and ``pitch_rad`` (n,) [rad]): what ``grid.add_edges(self.edges_world(...))``
+        does frame by frame, in one :meth:`CoverageGrid.add_cell_edges` call per altitude and pitch
+        step present."""
+        p = np.asarray(position_enu, dtype=float).reshape(-1, 3)
+        yaw = np.asarray(yaw_rad, dtype=float).reshape(-1)
+        pitch = np.asarray(pitch_rad, dtype=float).reshape(-1)
+        if not len(p):
+            return
+        ka = np.round(p[:, 2] / self.ALT_STEP_M).astype(np.int64)
+        kp = np.round(np.degrees(pitch) / self.PITCH_STEP_DEG).astype(np.int64)
+        uniq, inv = np.unique(np.stack([ka, kp], axis=1), axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        scale = 1.0 / grid.cell_m
+        for g, (a, q) in enumerate(uniq.tolist()):
+            verts = self._vertices(a, q)
+            if verts is None:
+                continue
+            lx, ly, nxt = verts
+            idx = np.flatnonzero(inv == g) if len(uniq) > 1 else slice(None)
+            c = np.cos(yaw[idx])[:, None] * scale
+            s = np.sin(yaw[idx])[:, None] * scale
+            pu = ((p[idx, 0] - grid.x0) * scale - 0.5)[:, None]
+            pv = ((p[idx, 1] - grid.y0) * scale - 0.5)[:, None]
+            u = lx * c - ly * s + pu  # (frames, vertices), cell units
+            v = lx * s + ly * c + pv
+            grid.add_cell_edges(u.ravel(), v.ravel(), u[:, nxt].ravel(), v[:, nxt].ravel())
+
+    def _vertices(self, alt_key: int, pitch_key: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The local edges of a key as vertices (x, y) [m] and, per edge, the index of its end vertex."""
+        key = (alt_key, pitch_key)
+        hit = self._vertex_cache.get(key, False)
+        if hit is False:
+            e, _ = self.local(alt_key * self.ALT_STEP_M, math.radians(pitch_key * self.PITCH_STEP_DEG))
+            if not len(e):
+                hit = None
+            else:
+                # Edges run contour by contour, each edge's end the next one's start, the last
+                # edge of a contour back to its first.
+                lengths = np.asarray(self._contour_lengths[key])
+                last = np.cumsum(lengths) - 1
+                nxt = np.arange(1, len(e) + 1)
+                nxt[last] = last - lengths + 1
+                hit = (e[:, 0, 0].copy(), e[:, 0, 1].copy(), nxt)
+            self._vertex_cache[key] = hit
+        return hit
 
     def edges_world(self, position_enu, yaw_rad: float, pitch_rad: float) -> np.ndarray:
         """The detectable region's edges (e, 2, 2) [m, world ENU] for one camera pose."""

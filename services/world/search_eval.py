@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from shared import plotting
 from shared.camera import ground_footprint
+from shared.plotting import COLORS
 from shared.scenario import Target
 from services.gcs.search import SearchPlan
 from services.world.coverage import CoverageGrid, DetectableFootprint
@@ -77,29 +79,120 @@ def detectable_footprint(sc, camera) -> DetectableFootprint | None:
 
 
 class SearchEvaluation:
-    """Accumulates camera frames over the run's true trajectory and reports coverage."""
+    """Accumulates camera frames over the run's true trajectory and reports coverage.
 
-    def __init__(self, plan: SearchPlan, cell_m: float, detectable: DetectableFootprint | None = None):
+    Frames may come all at once (:meth:`run`) or as the run goes (:meth:`advance` with the ticks
+    recorded so far, then once more with ``final=True``): the result is the same. The core is pure
+    (arrays in, grids and numbers out); the world decides when to call it and writes the files.
+    """
+
+    FRAMES_PER_CALL = 1024  # frames of one UAV rasterised in one call (bounds the window and temporaries)
+
+    def __init__(self, plan: SearchPlan, cell_m: float, detectable: DetectableFootprint | None = None,
+                 snapshot_every_s: float = SNAPSHOT_EVERY_S, snapshot_max_side_px: int = 500):
         self.plan = plan
         self.grid = CoverageGrid(plan.region, cell_m, [t.subarea for t in plan.tasks])
         # Coverage counted only where a target would have been detectable (None: not evaluated).
         self.detectable = detectable
-        self.detect_grid = (CoverageGrid(plan.region, cell_m, [t.subarea for t in plan.tasks])
-                            if detectable is not None else None)
-        self.snapshots: list[tuple[int, np.ndarray]] = []  # (sim_time_ns, covered & inside)
+        self.detect_grid = self.grid.empty_like() if detectable is not None else None
+        self.snapshot_every_ns = snapshot_every_s * 1e9
+        # Coverage maps for the Rerun recording, every snapshot_every_s of simulated time, kept
+        # at most snapshot_max_side_px on a side: (sim_time_ns, (covered & inside)[::s, ::s]).
+        self.snapshot_stride = max(1, math.ceil(max(self.grid.inside.shape) / snapshot_max_side_px))
+        self.snapshots: list[tuple[int, np.ndarray]] = []
+        self._next_frame = 0  # index of the next camera frame (frame j at j / fps of simulated time)
+        self._next_snap = self.snapshot_every_ns
+        self._finished = False
 
-    def run(self, t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray, gimbal: np.ndarray,
-            snapshot_every_s: float = SNAPSHOT_EVERY_S) -> None:
+    def run(self, t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray, gimbal: np.ndarray) -> None:
+        """Every camera frame of a whole trajectory: ``t_ns`` (T,) tick times [ns] from 0,
+        ``pos`` (T, n, 3) [m, world ENU], ``quat`` (T, n, 4) wxyz, ``gimbal`` (T, n) pitch from
+        nadir [rad]."""
+        self.advance(t_ns, pos, quat, gimbal, final=True)
+
+    def advance(self, t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray, gimbal: np.ndarray,
+                final: bool = False) -> int:
+        """Add the camera frames that lie before the last of these ticks (``final``: up to and at it,
+        and the last snapshot; nothing can be added after). The arrays are as for :meth:`run`, for
+        a window of consecutive ticks that starts at or before the next frame's time (the first
+        call: at tick 0). Returns how many leading ticks of the window the next call no longer needs.
+        """
+        if self._finished:
+            raise RuntimeError("advance after the final frames")
+        self._finished = final
+        if len(t_ns) < 2:
+            if final and len(t_ns):
+                self._snapshot(int(t_ns[-1]))
+            return 0
+        t = np.asarray(t_ns).astype(np.float64)
+        step = 1e9 / self.plan.camera.fps
+        # The frames the per-frame definition takes: np.arange(0.0, t[-1] + 1.0, step), that is
+        # frame j at j * step for j < ceil((t[-1] + 1) / step); before the final call, those before t[-1].
+        n_frames = int(math.ceil((t[-1] + 1.0) / step))
+        frames = np.arange(self._next_frame, n_frames, dtype=np.float64) * step
+        if not final:
+            frames = frames[frames < t[-1]]
+        if len(frames) and frames[0] < t[0]:
+            raise ValueError(f"the window starts at {t[0]:.0f} ns, after the next frame at {frames[0]:.0f} ns")
+        if len(frames):
+            idx = np.clip(np.searchsorted(t, frames, side="right") - 1, 0, len(t) - 2)
+            i0 = int(idx[0])
+            # Snapshot after the first frame at or past each snapshot time, as the frames go.
+            done = 0
+            while done < len(frames):
+                upto = len(frames)
+                if frames[-1] >= self._next_snap:
+                    upto = int(np.searchsorted(frames, self._next_snap, side="left")) + 1
+                self._add(t, pos, quat, gimbal, frames[done:upto], idx[done:upto])
+                done = upto
+                if frames[upto - 1] >= self._next_snap:
+                    self._snapshot(int(frames[upto - 1]))
+                    self._next_snap += self.snapshot_every_ns
+            self._next_frame += len(frames)
+            keep_from = i0 if final else int(np.searchsorted(t, (self._next_frame) * step, side="right") - 1)
+        else:
+            keep_from = max(0, len(t) - 2)
+        if final:
+            self._snapshot(int((self._next_frame - 1) * step) if self._next_frame else 0)
+        return max(0, min(keep_from, len(t) - 2))
+
+    def _add(self, t, pos, quat, gimbal, frames: np.ndarray, idx: np.ndarray) -> None:
+        """Frames at ``frames`` [ns], each between ticks idx and idx + 1 of the window: pose
+        interpolated linearly (position; heading on the shorter arc), gimbal pitch of tick idx."""
         cam = self.plan.camera
-        fps = cam.fps
+        lo, hi = int(idx[0]), int(idx[-1]) + 2
+        yaw = _yaw(np.asarray(quat[lo:hi]))
+        p_w = np.asarray(pos[lo:hi])
+        g_w = np.asarray(gimbal[lo:hi])
+        i = idx - lo
+        w = (frames - t[idx]) / (t[idx + 1] - t[idx])
+        p = p_w[i] + w[:, None, None] * (p_w[i + 1] - p_w[i])
+        dy = (yaw[i + 1] - yaw[i] + math.pi) % (2.0 * math.pi) - math.pi
+        y = yaw[i] + w[:, None] * dy
+        g = g_w[i]
+        for u in range(p.shape[1]):
+            for a in range(0, len(frames), self.FRAMES_PER_CALL):
+                sl = slice(a, a + self.FRAMES_PER_CALL)
+                self.grid.add_frames(p[sl, u], y[sl, u], g[sl, u], cam)
+                if self.detect_grid is not None:
+                    self.detectable.add_frames_to(self.detect_grid, p[sl, u], y[sl, u], g[sl, u])
+
+    def _snapshot(self, t_ns: int) -> None:
+        s = self.snapshot_stride
+        self.snapshots.append((t_ns, (self.grid.covered & self.grid.inside)[::s, ::s].copy()))
+
+    def run_reference(self, t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray, gimbal: np.ndarray) -> None:
+        """The per-frame definition :meth:`run` computes (one :meth:`CoverageGrid.add_sample` and
+        :meth:`CoverageGrid.add_edges` call per UAV and frame): for tests and benchmarks. Adds to
+        the same grids; no snapshots."""
+        cam = self.plan.camera
         if len(t_ns) < 2:
             return
         yaw = _yaw(quat)
         t = t_ns.astype(np.float64)
-        frame_ns = np.arange(0.0, t[-1] + 1.0, 1e9 / fps)
+        frame_ns = np.arange(0.0, t[-1] + 1.0, 1e9 / cam.fps)
         idx = np.clip(np.searchsorted(t, frame_ns, side="right") - 1, 0, len(t) - 2)
         a = (frame_ns - t[idx]) / (t[idx + 1] - t[idx])
-        next_snap = snapshot_every_s * 1e9
         for f in range(len(frame_ns)):
             i, w = idx[f], a[f]
             p = pos[i] + w * (pos[i + 1] - pos[i])
@@ -110,10 +203,6 @@ class SearchEvaluation:
                 self.grid.add_sample(p[u], float(y[u]), float(g[u]), cam)
                 if self.detect_grid is not None:
                     self.detect_grid.add_edges(self.detectable.edges_world(p[u], float(y[u]), float(g[u])))
-            if frame_ns[f] >= next_snap:
-                self.snapshots.append((int(frame_ns[f]), self.grid.covered & self.grid.inside))
-                next_snap += snapshot_every_s * 1e9
-        self.snapshots.append((int(frame_ns[-1]), self.grid.covered & self.grid.inside))
 
     def metrics(self, t_ns: np.ndarray, pos: np.ndarray) -> dict:
         res = self.grid.result()
@@ -169,45 +258,120 @@ class SearchEvaluation:
         }
 
     # ----- pictures -----
-    def image(self, covered: np.ndarray | None = None, pos: np.ndarray | None = None) -> np.ndarray:
-        """BGR picture of the coverage map, north up: seen (green), missed (red), outside (grey),
-        sub-area outlines (white) and flown paths (blue)."""
+    def map_rgb(self, covered: np.ndarray | None = None, stride: int = 1, outlines: bool = True) -> np.ndarray:
+        """RGB picture of the coverage map at every ``stride``-th cell, north up: seen (green),
+        detectable (dark green, when evaluated and ``covered`` is None), missed (red), outside the
+        region (grey), sub-area outlines (dark, ``outlines``). ``covered``: a map already taken at
+        that stride."""
         import cv2
 
         g = self.grid
-        cov = (g.covered & g.inside) if covered is None else covered
+        s = stride
+        inside = g.inside[::s, ::s]
+        cov = (g.covered & g.inside)[::s, ::s] if covered is None else covered
         img = np.empty(cov.shape + (3,), dtype=np.uint8)
-        img[:] = (70, 70, 70)
-        img[g.inside] = (60, 60, 220)
-        img[cov] = (90, 190, 90)
-
-        def px(xy: np.ndarray) -> np.ndarray:
-            q = (np.asarray(xy, dtype=float) - (g.x0, g.y0)) / g.cell_m
-            return np.round(q).astype(np.int32)
-
-        if pos is not None:
-            for u in range(pos.shape[1]):
-                cv2.polylines(img, [px(pos[::5, u, :2])], False, (200, 120, 40), 1)
-        for task in self.plan.tasks:
-            cv2.polylines(img, [px(np.asarray(task.subarea.exterior.coords))], True, (255, 255, 255), 2)
+        img[:] = _rgb(COLORS["outside"])
+        img[inside] = _rgb(COLORS["missed"])
+        img[cov] = _rgb(COLORS["seen"])
+        if covered is None and self.detect_grid is not None:
+            img[(self.detect_grid.covered & g.inside)[::s, ::s]] = _rgb(COLORS["detectable"])
+        for task in self.plan.tasks if outlines else ():
+            q = (np.asarray(task.subarea.exterior.coords) - (g.x0, g.y0)) / (g.cell_m * s)
+            cv2.polylines(img, [np.round(q).astype(np.int32)], True, _rgb(COLORS["region"]), 1)
         return img[::-1].copy()  # row 0 is the south edge: flip so north is up
 
-    def write_png(self, path: Path, pos: np.ndarray | None = None) -> None:
-        import cv2
+    def write_png(self, path: Path, pos: np.ndarray | None = None, title: str = "Search coverage",
+                  subtitle: str = "") -> Path:
+        """coverage.png: the map in world ENU metres (north up, scale bar, north arrow), the
+        region, its keep-out zones, each UAV's sub-area and flown path (``pos`` (T, n, 3) [m]; the
+        paths are drawn above the keep-outs, so a path through one shows), and a legend with the
+        covered fractions."""
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+        from matplotlib.patches import Polygon as MplPolygon
 
-        if not cv2.imwrite(str(path), self.image(pos=pos)):
-            raise OSError(f"cannot write {path}")
+        g = self.grid
+        res = g.result()
+        det = self.detect_grid.result() if self.detect_grid is not None else None
+        x0, y0 = g.x0, g.y0
+        x1, y1 = x0 + g.nx * g.cell_m, y0 + g.ny * g.cell_m
+        # The view: the region and whatever of the paths lies around it (take-off, turns outside),
+        # with room at the top and bottom for the north arrow and the scale bar.
+        span = max(x1 - x0, y1 - y0)
+        lo, hi = np.array([x0, y0]), np.array([x1, y1])
+        if pos is not None and len(pos):
+            lo = np.minimum(lo, pos[:, :, :2].reshape(-1, 2).min(axis=0))
+            hi = np.maximum(hi, pos[:, :, :2].reshape(-1, 2).max(axis=0))
+        lo, hi = lo - (0.03 * span, 0.09 * span), hi + (0.03 * span, 0.09 * span)
+        aspect = (hi[1] - lo[1]) / (hi[0] - lo[0])
+        width = 7.5
+        fig, ax = plotting.new_figure(width, min(11.0, max(3.5, (width - 1.0) * aspect + 1.9)))
+        # The cell map, at most about 1600 cells a side (a finer one only costs drawing time).
+        stride = max(1, math.ceil(max(g.nx, g.ny) / 1600))
+        ax.imshow(self.map_rgb(stride=stride, outlines=False), extent=(x0, x1, y0, y1), origin="upper",
+                  interpolation="nearest", zorder=1)
+        region = self.plan.region
+        for ring in region.interiors:  # keep-out zones
+            ax.add_patch(MplPolygon(np.asarray(ring.coords), closed=True, facecolor=COLORS["keep_out"],
+                                    edgecolor="black", hatch="///", lw=0.8, alpha=0.85, zorder=3))
+        ax.add_patch(MplPolygon(np.asarray(region.exterior.coords), closed=True, fill=False,
+                                edgecolor=COLORS["region"], lw=1.6, zorder=4))
+        for i, task in enumerate(self.plan.tasks):
+            xy = np.asarray(task.subarea.exterior.coords)
+            ax.plot(xy[:, 0], xy[:, 1], color=COLORS["region"], lw=0.8, ls=(0, (4, 3)), zorder=4)
+            c = task.subarea.representative_point()
+            ax.annotate(f"UAV {i + 1}", (c.x, c.y), ha="center", va="center", fontsize=plotting.FONT_SIZE - 1,
+                        color="#111111", zorder=6,
+                        bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "edgecolor": "none",
+                              "alpha": 0.6})
+        handles = [Patch(facecolor=COLORS["seen"], edgecolor="#777777", label=f"seen: {100 * res.total:.2f} %")]
+        if det is not None:
+            handles.append(Patch(facecolor=COLORS["detectable"], edgecolor="#777777",
+                                 label=f"target detectable: {100 * det.total:.2f} %"))
+        handles.append(Patch(facecolor=COLORS["missed"], edgecolor="#777777",
+                             label=f"missed: {100 * (1 - res.total):.2f} %"))
+        if len(region.interiors):
+            handles.append(Patch(facecolor=COLORS["keep_out"], edgecolor="black", hatch="///", label="keep-out"))
+        handles.append(Line2D([], [], color=COLORS["region"], lw=1.6, label="region"))
+        handles.append(Line2D([], [], color=COLORS["region"], lw=0.8, ls=(0, (4, 3)), label="sub-area"))
+        if pos is not None and len(pos):
+            every = max(1, len(pos) // 20000)
+            for u in range(pos.shape[1]):
+                col = plotting.uav_color(u + 1)
+                ax.plot(pos[::every, u, 0], pos[::every, u, 1], color=col, lw=0.9, alpha=0.95, zorder=5)
+                ax.plot(pos[0, u, 0], pos[0, u, 1], marker="o", ms=3.5, color=col, zorder=6)
+            n = pos.shape[1]
+            handles.append(Line2D([], [], color=plotting.uav_color(1), lw=1.2, marker="o", ms=3.5,
+                                  label="flown path, start" + (f" (UAV 1-{n}, one colour each)" if n > 1 else "")))
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_facecolor(COLORS["outside"])
+        ax.set_xlabel("East [m]")
+        ax.set_ylabel("North [m]")
+        ax.grid(True, color="white", lw=0.5, alpha=0.7, zorder=2)
+        plotting.scale_bar(ax, float(hi[0] - lo[0]), loc="lower right")
+        plotting.north_arrow(ax)
+        plotting.title(ax, title, subtitle or (f"{res.samples} camera frames, {g.cell_m:g} m cells"
+                                              + (f"; detectable: the target's image box >= {self.detectable.min_px:g} px"
+                                                 if det is not None else "")))
+        plotting.legend(ax, handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, borderaxespad=0.0)
+        return plotting.save(fig, path)
 
-    def log_rerun(self, viz, max_side_px: int = 500) -> None:
-        """Sub-areas and planned paths (static), and the coverage map every SNAPSHOT_EVERY_S,
-        downsampled to at most ``max_side_px`` (a full 0.5 m map of 1 km is 12 MB a picture)."""
+    def log_rerun(self, viz) -> None:
+        """Sub-areas and planned paths (static), and the coverage map every ``snapshot_every_s``,
+        at most ``snapshot_max_side_px`` a side (a full 0.5 m map of 1 km is 12 MB a picture)."""
         if not viz.enabled:
             return
         viz.search_plan([np.asarray(t.subarea.exterior.coords) for t in self.plan.tasks],
                         [np.asarray(t.plan.waypoints) for t in self.plan.tasks], self.plan.altitude_m)
-        n_in = max(1, int(self.grid.inside.sum()))
-        stride = max(1, math.ceil(max(self.grid.inside.shape) / max_side_px))
+        s = self.snapshot_stride
+        n_in = max(1, int(self.grid.inside[::s, ::s].sum()))
         for t_ns, cov in self.snapshots:
             viz.at(t_ns)
-            rgb = self.image(covered=cov)[::stride, ::stride, ::-1]
-            viz.coverage_map(np.ascontiguousarray(rgb), float(cov.sum()) / n_in)
+            viz.coverage_map(np.ascontiguousarray(self.map_rgb(covered=cov, stride=s)), float(cov.sum()) / n_in)
+
+
+def _rgb(hex_color: str) -> tuple[int, int, int]:
+    h = hex_color.lstrip("#")
+    return int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)
