@@ -60,6 +60,8 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path,
         assert [(i.command, i.x, i.y) for i in items] == [(i.command, i.x, i.y) for i in expected]
     img = cv2.imread(str(tmp_path / "a" / "coverage.png"))  # a map in metres with legend (tests/test_report.py)
     assert img is not None and img.shape[1] >= 600 and img.std() > 10
+    report = (tmp_path / "a" / "report.html").read_text()  # mtst run writes it last (tests/test_report.py)
+    assert "alt='coverage.png' src='data:image/png;base64," in report and "href='run.rrd'" in report
     printed = rerun_print(tmp_path / "a" / "run.rrd")
     for entity in ("/coverage/map", "/coverage/fraction", "/world/search/subarea/2", "/world/search/plan/1"):
         assert entity in printed, entity

@@ -438,6 +438,11 @@ class Launcher:
                 log.exception("cooperation evaluation failed")
                 met["coop"] = {"error": f"{type(exc).__name__}: {exc}"}
         metrics_path.write_text(json.dumps(met, indent=2))
+        try:
+            from services.launcher.report import write_report
+            write_report(self.out)  # report.html: a view of the files above, written last
+        except Exception:  # noqa: BLE001 - the report must never cost the results
+            log.exception("report.html not written")
         if not self.quiet:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
                   f"  sim {met.get('sim_time_s', 0):.2f} s in {met.get('wall_time_s', 0):.2f} s "
