@@ -77,7 +77,7 @@ JUNK = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2**70), max_v
                                                                                    max_size=3))
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(PATHS), JUNK), min_size=1, max_size=4))
 def test_any_mutation_of_a_scenario_validates_or_gets_a_scenario_error(edits):
     import copy
@@ -136,7 +136,7 @@ LEAF = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2**63), max_v
 VALUE = st.recursive(LEAF, lambda inner: st.lists(inner, max_size=6), max_leaves=30)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=2000, deadline=None)
 @given(st.sampled_from(MODELS), st.lists(VALUE, max_size=16), st.booleans())
 def test_any_payload_decodes_or_raises_decode_error(model, fields, right_id):
     data = msgpack.packb([model.SCHEMA_ID if right_id else 999, *fields], use_bin_type=True)

@@ -690,3 +690,52 @@ def test_a_datagram_flood_costs_each_tick_a_bounded_share_and_is_counted(sitl):
     assert 0 < dropped <= MAX_EXTERNAL_DISCARD and parsed + dropped <= n
     # The autopilot still answers its ground station once the flood is over.
     assert gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == 0
+
+
+def test_random_and_mutated_datagrams_are_counted_and_the_endpoint_carries_on(sitl):
+    # 3000 datagrams: random bytes, and real MAVLink 1 and 2 frames (commands, mission and
+    # parameter messages) with random bytes flipped, cut or appended, from 40 senders.
+    import random
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    gcs = Gcs(sitl)
+    gcs.run(0.1)
+    ep = sitl.endpoints[1]
+    port = sitl.ports[1][0]
+    rng = random.Random(27)
+    enc = mav.MAVLink(None, srcSystem=201, srcComponent=1)
+    frames = [bytes(m.pack(enc)) for m in (
+        enc.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+        enc.command_long_encode(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 20),
+        enc.mission_count_encode(1, 1, 5, 0), enc.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0,
+                                                                            473977420, 85455940, 10.0, 0),
+        enc.param_set_encode(1, 1, b"WPNAV_SPEED", 1e30, 9), enc.set_mode_encode(1, 1, 4),
+        enc.heartbeat_encode(6, 8, 0, 0, 0))]
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(40)]
+    try:
+        for i in range(3000):
+            kind = rng.random()
+            if kind < 0.3:
+                data = rng.randbytes(rng.randint(0, 300))
+            else:
+                data = bytearray(rng.choice(frames))
+                for _ in range(rng.randint(1, 4)):
+                    op = rng.random()
+                    if op < 0.5 and data:
+                        data[rng.randrange(len(data))] = rng.randrange(256)
+                    elif op < 0.75:
+                        data = data[:rng.randint(0, len(data))]
+                    else:
+                        data += rng.randbytes(rng.randint(1, 40))
+                data = bytes(data)
+            rng.choice(socks).sendto(data, ("127.0.0.1", port))
+            if i % 50 == 49:
+                sitl.step()
+    finally:
+        for s in socks:
+            s.close()
+    for _ in range(20):
+        sitl.step()
+    assert sum(ep.errors.values()) > 500, ep.errors  # counted, by reason
+    assert gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == 0  # still serving its ground station

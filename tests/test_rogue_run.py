@@ -72,7 +72,7 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
                 session.put(f"{k.prefix}/{suffix}", os.urandom(rng.randint(0, 64)))
                 session.put(f"{k.prefix}/{suffix}", msgpack.packb([rng.randint(0, 30), *range(rng.randint(0, 9))]))
                 sent["n"] += 2
-            time.sleep(0.05)
+            time.sleep(0.002)
 
     t = threading.Thread(target=attack, daemon=True)
     t.start()
@@ -87,9 +87,55 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
     assert code == 0 and met["end_reason"] == base["end_reason"], (met.get("end_detail"), r.output[-2000:])
     assert met["state_digest"] == base["state_digest"]  # nothing the rogue sent reached the simulation
     assert not met.get("lost")
-    assert sent["n"] > 500
+    assert sent["n"] >= 10_000, sent
     world_bad = sum(met["malformed_messages"].values())
     agents_bad = sum(n for host, c in met["rejected"].items() if host.startswith("agents") for n in c.values())
     assert world_bad > 100 and agents_bad > 10, (met["malformed_messages"], met["rejected"])
     assert any("uav7" in key for key in met["malformed_messages"]), met["malformed_messages"]
     assert set(met["exit_codes"].values()) == {0}, met["exit_codes"]
+
+
+@pytest.mark.long
+def test_a_minute_of_mavlink_flood_changes_nothing(make_scenario, start_run, tmp_path):
+    # Over 10,000 datagrams a second on UAV 1's public MAVLink port for the whole of a run paced at
+    # real time (65 s): the run keeps its digest, and the agent counts what it dropped.
+    import socket
+
+    import yaml
+
+    sc = make_scenario("flood", uavs__count=2, timing__duration_s=65.0, timing__realtime_factor_max=1.0,
+                       mission__square_side_m=10.0, mission__hover_s=20.0)
+    quiet = start_run(sc, tmp_path / "quiet")
+    assert quiet.wait(300) == 0, quiet.output
+    port = yaml.safe_load(sc.read_text())["uavs"]["mavlink_base_port"] + 1
+    r = start_run(sc, tmp_path / "flooded")
+    helpers.wait_for(lambda: helpers.world_log_says(tmp_path / "flooded", "registered"), 120, "the world")
+    stop, sent = threading.Event(), {"n": 0, "s": 0.0}
+
+    def flood():
+        rng = random.Random(9)
+        junk = [rng.randbytes(rng.randint(8, 280)) for _ in range(64)]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            t0 = time.monotonic()
+            while not stop.is_set():
+                for d in junk:
+                    try:
+                        s.sendto(d, ("127.0.0.1", port))
+                        sent["n"] += 1
+                    except OSError:
+                        pass
+            sent["s"] = time.monotonic() - t0
+
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    try:
+        code = r.wait(400)
+    finally:
+        stop.set()
+        t.join(5)
+    met = r.metrics()
+    assert code == 0, r.output[-2000:]
+    assert sent["n"] / sent["s"] >= 10_000 and sent["s"] >= 60, sent
+    assert met["state_digest"] == quiet.metrics()["state_digest"]
+    mav = {k: n for c in met["rejected"].values() for k, n in c.items() if k.startswith("mavlink:uav1:")}
+    assert mav.get("mavlink:uav1:flood_dropped", 0) > 0 and sum(mav.values()) > 100_000, met["rejected"]
