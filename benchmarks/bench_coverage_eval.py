@@ -19,7 +19,8 @@ Printed, wall clock on this machine:
 * old: the per-frame definition (:meth:`SearchEvaluation.run_reference`) on a ``--old-window``
   seconds window from the middle of the run (it is too slow for the whole one), scaled by the frame
   count to the whole run, and the new path on the same window, with the cells the two disagree on;
-* coverage.png for the whole run.
+* coverage.png for the whole run, and trajectory.npz (the other large step of the world's results
+  after the last tick).
 
 Numbers only: nothing here asserts a time.
 """
@@ -160,9 +161,17 @@ def main() -> int:
     print(f"cells that differ on the window: footprint {diff} of {int(old.grid.covered.sum())} covered, "
           f"detectable {diff_d} of {int(old.detect_grid.covered.sum())}")
 
-    with tempfile.TemporaryDirectory() as tmp, Clock() as png:
-        ev.write_png(Path(tmp) / "coverage.png", pos, title=f"Search coverage: {sc.name}")
-    print(f"coverage.png:                   {png}")
+    with tempfile.TemporaryDirectory() as tmp:
+        with Clock() as png:
+            ev.write_png(Path(tmp) / "coverage.png", pos, title=f"Search coverage: {sc.name}")
+        print(f"coverage.png:                   {png}")
+        # The other large step of the world's results after the last tick (as write_results does it).
+        n = pos.shape[1]
+        with Clock() as npz:
+            np.savez_compressed(Path(tmp) / "trajectory.npz", t_ns=t_ns, uav_pos=pos, uav_quat=quat,
+                                target_pos=np.zeros((len(t_ns), 1, 3)), gimbal_pitch=gimbal,
+                                battery_soc=np.ones((len(t_ns), n)))
+        print(f"trajectory.npz:                 {npz}")
     return 0
 
 

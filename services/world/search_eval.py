@@ -1,4 +1,9 @@
-"""Search coverage of a finished run, from the world's true UAV poses and the camera model.
+"""Search coverage of a run, from the world's true UAV poses and the camera model.
+
+The world feeds the evaluation as the run goes (:meth:`SearchEvaluation.advance` every
+``COVERAGE_EVERY_S`` of simulated time, services/world/server.py), so after the last tick only the
+last frames, the metrics and the pictures remain; the result is the same as evaluating the whole
+trajectory at once (:meth:`SearchEvaluation.run`) or frame by frame (``run_reference``).
 
 Camera frames are taken at the camera's frame rate (frame j at j / fps of
 simulated time); each frame's pose is interpolated linearly between the two
@@ -352,9 +357,11 @@ class SearchEvaluation:
         ax.grid(True, color="white", lw=0.5, alpha=0.7, zorder=2)
         plotting.scale_bar(ax, float(hi[0] - lo[0]), loc="lower right")
         plotting.north_arrow(ax)
-        plotting.title(ax, title, subtitle or (f"{res.samples} camera frames, {g.cell_m:g} m cells"
-                                              + (f"; detectable: the target's image box >= {self.detectable.min_px:g} px"
-                                                 if det is not None else "")))
+        if not subtitle:
+            subtitle = f"{res.samples} camera frames, {g.cell_m:g} m cells"
+            if det is not None:
+                subtitle += f"; detectable: the target's image box >= {self.detectable.min_px:g} px"
+        plotting.title(ax, title, subtitle)
         plotting.legend(ax, handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, borderaxespad=0.0)
         return plotting.save(fig, path)
 
