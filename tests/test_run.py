@@ -258,6 +258,7 @@ def test_malformed_messages_are_counted_by_key_and_the_run_goes_on(tmp_path, mak
     assert "PhaseDoneBatch.reports" in log
 
 
+@pytest.mark.long  # 200 s simulated; the radio in make test: test_search_run.py's search through netem
 def test_netem_uavs_flying_apart_stop_hearing_each_other_and_hear_again(tmp_path, make_scenario, run_to_end):
     sc = make_scenario("apart", uavs__count=2, mission__idle_uavs=[2], mission__square_side_m=300.0,
                        mission__speed_m_s=12.0, mission__hover_s=1.0, timing__duration_s=200.0,

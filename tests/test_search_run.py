@@ -114,6 +114,7 @@ def test_bad_search_input_fails_before_any_process(tmp_path, overrides, needle, 
     assert check.returncode == 2 and needle in check.stderr, check.stderr
 
 
+@pytest.mark.long  # seven UAVs; make test's search: test_search_covers_the_region_writes_missions_and_is_deterministic
 def test_concave_region_with_seven_uavs_is_covered(tmp_path, make_scenario, run_to_end):
     met = run_to_end(make_scenario("c7", base="search_concave7"), tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
@@ -125,6 +126,7 @@ def test_concave_region_with_seven_uavs_is_covered(tmp_path, make_scenario, run_
     assert max(areas) / min(areas) < 1.1, areas  # balanced
 
 
+@pytest.mark.long  # the optional backend's whole run; its link model in make test: tests/test_netem_ns3.py
 def test_search_through_the_ns3_backend(tmp_path, make_scenario, run_to_end):
     met = run_to_end(make_scenario("ns3", base="search_small", network__backend="ns3"), tmp_path / "out")
     assert met["end_reason"] == "completed", met["_output"]
@@ -143,7 +145,7 @@ def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
-    sc = make_scenario("qgc", base="search_small")
+    sc = make_scenario("qgc", base="search_small", timing__duration_s=20.0)  # heartbeats from the first second
     r = start_run(sc, tmp_path / "out", "--mavlink-out", f"udp:127.0.0.1:{port}")
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
@@ -169,6 +171,7 @@ def test_run_streams_every_uav_to_a_mavlink_out_and_checks_the_key_file(tmp_path
     assert not (tmp_path / "bad" / "logs").exists()
 
 
+@pytest.mark.long  # a sweep flown twice over (400 s simulated)
 def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path, make_scenario, run_to_end):
     # UAV 1 starts at 21.5 % charge: the energy-aware return (search.return_reserve 25 %) sends it
     # home as soon as it climbs out, and it lands with its sweep unflown; with no ground crew
@@ -190,6 +193,7 @@ def test_an_abandoned_sweep_is_replanned_to_a_uav_that_finished(tmp_path, make_s
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 
 
+@pytest.mark.long  # two sorties each on a field twice search_small's (600 s simulated)
 def test_energy_aware_return_battery_swap_and_resume(tmp_path, make_scenario, run_to_end):
     # Both UAVs start at 34 % on a field twice search_small's: too little for their sweeps. Each leaves its sweep for home when its
     # charge less the energy to fly home would fall below search.return_reserve (0.25), lands home
@@ -223,6 +227,7 @@ def test_energy_aware_return_battery_swap_and_resume(tmp_path, make_scenario, ru
     assert met["coverage"]["fraction"] >= 0.99, met["coverage"]
 
 
+@pytest.mark.long  # a sweep flown twice over
 def test_a_uav_lost_mid_sweep_is_replanned_from_the_worlds_notice(tmp_path, make_scenario, start_run):
     # UAV 2's agent is SIGKILLed once it is up (barrier.on_participant_loss: drop, so the run goes on
     # and UAV 2 falls). The world drops it from the barrier at once (its liveliness token went) and

@@ -9,7 +9,9 @@ import pytest
 
 from tests.helpers import frames
 
-pytestmark = pytest.mark.slow
+# Each is minutes of rendering on 2 cores (a tracking camera renders and searches 30 frames/s):
+# make test-long runs them; the tracker's whole run in make test is a cooperative one (tests/test_coop_run.py).
+pytestmark = [pytest.mark.slow, pytest.mark.long]
 
 
 def test_one_uav_finds_and_tracks_a_walking_target(tmp_path, make_scenario, run_to_end):
