@@ -32,8 +32,8 @@ PLOT_CAPTIONS = {
     "success.png": "Tracking success: share of frames whose box overlaps the truth by more than a threshold.",
 }
 TIMELINE_ROWS_SHOWN = 400  # event rows in the table; the rest are counted
-PHASE_COLORS = ("#8fb8de", "#f4b183", "#a9d18e", "#ffd966", "#c9a0dc", "#9dc3e6", "#f8cbad", "#c5e0b4",
-                "#d9d9d9", "#b4c7e7")
+PHASE_COLORS = ("#8fb8de", "#f4b183", "#a9d18e", "#ffd966", "#c9a0dc", "#e06666", "#76a5af", "#d5a6bd",
+                "#b7b7b7", "#3d85c6", "#93c47d", "#f6b26b")
 
 CSS = """
 :root { --fg: #1d1d1f; --muted: #5f6368; --line: #d9dce1; --bg: #ffffff; --band: #f5f6f8;
@@ -62,6 +62,9 @@ th, td { border-bottom: 1px solid var(--line); padding: 4px 12px 4px 0; text-ali
 th { color: var(--muted); font-weight: 600; }
 td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; }
 td:first-child { white-space: nowrap; }
+table.events { width: 100%; }
+table.events th, table.events td { white-space: nowrap; }
+table.events td:last-child { white-space: normal; }
 .kv th { width: 220px; }
 figure { margin: 14px 0 22px; }
 figure img { max-width: 100%; border: 1px solid var(--line); border-radius: 6px; }
@@ -319,7 +322,8 @@ def _timeline(met: dict, status: list, coop: list) -> str:
         except (KeyError, TypeError, ValueError):
             continue
         extra = {k: v for k, v in e.items() if k not in ("t_s", "uav_id", "event", "role")}
-        events.append((t_s, uid, "cooperation", f"{e.get('event')} (role {e.get('role')})",
+        what = f"role {e.get('role')}" if e.get("event") == "role" else f"{e.get('event')} (role {e.get('role')})"
+        events.append((t_s, uid, "cooperation", what,
                        ", ".join(f"{k} {v}" for k, v in sorted(extra.items()))))
     for s in met.get("battery_swaps") or []:
         try:
@@ -336,8 +340,8 @@ def _timeline(met: dict, status: list, coop: list) -> str:
     rows = [[f"{t:.2f}", f"UAV {u}" if u else "", src, what, detail]
             for t, u, src, what, detail in events[:TIMELINE_ROWS_SHOWN]]
     more = len(events) - TIMELINE_ROWS_SHOWN
-    table = _table(["time [s]", "UAV", "from", "event", "detail"], rows, num={0})
-    return ((f"<h3>Mission phases</h3>{svg}" if svg else "")
+    table = _table(["time [s]", "UAV", "from", "event", "detail"], rows, num={0}, cls="events")
+    return ((f"<h3>Mission phase and flight mode</h3>{svg}" if svg else "")
             + f"<h3>Events</h3><p class='muted'>{len(events)} events: changes of each UAV's mission phase, "
               "flight mode and arming (status_log.json), cooperative events (coop_log.json), battery swaps, "
               "lost participants and the end of the run, by simulated time.</p>"
@@ -493,13 +497,14 @@ def _kv(rows: Iterable[tuple[str, Any]], warn: set[str] = frozenset()) -> str:
         f"<tr><th>{_e(k)}</th><td{' class=err' if k in warn else ''}>{_e(v)}</td></tr>" for k, v in rows) + "</table>"
 
 
-def _table(head: list[str], rows: list[list[Any]], num: set[int] = frozenset(), raw: set[int] = frozenset()) -> str:
+def _table(head: list[str], rows: list[list[Any]], num: set[int] = frozenset(), raw: set[int] = frozenset(),
+           cls: str = "") -> str:
     """A table of plain-text cells (escaped here) except the columns in ``raw`` (HTML made in this
-    module); ``num``: right-aligned columns."""
+    module); ``num``: right-aligned columns; ``cls``: its CSS class."""
     def cell(tag: str, i: int, v: str) -> str:
         return f"<{tag}{' class=num' if i in num else ''}>{v}</{tag}>"
 
-    out = ["<table><tr>" + "".join(cell("th", i, _e(h)) for i, h in enumerate(head)) + "</tr>"]
+    out = [f"<table{f' class={cls}' if cls else ''}><tr>" + "".join(cell("th", i, _e(h)) for i, h in enumerate(head)) + "</tr>"]
     for r in rows:
         out.append("<tr>" + "".join(cell("td", i, v if i in raw else _e(v)) for i, v in enumerate(r)) + "</tr>")
     return "".join(out) + "</table>"
