@@ -94,10 +94,15 @@ def _results_folder(out: Path) -> Path:
     return out
 
 
-def test_report_has_every_section_the_plots_and_the_links(tmp_path):
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    return _results_folder(tmp_path_factory.mktemp("report") / "run")
+
+
+def test_report_has_every_section_the_plots_and_the_links(results, tmp_path):
     from services.launcher.report import write_report
 
-    out = _results_folder(tmp_path / "run")
+    out = Path(shutil.copytree(results, tmp_path / "run"))
     path = write_report(out)
     assert path == out / "report.html"
     page = path.read_text()
@@ -129,13 +134,12 @@ def _chromium() -> str | None:
 
 @pytest.mark.skipif(_chromium() is None, reason="Debian's chromium is not installed (apt-get install chromium; "
                                                  "make install-test installs it)")
-def test_report_renders_in_headless_chromium(tmp_path):
+def test_report_renders_in_headless_chromium(results, tmp_path):
     import cv2
 
     from services.launcher.report import write_report
 
-    out = _results_folder(tmp_path / "run")
-    page = write_report(out)
+    page = write_report(results)
     shot = tmp_path / "report.png"
     r = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", f"--screenshot={shot}",
                         "--window-size=1280,2000", "--hide-scrollbars", page.resolve().as_uri()],
