@@ -25,12 +25,15 @@
 # `results`, in <run id>/:  docker compose -f deploy/compose.yaml run --rm --entrypoint ls world -R /results
 #
 # SECURED variant: the router listens on TLS only (tls/0.0.0.0:7447), accepts
-# only the users of users.txt and applies deploy/security/acl.json5 (only
-# `world` may publish the clock and the world's state; only `gcs` missions).
+# only the users of users.txt and applies deploy/security/acl.json5: every
+# service logs in as its own identity (uav1 ... uav9, trackers-<ids>, netem,
+# gcs, world) and may publish only its own keys (deploy/security/make_acl.py
+# writes the ACL for a fleet; docs/deployment.md has the table).
 # Every service is a Zenoh client of the router, so all traffic passes the ACL.
 # Credentials are Docker secrets read from MTST_SECRETS_DIR (default
-# deploy/secrets/, git-ignored); make lab ones with
+# deploy/secrets/, git-ignored), one password file per identity; make lab ones with
 #   deploy/security/make_pki.sh deploy/secrets router localhost 127.0.0.1 HOST_A_NAME_OR_IP
+# (another fleet: --users "$(python deploy/security/make_acl.py N --users)").
 # The Rerun viewer's ports are published on the host's loopback only.
 
 x-mtst-image: &image
@@ -48,17 +51,11 @@ x-mtst-env: &env
   MTST_ZENOH_TLS_ROOT_CA: /run/secrets/ca.pem
   MUJOCO_GL: egl
 
-x-mtst-uav-env: &uav-env
-  <<: *env
-  MTST_ZENOH_USER: uav
-  MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav.password
-
-# What every agent shares. A service that sets one of these keys replaces it
-# whole (YAML merge keys are shallow).
+# What every service shares; each sets its own environment (its Zenoh user)
+# and secrets. A service that sets one of these keys replaces it whole (YAML
+# merge keys are shallow).
 x-mtst-service: &service
   <<: *image
-  environment: *uav-env
-  secrets: [ca.pem, uav.password]
   volumes:
     - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
   depends_on:
@@ -129,6 +126,11 @@ services:
     volumes:
       - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
       - results:/results
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: netem
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/netem.password
+    secrets: [ca.pem, netem.password]
     healthcheck:
       # Its barrier participant token (it exits at once when the scenario has no use for it).
       test: [CMD, python, -m, services.launcher.health, --participant, netem]
@@ -163,6 +165,11 @@ services:
     volumes:
       - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
       - results:/results
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: trackers-1_2_3_4_5
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/trackers-1_2_3_4_5.password
+    secrets: [ca.pem, trackers-1_2_3_4_5.password]
     healthcheck:
       # The barrier participant token of its first UAV's tracker.
       test: [CMD, python, -m, services.launcher.health, --participant, tracker1]
@@ -178,6 +185,11 @@ services:
     volumes:
       - ${MTST_SCENARIOS_DIR:-../scenarios}:/app/scenarios:ro
       - results:/results
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: trackers-6_7_8_9
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/trackers-6_7_8_9.password
+    secrets: [ca.pem, trackers-6_7_8_9.password]
     healthcheck:
       # The barrier participant token of its first UAV's tracker.
       test: [CMD, python, -m, services.launcher.health, --participant, tracker6]
@@ -191,6 +203,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "1"]
     ports:
       - "14561:14561/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14561)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav1
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav1.password
+    secrets: [ca.pem, uav1.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav1.
       test: [CMD, python, -m, services.launcher.health, --uav, "1"]
@@ -204,6 +221,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "2"]
     ports:
       - "14562:14562/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14562)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav2
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav2.password
+    secrets: [ca.pem, uav2.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav2.
       test: [CMD, python, -m, services.launcher.health, --uav, "2"]
@@ -217,6 +239,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "3"]
     ports:
       - "14563:14563/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14563)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav3
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav3.password
+    secrets: [ca.pem, uav3.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav3.
       test: [CMD, python, -m, services.launcher.health, --uav, "3"]
@@ -230,6 +257,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "4"]
     ports:
       - "14564:14564/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14564)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav4
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav4.password
+    secrets: [ca.pem, uav4.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav4.
       test: [CMD, python, -m, services.launcher.health, --uav, "4"]
@@ -243,6 +275,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "5"]
     ports:
       - "14565:14565/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14565)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav5
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav5.password
+    secrets: [ca.pem, uav5.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav5.
       test: [CMD, python, -m, services.launcher.health, --uav, "5"]
@@ -256,6 +293,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "6"]
     ports:
       - "14566:14566/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14566)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav6
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav6.password
+    secrets: [ca.pem, uav6.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav6.
       test: [CMD, python, -m, services.launcher.health, --uav, "6"]
@@ -269,6 +311,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "7"]
     ports:
       - "14567:14567/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14567)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav7
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav7.password
+    secrets: [ca.pem, uav7.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav7.
       test: [CMD, python, -m, services.launcher.health, --uav, "7"]
@@ -282,6 +329,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "8"]
     ports:
       - "14568:14568/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14568)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav8
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav8.password
+    secrets: [ca.pem, uav8.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav8.
       test: [CMD, python, -m, services.launcher.health, --uav, "8"]
@@ -295,6 +347,11 @@ services:
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", agent, "${MTST_SCENARIO:-scenarios/hover.yaml}", --uav-id, "9"]
     ports:
       - "14569:14569/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:14569)
+    environment:
+      <<: *env
+      MTST_ZENOH_USER: uav9
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav9.password
+    secrets: [ca.pem, uav9.password]
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav9.
       test: [CMD, python, -m, services.launcher.health, --uav, "9"]
@@ -312,14 +369,36 @@ secrets:
     file: ${MTST_SECRETS_DIR:-./secrets}/router.key
   users.txt:
     file: ${MTST_SECRETS_DIR:-./secrets}/users.txt
-  world.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/world.password
-  uav.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/uav.password
-  gcs.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/gcs.password
   observer.password:
     file: ${MTST_SECRETS_DIR:-./secrets}/observer.password
+  world.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/world.password
+  netem.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/netem.password
+  gcs.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/gcs.password
+  trackers-1_2_3_4_5.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/trackers-1_2_3_4_5.password
+  trackers-6_7_8_9.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/trackers-6_7_8_9.password
+  uav1.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav1.password
+  uav2.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav2.password
+  uav3.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav3.password
+  uav4.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav4.password
+  uav5.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav5.password
+  uav6.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav6.password
+  uav7.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav7.password
+  uav8.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav8.password
+  uav9.password:
+    file: ${MTST_SECRETS_DIR:-./secrets}/uav9.password
 
 volumes:
   results:

@@ -13,7 +13,9 @@ place, the N given here, and the file is regenerated; the committed
 deploy/compose.yaml is the default for the hover scenario's 9 UAVs
 (tests/test_deploy.py checks it is up to date), and deploy/compose.secure.yaml
 the same fleet with TLS, user/password authentication and the router's
-access control (deploy/security/acl.json5), every service a Zenoh client.
+access control (deploy/security/acl.json5, from deploy/security/make_acl.py),
+every service a Zenoh client logged in as its own identity (uav1 ... uavN,
+trackers-<ids>, netem, gcs, world; observer for the router's healthcheck).
 
 N must be the ``uavs.count`` of the scenario the run uses: the world waits
 for exactly the agents uav1..uavN to register.
@@ -27,6 +29,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "deploy" / "security"))
+
+from make_acl import tracker_groups, tracker_user, uav_user  # noqa: E402
 
 from shared.scenario import load_scenario  # noqa: E402
 
@@ -65,12 +70,15 @@ HEADER = """\
 SECURE_HEADER = """\
 #
 # SECURED variant: the router listens on TLS only (tls/0.0.0.0:7447), accepts
-# only the users of users.txt and applies deploy/security/acl.json5 (only
-# `world` may publish the clock and the world's state; only `gcs` missions).
+# only the users of users.txt and applies deploy/security/acl.json5: every
+# service logs in as its own identity (uav1 ... uav{n}, trackers-<ids>, netem,
+# gcs, world) and may publish only its own keys (deploy/security/make_acl.py
+# writes the ACL for a fleet; docs/deployment.md has the table).
 # Every service is a Zenoh client of the router, so all traffic passes the ACL.
 # Credentials are Docker secrets read from MTST_SECRETS_DIR (default
-# deploy/secrets/, git-ignored); make lab ones with
+# deploy/secrets/, git-ignored), one password file per identity; make lab ones with
 #   deploy/security/make_pki.sh deploy/secrets router localhost 127.0.0.1 HOST_A_NAME_OR_IP
+# (another fleet: --users "$(python deploy/security/make_acl.py N --users)").
 # The Rerun viewer's ports are published on the host's loopback only.
 """
 
@@ -91,17 +99,11 @@ x-mtst-env: &env
   MTST_ZENOH_TLS_ROOT_CA: /run/secrets/ca.pem
   MUJOCO_GL: egl
 
-x-mtst-uav-env: &uav-env
-  <<: *env
-  MTST_ZENOH_USER: uav
-  MTST_ZENOH_PASSWORD_FILE: /run/secrets/uav.password
-
-# What every agent shares. A service that sets one of these keys replaces it
-# whole (YAML merge keys are shallow).
+# What every service shares; each sets its own environment (its Zenoh user)
+# and secrets. A service that sets one of these keys replaces it whole (YAML
+# merge keys are shallow).
 x-mtst-service: &service
   <<: *image
-  environment: *uav-env
-  secrets: [ca.pem, uav.password]
   volumes:
     - ${{MTST_SCENARIOS_DIR:-../scenarios}}:/app/scenarios:ro
   depends_on:
@@ -166,29 +168,16 @@ services:
       start_period: 30s
 """
 
-SECURE_BODY_END = """\
-
-secrets:
-  ca.pem:
-    file: ${MTST_SECRETS_DIR:-./secrets}/ca.pem
-  router.pem:
-    file: ${MTST_SECRETS_DIR:-./secrets}/router.pem
-  router.key:
-    file: ${MTST_SECRETS_DIR:-./secrets}/router.key
-  users.txt:
-    file: ${MTST_SECRETS_DIR:-./secrets}/users.txt
-  world.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/world.password
-  uav.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/uav.password
-  gcs.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/gcs.password
-  observer.password:
-    file: ${MTST_SECRETS_DIR:-./secrets}/observer.password
-
-volumes:
-  results:
+SECRET = """\
+  {name}:
+    file: ${{MTST_SECRETS_DIR:-./secrets}}/{name}
 """
+
+
+def secure_end(users: list[str]) -> str:
+    """The secrets (the router's and one password file per user) and the volumes."""
+    names = ["ca.pem", "router.pem", "router.key", "users.txt"] + [f"{u}.password" for u in users]
+    return "\nsecrets:\n" + "".join(SECRET.format(name=n) for n in names) + "\nvolumes:\n  results:\n"
 
 BODY_TOP = """\
 
@@ -303,12 +292,17 @@ SUPPORT = """\
       start_period: 30s
 """
 
-SECURE_GCS_AUTH = """
+SECURE_AUTH = """
     environment:
       <<: *env
-      MTST_ZENOH_USER: gcs
-      MTST_ZENOH_PASSWORD_FILE: /run/secrets/gcs.password
-    secrets: [ca.pem, gcs.password]"""
+      MTST_ZENOH_USER: {user}
+      MTST_ZENOH_PASSWORD_FILE: /run/secrets/{user}.password
+    secrets: [ca.pem, {user}.password]"""
+
+
+def secure_auth(user: str, secure: bool) -> str:
+    """A service's Zenoh identity (secure variant): its user and password secret; nothing otherwise."""
+    return SECURE_AUTH.format(user=user) if secure else ""
 
 # The onboard trackers (camera rendering, detection, Kalman tracking): the UAVs split over two
 # processes, as the launcher does (rendering is the heavy part: one process per core). They step
@@ -321,7 +315,7 @@ TRACKER = """\
               --out, "/results/${{MTST_RUN_ID:-compose}}"]
     volumes:
       - ${{MTST_SCENARIOS_DIR:-../scenarios}}:/app/scenarios:ro
-      - results:/results
+      - results:/results{auth}
     healthcheck:
       # The barrier participant token of its first UAV's tracker.
       test: [CMD, python, -m, services.launcher.health, --participant, tracker{first}]
@@ -337,7 +331,7 @@ AGENT = """\
     <<: *service
     command: [--log-level, "${{MTST_LOG_LEVEL:-info}}", agent, "${{MTST_SCENARIO:-{scenario}}}", --uav-id, "{i}"]
     ports:
-      - "{port}:{port}/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:{port})
+      - "{port}:{port}/udp"  # MAVLink (e.g. mavproxy.py --master=udpout:localhost:{port}){auth}
     healthcheck:
       # Its barrier participant token mtst/<run id>/barrier/participant/uav/uav{i}.
       test: [CMD, python, -m, services.launcher.health, --uav, "{i}"]
@@ -354,25 +348,24 @@ volumes:
 """
 
 
-def tracker_groups(n: int) -> list[list[int]]:
-    """UAVs 1..n in two consecutive groups (one for n = 1), as the launcher splits its trackers."""
-    k = max(1, -(-n // 2))
-    return [list(range(j, min(n, j + k - 1) + 1)) for j in range(1, n + 1, k)]
-
-
 def render(n: int, scenario: str, mavlink_ports: list[int], args_text: str, secure: bool = False) -> str:
     out = [HEADER.format(args=args_text, n=n, scenario=scenario)]
     if secure:
-        out += [SECURE_HEADER, SECURE_BODY_TOP.format(scenario=scenario)]
+        out += [SECURE_HEADER.format(n=n), SECURE_BODY_TOP.format(scenario=scenario)]
     else:
         out.append(BODY_TOP.format(scenario=scenario))
-    out.append(SUPPORT.format(scenario=scenario, netem_auth="", gcs_auth=SECURE_GCS_AUTH if secure else ""))
+    out.append(SUPPORT.format(scenario=scenario, netem_auth=secure_auth("netem", secure),
+                              gcs_auth=secure_auth("gcs", secure)))
+    users = ["observer", "world", "netem", "gcs"]
     for group in tracker_groups(n):
         ids = str(group[0]) if len(group) == 1 else f"{group[0]}-{group[-1]}"
-        out.append(TRACKER.format(name=ids.replace("-", "_"), ids=ids, first=group[0], scenario=scenario))
+        users.append(tracker_user(group))
+        out.append(TRACKER.format(name=ids.replace("-", "_"), ids=ids, first=group[0], scenario=scenario,
+                                  auth=secure_auth(users[-1], secure)))
     for i, port in zip(range(1, n + 1), mavlink_ports):
-        out.append(AGENT.format(i=i, scenario=scenario, port=port))
-    out.append(SECURE_BODY_END if secure else BODY_END)
+        users.append(uav_user(i))
+        out.append(AGENT.format(i=i, scenario=scenario, port=port, auth=secure_auth(users[-1], secure)))
+    out.append(secure_end(users) if secure else BODY_END)
     return "".join(out)
 
 

@@ -6,6 +6,7 @@ config``), and every service's command is parsed by the real ``mtst`` parser.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import shutil
@@ -23,6 +24,7 @@ SECURE = ROOT / "deploy" / "compose.secure.yaml"
 BOTH = pytest.mark.parametrize("compose", [COMPOSE, SECURE], ids=["plain", "secure"])
 DOCKERFILE = ROOT / "deploy" / "Dockerfile"
 MAKE_COMPOSE = ROOT / "deploy" / "make_compose.py"
+MAKE_ACL = ROOT / "deploy" / "security" / "make_acl.py"
 APT_HINT = "apt-get update && apt-get install -y docker-compose"
 
 
@@ -58,6 +60,16 @@ def services(env: dict[str, str] | None = None, compose: Path = COMPOSE) -> dict
 
 def agent_services(svcs: dict[str, dict]) -> dict[str, dict]:
     return {n: s for n, s in svcs.items() if "agent" in s.get("command", [])}
+
+
+def make_acl():
+    """deploy/security/make_acl.py as a module."""
+    if "make_acl" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("make_acl", MAKE_ACL)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["make_acl"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["make_acl"]
 
 
 # --------------------------------------------------------------------------- compose accepts the file
@@ -136,7 +148,9 @@ def test_agents_match_the_scenario_and_are_distinct(compose):
         env = s["environment"]
         if compose == SECURE:
             assert env["MTST_ZENOH_CONNECT"] == "tls/router:7447" and env["MTST_ZENOH_MODE"] == "client"
-            assert env["MTST_ZENOH_USER"] == "uav"
+            assert env["MTST_ZENOH_USER"] == f"uav{uav}"  # its own identity in the ACL
+            assert env["MTST_ZENOH_PASSWORD_FILE"] == f"/run/secrets/uav{uav}.password"
+            assert s["secrets"] == ["ca.pem", f"uav{uav}.password"]
         else:
             assert env["MTST_ZENOH_CONNECT"] == "tcp/router:7447"
 
@@ -245,6 +259,109 @@ def test_secure_compose_uses_the_acl_and_secrets():
     doc = yaml.safe_load(SECURE.read_text())
     used = {x for s in svcs.values() for x in s.get("secrets", [])}
     assert used <= set(doc["secrets"])
+
+
+def test_secure_compose_runs_each_service_as_its_own_identity():
+    """Every mtst service logs in as the ACL identity of what it runs, and only it holds that password."""
+    from services.cli import build_parser
+
+    acl = make_acl()
+    idents = acl.identities(9)
+    parser = build_parser()
+    seen: dict[str, str] = {}
+    for name, svc in services(compose=SECURE).items():
+        if svc.get("entrypoint") not in (None, ["mtst"]) or name == "router":
+            continue
+        args = parser.parse_args([str(c) for c in svc["command"]])
+        expected = {"world": "world", "netem": "netem", "gcs": "gcs"}.get(args.cmd)
+        if args.cmd == "agent":
+            expected = acl.uav_user(args.uav_id[0])
+        elif args.cmd == "tracker":
+            expected = acl.tracker_user(args.uav_id)
+        env = svc["environment"]
+        assert env["MTST_ZENOH_USER"] == expected, name
+        assert expected in idents, f"service {name}: user {expected} is not in the ACL"
+        assert env["MTST_ZENOH_PASSWORD_FILE"] == f"/run/secrets/{expected}.password", name
+        assert svc["secrets"] == ["ca.pem", f"{expected}.password"], name
+        assert env["MTST_ZENOH_MODE"] == "client", name
+        assert expected not in seen, f"services {seen.get(expected)} and {name} share the user {expected}"
+        seen[expected] = name
+    # Every identity but the launcher's (no launcher in Compose) runs in exactly one service.
+    assert set(seen) == set(idents) - {"launcher"}
+    # The router's healthcheck is the observer, which may publish nothing.
+    router = services(compose=SECURE)["router"]
+    assert "observer" in router["healthcheck"]["test"] and "observer" not in idents
+
+
+# --------------------------------------------------------------------------- the access-control file
+
+
+def test_acl_file_is_the_generated_default():
+    from shared.scenario import load_scenario
+
+    r = subprocess.run([sys.executable, str(MAKE_ACL), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    # The default fleet is the hover scenario's, the tracker processes those of the compose files.
+    acl = make_acl()
+    assert acl.DEFAULT_N == load_scenario(ROOT / "scenarios" / "hover.yaml").uavs.count
+    groups = sorted(sorted(int(u) for u in str(s["command"][s["command"].index("--uav-id") + 1]).replace(
+        "-", " ").split()) for n, s in services(compose=SECURE).items() if n.startswith("tracker"))
+    assert [[g[0], g[-1]] for g in acl.tracker_groups(9)] == groups
+
+
+def test_acl_gives_each_identity_only_its_own_keys():
+    acl = make_acl()
+    ac = acl.access_control(3, trackers=[[1], [2, 3]])
+    assert ac["enabled"] is True and ac["default_permission"] == "deny"
+    assert [s["id"] for s in ac["subjects"]] == ["authenticated", "world", "launcher", "gcs", "netem", "uav1",
+                                                  "uav2", "uav3", "trackers-1", "trackers-2_3"]
+    rules = {r["id"]: r for r in ac["rules"]}
+    policies = {p["id"]: p for p in ac["policies"]}
+    # Everyone: subscribe and receive only; nothing published through the common policy.
+    common = [rules[r] for r in policies["everyone"]["rules"]]
+    assert all(r["flows"] == ["egress"] or not {"put", "delete", "liveliness_token"} & set(r["messages"])
+               for r in common)
+
+    def published(user: str, messages: str) -> set[str]:
+        return {k for r in policies[user]["rules"] for k in rules[r]["key_exprs"]
+                if messages in rules[r]["messages"] and rules[r]["flows"] == ["ingress"]}
+
+    assert published("uav2", "put") == {"mtst/*/uav/2/status", "mtst/*/uav/2/coop", "mtst/*/net/tx/uav2",
+                                        "mtst/*/barrier/done/uav2", "mtst/*/barrier/heartbeat/uav2",
+                                        "mtst/*/run/counts/agents-2"}
+    assert published("uav2", "liveliness_token") == {"mtst/*/barrier/participant/uav/uav2"}
+    assert published("trackers-2_3", "put") == {
+        "mtst/*/uav/2/tracker", "mtst/*/uav/3/tracker", "mtst/*/barrier/done/tracker2",
+        "mtst/*/barrier/done/tracker3", "mtst/*/barrier/done_batch/trackers-2_3",
+        "mtst/*/barrier/heartbeat/trackers-2_3", "mtst/*/run/counts/trackers-2_3"}
+    # Only the world, the launcher and the GCS may stop a run; only the world end it.
+    assert {u for u in policies if "mtst/*/run/stop" in published(u, "put")} == {"world", "launcher", "gcs"}
+    assert {u for u in policies if "mtst/*/run/end" in published(u, "put")} == {"world"}
+    assert {u for u in policies if "mtst/*/net/rx/**" in published(u, "put")} == {"world", "netem"}
+    # One agent process for UAVs 1-2: one identity with both UAVs' keys and the batch key.
+    grouped = acl.identities(3, agent_groups=[[1, 2]])
+    assert "uav1" not in grouped and "uav2" not in grouped and "uav3" in grouped
+    assert {"barrier/done_batch/agents-1_2", "barrier/heartbeat/agents-1_2", "run/counts/agents-1_2",
+            "uav/1/status", "uav/2/status"} <= set(grouped["agents-1_2"]["put"])
+    for bad in ({"trackers": [[1, 2], [2, 3]]}, {"trackers": [[4]]}, {"agent_groups": [[0, 1]]}):
+        with pytest.raises(ValueError):
+            acl.identities(3, **bad)
+
+
+def test_make_acl_cli(tmp_path):
+    out = tmp_path / "acl.json5"
+    r = subprocess.run([sys.executable, str(MAKE_ACL), "4", "--tracker-group", "1-4", "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    text = out.read_text()
+    assert text.startswith("// GENERATED by `python deploy/security/make_acl.py 4 --tracker-group 1-4`")
+    assert '"trackers-1_2_3_4"' in text and '"uav4"' in text and '"uav5"' not in text
+    r = subprocess.run([sys.executable, str(MAKE_ACL), "4", "--users"], capture_output=True, text=True)
+    assert r.stdout.split() == ["world", "launcher", "gcs", "netem", "uav1", "uav2", "uav3", "uav4",
+                                "trackers-1_2", "trackers-3_4", "observer"]
+    bad = subprocess.run([sys.executable, str(MAKE_ACL), "4", "--tracker-group", "1-5", "-o", str(out)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "not among 1-4" in bad.stderr
 
 
 def test_dockerfile():

@@ -2,9 +2,11 @@
 
 * Security settings (shared/bus.py): flags, environment, the Zenoh config they make.
 * A real router (``mtst router``) with TLS, user/password authentication and
-  the access-control file deploy/security/acl.json5: a client that does not
-  trust the router's CA or has the wrong password is refused; a user other
-  than ``world`` cannot publish the clock (a subscriber never receives it).
+  the access-control file deploy/security/acl.json5 (one identity per process,
+  deploy/security/make_acl.py): a client that does not trust the router's CA or
+  has the wrong password is refused; the ACL rogue test: each identity's own keys
+  reach a subscriber, and nothing it puts, deletes, declares as a liveliness token
+  or answers as a queryable on any other key of shared/keys.py does.
 * Hosts as Linux network namespaces joined by veth links to a bridge
   (10.77.0.0/24; root only): router and world in namespace A, agents in B
   and C, over TCP between the namespaces' own addresses; the shortened hover
@@ -78,12 +80,54 @@ def pki(creds, tmp_path_factory) -> dict[str, str]:
             "key": str(creds / "router.key")}
 
 
+# The identities of the default fleet (hover: 9 UAVs, tracker processes 1-5 and 6-9), one per process.
+IDENTITIES = ("world", "launcher", "gcs", "netem", "observer", *(f"uav{i}" for i in range(1, 10)),
+              "trackers-1_2_3_4_5", "trackers-6_7_8_9")
+
+
 @pytest.fixture(scope="module")
 def users(creds) -> dict[str, str]:
-    """Password files of the users world, uav, observer and a wrong one; 'dictionary' is the router's list."""
-    out = {u: str(creds / f"{u}.password") for u in ("world", "uav", "observer", "gcs", "wrong")}
+    """Password files of every identity (make_pki.sh's default users) and a wrong one; 'dictionary' is the
+    router's list."""
+    out = {u: str(creds / f"{u}.password") for u in (*IDENTITIES, "wrong")}
     out["dictionary"] = str(creds / "users.txt")
     return out
+
+
+def make_acl():
+    """deploy/security/make_acl.py as a module."""
+    import importlib.util
+
+    if "make_acl" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("make_acl", ROOT / "deploy" / "security" / "make_acl.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["make_acl"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["make_acl"]
+
+
+def test_make_pki_writes_a_password_per_identity(creds):
+    """make_pki.sh's default users are the default ACL's identities and the observer, each with a password."""
+    names = [line.split(":", 1)[0] for line in (creds / "users.txt").read_text().splitlines()]
+    assert sorted(names) == sorted(IDENTITIES) == sorted(make_acl().users(9))
+    passwords = {u: (creds / f"{u}.password").read_text().strip() for u in names}
+    assert len(set(passwords.values())) == len(names)  # every identity its own password
+    assert all(len(p) == 32 for p in passwords.values())
+
+
+def test_make_pki_takes_the_users_from_an_option_or_the_environment(tmp_path):
+    r = subprocess.run(["bash", str(MAKE_PKI), "--users", "world, uav1\nobserver", str(tmp_path / "a"),
+                        "localhost"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "a").glob("*.password")) == \
+        ["observer.password", "uav1.password", "world.password"]
+    r = subprocess.run(["bash", str(MAKE_PKI), str(tmp_path / "b")], capture_output=True, text=True,
+                       env={**os.environ, "MTST_PKI_USERS": "netem gcs"})
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "b").glob("*.password")) == ["gcs.password", "netem.password"]
+    bad = subprocess.run(["bash", str(MAKE_PKI), "--users", "uav:1", str(tmp_path / "c")], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and "letters, digits" in bad.stderr
 
 
 # --------------------------------------------------------------------------- settings
@@ -93,10 +137,10 @@ def test_security_settings_come_from_flags_then_environment(pki, users):
     from services.cli import build_parser
     from shared.bus import bus_settings, SECURITY_ENV, settings_from_args
 
-    env = {"MTST_ZENOH_TLS_ROOT_CA": pki["ca"], "MTST_ZENOH_USER": "uav", "MTST_ZENOH_PASSWORD_FILE": users["uav"],
+    env = {"MTST_ZENOH_TLS_ROOT_CA": pki["ca"], "MTST_ZENOH_USER": "uav1", "MTST_ZENOH_PASSWORD_FILE": users["uav1"],
            "MTST_ZENOH_TLS_MTLS": "0"}
     s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env)
-    assert (s.tls_root_ca, s.user, s.password_file, s.tls_mtls) == (pki["ca"], "uav", users["uav"], False)
+    assert (s.tls_root_ca, s.user, s.password_file, s.tls_mtls) == (pki["ca"], "uav1", users["uav1"], False)
     s = bus_settings(mode="client", connect=["tls/localhost:7447"], env=env, user="world",
                      password_file=users["world"])
     assert (s.user, s.password_file) == ("world", users["world"])
@@ -104,9 +148,9 @@ def test_security_settings_come_from_flags_then_environment(pki, users):
 
     args = build_parser().parse_args(["agent", "scenarios/hover.yaml", "--uav-id", "1", "--tls-root-ca", pki["ca"],
                                       "--tls-cert", pki["cert"], "--tls-key", pki["key"], "--tls-mtls",
-                                      "--zenoh-user", "uav", "--zenoh-password-file", users["uav"]])
+                                      "--zenoh-user", "uav1", "--zenoh-password-file", users["uav1"]])
     s = settings_from_args(args)
-    assert (s.tls_cert, s.tls_key, s.tls_mtls, s.user) == (pki["cert"], pki["key"], True, "uav")
+    assert (s.tls_cert, s.tls_key, s.tls_mtls, s.user) == (pki["cert"], pki["key"], True, "uav1")
     r = build_parser().parse_args(["router", "--acl", str(ACL), "--auth-dictionary", users["dictionary"]])
     s = settings_from_args(r)
     assert (s.acl_file, s.auth_dictionary) == (str(ACL), users["dictionary"])
@@ -128,7 +172,9 @@ def test_zenoh_config_carries_the_security_settings(pki, users):
     assert (auth["user"], auth["dictionary_file"]) == ("world", users["dictionary"])
     acl = conf["access_control"]
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    assert {p["subjects"][0] for p in acl["policies"]} == {"authenticated", "world", "gcs"}
+    assert {p["subjects"][0] for p in acl["policies"]} == {"authenticated", *IDENTITIES} - {"observer"}
+    assert {(s.get("usernames") or ["everyone"])[0] for s in acl["subjects"]} == \
+        {"everyone", *IDENTITIES} - {"observer"}
     # Without security settings nothing changes.
     plain = json.loads(str(zenoh_config(BusSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))))
     assert plain["transport"]["auth"]["usrpwd"]["user"] is None
@@ -235,54 +281,243 @@ def test_wrong_credentials_are_refused(users):
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     with Router(ep, "--auth-dictionary", users["dictionary"]):
-        assert refused(ep, user="uav", password_file=users["wrong"]), "a wrong password was accepted"
-        assert refused(ep, user="nobody", password_file=users["uav"]), "an unknown user was accepted"
+        assert refused(ep, user="uav1", password_file=users["wrong"]), "a wrong password was accepted"
+        assert refused(ep, user="uav1", password_file=users["uav2"]), "another identity's password was accepted"
+        assert refused(ep, user="nobody", password_file=users["uav1"]), "an unknown user was accepted"
+        assert refused(ep, user="uav", password_file=users["uav1"]), "the old shared user was accepted"
         assert refused(ep), "a client without credentials was accepted"
-        client(ep, user="uav", password_file=users["uav"]).close()
+        client(ep, user="uav1", password_file=users["uav1"]).close()
 
 
-def test_only_the_world_user_may_publish_the_clock(users):
-    """With the ACL, a uav-user session's clock never reaches a subscriber; the world's does."""
-    import zenoh
+# --------------------------------------------------------------------------- the ACL rogue test
+#
+# A router with the shipped ACL (deploy/security/acl.json5, the default fleet) and make_pki.sh's users.
+# Every key shared/keys.py builds, for 10 UAVs (uav10 is not in the fleet) and every process name
+# and host key, is tried by every identity: its own keys must reach an observer subscribed to
+# mtst/**, nothing else it puts, deletes, declares as a liveliness token or answers as a queryable
+# may. A marker on its own key, sent after the forbidden ones over the same session and router,
+# shows that anything let through would have arrived first.
 
+RUN = "rogue"
+FLEET = range(1, 10)
+
+
+def key_universe(k) -> tuple[set[str], set[str]]:
+    """(keys to put, liveliness keys): every concrete key of shared/keys.py for UAVs 1-10 and every name."""
+    from shared import messages as m
+    from shared.keys import uav_node
+
+    uavs = range(1, 11)
+    nodes = [uav_node(i) for i in uavs] + ["gcs", "netem", "world", "launcher", "observer"]
+    participants = nodes + [f"tracker{i}" for i in uavs]
+    hosts = participants + [f"{kind}-{i}" for kind in ("agents", "trackers") for i in uavs]
+    hosts += ["agents-1_2", "agents-2_3", "agents-1_2_3_4_5_6_7_8_9", "trackers-1_2_3_4_5", "trackers-6_7_8_9",
+              "trackers-1_2_3_4_5_6_7_8_9", "trackers-1_2_3_4", "trackers-5_6_7_8_9"]
+    puts = {k.clock(m.Phase.UAV), k.clock(m.Phase.NETWORK), k.uav_states(), k.target_truth(1), k.target_truth(2),
+            k.world_alive(), k.run_end(), k.run_progress(), k.run_stop(), f"{k.prefix}/gcs/mission/1"}
+    puts |= {k.run_counts(h) for h in hosts} | {k.phase_done(p) for p in participants}
+    puts |= {k.phase_done_batch(h) for h in hosts} | {k.heartbeat(h) for h in hosts}
+    for i in uavs:
+        puts |= {k.uav_status(i), k.coop_event(i), k.tracker_report(i)}
+    for n in nodes:
+        puts |= {k.net_tx(n), k.net_rx(n)}
+    tokens = {k.world_alive()} | {k.participant_token(ph, p) for ph in m.Phase for p in participants}
+    return puts | tokens, tokens
+
+
+def own_keys(k, user: str, puts: set[str]) -> tuple[set[str], set[str]]:
+    """(keys ``user`` may put, keys it may hold a token on), as the services build them (issue 27's table)."""
+    from shared import messages as m
+    from shared.keys import uav_node
+
+    def under(*heads: str) -> set[str]:
+        return {key for key in puts if key.startswith(tuple(f"{k.prefix}/{h}" for h in heads))}
+
+    uav = m.Phase.UAV
+    if user == "world":
+        return (under("clock/", "world/", "net/rx/") | {k.run_end(), k.run_progress(), k.run_stop()},
+                {k.world_alive()})
+    if user == "launcher":
+        return {k.run_stop()}, set()
+    if user == "gcs":
+        return ({k.net_tx("gcs"), k.phase_done("gcs"), k.heartbeat("gcs"), k.run_counts("gcs"), k.run_stop()}
+                | under("gcs/mission/"), {k.participant_token(uav, "gcs")})
+    if user == "netem":
+        return (under("net/rx/") | {k.phase_done("netem"), k.heartbeat("netem"), k.run_counts("netem")},
+                {k.participant_token(m.Phase.NETWORK, "netem")})
+    if user.startswith("uav"):
+        i = int(user[3:])
+        node = uav_node(i)
+        return ({k.uav_status(i), k.coop_event(i), k.net_tx(node), k.phase_done(node), k.heartbeat(node),
+                 k.run_counts(f"agents-{i}")}, {k.participant_token(uav, node)})
+    if user.startswith("trackers-"):
+        ids = [int(x) for x in user.split("-", 1)[1].split("_")]
+        return ({k.tracker_report(i) for i in ids} | {k.phase_done(f"tracker{i}") for i in ids}
+                | {k.phase_done_batch(user), k.heartbeat(user), k.run_counts(user)},
+                {k.participant_token(uav, f"tracker{i}") for i in ids})
+    assert user == "observer", user
+    return set(), set()
+
+
+@pytest.fixture(scope="module")
+def acl_router(users):
+    """`mtst router` with the shipped ACL and the identities' dictionary, on 127.0.0.1."""
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     with Router(ep, "--auth-dictionary", users["dictionary"], "--acl", str(ACL)):
-        got: "queue.Queue[tuple[str, str]]" = queue.Queue()
-        with client(ep, user="observer", password_file=users["observer"]) as obs, \
-                client(ep, user="world", password_file=users["world"]) as world, \
-                client(ep, user="uav", password_file=users["uav"]) as uav:
-            obs.declare_subscriber("mtst/**", lambda s: got.put((str(s.key_expr), s.payload.to_string())))
+        yield ep
 
-            def until(key: str, payload: str, session: zenoh.Session) -> list[tuple[str, str]]:
-                """Put (key, payload) until it arrives; everything received on the way."""
-                seen: list[tuple[str, str]] = []
-                deadline = time.monotonic() + 10
-                while time.monotonic() < deadline:
-                    session.put(key, payload)
-                    try:
-                        while True:
-                            seen.append(got.get(timeout=0.1))
-                            if seen[-1] == (key, payload):
-                                return seen
-                    except queue.Empty:
-                        pass
-                pytest.fail(f"{payload} on {key} never arrived; got {seen}")
 
-            until("mtst/acl/uav/1/status", "warm-up", uav)  # the subscription is in place
-            # The uav user's clock and world state, then a marker on a key it may use: the marker
-            # comes through the same router after them, so anything let through would be here first.
-            uav.put("mtst/acl/clock/uav", "forged clock")
-            uav.put("mtst/acl/world/uav/1/state", "forged state")
-            uav.put("mtst/acl/gcs/mission/1", "forged mission")
-            seen = until("mtst/acl/uav/1/status", "marker", uav)
-            time.sleep(0.3)
-            while not got.empty():
-                seen.append(got.get())
-            assert not [s for s in seen if s[1].startswith("forged")], seen
-            # The world user may.
-            seen = until("mtst/acl/clock/uav", "world clock", world)
-            assert ("mtst/acl/clock/uav", "world clock") in seen
+class Watch:
+    """An observer session subscribed to mtst/** (samples) and its liveliness tokens; what it received."""
+
+    def __init__(self, ep: str, users: dict[str, str]):
+        import zenoh
+
+        self.got: "queue.Queue[tuple[str, str, str]]" = queue.Queue()
+        self.session = client(ep, user="observer", password_file=users["observer"])
+        def kind(s: zenoh.Sample) -> str:
+            return "put" if s.kind == zenoh.SampleKind.PUT else "delete"
+
+        self.session.declare_subscriber(
+            "mtst/**", lambda s: self.got.put((kind(s), str(s.key_expr),
+                                               s.payload.to_bytes().decode("utf-8", "replace"))))
+        self.session.liveliness().declare_subscriber(
+            "mtst/**", lambda s: self.got.put(("token" if s.kind == zenoh.SampleKind.PUT else "token-gone",
+                                               str(s.key_expr), "")))
+        self.seen: list[tuple[str, str, str]] = []
+
+    def wait_for(self, want: set[tuple[str, str, str]], resend, timeout: float = 10.0) -> None:
+        """Until every (kind, key, payload) of ``want`` arrived; ``resend(missing)`` every 0.2 s."""
+        deadline = time.monotonic() + timeout
+        next_send = 0.0
+        while not want <= set(self.seen):
+            now = time.monotonic()
+            if now > deadline:
+                pytest.fail(f"never arrived: {sorted(want - set(self.seen))[:10]}")
+            if now >= next_send:
+                resend(want - set(self.seen))
+                next_send = now + 0.2
+            try:
+                self.seen.append(self.got.get(timeout=0.05))
+            except queue.Empty:
+                pass
+
+    def drain(self, settle_s: float = 0.3) -> list[tuple[str, str, str]]:
+        time.sleep(settle_s)
+        while not self.got.empty():
+            self.seen.append(self.got.get())
+        return self.seen
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def _put_all(session, want) -> None:
+    for kind, key, payload in want:
+        if kind == "put":
+            session.put(key, payload)
+
+
+@pytest.mark.parametrize("user", IDENTITIES)
+def test_acl_each_identity_publishes_only_its_own_keys(acl_router, users, user):
+    """Positive: all of ``user``'s keys and tokens get through. Rogue: nothing on any other key does."""
+    from shared.keys import Keys
+
+    k = Keys(RUN)
+    everything, token_keys = key_universe(k)
+    own_put, own_token = own_keys(k, user, everything)
+    assert own_put <= everything and own_token <= token_keys
+    watch = Watch(acl_router, users)
+    try:
+        with client(acl_router, user=user, password_file=users[user]) as me:
+            # Its own keys, each with its own payload, and its own tokens, all arrive.
+            want = {("put", key, f"own {user}") for key in own_put}
+            held = [me.liveliness().declare_token(key) for key in sorted(own_token)]
+            want |= {("token", key, "") for key in own_token}
+            if want:
+                watch.wait_for(want, lambda missing: _put_all(me, missing))
+            # Everything else: put and delete on every other key, a token on every other key
+            # (liveliness or not), a queryable answering for the whole run.
+            forbidden = sorted(everything - own_put)
+            for key in forbidden:
+                me.put(key, f"forged by {user}")
+                me.delete(key)
+            held += [me.liveliness().declare_token(key) for key in sorted(everything - own_token)]
+            answers = me.declare_queryable(f"{k.prefix}/**", lambda q: q.reply(k.run_stop(), f"forged by {user}"))
+            # A marker after them on the same session: once it arrived, anything let through would have.
+            if own_put:
+                marker = min(own_put)
+                watch.wait_for({("put", marker, "marker")}, lambda _m: me.put(marker, "marker"))
+            else:  # the observer has no key of its own: a round trip through the router instead (on a key
+                # none of its own tokens match: zenoh-python blocks on more than 256 local replies)
+                list(me.liveliness().get(f"{k.prefix}/no-such-key/**", timeout=2))
+                time.sleep(0.2)
+            replies = [r.ok.payload.to_string() for r in watch.session.get(k.run_stop(), timeout=1) if r.ok]
+            seen = watch.drain()
+            answers.undeclare()
+            for t in held:
+                t.undeclare()
+    finally:
+        watch.close()
+    leaked = [s for s in seen if s[0] in ("put", "delete") and s[1] not in own_put]
+    assert not leaked, f"{user}: {len(leaked)} forbidden publications reached the subscriber: {leaked[:10]}"
+    assert not [s for s in seen if "forged" in s[2]], seen
+    tokens = {key for kind, key, _ in seen if kind == "token"}
+    assert tokens == own_token, f"{user}: tokens {sorted(tokens - own_token)[:10]} got through"
+    assert not replies, f"{user}'s queryable answered: {replies}"
+    # What got through is exactly its own keys (their puts and deletes), nothing more.
+    assert {key for kind, key, _ in seen if kind in ("put", "delete")} == own_put
+
+
+def test_acl_rogue_uav1_wildcards_and_stop(acl_router, users):
+    """A client logged in as uav1 forges what the external check got through (uav2's PhaseDone,
+    a run/stop 'completed', net/**) and tries wildcard keys; the observer sees only its marker.
+    The launcher's run/stop and the world's clock do get through."""
+    from shared import codec
+    from shared import messages as m
+    from shared.keys import Keys
+
+    k = Keys(RUN)
+    watch = Watch(acl_router, users)
+    try:
+        with client(acl_router, user="uav1", password_file=users["uav1"]) as rogue, \
+                client(acl_router, user="launcher", password_file=users["launcher"]) as launcher, \
+                client(acl_router, user="world", password_file=users["world"]) as world:
+            warm = ("put", k.uav_status(1), "warm-up")
+            watch.wait_for({warm}, lambda _m: rogue.put(k.uav_status(1), "warm-up"))
+            done2 = codec.encode(m.PhaseDone(participant="uav2", phase=m.Phase.UAV, tick=1, sim_time_ns=0))
+            stop = codec.encode(m.StopRequest(reason=m.EndReason.COMPLETED, detail="forged"))
+            for _ in range(50):
+                rogue.put(k.phase_done("uav2"), done2)
+                rogue.put(k.phase_done_batch("agents-1_2"), done2)
+                rogue.put(k.run_stop(), stop)
+            for key in (k.uav_status("*"), k.phase_done("*"), k.net_rx("*"), k.net_tx("*"), k.run_counts("*"),
+                        k.heartbeat("*"), "mtst/*/run/stop", "mtst/*/barrier/done/uav2", f"{k.prefix}/**",
+                        "mtst/**", f"{k.prefix}/uav/*/status", f"{k.prefix}/net/**"):
+                rogue.put(key, "forged wildcard")
+            tokens = [rogue.liveliness().declare_token(key) for key in (
+                k.participant_token(m.Phase.UAV, "uav2"), k.participant_token(m.Phase.UAV, "uav10"),
+                f"{k.prefix}/barrier/participant/**", k.world_alive())]
+            watch.wait_for({("put", k.uav_status(1), "marker")}, lambda _m: rogue.put(k.uav_status(1), "marker"))
+            seen = watch.drain()
+            assert [s for s in seen if s[0] != "put" or s[1] != k.uav_status(1)] == [], seen
+            # The launcher may stop the run, the world publish its clock.
+            stop_ok = codec.encode(m.StopRequest(reason=m.EndReason.INTERRUPTED, detail="launcher"))
+            got_stop: "queue.Queue[bytes]" = queue.Queue()
+            sub = watch.session.declare_subscriber(k.run_stop(), lambda s: got_stop.put(s.payload.to_bytes()))
+            deadline = time.monotonic() + 10
+            while got_stop.empty() and time.monotonic() < deadline:
+                launcher.put(k.run_stop(), stop_ok)
+                time.sleep(0.1)
+            assert codec.decode(m.StopRequest, got_stop.get(timeout=1)).detail == "launcher"
+            sub.undeclare()
+            watch.wait_for({("put", k.clock(m.Phase.UAV), "world clock")},
+                           lambda _m: world.put(k.clock(m.Phase.UAV), "world clock"))
+            for t in tokens:
+                t.undeclare()
+    finally:
+        watch.close()
 
 
 # --------------------------------------------------------------------------- hosts as network namespaces
@@ -464,7 +699,7 @@ def test_two_hosts_launcher_router(net, scenario, single_host, tmp_path):
 
 @pytest.mark.slow
 def test_secure_hosts_match_one_host(net, scenario, single_host, pki, users, tmp_path):
-    """TLS, user/password and the ACL; every service a Zenoh client of the router on A.
+    """TLS, user/password and the per-identity ACL; every service a Zenoh client of the router on A.
 
     The services are started directly (`mtst world`, `mtst agent`): `mtst run`'s
     own supervising session does not take the security settings yet.
@@ -477,9 +712,11 @@ def test_secure_hosts_match_one_host(net, scenario, single_host, pki, users, tmp
     _wait_tcp(net, "a", a, 7447, router, tmp_path / "router.log")
     bus = dict(MTST_ZENOH_CONNECT=ep, MTST_ZENOH_MODE="client", MTST_ZENOH_TLS_ROOT_CA=pki["ca"],
                MTST_RUN_ID="secure")
-    uav_env = clean_env(**bus, MTST_ZENOH_USER="uav", MTST_ZENOH_PASSWORD_FILE=users["uav"])
+    # Each agent logs in as its own identity uav<i>, which may publish only that UAV's keys.
     agents = [net.spawn("b" if i <= 2 else "c", ["agent", str(scenario), "--uav-id", str(i)],
-                          tmp_path / f"uav{i}.log", env=uav_env) for i in range(1, 5)]
+                          tmp_path / f"uav{i}.log",
+                          env=clean_env(**bus, MTST_ZENOH_USER=f"uav{i}", MTST_ZENOH_PASSWORD_FILE=users[f"uav{i}"]))
+              for i in range(1, 5)]
     w = net.spawn("a", ["world", str(scenario), "--out", str(tmp_path / "a")], tmp_path / "world.log",
                     env=clean_env(**bus, MTST_ZENOH_USER="world", MTST_ZENOH_PASSWORD_FILE=users["world"]))
     assert _wait(w, 120, tmp_path / "world.log") == 0, (tmp_path / "world.log").read_text()[-3000:]
