@@ -447,6 +447,10 @@ class Launcher:
             print(f"run {met.get('end_reason')}: {met.get('end_detail', '')}\n"
                   f"  sim {met.get('sim_time_s', 0):.2f} s in {met.get('wall_time_s', 0):.2f} s "
                   f"(RTF {met.get('rtf', 0):.2f}); results in {self.out}", flush=True)
+            report, rrd = self.out / "report.html", self.out / "run.rrd"
+            if report.exists():
+                print(f"  open {report} in a browser" + (f"; the recording: rerun {rrd}" if rrd.exists() else ""),
+                      flush=True)
         if self.interrupted:
             print(f"mtst: interrupted; the results so far are in {self.out}", file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
