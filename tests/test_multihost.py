@@ -701,8 +701,8 @@ def test_two_hosts_launcher_router(net, scenario, single_host, tmp_path):
 def test_secure_hosts_match_one_host(net, scenario, single_host, pki, users, tmp_path):
     """TLS, user/password and the per-identity ACL; every service a Zenoh client of the router on A.
 
-    The services are started directly (`mtst world`, `mtst agent`): `mtst run`'s
-    own supervising session does not take the security settings yet.
+    The services are started directly (`mtst world`, `mtst agent`), each as its own
+    identity: `mtst run` would pass its one user on to every service it starts.
     """
     a = net.addr["a"]
     ep = f"tls/{a}:7447"
