@@ -5,15 +5,15 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgpack
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from shared import codec, messages as m
-from shared.scenario import ScenarioError, load_scenario, parse_scenario
-from services.world.barrier import EARLY_TICKS, Barrier
+if TYPE_CHECKING:  # annotations only; imported where used, not at collection
+    from shared import messages as m
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
@@ -50,6 +50,8 @@ BAD_FILES = {
 
 @pytest.mark.parametrize("case", sorted(BAD_FILES))
 def test_a_bad_scenario_file_gets_a_clear_error_naming_the_cause(tmp_path, case):
+    from shared.scenario import ScenarioError, load_scenario
+
     content, expect = BAD_FILES[case]
     t0 = time.monotonic()
     with pytest.raises(ScenarioError) as e:
@@ -81,6 +83,7 @@ JUNK = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2**70), max_v
 @given(st.lists(st.tuples(st.sampled_from(PATHS), JUNK), min_size=1, max_size=4))
 def test_any_mutation_of_a_scenario_validates_or_gets_a_scenario_error(edits):
     import copy
+    from shared.scenario import ScenarioError, parse_scenario
 
     data = copy.deepcopy(PAPER)
     for path, value in edits:
@@ -114,6 +117,8 @@ def _state(**over) -> m.UavState:
     ("battery_current_a", float("nan")), ("tick", 2**63 - 1), ("uav_id", 99999),
 ])
 def test_physically_impossible_states_are_malformed(field, value):
+    from shared import codec, messages as m
+
     fields = list(_state(**{field: value}).values())
     with pytest.raises(codec.DecodeError):
         codec.from_fields(m.UavState, fields)
@@ -121,6 +126,8 @@ def test_physically_impossible_states_are_malformed(field, value):
 
 
 def test_oversized_strings_and_payloads_are_malformed():
+    from shared import codec, messages as m
+
     status = [1, 0, "X" * 1_000_000, True, "sweep", ""]
     with pytest.raises(codec.DecodeError):
         codec.decode(m.AgentStatus, msgpack.packb([m.AgentStatus.SCHEMA_ID, *status]))
@@ -129,8 +136,9 @@ def test_oversized_strings_and_payloads_are_malformed():
         codec.decode(m.NetPacket, msgpack.packb([m.NetPacket.SCHEMA_ID, *pkt]))
 
 
-MODELS = [m.Tick, m.UavStates, m.PhaseDone, m.PhaseDoneBatch, m.NetPacket, m.NetBundle, m.TargetTruth,
-          m.AgentStatus, m.RunEnd, m.Progress, m.StopRequest, m.TrackerReport, m.CoopEvent, m.Heartbeat]
+# shared.messages' models, by name (imported in the test, not at collection)
+MODELS = ("Tick", "UavStates", "PhaseDone", "PhaseDoneBatch", "NetPacket", "NetBundle", "TargetTruth",
+          "AgentStatus", "RunEnd", "Progress", "StopRequest", "TrackerReport", "CoopEvent", "Heartbeat")
 LEAF = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2**63), max_value=2**64 - 1),
                  st.floats(), st.text(max_size=20), st.binary(max_size=20))
 VALUE = st.recursive(LEAF, lambda inner: st.lists(inner, max_size=6), max_leaves=30)
@@ -139,6 +147,9 @@ VALUE = st.recursive(LEAF, lambda inner: st.lists(inner, max_size=6), max_leaves
 @settings(max_examples=2000, deadline=None)
 @given(st.sampled_from(MODELS), st.lists(VALUE, max_size=16), st.booleans())
 def test_any_payload_decodes_or_raises_decode_error(model, fields, right_id):
+    from shared import codec, messages as m
+
+    model = getattr(m, model)
     data = msgpack.packb([model.SCHEMA_ID if right_id else 999, *fields], use_bin_type=True)
     try:
         msg = codec.decode(model, data)
@@ -150,6 +161,8 @@ def test_any_payload_decodes_or_raises_decode_error(model, fields, right_id):
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_are_a_decode_error(data):
+    from shared import codec, messages as m
+
     try:
         codec.decode(m.UavStates, data)
     except codec.DecodeError:
@@ -158,6 +171,9 @@ def test_random_bytes_are_a_decode_error(data):
 
 # --------------------------------------------------------------------------- the barrier
 def test_reports_far_ahead_of_the_clock_are_dropped_and_counted():
+    from shared import messages as m
+    from services.world.barrier import EARLY_TICKS, Barrier
+
     b = Barrier()
     b.register(m.Phase.UAV, "gcs")
     b.start_tick(10)

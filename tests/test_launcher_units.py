@@ -9,14 +9,12 @@ import time
 
 import pytest
 
-from shared.heartbeat import ProgressHeartbeat
-from services.launcher.launcher import default_layout, default_out_dir
-from services.launcher.progress import FleetView, ProgressDisplay, bar_line, fleet_line, human_s
-
 
 # --------------------------------------------------------------------------- heartbeat
 def _in_thread(body):
     """Run ``body(hb)`` on a thread of its own; the heartbeat vouches for that thread."""
+    from shared.heartbeat import ProgressHeartbeat
+
     box: dict = {}
     ready, done = threading.Event(), threading.Event()
 
@@ -84,6 +82,8 @@ def test_heartbeat_sees_cpu_progress_and_idle_waits_but_not_a_blocked_thread():
 
 
 def test_heartbeat_thread_sends_only_while_there_is_a_sign_of_life():
+    from shared.heartbeat import ProgressHeartbeat
+
     sent: list[bool] = []
     hb = ProgressHeartbeat(sent.append, period_s=0.05)  # this thread: blocked in sleep, then advancing
     with hb:
@@ -103,11 +103,14 @@ def test_heartbeat_thread_sends_only_while_there_is_a_sign_of_life():
     (3, 2, 1, (3, 2)),
 ])
 def test_default_layout_is_one_process_of_each_kind_per_core(n, tracked, cores, want):
+    from services.launcher.launcher import default_layout
+
     assert default_layout(n, tracked, cores) == want
 
 
 def test_each_run_gets_a_new_folder(tmp_path):
     from shared.scenario import load_scenario
+    from services.launcher.launcher import default_out_dir
 
     sc = load_scenario("scenarios/hover.yaml")
     a = default_out_dir(sc, tmp_path)
@@ -119,6 +122,8 @@ def test_each_run_gets_a_new_folder(tmp_path):
 
 # --------------------------------------------------------------------------- progress lines
 def test_progress_lines_say_where_the_run_is():
+    from services.launcher.progress import FleetView, bar_line, fleet_line, human_s
+
     v = FleetView(name="paper", bound_s=3000.0, sim_s=750.0, rtf=0.5, phase="running", n_uavs=3,
                   uavs={1: ("AUTO", "sweep"), 2: ("AUTO", "sweep"), 3: ("GUIDED", "track")},
                   waiting_on=("tracker1",), waiting_s=12.0)
@@ -131,6 +136,8 @@ def test_progress_lines_say_where_the_run_is():
 
 
 def test_progress_display_plain_lines_off_a_terminal_and_in_place_on_one():
+    from services.launcher.progress import FleetView, ProgressDisplay
+
     v = FleetView(name="hover", bound_s=100.0, n_uavs=1)
     plain = io.StringIO()
     d = ProgressDisplay(plain, tty=False, plain_every_s=3600)
