@@ -141,7 +141,7 @@ def min_dist(points: np.ndarray, target) -> float:
 # ----- commands and arming checks -----
 
 def test_mode_and_arming_checks():
-    from services.uav_agent.autopilot import ACCEPTED, DENIED, FAILED, Mode, UNSUPPORTED
+    from services.uav_agent.autopilot import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Mode
 
     f = Flight()
     ap = f.ap

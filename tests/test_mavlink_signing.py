@@ -261,7 +261,7 @@ def test_load_signing_key_and_the_agent_flag(tmp_path):
     from services.cli import build_parser
     from services.uav_agent.agent import autopilot_config
     from services.uav_agent.autopilot import Autopilot
-    from services.uav_agent.mavlink_endpoint import load_signing_key, MavlinkEndpoint
+    from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
 
     hexfile = tmp_path / "key.hex"
     hexfile.write_text(KEY.hex().upper() + "\n")

@@ -92,7 +92,7 @@ def test_load_qgc_wpl_errors_name_the_file_and_line(tmp_path, text, match):
 def test_square_plan_flies_the_square_and_lands():
     from services.uav_agent.mission_layer import SquarePlan
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import run_sitl, Sitl
+    from services.uav_agent.sitl import Sitl, run_sitl
 
     sc = scenario()
     track = []
@@ -147,7 +147,7 @@ def test_square_plan_retries_arming_after_a_prearm_refusal():
 
 def test_the_exchange_is_deterministic():
     """Two runs of the same scenario give bit-identical trajectories and phase timelines."""
-    from services.uav_agent.sitl import run_sitl, Sitl
+    from services.uav_agent.sitl import Sitl, run_sitl
 
     def run():
         rows = []

@@ -61,7 +61,7 @@ def test_pdr_beyond_range(distance_m):
 
 
 def test_cliff_at_250m_for_11b_11mbps():
-    from services.netem import dsss, LogDistance
+    from services.netem import LogDistance, dsss
 
     prop = LogDistance()
     budget = 16.0206 - dsss(11.0).min_rx_dbm
@@ -229,7 +229,7 @@ def test_separate_channels_do_not_contend():
 
 
 def test_ht_mcs_modes():
-    from services.netem import DcfLinkModel, dsss, ht_mcs, LogDistance
+    from services.netem import DcfLinkModel, LogDistance, dsss, ht_mcs
 
     m1, m7 = ht_mcs(1), ht_mcs(7)
     assert m7.data_ns(512) < m1.data_ns(512) < dsss(11.0).data_ns(512)

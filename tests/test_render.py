@@ -300,7 +300,7 @@ def test_same_scenario_same_image():
     ({"heading_noise": 1.0}, "targets.0.heading_noise: unknown key"),
 ])
 def test_target_fields_validate(target, needle):
-    from shared.scenario import parse_scenario, ScenarioError
+    from shared.scenario import ScenarioError, parse_scenario
 
     with pytest.raises(ScenarioError, match="targets.0") as exc:
         parse_scenario({"targets": [target]})
@@ -316,7 +316,7 @@ def test_target_fields_validate(target, needle):
     ({"area_m": [[0, 0], [0, 10]]}, "area_m"),
 ])
 def test_scene_fields_validate(scene, needle):
-    from shared.scenario import parse_scenario, ScenarioError
+    from shared.scenario import ScenarioError, parse_scenario
 
     with pytest.raises(ScenarioError, match="scene") as exc:
         parse_scenario({"scene": scene})

@@ -140,7 +140,7 @@ def test_scenarios_in_repo_are_valid():
     ([1, 2], "top level must be a mapping"),
 ])
 def test_broken_scenarios_name_the_field(data, needle):
-    from shared.scenario import parse_scenario, ScenarioError
+    from shared.scenario import ScenarioError, parse_scenario
 
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace("(", r"\(")):
         parse_scenario(data, "test.yaml")
@@ -153,7 +153,7 @@ def test_schema_command_prints_json_schema():
 
 
 def test_yaml_errors_name_the_file(tmp_path):
-    from shared.scenario import load_scenario, ScenarioError
+    from shared.scenario import ScenarioError, load_scenario
 
     p = tmp_path / "broken.yaml"
     p.write_text("uavs: [unclosed\n")

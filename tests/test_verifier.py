@@ -31,7 +31,7 @@ N_TARGET, N_FREE = 30, 40
 
 
 def test_patch_resamples_the_widened_box_and_repeats_the_edge():
-    from services.tracker.verifier import features, patch, PATCH
+    from services.tracker.verifier import PATCH, features, patch
 
     img = np.zeros((480, 640, 3), np.uint8)
     img[100:124, 200:212] = (0, 0, 255)  # a red 12 x 24 box
@@ -47,7 +47,7 @@ def test_patch_resamples_the_widened_box_and_repeats_the_edge():
 
 
 def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
-    from services.tracker.verifier import BoxVerifier, PATCH
+    from services.tracker.verifier import PATCH, BoxVerifier
 
     v = BoxVerifier(MODEL)
     assert v.weights.shape == (948,) and 0.0 < v.threshold < 1.0
@@ -86,7 +86,7 @@ def test_shipped_verifier_loads_and_bad_model_files_are_named(tmp_path):
 
 
 def test_scenario_verifier_wraps_the_oblique_detector():
-    from shared.scenario import parse_scenario, ScenarioError
+    from shared.scenario import ScenarioError, parse_scenario
     from services.tracker.detector import CascadeDetector, ViewSwitchingDetector
     from services.tracker.service import make_detector
     from services.tracker.verifier import BoxVerifier, VerifiedDetector
