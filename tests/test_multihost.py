@@ -654,6 +654,7 @@ def single_host(hosts, scenario, tmp_path_factory) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.long  # make test spreads a run over hosts in test_two_hosts_launcher_router
 def test_three_hosts_match_one_host(net, scenario, single_host, tmp_path):
     """Host A: `mtst router` and `mtst run --only world`; B: agents 1-2; C: agents 3-4."""
     a = net.addr["a"]
@@ -698,6 +699,7 @@ def test_two_hosts_launcher_router(net, scenario, single_host, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.long  # make test checks TLS, the passwords and the ACL against a real router above
 def test_secure_hosts_match_one_host(net, scenario, single_host, pki, users, tmp_path):
     """TLS, user/password and the per-identity ACL; every service a Zenoh client of the router on A.
 
