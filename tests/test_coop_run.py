@@ -1,4 +1,9 @@
-"""Whole cooperative runs: the handover protocol over the network emulator with real trackers."""
+"""Whole cooperative runs: the handover protocol over the network emulator with real trackers.
+
+The assist run's first minute is ``make test``'s whole run through every service at once (launcher,
+world, agents, GCS, netem, trackers, cooperation); the others are minutes of rendering each on 2
+cores (marker ``long``, ``make test-long``).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import pytest
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.long
 def test_low_battery_handover_during_a_chase(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_handover.yaml: UAV 1 (36 % charge) finds and tracks the target, asks for a
     handover when its energy runs short, UAV 2 takes the track over, UAV 1 lands at home with
@@ -41,6 +47,7 @@ def test_low_battery_handover_during_a_chase(tmp_path, make_scenario, run_to_end
     assert (out / "timeline.png").stat().st_size > 1000
 
 
+@pytest.mark.long
 def test_a_handover_nobody_takes_is_answered_by_a_recovery_uav(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_recovery.yaml: when UAV 1's energy runs short, UAV 2 has flown its sweep and
     landed; it does not offer by itself, the request expires, the GCS activates it as a recovery
@@ -107,11 +114,15 @@ def test_assist_when_the_target_hides_longer_than_p(tmp_path, make_scenario, run
     """scenarios/coop_assist.yaml: the target walks through a building (x 45..55, y 25..35) and is
     hidden for about 7 s, longer than tracking.lost_after_s (4 s). The UAV tracking it asks for
     help over the emulated radio; its neighbour offers, is assigned, and the target is re-acquired
-    (on the true target, not on clutter)."""
+    (on the true target, not on clutter).
+
+    The first minute of the scenario is enough: UAV 2 finds the walker at 17 s, loses it in the
+    building and asks at 21 s; UAV 1 offers, is assigned and re-acquires it at 30 s; the track is
+    checked for 10 s after that. (The scenario's 200 s only go round the lap twice more.)"""
     import numpy as np
 
     out = tmp_path / "out"
-    met = run_to_end(make_scenario("a", base="coop_assist"), out, timeout=1500)
+    met = run_to_end(make_scenario("a", base="coop_assist", timing__duration_s=60.0), out, timeout=1500)
     assert met["end_reason"] in ("completed", "time_limit"), met["_output"]
     traj = np.load(out / "trajectory.npz")
     t, target = traj["t_ns"] / 1e9, traj["target_pos"][:, 0, :2]
@@ -154,6 +165,7 @@ def _request_hearing_by_distance(out):
     return rows
 
 
+@pytest.mark.long
 def test_a_target_faster_than_the_fleet_is_handed_along(tmp_path, make_scenario, run_to_end):
     """scenarios/coop_fast.yaml: a 5 m/s runner, three 4 m/s UAVs along a 300 m strip. The tracking
     UAV falls behind and asks for a hand-along; a UAV ahead on the path takes the target over; the
