@@ -64,6 +64,10 @@ class ProgressHeartbeat:
         self._thread: threading.Thread | None = None
         self._send_failed = False
         self.sent = 0
+        # The longest the process was frozen (no thread ran: SIGSTOP, a suspended VM) beyond the
+        # heartbeat period [s of wall time], and when it woke from it (time.monotonic()).
+        self.frozen_s = 0.0
+        self.frozen_until = 0.0
 
     def advance(self) -> None:
         """The main loop made progress (call it inside long computations too)."""
@@ -104,9 +108,20 @@ class ProgressHeartbeat:
             return True, count, cpu
         return (False if self._waiting else None), count, cpu
 
+    def frozen_recently(self, within_s: float = 60.0, min_s: float = 5.0) -> float:
+        """How long the process was frozen, if for at least ``min_s`` and no more than ``within_s`` ago; else 0."""
+        if self.frozen_s >= min_s and time.monotonic() - self.frozen_until <= within_s:
+            return self.frozen_s
+        return 0.0
+
     def _run(self) -> None:
         _, count, cpu = self.beat_due(-1, 0.0)
+        t_prev = time.monotonic()
         while not self._stop.wait(self.period_s):
+            t = time.monotonic()
+            gap, t_prev = t - t_prev - self.period_s, t
+            if gap > 2 * self.period_s:  # no thread of the process ran for that long
+                self.frozen_s, self.frozen_until = gap, t
             busy, count, cpu = self.beat_due(count, cpu)
             if busy is None:
                 continue
@@ -119,25 +134,25 @@ class ProgressHeartbeat:
                     log.warning("heartbeat not sent (further failures are silent): %s", exc)
 
 
-def world_gone_cause(session, keys, timeout_s: float = 8.0) -> str:
+def world_gone_cause(session, keys, hb: ProgressHeartbeat | None = None, timeout_s: float = 2.0) -> str:
     """Why this process saw the world's liveliness token go: the world ended, or this process was cut off.
 
-    Asks the bus for the world's token: still there means the world runs on without this process
-    (it was stopped, or its link was down, for longer than the Zenoh session lease, and the barrier
-    dropped it), not that the world went away.
+    A process frozen for seconds just before (``hb`` saw no thread run: SIGSTOP, a suspended
+    machine) was cut off: its Zenoh session lapsed and the barrier dropped it. Otherwise the bus is
+    asked for the world's token: still there means this process's link was down, not that the world
+    went away.
     """
-    end = time.monotonic() + timeout_s
-    alive = False
-    while not alive and time.monotonic() < end:  # (a session back from a lapse reconnects first)
-        try:
-            alive = any(True for _ in session.liveliness().get(keys.world_alive(), timeout=1.0))
-        except Exception:  # noqa: BLE001 - a closing session: the plain reading
-            break
-        if not alive:
-            time.sleep(0.5)
+    frozen = hb.frozen_recently() if hb is not None else 0.0
+    if frozen:
+        return (f"this process was frozen for {frozen:.0f} s (stopped, or its machine suspended), so its Zenoh "
+                "session lapsed: it was cut off from the run and the world went on without it")
+    try:
+        alive = any(True for _ in session.liveliness().get(keys.world_alive(), timeout=timeout_s))
+    except Exception:  # noqa: BLE001 - a closing session: the plain reading
+        alive = False
     if alive:
-        return ("this process was cut off from the run (stopped, or its link down, for longer than the Zenoh "
-                "session lease) and the world went on without it")
+        return ("this process was cut off from the run (its link was down for longer than the Zenoh session "
+                "lease) and the world went on without it")
     return "the world server went away"
 
 

@@ -600,7 +600,7 @@ class GcsService:
                         if self.bad[ev[1]] == 1:
                             log.error("malformed message on %s (further ones are only counted): %s", ev[1], ev[2])
                     elif tag == "world_gone":
-                        log.error("%s; exiting", world_gone_cause(session, k))
+                        log.error("%s; exiting", world_gone_cause(session, k, hb))
                         code = 1
                         break
                     elif tag in ("end", "stop"):

@@ -390,7 +390,7 @@ class TrackerService:
                                 log.error("malformed message on %s (further ones are only counted): %s",
                                           ev[1], ev[2])
                         elif tag == "world_gone":
-                            log.error("%s; exiting", world_gone_cause(session, k))
+                            log.error("%s; exiting", world_gone_cause(session, k, self.hb))
                             code = 1
                             break
                         elif tag in ("end", "stop"):

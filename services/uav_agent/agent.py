@@ -533,7 +533,7 @@ class AgentHost:
                          cpu * 1e6 / max(1, self.ticks), self.malformed or "none")
                 return 0
             elif tag == "world_gone":
-                log.error("UAV %s: %s; exiting", names, world_gone_cause(self.session, self.keys))
+                log.error("UAV %s: %s; exiting", names, world_gone_cause(self.session, self.keys, self.hb))
                 return 1
             elif tag == "stop":
                 return 0
