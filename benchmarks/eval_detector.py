@@ -48,6 +48,7 @@ from services.tracker.service import make_detector  # noqa: E402
 from services.tracker.training.detection_eval import Tally, load_frames, score_frame, table  # noqa: E402
 
 HELDOUT_CMD = ("--split", "heldout", "--seed", "90", "--frames", "1200")
+SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)  # other thresholds of the learned detector, reported beside
 
 
 def context(rec: dict) -> FrameContext:
@@ -91,6 +92,8 @@ def main(argv=None) -> int:
     if not a.no_cascade:
         dets["cascade"] = make_detector(sc)
     tallies = {k: Tally() for k in dets}
+    sweep_det = LearnedDetector(cam0, threshold=min(SWEEP), model_path=a.model, max_detections=50)
+    sweep = {t: Tally() for t in SWEEP}
     t0 = time.time()
     cpu_set = []
     for i, r in enumerate(records):
@@ -99,6 +102,9 @@ def main(argv=None) -> int:
         for name, det in dets.items():
             boxes = [d.box_px for d in det.detect(img, ctx)]
             tallies[name].add(r, *score_frame(r, boxes, 1 if name == "learned_vehicle" else 0))
+        scored = [(d.box_px, d.score) for d in sweep_det.detect(img)]
+        for t, tally in sweep.items():
+            tally.add(r, *score_frame(r, [b for b, sc_ in scored if sc_ >= t], 0))
         if i % max(1, len(records) // a.cpu_frames) == 0 and len(cpu_set) < a.cpu_frames:
             cpu_set.append((img, ctx))
         if (i + 1) % 200 == 0:
@@ -120,6 +126,16 @@ def main(argv=None) -> int:
         print()
         print(table(s, f"{title}: recall (n) by true box height [px]; false detections per frame{cpu}; "
                        f"target-free frames {s['fp_per_frame']['target_free_frames']}"))
+    print()
+    print("learned (pedestrian) at other thresholds: threshold, false detections per frame, recall 10-16 px, "
+          "recall >= 16 px (nadir, oblique)")
+    out["learned_sweep"] = {}
+    for t, tally in sweep.items():
+        sm = tally.summary()
+        out["learned_sweep"][str(t)] = sm
+        r16 = [sm["recall"][v][">=16"]["recall"] for v in ("nadir", "oblique")]
+        print(f"  {t:.2f}  {sm['fp_per_frame']['all']:8.3f}  {sm['recall']['all']['10-16']['recall']}  "
+              f"{sm['recall']['all']['>=16']['recall']} ({r16[0]}, {r16[1]})")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(out, indent=2, default=list) + "\n")

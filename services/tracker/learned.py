@@ -12,8 +12,8 @@ image frame (:mod:`services.tracker.detector`), its score the heatmap value
 Contracts:
 
 * a whole-frame scan needs no camera pose: ``ctx`` may be None;
-* with a :class:`SearchWindow` only the window (plus 32 px of context, cut to
-  whole 32 px blocks) is run through the network, and only detections centred
+* with a :class:`SearchWindow` only the window (plus 64 px of context, on the
+  whole frame's grid of 32 px blocks) is run through the network, and only detections centred
   in the window whose size is within ``window_size_ratio`` of the expected
   box's are kept;
 * :meth:`LearnedDetector.scan` returns the raw detections (every peak at or
@@ -42,7 +42,7 @@ DEFAULT_MODEL = ROOT / "services" / "tracker" / "data" / "learned_detector.onnx"
 CLASSES = ("pedestrian", "vehicle")
 STRIDE = 8  # px per heatmap cell
 BLOCK = 32  # the network's input sides must be multiples of this [px]
-WINDOW_CONTEXT_PX = 32  # context around a search window given to the network [px]
+WINDOW_CONTEXT_PX = 64  # context around a search window given to the network [px]
 
 
 @dataclass(frozen=True)
@@ -157,12 +157,11 @@ class LearnedDetector(Detector):
             x0, y0, x1, y1 = 0, 0, W, H
         else:
             rx, ry, rw, rh = window.roi_px
-            x0, y0 = max(0, rx - WINDOW_CONTEXT_PX), max(0, ry - WINDOW_CONTEXT_PX)
-            x1, y1 = min(W, rx + rw + WINDOW_CONTEXT_PX), min(H, ry + rh + WINDOW_CONTEXT_PX)
-            # whole blocks, grown towards the image's inside where the edge stops them
-            bw, bh = -(-(x1 - x0) // BLOCK) * BLOCK, -(-(y1 - y0) // BLOCK) * BLOCK
-            x0, y0 = max(0, min(x0, W - bw)), max(0, min(y0, H - bh))
-            x1, y1 = x0 + bw, y0 + bh
+            # on the whole frame's grid of 32 px blocks (so its cells are the whole-frame scan's)
+            x0 = max(0, rx - WINDOW_CONTEXT_PX) // BLOCK * BLOCK
+            y0 = max(0, ry - WINDOW_CONTEXT_PX) // BLOCK * BLOCK
+            x1 = min(-(-min(W, rx + rw + WINDOW_CONTEXT_PX) // BLOCK) * BLOCK, W)
+            y1 = min(-(-min(H, ry + rh + WINDOW_CONTEXT_PX) // BLOCK) * BLOCK, H)
         part = img[y0:y1, x0:x1]
         ph, pw = -(-part.shape[0] // BLOCK) * BLOCK, -(-part.shape[1] // BLOCK) * BLOCK
         if (ph, pw) != part.shape[:2]:

@@ -15,11 +15,12 @@ backbone (a 4 x 4 stride-4 stem at full resolution, so a 10 px figure still
 spans a few input cells; depthwise-separable blocks down to stride 32 and back
 up to stride 8 by nearest upsampling and addition).
 
-Training: random 256 x 192 windows of the 320 x 240 crops, mirrored at
-random, with brightness, contrast, white-balance, saturation, blur and noise
+Training: 192 x 160 windows of the 320 x 240 crops (seven in ten holding a
+target where the crop has one), mirrored at random, with brightness, contrast, white-balance, saturation, blur and noise
 jitter; focal loss on the heatmaps (CenterNet's, Gaussian splats sized by the
 box), L1 on offset and log size at the centre cells; ignore boxes (module
-notes of :mod:`render_dataset`) are left out of the heatmap loss. AdamW with a
+notes of :mod:`render_dataset`) and targets under 8 px both ways (specks no
+detector can tell from the ground) are left out of the heatmap loss. AdamW with a
 cosine schedule over ``--steps`` batches; one seed (``--seed``) fixes the initialisation, the order and
 the augmentation.
 
@@ -27,7 +28,7 @@ Usage::
 
     MUJOCO_GL=egl python services/tracker/training/train_learned.py \\
         --train build/learned/train1 build/learned/train2 \\
-        --steps 1800 --out services/tracker/data/learned_detector.onnx
+        --steps 3000 --out services/tracker/data/learned_detector.onnx
 """
 
 from __future__ import annotations
@@ -54,8 +55,10 @@ except ImportError as exc:  # pragma: no cover - the message is the point
 
 STRIDE = 8
 N_CLASSES = 2
-WIN_W, WIN_H = 256, 192  # training windows [px]
+WIN_W, WIN_H = 192, 160  # training windows [px]
 CROP_W, CROP_H = 320, 240  # stored crops [px] (render_dataset.py)
+MIN_TRAIN_PX = 8  # targets whose box is smaller than this both ways are ignore boxes in training [px]
+TARGET_WINDOW_SHARE = 0.7  # windows placed to hold a target, where the crop has one
 
 
 def _cbr(i: int, o: int, k: int = 3, s: int = 1, groups: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -195,11 +198,24 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0, 255)
 
 
+def _window_origin(objs, rng: np.random.Generator) -> tuple[int, int]:
+    """A training window's corner in its crop: holding a random scorable target (when there is one)
+    in ``TARGET_WINDOW_SHARE`` of the windows, anywhere otherwise."""
+    pos = [o for o in objs if not o["ignore"] and max(o["box"][2], o["box"][3]) >= MIN_TRAIN_PX]
+    if pos and rng.random() < TARGET_WINDOW_SHARE:
+        x, y, w, h = pos[int(rng.integers(len(pos)))]["box"]
+        lo_x, hi_x = max(0, math.ceil(x + w - WIN_W)), min(CROP_W - WIN_W, int(x))
+        lo_y, hi_y = max(0, math.ceil(y + h - WIN_H)), min(CROP_H - WIN_H, int(y))
+        if lo_x <= hi_x and lo_y <= hi_y:
+            return int(rng.integers(lo_x, hi_x + 1)), int(rng.integers(lo_y, hi_y + 1))
+    return int(rng.integers(0, CROP_W - WIN_W + 1)), int(rng.integers(0, CROP_H - WIN_H + 1))
+
+
 def batch(data: Crops, idx, rng: np.random.Generator):
     ims, hms, ws, regs, masks = [], [], [], [], []
     for k in idx:
         img, objs = data.get(int(k))
-        x0, y0 = int(rng.integers(0, CROP_W - WIN_W + 1)), int(rng.integers(0, CROP_H - WIN_H + 1))
+        x0, y0 = _window_origin(objs, rng)
         win = img[y0:y0 + WIN_H, x0:x0 + WIN_W]
         out = []
         for o in objs:
@@ -210,7 +226,7 @@ def batch(data: Crops, idx, rng: np.random.Generator):
                 continue
             share = (a1 - a0) * (b1 - b0) / max(w * h, 1e-9)
             out.append({"class": o["class"], "box": (a0 - x0, b0 - y0, a1 - a0, b1 - b0),
-                        "ignore": o["ignore"] or share < 0.6})
+                        "ignore": o["ignore"] or share < 0.6 or max(w, h) < MIN_TRAIN_PX})
         if rng.random() < 0.5:
             win = win[:, ::-1]
             out = [{**o, "box": (WIN_W - o["box"][0] - o["box"][2], *o["box"][1:])} for o in out]
@@ -268,14 +284,20 @@ def export_onnx(model: CenterNet, path: Path) -> None:
                       dynamic_axes={"image": {2: "height", 3: "width"}, "maps": {2: "rows", 3: "cols"}})
 
 
-def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, threads: int, log=print) -> dict:
-    """Train for ``steps`` batches (AdamW, linear warm-up then cosine decay), save ``out`` (.onnx) and
-    the weights beside it (.pt); returns the run's figures."""
+def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, threads: int, log=print,
+          init: Path | None = None) -> dict:
+    """Train for ``steps`` batches (AdamW, linear warm-up then cosine decay), from the weights ``init``
+    (.pt of an earlier run) when given, save ``out`` (.onnx) and the weights beside it (.pt); returns
+    the run's figures."""
+    out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     rng = np.random.default_rng(seed)
     data = Crops(dirs)
-    model = CenterNet().to(memory_format=torch.channels_last)  # 3x faster convolutions on the CPU
+    model = CenterNet()
+    if init is not None:
+        model.load_state_dict(torch.load(init))
+    model = model.to(memory_format=torch.channels_last)  # 3x faster convolutions on the CPU
     n_params = sum(p.numel() for p in model.parameters())
     log(f"[train_learned] {len(data)} crops, {n_params} parameters, {steps} steps", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
@@ -295,7 +317,7 @@ def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, th
         opt.zero_grad()
         loss.backward()
         opt.step()
-        hist.append((float(lhm), float(lreg)))
+        hist.append((float(lhm.detach()), float(lreg.detach())))
         if (step + 1) % 100 == 0:
             a = np.mean(hist[-100:], axis=0)
             log(f"[train_learned] step {step + 1}/{steps} heatmap {a[0]:.3f} box {a[1]:.3f} "
@@ -306,7 +328,7 @@ def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, th
     export_onnx(model, out)
     return {"steps": steps, "batch": batch_size, "window_px": [WIN_W, WIN_H], "crops": len(data),
             "parameters": n_params, "minutes": round((time.time() - t0) / 60, 1), "lr": lr, "seed": seed,
-            "threads": threads, "final_heatmap_loss": round(float(np.mean([h[0] for h in hist[-200:]])), 4),
+            "threads": threads, "init": None if init is None else str(init), "final_heatmap_loss": round(float(np.mean([h[0] for h in hist[-200:]])), 4),
             "final_box_loss": round(float(np.mean([h[1] for h in hist[-200:]])), 4)}
 
 
@@ -314,13 +336,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--train", nargs="+", type=Path, required=True, help="render_dataset.py --split train folders")
     ap.add_argument("--out", type=Path, default=ROOT / "services/tracker/data/learned_detector.onnx")
-    ap.add_argument("--steps", type=int, default=1800, help="training batches")
+    ap.add_argument("--steps", type=int, default=3000, help="training batches")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--init", type=Path, default=None, help="start from these weights (.pt of an earlier run)")
     a = ap.parse_args(argv)
-    info = train(a.train, a.out, a.steps, a.seed, a.batch, a.lr, a.threads)
+    info = train(a.train, a.out, a.steps, a.seed, a.batch, a.lr, a.threads, init=a.init)
     info["train"] = [str(p) for p in a.train]
     a.out.with_suffix(".train.json").write_text(json.dumps(info, indent=2) + "\n")
     print(json.dumps(info, indent=2))
