@@ -55,9 +55,10 @@ use disjoint ``--seed`` values per split (the defaults of the commands below).
 
 Usage (``MUJOCO_GL=egl``)::
 
-    python services/tracker/training/render_dataset.py --split train --seed 1 --frames 10000 --out build/learned/train1
+    python services/tracker/training/render_dataset.py --split train --seed 1 --frames 3500 --out build/learned/train1
     python services/tracker/training/render_dataset.py --split val --seed 50 --frames 500 --out build/learned/val
-    python services/tracker/training/render_dataset.py --split heldout --seed 90 --frames 1200 --out build/learned/heldout
+    python services/tracker/training/render_dataset.py --split heldout --seed 90 --frames 1200 \
+        --out build/learned/heldout
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ from shared.messages import TargetTruth  # noqa: E402
 from shared.scenario import Scenario, TargetKind, parse_scenario  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
 from services.world.model import (GROUND_TEXTURE, GROUP_SCENERY, _ground_texture, _periodic_noise,  # noqa: E402
-                                  scene_objects, target_body, uav_body)
+                                  scene_objects, target_body)
 
 GROUND_FAMILIES = ("grass", "dry_grass", "soil", "asphalt", "gravel", "sand", "noise", "patchwork")
 CLUTTER_FAMILIES = ("open", "forest", "village", "depot", "yard")
@@ -315,8 +316,8 @@ def clutter(family: str, rng: np.random.Generator, area: float = AREA_M) -> tupl
             x, y = xy()
             r, h = rng.uniform(0.3, 1.4), rng.uniform(0.3, 1.2)
             k += 1
-            c.add(_g(f"bush{k}", "ellipsoid", pick(_BUSH), pos=_v(x, y, h * 0.6), size=_v(r, r * rng.uniform(0.7, 1), h)),
-                  x, y, r)
+            c.add(_g(f"bush{k}", "ellipsoid", pick(_BUSH), pos=_v(x, y, h * 0.6),
+                     size=_v(r, r * rng.uniform(0.7, 1), h)), x, y, r)
 
     def crates(n):
         nonlocal k
@@ -625,7 +626,8 @@ def render_frame(s: FamilyScene, rng: np.random.Generator, *, with_targets: bool
                 gx, gy = float(g[0]), float(g[1])
             else:  # near: the distance uniform, the bearing inside the horizontal field of view
                 d = rng.uniform(0.0, MAX_RANGE_M)
-                b = yaw + rng.uniform(-cam.hfov_rad / 2, cam.hfov_rad / 2) if pitch > 0.3 else rng.uniform(-math.pi, math.pi)
+                half = cam.hfov_rad / 2
+                b = yaw + rng.uniform(-half, half) if pitch > 0.3 else rng.uniform(-math.pi, math.pi)
                 gx, gy = xyz[0] + d * math.cos(b), xyz[1] + d * math.sin(b)
             if math.hypot(gx - xyz[0], gy - xyz[1]) > MAX_RANGE_M or not s.ground_ok((gx, gy), radius, placed):
                 continue

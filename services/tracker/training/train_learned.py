@@ -24,11 +24,13 @@ detector can tell from the ground) are left out of the heatmap loss. AdamW with 
 cosine schedule over ``--steps`` batches; one seed (``--seed``) fixes the initialisation, the order and
 the augmentation.
 
-Usage::
+Usage (the shipped model's two stages; services/tracker/data/README.md)::
 
-    MUJOCO_GL=egl python services/tracker/training/train_learned.py \\
-        --train build/learned/train1 build/learned/train2 \\
-        --steps 3000 --out services/tracker/data/learned_detector.onnx
+    python services/tracker/training/train_learned.py --train build/learned/train{1,2,3,4} \\
+        --steps 3000 --lr 3e-3 --seed 0 --out build/learned/model2/learned_detector.onnx
+    python services/tracker/training/train_learned.py --train build/learned/train{1,2,3,4} \\
+        --steps 2000 --lr 1.5e-3 --seed 1 --init build/learned/model2/learned_detector.pt \\
+        --out services/tracker/data/learned_detector.onnx
 """
 
 from __future__ import annotations
@@ -328,7 +330,8 @@ def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, th
     export_onnx(model, out)
     return {"steps": steps, "batch": batch_size, "window_px": [WIN_W, WIN_H], "crops": len(data),
             "parameters": n_params, "minutes": round((time.time() - t0) / 60, 1), "lr": lr, "seed": seed,
-            "threads": threads, "init": None if init is None else str(init), "final_heatmap_loss": round(float(np.mean([h[0] for h in hist[-200:]])), 4),
+            "threads": threads, "init": None if init is None else str(init),
+            "final_heatmap_loss": round(float(np.mean([h[0] for h in hist[-200:]])), 4),
             "final_box_loss": round(float(np.mean([h[1] for h in hist[-200:]])), 4)}
 
 
