@@ -66,7 +66,8 @@ class ChunkWriter:
 def recover(out_dir: Path) -> list[str]:
     """After a crash: ``partial/<name>-*.npz`` chunks concatenated into ``<name>.npz`` and
     ``partial/<name>.json`` moved to ``<name>.json``, where no final file of that name exists.
-    Returns the files recovered; the chunks are left in ``partial/``."""
+    Returns the files recovered. What was recovered leaves ``partial/``, and ``partial/`` goes if
+    nothing else is left in it."""
     out_dir = Path(out_dir)
     d = out_dir / PARTIAL
     if not d.is_dir():
@@ -88,4 +89,10 @@ def recover(out_dir: Path) -> list[str]:
         keys = parts[0].keys()
         np.savez_compressed(target, **{k: np.concatenate([p[k] for p in parts]) for k in keys})
         recovered.append(target.name)
+        for f in files:
+            f.unlink()
+    try:
+        d.rmdir()
+    except OSError:  # something is left (a final file existed, or a temporary one)
+        pass
     return sorted(recovered)

@@ -416,6 +416,13 @@ class Launcher:
             return EXIT_INTERRUPTED if self.interrupted else 1
         met = json.loads(metrics_path.read_text())
         met["exit_codes"] = codes
+        try:  # a service killed mid-run left its checkpoints (e.g. netem's network.json)
+            recovered = recover_partial(self.out)
+        except Exception as exc:  # noqa: BLE001 - never at the cost of the results
+            log.exception("recovering checkpoints failed")
+            recovered = [f"(recovery failed: {type(exc).__name__}: {exc})"]
+        if recovered:
+            met["recovered_from_checkpoints"] = recovered
         if self.router_lost:
             met["router_lost"] = self.router_lost
         met["rejected"] = {host: self.counts[host] for host in sorted(self.counts)}
