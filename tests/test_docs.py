@@ -92,8 +92,9 @@ def test_markdown_links_resolve_inside_the_repository():
 
 
 def test_no_path_outside_the_repository():
-    outside_abs = [str(ROOT.parent) + "/"] if ROOT.parent != Path("/") else []
-    outside_abs.append("/work/shared")
+    # The development machines' folders beside the repository (where the clone itself lives
+    # differs from machine to machine, and /tmp/ is a fine path inside a container).
+    outside_abs = ["/work/shared", "/work/.library"]
     bad = []
     for f in _tracked_text_files():
         rel = f.relative_to(ROOT)
