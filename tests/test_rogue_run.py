@@ -39,6 +39,18 @@ def _rogue_payloads(m, codec, msgpack):
 
 
 def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, tmp_path):
+    _rogue_run(make_scenario, start_run, tmp_path, duration_s=25.0, pace=None, per_key=0)
+
+
+@pytest.mark.long
+def test_ten_thousand_rogue_messages_on_every_key_change_nothing(make_scenario, start_run, tmp_path):
+    # The same for a minute at real time: at least 10,000 random or malformed payloads on every key.
+    _rogue_run(make_scenario, start_run, tmp_path, duration_s=60.0, pace=1.0, per_key=10_000)
+
+
+def _rogue_run(make_scenario, start_run, tmp_path, duration_s: float, pace: float | None, per_key: int):
+    import collections
+
     import msgpack
     import zenoh
 
@@ -46,8 +58,8 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
     from shared.bus import BusSettings, open_session
     from shared.keys import KEY_SCHEMAS, Keys
 
-    sc = make_scenario("rogue", uavs__count=3, timing__duration_s=25.0, mission__square_side_m=10.0,
-                       mission__hover_s=1.0)
+    sc = make_scenario("rogue", uavs__count=3, timing__duration_s=duration_s, mission__square_side_m=10.0,
+                       mission__hover_s=1.0 if pace is None else 20.0, timing__realtime_factor_max=pace)
     quiet = start_run(sc, tmp_path / "quiet")
     assert quiet.wait(300) == 0, quiet.output
     base = quiet.metrics()
@@ -56,6 +68,7 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
     helpers.wait_for(lambda: helpers.world_log_says(tmp_path / "attacked", "registered"), 120, "the world")
     k = Keys(r.run_id)
     sent = {"n": 0}
+    per = collections.Counter()
     stop = threading.Event()
     rng = random.Random(5)
     session = open_session(BusSettings(mode="client", connect=(r.endpoint(),)))
@@ -72,7 +85,9 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
                 session.put(f"{k.prefix}/{suffix}", os.urandom(rng.randint(0, 64)))
                 session.put(f"{k.prefix}/{suffix}", msgpack.packb([rng.randint(0, 30), *range(rng.randint(0, 9))]))
                 sent["n"] += 2
-            time.sleep(0.002)
+                per[suffix] += 2
+            if not per_key:
+                time.sleep(0.002)
 
     t = threading.Thread(target=attack, daemon=True)
     t.start()
@@ -88,6 +103,7 @@ def test_a_rogue_client_cannot_crash_or_change_a_run(make_scenario, start_run, t
     assert met["state_digest"] == base["state_digest"]  # nothing the rogue sent reached the simulation
     assert not met.get("lost")
     assert sent["n"] >= 10_000, sent
+    assert min(per[p.replace("*", "2")] for p in KEY_SCHEMAS) >= per_key, per
     world_bad = sum(met["malformed_messages"].values())
     agents_bad = sum(n for host, c in met["rejected"].items() if host.startswith("agents") for n in c.values())
     assert world_bad > 100 and agents_bad > 10, (met["malformed_messages"], met["rejected"])
