@@ -46,6 +46,17 @@ def _wait_log(path: Path, text: str, timeout: float) -> None:
     raise AssertionError(f"{text!r} never appeared in {path}")
 
 
+def _release(victim: int | None, launcher: subprocess.Popen) -> None:
+    """A stopped agent continued and a launcher still running killed, whatever the test reached."""
+    if victim is not None:
+        try:
+            os.kill(victim, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+    if launcher.poll() is None:
+        launcher.kill()
+
+
 def _agent_pid(run_id: str, uav_id: int) -> int:
     for proc in Path("/proc").iterdir():
         try:
@@ -106,13 +117,7 @@ def test_a_stopped_agent_is_named_after_the_deadline(tmp_path):
         os.kill(victim, signal.SIGCONT)
         text, _ = launcher.communicate(timeout=120)
     finally:
-        if victim is not None:
-            try:
-                os.kill(victim, signal.SIGCONT)
-            except ProcessLookupError:
-                pass
-        if launcher.poll() is None:
-            launcher.kill()
+        _release(victim, launcher)
     met = json.loads((out / "metrics.json").read_text())
     assert met["end_reason"] == "participant_timeout", (met, text)
     assert "uav2" in met["end_detail"] and "no heartbeat" in met["end_detail"], met["end_detail"]
@@ -142,13 +147,7 @@ def test_a_stopped_agent_dropped_and_resumed_says_it_was_cut_off(tmp_path):
         _wait_log(out / "logs" / "uav2.log", "exiting", 60)
         text, _ = launcher.communicate(timeout=300)
     finally:
-        if victim is not None:
-            try:
-                os.kill(victim, signal.SIGCONT)
-            except ProcessLookupError:
-                pass
-        if launcher.poll() is None:
-            launcher.kill()
+        _release(victim, launcher)
     log = (out / "logs" / "uav2.log").read_text()
     assert "cut off from the run" in log and "the world server went away" not in log, log[-2000:]
     met = json.loads((out / "metrics.json").read_text())
