@@ -45,12 +45,19 @@ def _anchors(md: Path) -> set[str]:
     return out
 
 
+SKIP_DIRS = {".git", ".venv", "build", "runs", "__pycache__", ".pytest_cache", ".hypothesis"}
+
+
 def _tracked_text_files() -> list[Path]:
-    if shutil.which("git") is None or not (ROOT / ".git").exists():
-        pytest.skip("not a git checkout")
-    names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
+    """The repository's text files: git's list in a checkout, else every file outside build output."""
+    if shutil.which("git") is not None and (ROOT / ".git").exists():
+        names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True,
+                               check=True).stdout.decode().split("\0")
+    else:  # an unpacked archive: walk it
+        names = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
+                 if not any(part in SKIP_DIRS or part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]
     files = []
-    for name in names.decode().split("\0"):
+    for name in names:
         p = ROOT / name
         if not name or not p.is_file() or p.stat().st_size > 2_000_000:
             continue
