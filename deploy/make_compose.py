@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "deploy" / "security"))
 
-from make_acl import tracker_groups, tracker_user, uav_user  # noqa: E402
+from make_acl import tracker_groups, tracker_user, uav_user, write_or_check  # noqa: E402
 
 from shared.scenario import load_scenario  # noqa: E402
 
@@ -391,18 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                         + ([f"--scenario {a.scenario}"] if a.scenario != DEFAULT_SCENARIO else [])
                         + (["--secure"] if a.secure else []))
     text = render(n, a.scenario, [sc.mavlink_port(i) for i in range(1, n + 1)], args_text, a.secure)
-    if a.check:
-        current = Path(a.out).read_text() if Path(a.out).exists() else ""
-        if current != text:
-            print(f"make_compose: {a.out} is out of date; run python deploy/make_compose.py{args_text}",
-                  file=sys.stderr)
-            return 1
-        return 0
-    if a.out == "-":
-        sys.stdout.write(text)
-    else:
-        Path(a.out).write_text(text)
-    return 0
+    return write_or_check(text, a.out, a.check, "make_compose", f"python deploy/make_compose.py{args_text}")
 
 
 if __name__ == "__main__":

@@ -312,17 +312,22 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"make_acl: {exc}", file=sys.stderr)
         return 2
-    if a.check:
-        current = Path(a.out).read_text() if Path(a.out).exists() else ""
+    return write_or_check(text, a.out, a.check, "make_acl", f"python deploy/security/make_acl.py{args_text}")
+
+
+def write_or_check(text: str, out: str, check: bool, tool: str, regenerate: str) -> int:
+    """A generated file: written to ``out`` ('-': standard output), or with ``check`` compared with
+    it (exit status 1 and the command that regenerates it when it differs)."""
+    if check:
+        current = Path(out).read_text() if Path(out).exists() else ""
         if current != text:
-            print(f"make_acl: {a.out} is out of date; run python deploy/security/make_acl.py{args_text}",
-                  file=sys.stderr)
+            print(f"{tool}: {out} is out of date; run {regenerate}", file=sys.stderr)
             return 1
         return 0
-    if a.out == "-":
+    if out == "-":
         sys.stdout.write(text)
     else:
-        Path(a.out).write_text(text)
+        Path(out).write_text(text)
     return 0
 
 
