@@ -129,3 +129,34 @@ def test_the_open_circuit_voltage_on_plain_floats_is_np_interp_bit_for_bit():
     xs += [float(np.nextafter(x, d)) for x in _OCV_SOC for d in (-1.0, 2.0)]
     for x in xs:
         assert cell_open_circuit_v(float(x)) == float(np.interp(min(1.0, max(0.0, float(x))), _OCV_SOC, _OCV_V)), x
+
+
+def test_the_world_takes_in_what_came_before_the_completing_report(tmp_path):
+    """A UAV publishes its status, then its report: when the report completes the run's last
+    tick, the status queued before it is in the status log (it was lost when the world returned
+    as soon as the barrier was complete)."""
+    from shared import messages as m
+    from shared.bus import BusSettings
+    from shared.scenario import load_scenario
+    from services.world.server import WorldServer
+    from tests.helpers import write_scenario
+
+    sc = load_scenario(write_scenario(tmp_path, "one", uavs__count=1))
+    w = WorldServer(sc, "t", BusSettings(), out_dir=None)
+    w.barrier.register(m.Phase.UAV, "uav1")
+    w.barrier.start_tick(0)
+    drain, arrived = w._drain, []
+
+    def drain_then_both_arrive():
+        # Both land between the world's look at its queue and its look at the barrier.
+        drain()
+        if not arrived:
+            arrived.append(True)
+            w.events.put(("status", m.AgentStatus(uav_id=1, sim_time_ns=0, mode="LAND", armed=False,
+                                                  mission_phase="done")))
+            w.barrier.report(done("uav1", 0, finished=True))
+
+    w._drain = drain_then_both_arrive
+    w._wait_phase(m.Phase.UAV)
+    assert [s["mission_phase"] for s in w.status_log] == ["done"]
+    assert w.status[1].mission_phase == "done"

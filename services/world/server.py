@@ -388,8 +388,13 @@ class WorldServer:
                 if self.stop_requested is not None:
                     return
                 with self.lock:
-                    if self.barrier.complete(phase, self.uav_of):
-                        return
+                    complete = self.barrier.complete(phase, self.uav_of)
+                if complete:
+                    # What a participant sent before its report (status, cooperation events)
+                    # arrived before it, on the same link and priority: take it in now, or
+                    # the last tick's status would be lost when the run ends on this tick.
+                    self._drain()
+                    return
                 now = time.monotonic()
                 if now - start >= LIVENESS_CHECK_S:
                     self._check_liveness(phase, start, now)
