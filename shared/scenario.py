@@ -251,7 +251,14 @@ class Search(_Section):
         "detectable: its image box (an upright cylinder of the first target's size) wholly in the image "
         "and its longer side at least this many pixels [px]; null: not evaluated")
     lateral_accel_m_s2: float = Field(2.5, gt=0, le=20, description="Lateral acceleration bound in turns [m/s^2]")
-    turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m]")
+    turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m] "
+                                 "(never into a keep-out, and with stay_inside never outside the region)")
+    keep_out_clearance_m: float = Field(
+        5.0, ge=0, le=100, description="Distance planned paths keep from every keep-out (and, with stay_inside, "
+        "from the region's border) [m]; also the autopilots' OA_MARGIN_MAX when they route around fences")
+    stay_inside: bool = Field(
+        False, description="Keep all flight inside search.region_m: turns and routes never leave it, and the GCS "
+        "uploads the region as an inclusion fence (every UAV must then start inside the region)")
     cell_m: float = Field(0.5, gt=0, le=0.5, description="Cell size of the coverage raster [m]")
     end: Literal["sweep", "landed"] = Field(
         "sweep",
@@ -803,10 +810,31 @@ def _check_search(sc: "Scenario") -> None:
     if region.area > MAX_REGION_KM2 * 1e6:
         raise ValueError(f"search.region_m covers {region.area / 1e6:.4g} km^2, more than the {MAX_REGION_KM2:g} km^2 "
                          "a plan may cover")
+    zones = []
     for i, zone in enumerate(sc.search.keep_out_m):
         z = _polygon(zone, f"search.keep_out_m[{i}]")
         if not region.contains(z):
             raise ValueError(f"search.keep_out_m[{i}] is not inside search.region_m")
+        zones.append(z)
+    if zones:
+        from shapely.geometry import Point
+        from shapely.ops import unary_union
+
+        blocked = unary_union(zones)
+        if region.difference(blocked).area <= 1e-9 * region.area:
+            raise ValueError("search.keep_out_m covers the whole of search.region_m: nothing left to search")
+        for uid, xy in enumerate(sc.start_positions(), start=1):
+            for i, z in enumerate(zones):
+                if z.intersects(Point(xy)):
+                    raise ValueError(f"UAV {uid} starts at ({xy[0]:g}, {xy[1]:g}) m, inside search.keep_out_m[{i}]: "
+                                     "a UAV cannot take off in a keep-out")
+    if sc.search.stay_inside:
+        from shapely.geometry import Point
+
+        for uid, xy in enumerate(sc.start_positions(), start=1):
+            if not region.covers(Point(xy)):
+                raise ValueError(f"search.stay_inside: UAV {uid} starts at ({xy[0]:g}, {xy[1]:g}) m, outside "
+                                 "search.region_m (its inclusion fence would refuse to arm it)")
     import math
 
     try:

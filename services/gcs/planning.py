@@ -25,6 +25,7 @@ from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
 from shared.camera import Camera, FootprintExtent, footprint_extent
+from shared.nofly import NoFly, NoFlyError
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,7 @@ XY = tuple[float, float]
 DEFAULT_LATERAL_ACCEL_M_S2 = 2.5
 _TURN_SEGMENTS = 8  # polyline segments per half-circle turn
 _POLYGON_TYPE_ID = 3  # shapely.get_type_id of a Polygon
+NOFLY_CANDIDATES = 3  # sweep directions planned in full (with their detours) when there are no-fly zones
 
 
 class PlanningError(ValueError):
@@ -46,9 +48,11 @@ class Plan:
 
     ``length_m``/``time_s``: planned length [m] and estimated flight time [s]
     of the coverage path (from the first to the last waypoint, transit from the
-    start position excluded; ``transit_m`` gives that distance). For
-    :class:`PaperPlanner` these are the paper's eq. (6) and (5) values, and
-    ``path_length_m`` is the length of the waypoint polyline actually produced.
+    start position excluded; ``transit_m`` gives that distance, routed around
+    the no-fly zones). For :class:`PaperPlanner` these are the paper's eq. (6)
+    and (5) values, and ``path_length_m`` is the length of the waypoint polyline
+    actually produced. With no-fly zones, ``extras["detour_m"]`` is what routing
+    around them added to the path [m] (``length_m`` and ``time_s`` include it).
     """
 
     waypoints: list[XY]
@@ -120,9 +124,28 @@ def _pick_start(variants: list[list[XY]], start_xy: XY | None) -> tuple[list[XY]
 
 
 class Planner:
-    """Coverage pattern for one sub-area."""
+    """Coverage pattern for one sub-area.
+
+    ``nofly`` (optional): zones the path never enters (keep-outs, and with an inclusion zone the
+    region it stays inside); the pattern is laid out as without them, then every leg, turn or
+    gap crossing that breaks their clearance is replaced by the shortest route around them
+    (:meth:`shared.nofly.NoFly.avoid`).
+    """
 
     name = "planner"
+    nofly: NoFly | None = None
+
+    def _avoid(self, pts: list[XY], start_xy: XY | None) -> tuple[list[XY], float, float]:
+        """(path, detour [m], transit [m]) of ``pts`` routed around ``self.nofly``."""
+        nf = self.nofly
+        if nf is None or nf.empty:
+            return pts, 0.0, (math.dist(pts[0], start_xy) if start_xy is not None else 0.0)
+        try:
+            out = nf.avoid(pts)
+            transit = nf.route_length(start_xy, out[0]) if start_xy is not None else 0.0
+        except NoFlyError as exc:
+            raise PlanningError(str(exc)) from None
+        return out, polyline_length(out) - polyline_length(pts), transit
 
     def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
              speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
@@ -156,6 +179,9 @@ class PaperPlanner(Planner):
     """
 
     name = "paper"
+
+    def __init__(self, nofly: NoFly | None = None) -> None:
+        self.nofly = nofly
 
     def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
              speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
@@ -194,11 +220,17 @@ class PaperPlanner(Planner):
         wp = [(p[0], p[1]) if along_x else (p[1], p[0]) for p in uv]
         variants = _mirror_variants(wp, area.bounds)
         wp, transit = _pick_start(variants, start_xy)
+        extras = {}
+        if self.nofly is not None and not self.nofly.empty:
+            wp, detour, transit = self._avoid(wp, start_xy)
+            length += detour
+            t += detour / speed_m_s
+            extras["detour_m"] = detour
         return Plan(waypoints=wp, length_m=length, time_s=t, path_length_m=polyline_length(wp),
                     lanes=m, turns=m - 1, spacing_m=gdx, sweep_angle_rad=0.0 if along_x else math.pi / 2,
                     altitude_m=altitude_m, speed_m_s=speed_m_s, turn_speed_m_s=speed_m_s,
                     transit_m=transit, max_outside_m=max(0.0, r - gdy), planner=self.name,
-                    extras={"GDX": gdx, "GDY": gdy, "SL": sl, "XTA": xta, "YTA": yta})
+                    extras={"GDX": gdx, "GDY": gdy, "SL": sl, "XTA": xta, "YTA": yta, **extras})
 
 
 def _mirror_variants(wp: list[XY], bounds) -> list[list[XY]]:
@@ -243,9 +275,11 @@ class CoveragePlanner(Planner):
       polygon (shapely), and every connected piece gives a leg whose ends put
       the footprint's rear/front edge on the piece's first/last point;
     * a concave polygon can give several pieces per lane: they are flown in
-      order along the lane (straight over the gap);
+      order along the lane (straight over the gap, unless ``nofly`` forbids
+      the gap: then by the shortest route around it);
     * turns are half circles of diameter equal to the lane spacing outside the
-      area; ``margin_m`` bounds how far outside they may go;
+      area; ``margin_m`` bounds how far outside they may go; a turn that
+      would break ``nofly``'s clearance is replaced by a route around it;
     * the time estimate flies turns at sqrt(a_lat * r) at most.
 
     ``band``: plan for this footprint instead of the camera's (e.g. the part of
@@ -257,7 +291,7 @@ class CoveragePlanner(Planner):
 
     def __init__(self, overlap: float = 0.08, lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
                  margin_m: float = 30.0, sweep_angle_rad: float | None = None,
-                 band: FootprintExtent | None = None) -> None:
+                 band: FootprintExtent | None = None, nofly: NoFly | None = None) -> None:
         if not 0.0 <= overlap < 0.9:
             raise PlanningError(f"overlap={overlap!r} must be in [0, 0.9)")
         if not lateral_accel_m_s2 > 0:
@@ -267,6 +301,7 @@ class CoveragePlanner(Planner):
         self.margin_m = margin_m
         self.sweep_angle_rad = sweep_angle_rad
         self.band = band
+        self.nofly = nofly
 
     def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
              speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
@@ -281,8 +316,8 @@ class CoveragePlanner(Planner):
         # waypoints are built for the winner.
         angle0, _ = min_width_angle(area)
         cands = [angle0] + [a for a in _hull_edge_angles(area) if abs(a - angle0) > 1e-6]
-        best: tuple[float, _Sweep] | None = None
-        for a in cands:
+        ranked: list[tuple[float, int, _Sweep]] = []
+        for k, a in enumerate(cands):
             try:
                 sw = self._sweep(area, ext, a)
             except PlanningError:
@@ -290,11 +325,31 @@ class CoveragePlanner(Planner):
             if sw.max_out_m > self.margin_m:
                 continue
             t = _time_estimate(sw.straight_m, sw.arcs_m, sw.radii_m, speed_m_s, self.a_lat)[0]
-            if best is None or t < best[0] - 1e-6:
-                best = (t, sw)
-        if best is None:
+            ranked.append((t, k, sw))
+        if not ranked:
             raise PlanningError("no sweep direction gives a valid plan (turns outside margin_m?)")
-        return self._to_plan(best[1], start_xy, ext, altitude_m, speed_m_s)
+        ranked.sort(key=lambda r: (r[0], r[1]))
+        if self.nofly is None or self.nofly.empty:
+            return self._to_plan(ranked[0][2], start_xy, ext, altitude_m, speed_m_s)
+        # Routing around no-fly zones costs each direction differently: the quickest of the
+        # NOFLY_CANDIDATES best directions, detours included, wins. With an inclusion zone
+        # (stay inside the region) lanes oblique to its border lose their ends, so every
+        # direction is tried and the one that sees most of the area (to 0.1 %) wins, then the
+        # quickest.
+        bounded = self.nofly.inside is not None
+        plans = []
+        last: PlanningError | None = None
+        for _, k, sw in (ranked if bounded else ranked[:NOFLY_CANDIDATES]):
+            try:
+                p = self._to_plan(sw, start_xy, ext, altitude_m, speed_m_s)
+            except PlanningError as exc:
+                last = exc
+                continue
+            seen = round(_swept_fraction(area, p.waypoints, ext.swath_m), 3) if bounded else 1.0
+            plans.append((-seen, p.time_s, k, p))
+        if not plans:
+            raise last
+        return min(plans, key=lambda r: r[:3])[3]
 
     def _plan_at(self, area: Polygon, start_xy: XY | None, ext, altitude_m: float,
                  speed_m_s: float, angle: float) -> Plan:
@@ -341,7 +396,7 @@ class CoveragePlanner(Planner):
         if not legs:
             raise PlanningError("area produced no lanes")
         sw = _Sweep(angle=angle, origin_xy=(origin.x, origin.y), min_u=minu, max_u=maxu,
-                    spacing_m=spacing, legs=legs)
+                    spacing_m=spacing, legs=legs, split_gaps=self.nofly is not None and not self.nofly.empty)
         _route(sw, None)
         return sw
 
@@ -359,11 +414,16 @@ class CoveragePlanner(Planner):
         pts, transit = _pick_start(variants, start_xy)
         t, vt = _time_estimate(sw.straight_m, sw.arcs_m, sw.radii_m, speed_m_s, self.a_lat)
         length = sw.straight_m + sum(sw.arcs_m)
+        extras = {"swath_m": ext.swath_m, "overlap": self.overlap}
+        if self.nofly is not None and not self.nofly.empty:
+            pts, detour, transit = self._avoid(pts, start_xy)
+            length += detour
+            t += detour / speed_m_s  # routes are flown at cruise speed (their corners are not costed)
+            extras["detour_m"] = detour
         return Plan(waypoints=pts, length_m=length, time_s=t, path_length_m=polyline_length(pts),
                     lanes=len(sw.legs), turns=len(sw.arcs_m), spacing_m=sw.spacing_m, sweep_angle_rad=sw.angle,
                     altitude_m=altitude_m, speed_m_s=speed_m_s, turn_speed_m_s=vt,
-                    transit_m=transit, max_outside_m=sw.max_out_m, planner=self.name,
-                    extras={"swath_m": ext.swath_m, "overlap": self.overlap})
+                    transit_m=transit, max_outside_m=sw.max_out_m, planner=self.name, extras=extras)
 
 
 @dataclass
@@ -371,7 +431,9 @@ class _Sweep:
     """Boustrophedon layout in the sweep frame (u along the lanes, v across,
     rotated by ``angle`` [rad] about ``origin_xy`` [m, world]) and its route
     statistics (filled by :func:`_route`): straight length [m], turn arc
-    lengths and radii [m], furthest turn excursion beyond the area [m]."""
+    lengths and radii [m], furthest turn excursion beyond the area [m].
+    ``split_gaps``: waypoints at both ends of every piece of a lane, so that
+    routing around no-fly zones replaces only the gaps between the pieces."""
 
     angle: float
     origin_xy: XY
@@ -383,6 +445,7 @@ class _Sweep:
     arcs_m: list[float] = field(default_factory=list)
     radii_m: list[float] = field(default_factory=list)
     max_out_m: float = 0.0
+    split_gaps: bool = False  # waypoints at every piece's ends, not only at the lane's ends
 
 
 def _route(sw: _Sweep, uv: list[XY] | None) -> None:
@@ -420,12 +483,25 @@ def _route(sw: _Sweep, uv: list[XY] | None) -> None:
             edge = sw.max_u if bulge > 0 else sw.min_u
             max_out = max(max_out, bulge * (u_t + bulge * r - edge))
         if uv is not None:
-            uv.append((u_first, v))
-            uv.append((u_last, v))
+            if sw.split_gaps and len(segs) > 1:
+                ends = [u for seg in segs for u in seg]  # every piece's ends, so a route replaces only the gaps
+                uv += [(u, v) for u in (ends if forward else ends[::-1])]
+            else:
+                uv.append((u_first, v))
+                uv.append((u_last, v))
         straight += abs(u_last - u_first)
         prev_end = (u_last, v)
         forward = not forward
     sw.straight_m, sw.arcs_m, sw.radii_m, sw.max_out_m = straight, arcs, radii, max_out
+
+
+def _swept_fraction(area: Polygon, pts: list[XY], swath_m: float) -> float:
+    """Share of ``area`` within half a swath of the path (flat ends): a quick proxy for what the
+    camera sees, to compare sweep directions."""
+    if len(pts) < 2:
+        return 0.0
+    band = shapely.LineString(pts).buffer(swath_m / 2.0, cap_style="flat", join_style="mitre")
+    return float(area.intersection(band).area / area.area)
 
 
 def _hull_edge_angles(area: Polygon, limit: int = 16) -> list[float]:

@@ -20,6 +20,7 @@ from shapely.geometry import Polygon
 
 from shared import geometry
 from shared.camera import Camera, FootprintExtent
+from shared.nofly import NoFly
 from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
 from services.gcs.decomposition import UavTask, plan_mission
 from services.gcs.planning import CoveragePlanner, PaperPlanner, Planner, PlanningError
@@ -34,6 +35,7 @@ MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_DO_MOUNT_CONTROL = 205
+REGION_CLEARANCE_M = 2.0  # with search.stay_inside: distance kept from the region's border (ArduPilot's FENCE_MARGIN)
 FIRST_WAYPOINT_SEQ = 4  # home, takeoff, speed, mount, then the plan's points
 
 
@@ -63,16 +65,31 @@ def region_polygon(sc: Scenario) -> Polygon:
     return Polygon(sc.search.region_m, holes=[list(z) for z in sc.search.keep_out_m])
 
 
+def keep_out_polygons(sc: Scenario) -> list[Polygon]:
+    """The scenario's keep-out zones, world ENU [m]."""
+    return [Polygon(z) for z in sc.search.keep_out_m]
+
+
+def make_nofly(sc: Scenario) -> NoFly:
+    """What planned flight avoids: every keep-out, kept ``search.keep_out_clearance_m`` away from,
+    and with ``search.stay_inside`` the outside of the region, kept ``REGION_CLEARANCE_M`` (at
+    most the keep-out clearance) inside its border."""
+    inside = [Polygon(sc.search.region_m)] if sc.search.stay_inside else []
+    clearance = sc.search.keep_out_clearance_m
+    return NoFly(keep_out_polygons(sc), inside, clearance, min(clearance, REGION_CLEARANCE_M))
+
+
 def make_planner(sc: Scenario) -> Planner:
     s = sc.search
+    nofly = make_nofly(sc)
     if s.planner == PlannerKind.PAPER:
-        return PaperPlanner()
+        return PaperPlanner(nofly=nofly)
     band = None
     if s.plan_band_m is not None:
         near, far, width = s.plan_band_m
         band = FootprintExtent(near_m=near, far_m=far, near_width_m=width, far_width_m=width)
     return CoveragePlanner(overlap=s.overlap, lateral_accel_m_s2=s.lateral_accel_m_s2, margin_m=s.turn_margin_m,
-                           band=band)
+                           band=band, nofly=nofly)
 
 
 def plan_search(sc: Scenario) -> SearchPlan:
