@@ -73,6 +73,7 @@ class NoFly:
         self.exclusions = tuple(exclusions)
         self.inclusions = tuple(inclusions)
         self.clearance_m = float(clearance_m)
+        self._margins: dict[float, tuple] = {}
         m = self.clearance_m
         self.blocked = unary_union(self.exclusions) if self.exclusions else Polygon()
         self.inside = None
@@ -125,6 +126,20 @@ class NoFly:
         if not self.blocked.is_empty and self.blocked.contains(pt):
             return True
         return self.inside is not None and not self.inside.covers(pt)
+
+    def within(self, p: XY, margin_m: float) -> bool:
+        """``p`` is inside an exclusion zone grown by ``margin_m`` [m] or outside the inclusion zones
+        shrunk by it (the geometry of each margin is kept)."""
+        g = self._margins.get(margin_m)
+        if g is None:
+            blocked = self.blocked.buffer(margin_m, quad_segs=4) if not self.blocked.is_empty else Polygon()
+            room = self.inside.buffer(-margin_m, quad_segs=4) if self.inside is not None else None
+            shapely.prepare(blocked)
+            if room is not None:
+                shapely.prepare(room)
+            g = self._margins[margin_m] = (blocked, room)
+        pt = Point(p)
+        return (not g[0].is_empty and g[0].intersects(pt)) or (g[1] is not None and not g[1].covers(pt))
 
     def is_clear_point(self, p: XY) -> bool:
         """``p`` is outside the clearance band (free for routing)."""
@@ -319,6 +334,11 @@ class NoFly:
         if self.inside is None or len(path) < 2:
             return 0.0
         return float(LineString(path).difference(self.inside.buffer(margin_m)).length)
+
+
+def point(p: XY) -> Point:
+    """A shapely point at ``p`` (for callers that import no shapely)."""
+    return Point(p)
 
 
 def polyline_length(pts: Sequence[XY]) -> float:

@@ -63,6 +63,10 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
     p["FENCE_ENABLE"] = 1.0 if sc.geofence.enabled else 0.0
     p["FENCE_RADIUS"] = float(sc.geofence.radius_m)
     p["FENCE_ALT_MAX"] = float(sc.geofence.alt_max_m)
+    # Route every leg round the polygon fences the GCS uploads (the keep-outs), as far from them as
+    # the planner keeps its paths.
+    p["OA_TYPE"] = 2.0
+    p["OA_MARGIN_MAX"] = float(sc.search.keep_out_clearance_m)
     p["WPNAV_SPEED"] = float(sc.mission.speed_m_s * 100.0)
     p["BATT_CAPACITY"] = float(sc.uavs.airframe.battery_capacity_wh)
 

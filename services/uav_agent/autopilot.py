@@ -40,9 +40,23 @@ Behaviour (ArduCopter's, where it has one):
   starts. At the end the vehicle holds (or is already landed and disarmed).
 * Mode changes hold at the stopping point; setting the current mode again
   changes nothing. DO_CHANGE_SPEED lasts until the next mode change.
-* Geofence (FENCE_ENABLE, FENCE_RADIUS around home, FENCE_ALT_MAX): a breach
-  while flying switches to RTL once per excursion, with a STATUSTEXT; RTL
-  returns below the altitude fence.
+* Geofence (FENCE_ENABLE; FENCE_TYPE bits 1 altitude FENCE_ALT_MAX, 2 circle
+  FENCE_RADIUS around home, 4 polygons): a breach while flying takes
+  FENCE_ACTION once per excursion (0 report only, 2 LAND, 4 brake: LOITER,
+  otherwise RTL), with a STATUSTEXT; RTL returns below the altitude fence.
+  Polygon fences are uploaded with the mission protocol's fence type
+  (:meth:`Autopilot.set_fence`, ArduPilot's items: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_
+  INCLUSION/EXCLUSION with the vertex count in param1, CIRCLE_INCLUSION/EXCLUSION
+  with the radius in param1, RETURN_POINT kept but unused, as in Copter). Flight
+  stays inside every inclusion zone and outside every exclusion zone. A GUIDED
+  position target outside the polygon fences is refused (ArduCopter's
+  check_destination_within_fence); so is a mission whose NAV items lie there
+  (stricter than ArduPilot, which only fails at the breach). GUIDED velocity
+  targets stop FENCE_MARGIN short of a polygon fence (ArduCopter's AC_Avoid).
+* Path planning round the fences (OA_TYPE 2, ArduCopter's Dijkstra's object
+  avoidance): every straight leg of AUTO, GUIDED, RTL and LAND that would break
+  OA_MARGIN_MAX from a polygon fence is flown as the shortest route round them
+  (:class:`shared.nofly.NoFly`), through intermediate points.
 * Crash check: leaning more than ANGLE_MAX + 30 deg for 2 s disarms.
 """
 
@@ -56,6 +70,7 @@ import math
 import numpy as np
 
 from shared.geometry import enu_to_geodetic, geodetic_to_enu
+from shared.nofly import NoFly, NoFlyError, circle, point as shapely_point
 from services.uav_agent.control import JERK_M_S3, CascadedController, Track, shape_accel
 
 # MAV_RESULT values (kept here so the core does not import pymavlink).
@@ -164,6 +179,15 @@ CMD_DO_JUMP = 177
 CMD_DO_CHANGE_SPEED = 178
 CMD_DO_MOUNT_CONTROL = 205
 CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
+CMD_FENCE_RETURN_POINT = 5000
+CMD_FENCE_POLYGON_INCLUSION = 5001
+CMD_FENCE_POLYGON_EXCLUSION = 5002
+CMD_FENCE_CIRCLE_INCLUSION = 5003
+CMD_FENCE_CIRCLE_EXCLUSION = 5004
+FENCE_COMMANDS = frozenset(range(5000, 5005))
+FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON = 1, 2, 4
+_NAV_WITH_LOCATION = (CMD_NAV_WAYPOINT, CMD_NAV_SPLINE_WAYPOINT, CMD_NAV_LOITER_TIME, CMD_NAV_LOITER_UNLIM,
+                      CMD_NAV_LAND)
 
 # MAV_FRAME values.
 FRAME_GLOBAL = 0
@@ -206,7 +230,8 @@ def _vec3(v) -> tuple[float, float, float]:
 class _Nav:
     """The running navigation command of AUTO (or the RTL/LAND sequence of those modes)."""
 
-    __slots__ = ("seq", "cmd", "dest", "hold_s", "radius", "reached_ns", "stage", "track", "rtl_z", "land_xy")
+    __slots__ = ("seq", "cmd", "dest", "hold_s", "radius", "reached_ns", "stage", "track", "rtl_z", "land_xy",
+                 "route")
 
     def __init__(self, seq: int, cmd: int):
         self.seq = seq
@@ -219,6 +244,7 @@ class _Nav:
         self.track = None
         self.rtl_z = 0.0
         self.land_xy = None
+        self.route: list = []  # the rest of a routed leg: (point, end speed) after the current track
 
 
 class Autopilot:
@@ -251,8 +277,13 @@ class Autopilot:
         "LAND_SPEED_HIGH": 0.0,  # cm/s descent above 10 m (0: WPNAV_SPEED_DN)
         "DISARM_DELAY": 10.0,  # s armed on the ground before the auto-disarm (0: never)
         "FENCE_ENABLE": 1.0,
+        "FENCE_TYPE": 7.0,  # bitmask: 1 max altitude, 2 circle around home, 4 polygons (and their circles)
+        "FENCE_ACTION": 1.0,  # on a breach: 0 report only, 1 RTL, 2 LAND, 3/5 (SmartRTL) RTL, 4 brake (LOITER)
+        "FENCE_MARGIN": 2.0,  # m: GUIDED velocity targets stop this far from a polygon fence
         "FENCE_RADIUS": 300.0,  # m around home
         "FENCE_ALT_MAX": 100.0,  # m above home
+        "OA_TYPE": 0.0,  # path planning round the polygon fences: 0 off, 2 Dijkstra's (shortest route)
+        "OA_MARGIN_MAX": 5.0,  # m: distance routes keep from the polygon fences
         "ANGLE_MAX": 3000.0,  # cdeg lean angle limit
         "BATT_LOW": 20.0,  # pct of capacity: arming refused at or below; in flight the low failsafe
         "BATT_CRT": 10.0,  # pct of capacity: critical failsafe
@@ -321,6 +352,11 @@ class Autopilot:
         self._mission_done = False
         self._speed_override: float | None = None  # DO_CHANGE_SPEED, m/s, until the next mode change
         self._fence_tripped = False
+        self.fence_items: list[MissionItem] = []  # as uploaded (MAV_MISSION_TYPE_FENCE)
+        self._fence_zones: tuple[list, list] = ([], [])  # (exclusion, inclusion) polygons, world ENU
+        self._nofly: NoFly | None = None  # the zones with OA_MARGIN_MAX as clearance
+        self._nofly_key: tuple | None = None
+        self._guided_route: list = []  # the rest of a routed GUIDED position target
         self._batt_failsafe: set[str] = set()  # failsafes taken this flight
         self._gimbal = 0.0
         self._last_motors = (0.0, 0.0, 0.0, 0.0)
@@ -468,7 +504,8 @@ class Autopilot:
             return "PreArm: Leaning"
         if s.battery_remaining * 100.0 <= self._p("BATT_LOW"):
             return f"PreArm: Battery below {self._p('BATT_LOW'):.0f}% ({s.battery_remaining * 100.0:.0f}%)"
-        if self._p("FENCE_ENABLE") > 0.0 and self.home_enu is not None and self._breach_kind(self._home):
+        if self._p("FENCE_ENABLE") > 0.0 and self.sensors is not None and self._breach_kind(
+                self._home if self.home_enu is not None else self._pos):
             return "PreArm: vehicle outside fence"
         return ""
 
@@ -530,6 +567,9 @@ class Autopilot:
             self._guided_yaw_rate_ns = self._now_ns
         if position_enu is not None:
             dest = _vec3(np.asarray(position_enu, dtype=float))
+            breach = self._destination_breach(dest)
+            if breach:
+                return DENIED, f"Guided target outside the fence ({breach})"
             if velocity_enu is not None:
                 self._guided_vel = _vec3(np.asarray(velocity_enu, dtype=float))
                 self._guided_vel_ns = self._now_ns
@@ -537,7 +577,7 @@ class Autopilot:
                 self._track = None
                 self._guided = "posvel"
             else:
-                self._track = self._new_track(dest)
+                self._track, self._guided_route = self._routed_track(dest)
                 self._guided = "pos"
         elif velocity_enu is not None:
             if self._guided != "vel":
@@ -580,6 +620,12 @@ class Autopilot:
         for i, it in enumerate(items):
             if it.seq != i:
                 return FAILED, f"Mission: item {i} has seq {it.seq}"
+        for it in items[1:]:
+            if it.command in _NAV_WITH_LOCATION and self._has_location(it):
+                x, y, _ = self._item_location(it)
+                breach = self._zone_breach((x, y))
+                if breach:
+                    return FAILED, f"Mission: item {it.seq} is {breach}"
         self.mission = items
         self._mission_done = False
         if self.mode == Mode.AUTO and self.armed and self._nav is not None and len(items) > 1:
@@ -615,6 +661,125 @@ class Autopilot:
             self.mission_current = 0
         self._auto_start()
         return ACCEPTED, ""
+
+    # ----- fences -----
+    def set_fence(self, items: list[MissionItem]) -> tuple[int, str]:
+        """Replace the stored fence (a completed MAV_MISSION_TYPE_FENCE upload; see the module
+        docstring for the items). Positions are global (degE7); altitudes are ignored."""
+        items = list(items)
+        excl: list = []
+        incl: list = []
+        i = 0
+        while i < len(items):
+            it = items[i]
+            if it.seq != i:
+                return FAILED, f"Fence: item {i} has seq {it.seq}"
+            c = it.command
+            if c in FENCE_COMMANDS and it.frame not in _GLOBAL_AMSL + _GLOBAL_REL:
+                return FAILED, f"Fence: item {i} must be in a global frame (latitude, longitude), not frame {it.frame}"
+            if c in (CMD_FENCE_POLYGON_INCLUSION, CMD_FENCE_POLYGON_EXCLUSION):
+                n = int(it.param1)
+                group = items[i:i + n]
+                if n < 3 or len(group) < n or any(g.command != c or int(g.param1) != n for g in group):
+                    return FAILED, f"Fence: polygon at item {i} needs {max(n, 3)} vertices of the same kind"
+                from shapely.geometry import Polygon
+
+                poly = Polygon([self._fence_xy(g) for g in group])
+                if not poly.is_valid or poly.area <= 0:
+                    return FAILED, f"Fence: polygon at item {i} is not a simple polygon"
+                (incl if c == CMD_FENCE_POLYGON_INCLUSION else excl).append(poly)
+                i += n
+                continue
+            if c in (CMD_FENCE_CIRCLE_INCLUSION, CMD_FENCE_CIRCLE_EXCLUSION):
+                if not it.param1 > 0 or not math.isfinite(it.param1):
+                    return FAILED, f"Fence: circle at item {i} needs a radius above 0 (param1)"
+                (incl if c == CMD_FENCE_CIRCLE_INCLUSION else excl).append(circle(self._fence_xy(it), it.param1))
+            elif c != CMD_FENCE_RETURN_POINT:
+                return FAILED, f"Fence: item {i} (command {c}) is not a fence item"
+            i += 1
+        try:
+            NoFly(excl, incl, 0.0)
+        except NoFlyError as exc:
+            return FAILED, f"Fence: {exc}"
+        self.fence_items = items
+        self._fence_zones = (excl, incl)
+        self._nofly = None
+        self._nofly_key = None
+        return ACCEPTED, ""
+
+    def _fence_xy(self, it: MissionItem) -> tuple[float, float]:
+        cfg = self.cfg
+        x, y, _ = geodetic_to_enu(it.x / 1e7, it.y / 1e7, cfg.home_alt_m, cfg.home_lat_deg, cfg.home_lon_deg,
+                                  cfg.home_alt_m)
+        return float(x), float(y)
+
+    def _polygon_fence_on(self) -> bool:
+        return self._p("FENCE_ENABLE") > 0.0 and bool(int(self._p("FENCE_TYPE")) & FENCE_TYPE_POLYGON)
+
+    def _fence_nofly(self) -> NoFly | None:
+        """The polygon fences as a :class:`NoFly` with OA_MARGIN_MAX as clearance (None: no zones)."""
+        excl, incl = self._fence_zones
+        if not excl and not incl:
+            return None
+        key = (self._p("OA_MARGIN_MAX"),)
+        if self._nofly is None or self._nofly_key != key:
+            self._nofly = NoFly(excl, incl, max(0.0, key[0]), min(max(0.0, key[0]), self._p("FENCE_MARGIN")))
+            self._nofly_key = key
+        return self._nofly
+
+    def _zone_breach(self, xy) -> str:
+        """'inside a fence exclusion zone', 'outside the fence inclusion zones' or '' (polygon fences on)."""
+        if not self._polygon_fence_on():
+            return ""
+        nf = self._fence_nofly()
+        if nf is None or not nf.violates(xy):
+            return ""
+        inside_excl = not nf.blocked.is_empty and nf.blocked.contains(shapely_point(xy))
+        return "inside a fence exclusion zone" if inside_excl else "outside the fence inclusion zones"
+
+    def _oa_route(self, origin, dest) -> list:
+        """Points (world ENU) to fly from ``origin`` to ``dest``, ``dest`` last: the route round the
+        polygon fences with OA_TYPE 2, else ``[dest]``. Heights change linearly along the route."""
+        if int(self._p("OA_TYPE")) != 2 or not self._polygon_fence_on():
+            return [dest]
+        nf = self._fence_nofly()
+        if nf is None:
+            return [dest]
+        try:
+            path = nf.route((origin[0], origin[1]), (dest[0], dest[1]))
+        except NoFlyError as exc:
+            self._text(f"OA: {exc}"[:50], SEV_WARNING)
+            return [dest]
+        if len(path) <= 2:
+            return [dest]
+        seg = [math.dist(a, b) for a, b in zip(path[:-1], path[1:])]
+        total = sum(seg) or 1.0
+        out, run = [], 0.0
+        for (x, y), d in zip(path[1:-1], seg):
+            run += d
+            out.append((x, y, origin[2] + (dest[2] - origin[2]) * run / total))
+        return out + [tuple(dest)]
+
+    def _routed_track(self, dest, v_end: float = 0.0, origin=None, v_start: float = 0.0) -> tuple[Track, list]:
+        """The first track of the way to ``dest`` and the rest as (point, end speed) pairs."""
+        if origin is None:
+            origin = self._track_origin()
+        pts = self._oa_route(origin, dest)
+        if len(pts) == 1:
+            return self._new_track(dest, v_end=v_end, origin=origin, v_start=v_start), []
+        legs = []
+        prev = origin
+        for k, q in enumerate(pts):
+            ve = v_end if k == len(pts) - 1 else self._corner_speed(prev, q, pts[k + 1])
+            legs.append((q, ve))
+            prev = q
+        q, ve = legs.pop(0)
+        return self._new_track(q, v_end=ve, origin=origin, v_start=v_start), legs
+
+    def _next_part(self, done: Track, route: list) -> Track:
+        """The next part of a routed leg, from where the finished one ended."""
+        q, ve = route.pop(0)
+        return self._new_track(q, v_end=ve, origin=(done.dx, done.dy, done.dz), v_start=done.v_end)
 
     # ----- mission engine -----
     def _starts_with_takeoff(self) -> bool:
@@ -727,10 +892,10 @@ class Autopilot:
                 nxt = self._next_nav_item(it.seq)
                 if nxt is not None and nxt.command in (CMD_NAV_WAYPOINT, CMD_NAV_SPLINE_WAYPOINT):
                     v_end = self._corner_speed(origin, dest, self._item_location(nxt))
-            nav.track = self._new_track(dest, v_end=v_end, origin=origin, v_start=self._carry_speed)
+            nav.track, nav.route = self._routed_track(dest, v_end=v_end, origin=origin, v_start=self._carry_speed)
             self._carry_speed = 0.0
             nav.stage = "fly"
-            self._face(origin, dest)
+            self._face(origin, (nav.track.dx, nav.track.dy))
         elif c == CMD_NAV_TAKEOFF:
             x, y, _ = self._pos
             alt = float(it.z)
@@ -753,7 +918,7 @@ class Autopilot:
                 x, y, _ = self._item_location(it)
                 nav.land_xy = (x, y)
                 o = self._track_origin()
-                nav.track = self._new_track((x, y, o[2]), origin=o)
+                nav.track, nav.route = self._routed_track((x, y, o[2]), origin=o)
                 nav.stage = "fly"
             else:
                 nav.stage = "descend"
@@ -973,16 +1138,27 @@ class Autopilot:
                 self._nav = None
                 self._nav_complete(nav)
 
-    def _breach_kind(self, home) -> str:
-        p = self._pos
+    def _breach_kind(self, home, p=None) -> str:
+        """The fence ``p`` (default: the vehicle's position, world ENU) breaches: 'circle',
+        'altitude', 'polygon' or ''."""
+        p = self._pos if p is None else p
+        kinds = int(self._p("FENCE_TYPE"))
         dx = p[0] - home[0]
         dy = p[1] - home[1]
         r = self._p("FENCE_RADIUS")
-        if dx * dx + dy * dy > r * r:
+        if kinds & FENCE_TYPE_CIRCLE and dx * dx + dy * dy > r * r:
             return "circle"
-        if p[2] - home[2] > self._p("FENCE_ALT_MAX"):
+        if kinds & FENCE_TYPE_ALT_MAX and p[2] - home[2] > self._p("FENCE_ALT_MAX"):
             return "altitude"
+        if self._zone_breach((p[0], p[1])):
+            return "polygon"
         return ""
+
+    def _destination_breach(self, dest) -> str:
+        """Why a GUIDED destination (world ENU) is outside the polygon fences, or '' (ArduCopter's
+        check_destination_within_fence, for the polygon fences only: a target beyond the circle or
+        altitude fence is still flown, and its breach takes FENCE_ACTION)."""
+        return self._zone_breach((dest[0], dest[1]))
 
     def _fence_check(self) -> None:
         if self._p("FENCE_ENABLE") <= 0.0:
@@ -995,11 +1171,13 @@ class Autopilot:
         if self._fence_tripped:
             return
         self._fence_tripped = True
-        self._text(f"Fence Breach: {kind}, RTL", SEV_CRITICAL)
-        if self.mode not in (Mode.RTL, Mode.LAND):
-            self.mode = Mode.RTL
+        action = int(self._p("FENCE_ACTION"))
+        new = None if action == 0 else {2: Mode.LAND, 4: Mode.LOITER}.get(action, Mode.RTL)
+        self._text(f"Fence Breach: {kind}" + (f", {new.name}" if new else ""), SEV_CRITICAL)
+        if new is not None and self.mode not in (Mode.RTL, Mode.LAND) and self.mode != new:
+            self.mode = new
             self._speed_override = None
-            self._enter_mode(Mode.RTL)
+            self._enter_mode(new)
 
     def _battery_check(self) -> None:
         """Low and critical battery failsafes, once each per flight (ArduCopter's BATT_FS_*_ACT)."""
@@ -1090,6 +1268,14 @@ class Autopilot:
             else:
                 v = self._guided_vel
             pt = self._pt
+            if self._fence_zones[0] or self._fence_zones[1]:
+                nxt = (pt[0] + v[0] * dt, pt[1] + v[1] * dt)
+                nf = self._fence_nofly()
+                if nf is not None and self._polygon_fence_on() and nf.within(nxt, self._p("FENCE_MARGIN")) \
+                        and not nf.within((pt[0], pt[1]), self._p("FENCE_MARGIN")):
+                    v = (0.0, 0.0, v[2])  # AC_Avoid: stop at the margin instead of crossing it
+                    if g == "vel":
+                        self._guided_vcmd = v
             pt[0] += v[0] * dt
             pt[1] += v[1] * dt
             pt[2] += v[2] * dt
@@ -1108,7 +1294,9 @@ class Autopilot:
             return
         if self._track is not None:
             self._follow(self._track)
-            if self._track.done and (g != "takeoff" or self._pos[2] > self._track.dz - 0.5):
+            if self._track.done and g == "pos" and self._guided_route:
+                self._track = self._next_part(self._track, self._guided_route)
+            elif self._track.done and (g != "takeoff" or self._pos[2] > self._track.dz - 0.5):
                 self._hold_target()
                 self._guided = "hold"
         else:
@@ -1132,10 +1320,14 @@ class Autopilot:
                 self._hold_target()
                 self._nav_complete(nav)
             return
-        # Waypoint-like: fly the leg, then hold the time at the point.
+        # Waypoint-like: fly the leg (each part of a routed one), then hold the time at the point.
         tr = nav.track
         self._follow(tr)
         if not tr.done:
+            return
+        if nav.route:
+            nav.track = self._next_part(tr, nav.route)
+            self._face((tr.dx, tr.dy), (nav.track.dx, nav.track.dy))
             return
         if nav.reached_ns is None:
             p, d = self._pos, nav.dest
@@ -1154,6 +1346,9 @@ class Autopilot:
     def _fly_to_land_point(self, nav) -> None:
         """Follow the track; within 1 m of the landing point at its end, start the descent."""
         self._follow(nav.track)
+        if nav.track.done and nav.route:
+            nav.track = self._next_part(nav.track, nav.route)
+            return
         p = self._pos
         dx, dy = p[0] - nav.land_xy[0], p[1] - nav.land_xy[1]
         if nav.track.done and dx * dx + dy * dy < 1.0:
@@ -1172,7 +1367,7 @@ class Autopilot:
                     self._follow(nav.track)
                 if nav.track is None or (nav.track.done and abs(self._pos[2] - nav.rtl_z) < 1.0):
                     o = self._track_origin()
-                    nav.track = self._new_track((nav.land_xy[0], nav.land_xy[1], nav.rtl_z), origin=o)
+                    nav.track, nav.route = self._routed_track((nav.land_xy[0], nav.land_xy[1], nav.rtl_z), origin=o)
                     nav.stage = "return"
                 return
             if nav.stage == "return":

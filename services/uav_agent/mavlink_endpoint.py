@@ -35,7 +35,9 @@ GPS_GLOBAL_ORIGIN). All times in messages (time_boot_ms, time_usec) are
 simulation time; nothing here reads the wall clock except the liveness timeout
 of :meth:`read_mission_link`.
 
-Mission protocol per peer: uploads are driven by MISSION_REQUEST_INT addressed
+Mission protocol per peer, for the mission and the fence (MAV_MISSION_TYPE_FENCE, as
+MAVProxy's ``fence load`` and QGroundControl upload it; rally points are refused): uploads
+are driven by MISSION_REQUEST_INT addressed
 to the uploader's system/component (MISSION_REQUEST once a peer answers with
 MISSION_ITEM), re-requested after MISSION_RETRY_NS of *simulated* time on both
 links, and end with MISSION_ACK; downloads answer MISSION_REQUEST_LIST from a
@@ -151,6 +153,8 @@ GLOBAL_FRAMES = frozenset({
 })
 AMSL_FRAMES = frozenset({mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset({mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+# Mission types the autopilot stores (uploads, downloads, clears); rally points are refused.
+STORED_TYPES = frozenset({mav.MAV_MISSION_TYPE_MISSION, mav.MAV_MISSION_TYPE_FENCE})
 LOCAL_FRAMES = frozenset({
     mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_ENU, mav.MAV_FRAME_LOCAL_OFFSET_NED,
     mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD, mav.MAV_FRAME_LOCAL_FRD,
@@ -1272,13 +1276,13 @@ class MavlinkEndpoint:
     def _on_mission_count(self, peer: _Peer, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.mission_type
-        if mtype != mav.MAV_MISSION_TYPE_MISSION:
+        if mtype not in STORED_TYPES:
             result = mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_UNSUPPORTED
             self._mission_ack(peer, src, result, mtype)
             return
         peer.upload = None
         if msg.count == 0:
-            result, reason = self.ap.set_mission([])
+            result, reason = self._store(mtype, [])
             self._finish_upload(peer, src, mtype, 0, result, reason)
             return
         peer.upload = _Upload(sysid=src[0], compid=src[1], mission_type=mtype, count=msg.count)
@@ -1317,8 +1321,22 @@ class MavlinkEndpoint:
             self._request_item(peer, up)
             return
         peer.upload = None
-        result, reason = self.ap.set_mission(up.items)
+        result, reason = self._store(up.mission_type, up.items)
         self._finish_upload(peer, src, up.mission_type, up.count, result, reason)
+
+    def _store(self, mission_type: int, items: list[MissionItem]) -> tuple[int, str]:
+        """Hand a completed upload to the autopilot: the mission, or the fence."""
+        if mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            return self.ap.set_fence(items)
+        return self.ap.set_mission(items)
+
+    def _stored(self, mission_type: int) -> list[MissionItem]:
+        """What a download of ``mission_type`` returns (mission: item 0 is the current home)."""
+        if mission_type == mav.MAV_MISSION_TYPE_MISSION:
+            return self._mission_snapshot()
+        if mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            return list(self.ap.fence_items)
+        return []
 
     def _guided_goto(self, peer: _Peer, msg, src, is_int: bool) -> None:
         """MISSION_ITEM(_INT) with current=2: ArduPilot's guided-mode waypoint (MAVProxy 'guided')."""
@@ -1367,7 +1385,7 @@ class MavlinkEndpoint:
     def _on_mission_request_list(self, peer: _Peer, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.mission_type
-        items = self._mission_snapshot() if mtype == mav.MAV_MISSION_TYPE_MISSION else []
+        items = self._stored(mtype)
         peer.downloads[mtype] = items
         self._send_to(peer, mav.MAVLink_mission_count_message(src[0], src[1], len(items), mtype))
 
@@ -1376,13 +1394,13 @@ class MavlinkEndpoint:
         mtype = msg.mission_type
         items = peer.downloads.get(mtype)
         if items is None:
-            items = self._mission_snapshot() if mtype == mav.MAV_MISSION_TYPE_MISSION else []
+            items = self._stored(mtype)
             peer.downloads[mtype] = items
         if msg.seq >= len(items):
             self._mission_ack(peer, src, mav.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = items[msg.seq]
-        current = 1 if it.seq == self.ap.mission_current else 0
+        current = 1 if mtype == mav.MAV_MISSION_TYPE_MISSION and it.seq == self.ap.mission_current else 0
         if msg.get_type() == "MISSION_REQUEST_INT":
             x, y = mission_item_int_fields(it)
             out = mav.MAVLink_mission_item_int_message(
@@ -1400,11 +1418,11 @@ class MavlinkEndpoint:
 
     def _on_mission_clear_all(self, peer: _Peer, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if msg.mission_type != mav.MAV_MISSION_TYPE_MISSION:
+        if msg.mission_type not in STORED_TYPES:
             self._mission_ack(peer, src, mav.MAV_MISSION_ACCEPTED, msg.mission_type)
             return
         peer.upload = None
-        result, reason = self.ap.set_mission([])
+        result, reason = self._store(msg.mission_type, [])
         self._mission_ack(peer, src, mav.MAV_MISSION_ACCEPTED if result == ACCEPTED else mav.MAV_MISSION_ERROR,
                           msg.mission_type)
         if reason:
