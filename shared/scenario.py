@@ -698,6 +698,12 @@ class Network(_Section):
 
 class Rerun(_Section):
     rate_hz: float = Field(10.0, gt=0, le=1000, description="Simulated-time rate of visual logging [Hz]")
+    live_camera_every: int = Field(
+        2, ge=1, le=1000, description="The live viewer gets every n-th camera frame logged at tracking.record_hz "
+        "(the recording's file gets every one)")
+    live_camera_scale: float = Field(
+        0.5, gt=0, le=1, description="Size of the live viewer's camera frames relative to the camera's resolution "
+        "(the file's are full size)")
 
 
 class Scenario(_Section):

@@ -63,7 +63,8 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path,
     report = (tmp_path / "a" / "report.html").read_text()  # mtst run writes it last (tests/test_report.py)
     assert "alt='coverage.png' src='data:image/png;base64," in report and "href='run.rrd'" in report
     printed = rerun_print(tmp_path / "a" / "run.rrd")
-    for entity in ("/coverage/map", "/coverage/fraction", "/world/search/subarea/2", "/world/search/plan/1"):
+    for entity in ("/map/coverage", "/map/lanes", "/coverage/fraction", "/world/search/subarea/2",
+                   "/world/search/plan/1", "/fleet/battery/uav2"):
         assert entity in printed, entity
     b = run_to_end(sc_path, tmp_path / "b")
     assert b["state_digest"] == a["state_digest"]
@@ -81,8 +82,10 @@ def test_search_through_netem_and_a_gcs_out_of_range(tmp_path, make_scenario, ru
         assert links[f"uav{uid}->gcs"]["delivered"] > 100, links
     assert near["coverage"]["fraction"] >= 0.99
     assert near["network"]["phase_ms_p99"] >= near["network"]["phase_ms_p50"] > 0
-    printed = rerun_print(tmp_path / "near" / "network.rrd")
-    assert "/world/network/links" in printed and "/network/pdr" in printed
+    # netem's part of the recording is merged into run.rrd (tests/test_rerun_view.py).
+    assert not (tmp_path / "near" / "network.rrd").exists()
+    printed = rerun_print(tmp_path / "near" / "run.rrd")
+    assert "/world/network/links" in printed and "/network/pdr" in printed and "/map/coverage" in printed
     # A GCS 600 m away is out of radio range (250 m): the upload cannot happen and the run says so.
     far = run_to_end(make_scenario("far", base="search_small", network__backend="netem",
                                    gcs__position_m=[0.0, -600.0, 2.0]), tmp_path / "far")

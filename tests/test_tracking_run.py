@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.helpers import frames
+from tests.helpers import frames, rerun_print
 
 # Each is minutes of rendering on 2 cores (a tracking camera renders and searches 30 frames/s):
 # make test-long runs them; the tracker's whole run in make test is a cooperative one (tests/test_coop_run.py).
@@ -31,6 +31,12 @@ def test_one_uav_finds_and_tracks_a_walking_target(tmp_path, make_scenario, run_
     assert met["gcs"]["detections"]["reports"] >= 1 and met["gcs"]["detections"]["by_uav"] == [1]
     for f in ("precision.png", "success.png"):
         assert (tmp_path / "out" / f).stat().st_size > 1000
+    # One recording: the camera's part merged into run.rrd (tests/test_rerun_view.py).
+    assert sorted(p.name for p in (tmp_path / "out").glob("*.rrd")) == ["run.rrd"]
+    printed = rerun_print(tmp_path / "out" / "run.rrd")
+    for entity in ("/world/camera/uav1/image", "/world/camera/uav1/image/truth", "/tracking/continuity/uav1",
+                   "/map/coverage", "/fleet/rtf"):
+        assert entity in printed, entity
 
 
 def _hidden_by_crown(cam, target_xy, centre, radius, height):

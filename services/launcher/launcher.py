@@ -393,6 +393,17 @@ class Launcher:
                 c.proc.kill()
                 c.proc.wait()
 
+    def _merge_recordings(self) -> None:
+        """One recording file per run: the processes' parts merged into ``run.rrd``."""
+        t0 = time.monotonic()
+        try:
+            merged = _merge_recordings_of(self.out)
+        except Exception:  # noqa: BLE001 - the parts stay; never at the cost of the results
+            log.exception("merging the Rerun recordings failed")
+            return
+        if merged:
+            log.info("merged %s into run.rrd in %.1f s", ", ".join(merged), time.monotonic() - t0)
+
     def finish(self, world: Child | None) -> int:
         metrics_path = self.out / "metrics.json"
         if world is None:
@@ -445,6 +456,7 @@ class Launcher:
                 log.exception("cooperation evaluation failed")
                 met["coop"] = {"error": f"{type(exc).__name__}: {exc}"}
         metrics_path.write_text(json.dumps(met, indent=2))
+        self._merge_recordings()
         try:
             from services.launcher.report import write_report
             write_report(self.out)  # report.html: a view of the files above, written last
@@ -462,6 +474,18 @@ class Launcher:
             print(f"mtst: interrupted; the results so far are in {self.out}", file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
         return 0 if met.get("end_reason") in ("completed", "time_limit") else 1
+
+
+def _merge_recordings_of(out: Path) -> list[str]:
+    """The parts of a run's Rerun recording that its processes wrote here (the world's
+    ``run.rrd``, netem's ``network.rrd``, each tracker process's ``tracker_<ids>.rrd``; one
+    recording id), merged into ``run.rrd``; the names of the merged parts (none: left as they are)."""
+    from shared.viz import merge_recordings
+
+    run = out / "run.rrd"
+    parts = [run, out / "network.rrd", *sorted(out.glob("tracker_*.rrd"))]
+    names = [p.name for p in parts if p.exists() and p.stat().st_size > 0]
+    return names if run.exists() and merge_recordings(run, parts) else []
 
 
 def split_tracking(per_uav: dict) -> tuple[dict, dict]:

@@ -25,9 +25,12 @@ metrics of :func:`services.tracker.metrics.evaluate_tracking`),
 true, measured, predicted and estimated boxes, true and estimated positions), the
 precision and success plots of the UAV with the most frames with the target
 in view (``DIR/precision.png``, ``DIR/success.png``), and in Rerun
-(``DIR/tracker_<ids>.rrd``, live when asked) each UAV's camera image with the
-detector's (green), predicted (blue), estimated (red) and true (white) boxes
-at ``tracking.record_hz``, and the estimated and measured target paths.
+(``DIR/tracker_<ids>.rrd``, merged into ``DIR/run.rrd`` by the launcher; live when
+asked) each UAV's camera at its pose with its image and the detector's (green),
+predicted (blue), estimated (red) and true (white) boxes at ``tracking.record_hz``
+(the live viewer: every ``rerun.live_camera_every``-th of them, scaled by
+``rerun.live_camera_scale``), the running continuity, and the estimated and
+measured target paths.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ from services.tracker.detector import (CascadeDetector, Detector, FrameContext, 
                                        ViewSwitchingDetector)
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
-from services.tracker.metrics import FrameRecord, evaluate_tracking, write_frames_csv, write_plots
+from services.tracker.metrics import FrameRecord, evaluate_tracking, match_detections, write_frames_csv, write_plots
 from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
 log = logging.getLogger("mtst.tracker")
@@ -202,6 +205,8 @@ class OnboardTracker:
         self.engaged = False  # guidance is steering the UAV
         self.record_period_ns = int(round(1e9 / t.record_hz)) if t.record_hz > 0 else None
         self.next_record_ns = 0
+        self._viz_first_hit = False  # the running continuity in Rerun: a true detection seen,
+        self._viz_after = [0, 0]  # frames since, of them with the target in view and confirmed
 
     def frame(self, now_ns: int, state: m.UavState, image: np.ndarray | None, gt_box, true_xy, viz: Viz | None):
         """Process the frame taken at ``now_ns`` (``image`` None: camera below the ground)."""
@@ -242,14 +247,31 @@ class OnboardTracker:
         candidate = out is not None and out.n_candidates > 0
         period = self.track_period_ns if (confirmed or self.engaged or candidate) else self.search_period_ns
         self.next_frame_ns = max(self.next_frame_ns + period, now_ns + 1)
-        if viz is not None and viz.enabled and self.record_period_ns and now_ns >= self.next_record_ns \
-                and image is not None:
-            self.next_record_ns = now_ns + self.record_period_ns
-            viz.at(now_ns)
-            viz.camera_frame(self.uav_id, image, [d.box_px for d in dets],
-                             out.predicted_box_px if out else None, out.estimated_box_px if out else None, gt_box)
-            if confirmed:
-                viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
+        if viz is not None and viz.enabled:
+            self._viz_frame(now_ns, viz, image, dets, out, gt_box, pos, yaw, pitch)
+
+    def _viz_frame(self, now_ns: int, viz: Viz, image, dets, out, gt_box, pos, yaw: float, pitch: float) -> None:
+        """The frame in Rerun at ``tracking.record_hz``: the camera at its pose with its image and
+        boxes, the target estimate, and the running continuity (frames with the target in view
+        and a confirmed track, over all frames since the first true detection: the metric of
+        services/tracker/metrics.py). Reads the frame's results only."""
+        f = self.frames[-1]
+        if not self._viz_first_hit and f.gt_box_px is not None and match_detections(f.detections_px, f.gt_box_px)[0]:
+            self._viz_first_hit = True
+        if self._viz_first_hit:
+            self._viz_after[0] += 1
+            self._viz_after[1] += int(f.gt_box_px is not None and f.confirmed)
+        if not (self.record_period_ns and now_ns >= self.next_record_ns and image is not None):
+            return
+        self.next_record_ns = now_ns + self.record_period_ns
+        viz.at(now_ns)
+        viz.camera_pose(self.uav_id, pos, yaw, pitch, self.camera)
+        viz.camera_frame(self.uav_id, image, [d.box_px for d in dets],
+                         out.predicted_box_px if out else None, out.estimated_box_px if out else None, gt_box)
+        if f.confirmed:
+            viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
+        if self._viz_after[0]:
+            viz.scalar(f"tracking/continuity/uav{self.uav_id}", self._viz_after[1] / self._viz_after[0])
 
     def _search_window(self, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
         return search_window(self.tracker, now_ns, ctx)
@@ -299,7 +321,8 @@ class TrackerService:
         self.bad: dict[str, int] = {}
         name = f"tracker_{self.uav_ids[0]}" + (f"-{self.uav_ids[-1]}" if len(self.uav_ids) > 1 else "")
         self.viz = Viz(run_id, rerun_mode, rerun_url, (out_dir / f"{name}.rrd") if out_dir else None,
-                       process=name)
+                       process=name, live_camera_every=sc.rerun.live_camera_every,
+                       live_camera_scale=sc.rerun.live_camera_scale)
         self.ticks = 0
 
     # ----- bus callbacks -----

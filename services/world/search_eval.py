@@ -18,7 +18,8 @@ UAV first passes within ``SWEEP_RADIUS_M`` of its plan's first point and ends
 when it then first passes within that radius of the last point;
 ``search_time_s`` is the time between, ``flown_length_m`` the horizontal
 path length between. Written: metrics ``coverage``, ``DIR/coverage.png``,
-and a coverage layer in the Rerun recording.
+and the coverage maps in the Rerun recording (``map/coverage``, logged by the world as the
+run goes, every ``snapshot_every_s``).
 """
 
 from __future__ import annotations
@@ -365,18 +366,36 @@ class SearchEvaluation:
         plotting.legend(ax, handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, borderaxespad=0.0)
         return plotting.save(fig, path)
 
-    def log_rerun(self, viz) -> None:
-        """Sub-areas and planned paths (static), and the coverage map every ``snapshot_every_s``,
-        at most ``snapshot_max_side_px`` a side (a full 0.5 m map of 1 km is 12 MB a picture)."""
+    def map_px(self, xy: np.ndarray) -> np.ndarray:
+        """World x/y (k, 2) [m, ENU] to the pixel coordinates (k, 2) of the map pictures
+        (:meth:`map_rgb` at ``snapshot_stride``, north up: x right, y down from the north edge)."""
+        g = self.grid
+        m_px = g.cell_m * self.snapshot_stride
+        rows = g.inside[::self.snapshot_stride].shape[0]
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.column_stack([(xy[:, 0] - g.x0) / m_px, rows - (xy[:, 1] - g.y0) / m_px])
+
+    def log_snapshots(self, viz) -> None:
+        """The coverage maps taken since the last call, each at its time (then dropped here)."""
         if not viz.enabled:
             return
-        viz.search_plan([np.asarray(t.subarea.exterior.coords) for t in self.plan.tasks],
-                        [np.asarray(t.plan.waypoints) for t in self.plan.tasks], self.plan.altitude_m)
         s = self.snapshot_stride
         n_in = max(1, int(self.grid.inside[::s, ::s].sum()))
         for t_ns, cov in self.snapshots:
             viz.at(t_ns)
-            viz.coverage_map(np.ascontiguousarray(self.map_rgb(covered=cov, stride=s)), float(cov.sum()) / n_in)
+            viz.coverage_map(np.ascontiguousarray(self.map_rgb(covered=cov, stride=s, outlines=False)),
+                             float(cov.sum()) / n_in)
+        self.snapshots.clear()
+
+    def log_rerun(self, viz) -> None:
+        """Sub-areas and planned paths (static, in 3D and on the map), and the coverage maps not
+        logged yet (:meth:`log_snapshots`), at most ``snapshot_max_side_px`` a side (a full 0.5 m
+        map of 1 km is 12 MB a picture)."""
+        if not viz.enabled:
+            return
+        viz.search_plan([np.asarray(t.subarea.exterior.coords) for t in self.plan.tasks],
+                        [np.asarray(t.plan.waypoints) for t in self.plan.tasks], self.plan.altitude_m, self.map_px)
+        self.log_snapshots(viz)
 
 
 def _rgb(hex_color: str) -> tuple[int, int, int]:

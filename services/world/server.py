@@ -43,7 +43,7 @@ from shared.checkpoint import ChunkWriter
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import LossPolicy, MissionKind, Scenario
-from shared.viz import Viz
+from shared.viz import PATH_PIECE_S, Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
 
@@ -157,8 +157,10 @@ class WorldServer:
         if self.search_plan is not None and out_dir is not None:
             from services.world.search_eval import SearchEvaluation, detectable_footprint
 
+            # Coverage snapshots (for Rerun) as often as the evaluation is fed: the map grows live.
             self.coverage = SearchEvaluation(self.search_plan, sc.search.cell_m,
-                                             detectable_footprint(sc, self.search_plan.camera))
+                                             detectable_footprint(sc, self.search_plan.camera),
+                                             snapshot_every_s=COVERAGE_EVERY_S)
         self._coverage_every = max(1, int(round(COVERAGE_EVERY_S * 1e9 / sc.period_ns)))
         self.expected |= {f"tracker{u}" for u in sc.tracking.tracked(sc.uavs.count)}
         self.allowed = frozenset(self.expected)  # the scenario's participants: no other token is registered
@@ -643,15 +645,45 @@ class WorldServer:
                                         lost=tuple(sorted(self.lost)))))
 
     def _setup_viz(self) -> None:
+        """The static scene, the layout (blueprint) and, in a search, the plan: the same pure plan
+        the GCS computes and uploads, so it is on the map before the first UAV takes off."""
         v = self.viz
-        half = max(200.0, self.sc.geofence.radius_m / 4)
+        if not v.enabled:
+            return
+        from shared.viz import ViewSpec, blueprint
+
+        sc = self.sc
+        half = max(200.0, sc.geofence.radius_m / 4)
         if self.search_plan is not None:
             half = max(half, *(abs(c) + 50.0 for c in self.search_plan.region.bounds))
         v.ground(half)
-        for i in range(1, self.sc.uavs.count + 1):
-            v.uav_body(i, self.sc.uavs.airframe.arm_length_m)
-        for j in range(1, len(self.sc.targets) + 1):
+        for i in range(1, sc.uavs.count + 1):
+            v.uav_body(i, sc.uavs.airframe.arm_length_m)
+        for j in range(1, len(sc.targets) + 1):
             v.target_body(j)
+        tracked = list(sc.tracking.tracked(sc.uavs.count))
+        v.series_styles(sc.uavs.count, tracked)
+        v.send_blueprint(blueprint(ViewSpec(bounds=self._view_bounds(), n_uavs=sc.uavs.count,
+                                            search_map=self.coverage is not None, cameras=tracked,
+                                            network=sc.network.emulated, coop=sc.cooperation.enabled)))
+        if self.search_plan is not None:
+            plan = self.search_plan
+            to_px = self.coverage.map_px if self.coverage is not None else None
+            v.search_plan([np.asarray(t.subarea.exterior.coords) for t in plan.tasks],
+                          [np.asarray(t.plan.waypoints) for t in plan.tasks], plan.altitude_m, to_px)
+            if to_px is not None:
+                v.map_uav_styles(sc.uavs.count)
+
+    def _view_bounds(self) -> tuple[float, float, float, float]:
+        """What the 3D view is framed on [m, world ENU]: the search region, or the UAVs' start
+        positions and the targets' areas, with a margin."""
+        if self.search_plan is not None:
+            return tuple(float(c) for c in self.search_plan.region.bounds)
+        pts = [self.physics.data.qpos[self.physics.qadr[:, None] + np.arange(2)].reshape(-1, 2),
+               np.asarray(self.physics.target_pos)[:, :2].reshape(-1, 2)]
+        xy = np.concatenate(pts)
+        lo, hi = xy.min(axis=0) - 20.0, xy.max(axis=0) + 20.0
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
     def _record(self, tick: int, now_ns: int, viz_every: int) -> None:
         """Digest, trajectory and visual log of the state at the start of ``tick``."""
@@ -669,19 +701,38 @@ class WorldServer:
         self.traj_soc.append(ph.energy_j / ph.capacity_j)
         if self.coverage is not None and tick and tick % self._coverage_every == 0:
             self._advance_coverage()
+            if self.coverage is not None:
+                self.coverage.log_snapshots(self.viz)
         chunk_ticks = viz_every * 20
         if self.viz.enabled and tick and tick % chunk_ticks == 0:
-            # Visual log in chunks of 20 samples: columns cost one Rerun call per
-            # UAV per chunk instead of one per UAV per sample.
-            sl = slice(tick - chunk_ticks + viz_every, tick + 1, viz_every)
-            t = np.array(self.traj_t[sl])
-            p = np.array(self.traj_pos[sl])
-            self.viz.uav_poses(t, p, np.array(self.traj_quat[sl]))
-            self.viz.targets(t, np.array(self.traj_target[sl]))
-            self.viz.at(now_ns)
-            seg = np.array(self.traj_pos[tick - chunk_ticks:tick + 1:viz_every])
-            for i in range(ph.n):
-                self.viz.uav_path_chunk(i + 1, tick // chunk_ticks, seg[:, i, :])
+            self._viz_chunk(tick, now_ns, viz_every, chunk_ticks)
+
+    _viz_wall = None  # (wall time, tick) of the last visual-log chunk, for the RTF series
+
+    def _viz_chunk(self, tick: int, now_ns: int, viz_every: int, chunk_ticks: int) -> None:
+        """Visual log in chunks of 20 samples: columns cost one Rerun call per UAV per chunk
+        instead of one per UAV per sample. Reads the recorded state only."""
+        v = self.viz
+        sl = slice(tick - chunk_ticks + viz_every, tick + 1, viz_every)
+        t = np.array(self.traj_t[sl])
+        p = np.array(self.traj_pos[sl])
+        v.uav_poses(t, p, np.array(self.traj_quat[sl]))
+        v.targets(t, np.array(self.traj_target[sl]))
+        wall = time.monotonic()
+        rtf = None
+        if self._viz_wall is not None and wall > self._viz_wall[0]:
+            rtf = (tick - self._viz_wall[1]) * self.sc.period_ns / 1e9 / (wall - self._viz_wall[0])
+        self._viz_wall = (wall, tick)
+        v.fleet(t, np.array(self.traj_soc[sl]), rtf)
+        if self.coverage is not None:
+            v.map_uavs(t, self.coverage.map_px(p[:, :, :2].reshape(-1, 2)).reshape(len(t), -1, 2))
+        v.at(now_ns)
+        # The path in pieces of PATH_PIECE_S, each re-logged whole as it grows.
+        piece_ticks = max(chunk_ticks, int(round(PATH_PIECE_S * 1e9 / self.sc.period_ns)) // chunk_ticks * chunk_ticks)
+        piece = (tick - 1) // piece_ticks
+        seg = np.array(self.traj_pos[piece * piece_ticks:tick + 1:viz_every])
+        for i in range(self.physics.n):
+            v.uav_path(i + 1, piece, seg[:, i, :])
 
     # ----- results -----
     def metrics(self) -> dict:
@@ -805,7 +856,10 @@ class WorldServer:
         self._results_phase("plots")
         ev.write_png(out / "coverage.png", pos, title=f"Search coverage: {self.sc.name} (seed {self.sc.seed})")
         self._results_phase("rerun")
-        ev.log_rerun(self.viz)
+        if ev is self.coverage:
+            ev.log_snapshots(self.viz)  # the last map; the rest went out as the run went
+        else:  # evaluated only now: the plan and every map
+            ev.log_rerun(self.viz)
         log.info("coverage %.2f %% of %.0f m^2 (%d camera frames; %.1f s after the last tick, plots %.1f s)",
                  100 * res["fraction"], res["region_m2"], res["camera_frames"], t_eval,
                  time.perf_counter() - t0 - t_eval)
