@@ -42,6 +42,7 @@ def free_port() -> int:
 def newest_times(path: Path) -> dict[str, float]:
     """The newest ``sim_time`` [s] the file holds per entity group (a file still being written)."""
     import pyarrow as pa
+    import pyarrow.compute as pc
     from rerun.chunk import RrdReader
 
     out = {g: -1.0 for g in GROUPS}
@@ -56,7 +57,7 @@ def newest_times(path: Path) -> dict[str, float]:
         if g is None:
             continue
         col = c.to_record_batch().column("sim_time")
-        v = pa.compute.max(col.cast(pa.int64())).as_py()
+        v = pc.max(col.cast(pa.int64())).as_py()
         if v is not None:
             out[g] = max(out[g], v / 1e9)
     return out
@@ -96,7 +97,8 @@ def main() -> int:
 
     def spawn(name, cmd, **kw):
         fh = open(logs / f"{name}.log", "wb")
-        p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, **kw)
+        p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             start_new_session=name != "mtst", **kw)
         procs.append(p)
         return p
 
@@ -127,23 +129,35 @@ def main() -> int:
     launcher = spawn("mtst", [sys.executable, "-m", "services.cli", "run", str(scenario), "--out", str(work / "run"),
                               "--rerun", f"connect={relay}", "--router-port", str(router), "--run-id", run_id,
                               "--quiet"], cwd=str(ROOT), env={**os.environ, "MUJOCO_GL": "egl"})
-    session = None
-    for _ in range(100):
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", router)) == 0:
-                break
-        time.sleep(0.1)
-    session = open_session(BusSettings(mode="client", connect=(f"tcp/127.0.0.1:{router}",)))
-    sub = session.declare_subscriber(Keys(run_id).run_progress(), on_progress)
     polls: list[tuple[float, dict[str, float]]] = []
     try:
-        while launcher.poll() is None:
-            time.sleep(args.poll)
-            if live.exists():
-                polls.append((time.monotonic(), newest_times(live)))
-    finally:
-        sub.undeclare()
-        session.close()
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # the launcher's router (a busy machine: many seconds)
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", router)) == 0:
+                    break
+            time.sleep(0.2)
+        session = open_session(BusSettings(mode="client", connect=(f"tcp/127.0.0.1:{router}",)))
+        sub = session.declare_subscriber(Keys(run_id).run_progress(), on_progress)
+        try:
+            while launcher.poll() is None:
+                time.sleep(args.poll)
+                if live.exists():
+                    polls.append((time.monotonic(), newest_times(live)))
+        finally:
+            sub.undeclare()
+            session.close()
+    except BaseException:
+        from tests.webviewer import stop_group
+
+        launcher.send_signal(2)  # SIGINT ends its run; then the viewers
+        launcher.wait(timeout=60)
+        for p in procs:
+            if p is not launcher:
+                stop_group(p)
+        if browser is not None:
+            browser.close()
+        raise
     end_wall = time.monotonic()
     with lock:
         prog = sorted(progress)
@@ -154,13 +168,11 @@ def main() -> int:
         browser.close()
     time.sleep(2.0)
     final = newest_times(live)
+    from tests.webviewer import stop_group
+
     for p in procs:
-        if p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        if p is not launcher:
+            stop_group(p)  # the rerun shim and the binary it runs
     # Wall time at which the run reached simulated time s (progress is monotonic in both).
     pw = np.array([w for w, _ in prog])
     ps = np.array([s for _, s in prog])

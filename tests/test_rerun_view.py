@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.webviewer import RERUN, Chromium, chromium, free_port, serve_rrd
+from tests.webviewer import RERUN, Chromium, chromium, free_port, serve_rrd, stop_group
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).with_name("data") / "search_small_trajectory.npz"
@@ -116,7 +116,7 @@ def test_the_live_stream_gets_every_other_frame_at_half_size(tmp_path):
     live = tmp_path / "live.rrd"
     with open(tmp_path / "receiver.log", "wb") as fh:
         rx = subprocess.Popen([str(RERUN), "--port", str(port), "--save", str(live)], stdout=fh,
-                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not (tmp_path / "receiver.log").read_bytes().count(b"Listening"):
@@ -125,8 +125,7 @@ def test_the_live_stream_gets_every_other_frame_at_half_size(tmp_path):
                         frames=12)
         time.sleep(1.5)
     finally:
-        rx.terminate()
-        rx.wait(timeout=10)
+        stop_group(rx)
 
     def images(path: Path) -> list[bytes]:
         r = RrdReader(path)

@@ -14,6 +14,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -56,19 +57,29 @@ def serve_rrd(rrd: Path | None, log: Path):
     with open(log, "wb") as fh:
         proc = subprocess.Popen([str(RERUN), "--serve-web", *([str(rrd)] if rrd else []), "--web-viewer-port",
                                  str(web), "--port", str(grpc)], stdout=fh, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
+                                stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_port(web, proc, 30)
         _wait_port(grpc, proc, 30)
         relay = f"rerun+http://127.0.0.1:{grpc}/relay"
         yield f"http://127.0.0.1:{web}/?url={quote(relay, safe='')}", relay
     finally:
-        proc.terminate()
+        stop_group(proc)
+
+
+def stop_group(proc: subprocess.Popen) -> None:
+    """End ``proc`` and its children: ``.venv/bin/rerun`` is a Python shim that runs the real
+    binary as its child, so the process is started in a session of its own and its group ends."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
         try:
             proc.wait(timeout=10)
+            return
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            continue
 
 
 class Chromium:
