@@ -7,7 +7,7 @@
 #
 #   docker compose -f deploy/compose.yaml up --build --exit-code-from world
 #   (or Debian's docker-compose v1: docker-compose -f deploy/compose.yaml up ...)
-#   viewer: http://localhost:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy
+#   viewer: http://localhost:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Frelay
 #
 # The number of agents (9) is set only by the generator's argument; it must
 # equal uavs.count of the scenario. Everything else comes from the
@@ -16,7 +16,7 @@
 #   MTST_SCENARIOS_DIR ../scenarios  host folder mounted on /app/scenarios
 #   MTST_RUN_ID        compose      run id (Zenoh key prefix mtst/<run id>/, results folder)
 #   MTST_ZENOH_MODE    peer         peer (direct links between services) or client (all via the router)
-#   MTST_RERUN         connect=rerun+http://rerun:9876/proxy   world's live view (none: only run.rrd)
+#   MTST_RERUN         connect=rerun+http://rerun:9876/relay   world's live view (none: only run.rrd)
 #   MTST_IMAGE         cf-uavs-mtst:latest
 #   MTST_ROUTER_PORT   7447         host port of the router (services on other hosts connect here)
 #   MTST_RERUN_WEB_PORT 9090, MTST_RERUN_GRPC_PORT 9876   host ports of the viewer
@@ -97,7 +97,7 @@ services:
   world:
     <<: *service
     command: [--log-level, "${MTST_LOG_LEVEL:-info}", world, "${MTST_SCENARIO:-scenarios/hover.yaml}",
-              --out, "/results/${MTST_RUN_ID:-compose}", --rerun, "${MTST_RERUN:-connect=rerun+http://rerun:9876/proxy}"]
+              --out, "/results/${MTST_RUN_ID:-compose}", --rerun, "${MTST_RERUN:-connect=rerun+http://rerun:9876/relay}"]
     environment:
       <<: *env
       MTST_ZENOH_USER: world

@@ -188,7 +188,7 @@ def test_rerun_viewer_service_uses_real_rerun_options():
     published = {p.split(":")[-1] for p in svc["ports"]}
     assert {"9090", "9876"} <= published
     world = services()["world"]["command"]
-    assert "connect=rerun+http://rerun:9876/proxy" in world
+    assert "connect=rerun+http://rerun:9876/relay" in world
 
 
 def test_compose_is_configured_by_environment():
