@@ -28,8 +28,13 @@ false detections per frame; detection CPU time per frame [ms] and its ratio to
 ``range``. Frames and poses come from ``--seed``; nothing reads the clock
 except the timing.
 
+Last, the probability of detection per pass (POD: the share of passes with at
+least two detections) against the cross-track offset, in ``--pod-bin`` m bins.
+``--learned`` adds the learned detector (``tracking.detector: learned``),
+``--learned-only`` runs it alone; ``--json`` writes the POD curves.
+
     python benchmarks/bench_search_scan.py [--passes 40] [--near 3] [--loose 1] [--stages 12] [--fine 1.05]
-        [--scenario scenarios/paper.yaml]
+        [--scenario scenarios/paper.yaml] [--learned | --learned-only] [--pod-bin 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -70,6 +75,10 @@ def main() -> None:
     ap.add_argument("--max-offset", type=float, default=12.0, help="largest lateral target offset [m]")
     ap.add_argument("--before", type=float, default=20.0, help="pass starts this far before the target [m]")
     ap.add_argument("--after", type=float, default=6.0, help="pass ends this far past the target [m]")
+    ap.add_argument("--learned", action="store_true", help="also the learned detector (tracking.detector: learned)")
+    ap.add_argument("--learned-only", action="store_true", help="only the learned detector")
+    ap.add_argument("--pod-bin", type=float, default=2.0, help="width of the offset bins of the POD curve [m]")
+    ap.add_argument("--json", default=None, help="write the POD curves here")
     a = ap.parse_args()
     base = load_scenario(a.scenario)
     rng_m = a.range or base.tracking.search_range_m or 12.0
@@ -84,6 +93,11 @@ def main() -> None:
         scans.append((f"band_f{a.fine:g}", a.near, mn, None, a.fine))
         if a.stages:
             scans.append((f"band_s{a.stages}_f{a.fine:g}", a.near, mn, a.stages, a.fine))
+    if a.learned_only:
+        scans = []
+    if a.learned or a.learned_only:
+        tr = base.tracking.model_copy(update={"detector": "learned"})
+        variants["learned"] = make_detector(base.model_copy(update={"tracking": tr}))
     for name, near, smn, stages, scale in scans:
         tr = base.tracking.model_copy(update={"search_range_m": rng_m, "search_ahead_min_m": near,
                                               "search_min_neighbors": smn, "search_stages": stages,
@@ -156,9 +170,34 @@ def main() -> None:
             sel = (off >= x0) & (off < x1)
             bins.append(f"{int((h[sel] >= 2).sum())}/{int(sel.sum())}")
         ms = 1e3 * cpu[k] / frames
-        ratio = cpu[k] / cpu["range"]
+        ratio = cpu[k] / cpu.get("range", cpu[k])
         print(f"{k:>8} {int((h >= 1).sum()):>5}/{len(h):<3} {int((h >= 2).sum()):>5}/{len(h):<3}   "
               f"{'  '.join(bins):<40} {fp[k] / frames:>10.3f}  {ms:8.1f} ({ratio:.2f} x range)")
+    # Probability of detection per pass against cross-track offset: a pass counts when the target
+    # is detected in at least two frames (what a track needs).
+    edges = np.arange(0.0, a.max_offset + a.pod_bin, a.pod_bin)
+    curves = {}
+    print(f"\nPOD per pass (>=2 detections) by |cross-track offset| [m], {a.pod_bin:g} m bins (passes per bin)")
+    print(f"{'scan':>8} " + " ".join(f"{x0:>4g}-{x1:<4g}" for x0, x1 in zip(edges[:-1], edges[1:])))
+    for k in variants:
+        h = np.array(hits[k])
+        row, cells = [], []
+        for x0, x1 in zip(edges[:-1], edges[1:]):
+            sel = (off >= x0) & (off < x1)
+            pod = float((h[sel] >= 2).mean()) if sel.any() else None
+            row.append({"offset_m": [float(x0), float(x1)], "passes": int(sel.sum()), "pod": pod})
+            cells.append(f"{'-' if pod is None else f'{pod:.2f}':>4}({int(sel.sum()):>2})")
+        curves[k] = row
+        print(f"{k:>8} " + " ".join(cells))
+    if a.json:
+        import json
+
+        Path(a.json).write_text(json.dumps({
+            "scenario": Path(a.scenario).name, "passes": a.passes, "seed": a.seed, "frames": frames,
+            "altitude_m": alt, "speed_m_s": speed, "fps": base.tracking.search_fps,
+            "gimbal_pitch_deg": base.camera.gimbal_pitch_deg, "pod_per_pass": curves,
+            "false_per_frame": {k: fp[k] / frames for k in variants},
+            "detect_ms_per_frame": {k: 1e3 * cpu[k] / frames for k in variants}}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -135,6 +135,15 @@ def learned_detector(sc: Scenario) -> Detector:
         raise ValueError(f"tracking.learned_model={value!r}: {exc}") from exc
 
 
+def second_stages(det: Detector | None) -> list[VerifiedDetector]:
+    """The :class:`VerifiedDetector` stages inside ``det`` (through view switching)."""
+    if isinstance(det, VerifiedDetector):
+        return [det]
+    if isinstance(det, ViewSwitchingDetector):
+        return second_stages(det.nadir) + second_stages(det.oblique)
+    return []
+
+
 def _cascade(sc: Scenario, which: str, paths: dict, kw: dict) -> CascadeDetector:
     """``tracking.<which>``'s detector, a bad ``tracking.search_stages`` named."""
     try:
@@ -207,6 +216,7 @@ class OnboardTracker:
         self.next_record_ns = 0
         self._viz_first_hit = False  # the running continuity in Rerun: a true detection seen,
         self._viz_after = [0, 0]  # frames since, of them with the target in view and confirmed
+        self.detect_cpu_s = 0.0  # thread CPU in the detector, second stage included [s] (benchmarks only)
 
     def frame(self, now_ns: int, state: m.UavState, image: np.ndarray | None, gt_box, true_xy, viz: Viz | None):
         """Process the frame taken at ``now_ns`` (``image`` None: camera below the ground)."""
@@ -220,7 +230,9 @@ class OnboardTracker:
         if image is not None and pos[2] >= self.min_altitude_m:
             ctx = FrameContext(sim_time_ns=now_ns, position_enu=pos, yaw_rad=yaw, gimbal_pitch_rad=pitch,
                                camera=self.camera)
+            c0 = time.thread_time()
             dets = self.detector.detect(image, ctx, self._search_window(now_ns, ctx))
+            self.detect_cpu_s += time.thread_time() - c0
             out = self.tracker.step(ctx, dets)
         self.last_out = out
         confirmed = bool(out is not None and out.confirmed)
@@ -324,6 +336,8 @@ class TrackerService:
                        process=name, live_camera_every=sc.rerun.live_camera_every,
                        live_camera_scale=sc.rerun.live_camera_scale)
         self.ticks = 0
+        self.render_cpu_s = 0.0  # thread CPU posing and rendering the cameras [s] (benchmarks only)
+        self.cpu_ticks0: float | None = None  # process CPU when the first tick began [s]
 
     # ----- bus callbacks -----
     def _on_states(self, sample: zenoh.Sample) -> None:
@@ -350,6 +364,8 @@ class TrackerService:
         return tick in self.states and len(self.truth.get(tick, {})) == self.n_targets
 
     def step(self, tick: int, pubs: dict, pub_done) -> None:
+        if self.cpu_ticks0 is None:
+            self.cpu_ticks0 = time.process_time()
         st = self.states.pop(tick)
         truths = [self.truth.pop(tick)[j] for j in range(1, self.n_targets + 1)]
         now = st.sim_time_ns
@@ -360,6 +376,7 @@ class TrackerService:
             if not ob.next_frame_ns < t1:
                 continue
             s = st.states[uid - 1]
+            c0 = time.thread_time()
             if not posed:
                 self.renderer.set_state(np.array([x.position_m for x in st.states]),
                                         np.array([x.quaternion_wxyz for x in st.states]),
@@ -367,6 +384,7 @@ class TrackerService:
                 posed = True
             image = self.renderer.render(uid) if s.position_m[2] > 0.5 else None
             gt = self.renderer.gt_box(uid, 1) if self.n_targets and image is not None else None
+            self.render_cpu_s += time.thread_time() - c0
             true_xy = tuple(truths[0].position_m) if truths else None
             ob.frame(now, s, image, gt, true_xy, self.viz)
             self.hb.advance()
@@ -431,10 +449,23 @@ class TrackerService:
                     for s in subs:
                         s.undeclare()
         finally:
+            self._log_cpu()
             self.renderer.close()
             self.write_results()
             self.viz.close()
         return code
+
+    def _log_cpu(self) -> None:
+        """One line with where this process's CPU went (benchmarks/bench_paper.py reads it)."""
+        now = time.process_time()
+        setup = self.cpu_ticks0 if self.cpu_ticks0 is not None else now
+        total = now - setup
+        detect = sum(ob.detect_cpu_s for ob in self.onboard.values())
+        second = sum(v.verify_cpu_s for ob in self.onboard.values() for v in second_stages(ob.detector))
+        frames = sum(len(ob.frames) for ob in self.onboard.values())
+        log.info("tracker CPU [s]: render %.3f detection %.3f second_stage %.3f other %.3f; %d frames; "
+                 "setup %.3f; process CPU %.1f us per tick", self.render_cpu_s, detect - second, second,
+                 total - self.render_cpu_s - detect, frames, setup, total * 1e6 / max(1, self.ticks))
 
     # ----- results -----
     def metrics(self) -> dict:

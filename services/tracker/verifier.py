@@ -45,6 +45,7 @@ track's window are passed through, since the track's gate already vets them.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import cv2
@@ -200,6 +201,7 @@ class VerifiedDetector(Detector):
     def __init__(self, base: Detector, verifier: BoxVerifier):
         self.base = base
         self.verifier = verifier
+        self.verify_cpu_s = 0.0  # thread CPU spent in the second stage [s] (for benchmarks; never read back)
 
     def detect(self, image_bgr: np.ndarray, ctx: FrameContext, window: SearchWindow | None = None
                ) -> list[Detection]:
@@ -211,5 +213,7 @@ class VerifiedDetector(Detector):
         dets = self.base.detect(img, ctx, window)
         if window is not None or not dets:
             return dets
+        t0 = time.thread_time()
         keep = self.verifier.accept(img, [d.box_px for d in dets])
+        self.verify_cpu_s += time.thread_time() - t0
         return [d for d, k in zip(dets, keep) if k]
