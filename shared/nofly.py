@@ -34,6 +34,7 @@ from shapely.ops import nearest_points, unary_union
 XY = tuple[float, float]
 
 CHECK_FRACTION = 0.9  # segments must clear the zones grown by this share of the clearance
+STOP_FACTOR = 1.3  # avoid(): a leg running into a zone stops this many clearances short of it
 CIRCLE_SEGMENTS = 16  # polygon vertices per quarter circle for circular zones
 _EPS = 1e-6
 
@@ -104,7 +105,13 @@ class NoFly:
         else:
             free = grown  # unbounded: the nodes are on the grown zones' outer rings
         self.free = free if self.inside is not None else None
-        self._grown = grown
+        # What avoid() clips legs to: the zones grown by STOP_FACTOR times the clearance, so a leg
+        # that runs into one stops short enough for the vehicle's overshoot to keep the clearance.
+        ms, mis = STOP_FACTOR * m, STOP_FACTOR * mi
+        self._clip_grown = self.blocked.buffer(ms, join_style="mitre", mitre_limit=2.0) \
+            if not self.blocked.is_empty else Polygon()
+        self._clip_free = self.inside.buffer(-mis, join_style="mitre", mitre_limit=2.0).difference(
+            self._clip_grown) if self.inside is not None else None
         nodes: list[XY] = []
         for poly in getattr(free, "geoms", [free]):
             if poly.is_empty or not isinstance(poly, Polygon):
@@ -274,10 +281,12 @@ class NoFly:
     def avoid(self, path: Sequence[XY]) -> list[XY]:
         """``path`` clipped to the free space, its pieces joined by routes.
 
-        Every segment keeps only its parts that hold the full clearance (a leg's end beyond an
-        oblique border, or the part of a turn's arc that reaches into a keep-out, is cut off);
-        consecutive parts are joined by their straight segment where it is clear, else by the
-        shortest route around the zones. A path that never keeps the clearance is returned as its
+        Every segment keeps only its parts that hold ``STOP_FACTOR`` times the clearance: a leg
+        that runs into a keep-out stops that far short of it (room for the vehicle's overshoot; the
+        footprint still reaches the keep-out), a leg's end
+        beyond an oblique border or the part of a turn's arc that reaches into a keep-out is cut
+        off. Consecutive parts are joined by their straight segment where it is clear, else by the
+        shortest route round the zones. A path that never keeps the clearance is returned as its
         two ends joined by a route.
         """
         pts = [(float(x), float(y)) for x, y in path]
@@ -290,10 +299,10 @@ class NoFly:
         if len(a) < 2:
             return [tuple(map(float, a[0]))]
         lines = shapely.linestrings(np.stack([a[:-1], a[1:]], axis=1))
-        if self.free is not None:
-            clipped = shapely.intersection(lines, self.free)
-        elif not self._grown.is_empty:
-            clipped = shapely.difference(lines, self._grown)
+        if self._clip_free is not None:
+            clipped = shapely.intersection(lines, self._clip_free)
+        elif not self._clip_grown.is_empty:
+            clipped = shapely.difference(lines, self._clip_grown)
         else:
             clipped = lines
         parts: list[XY] = []

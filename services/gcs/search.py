@@ -3,7 +3,7 @@
 :func:`plan_search` is a pure function of the scenario, so every service that
 needs the plan (the GCS that flies it, the world that scores it) computes the
 same one. :func:`mission_items` turns one UAV's plan into the mission the GCS
-uploads: item 0 home, NAV_TAKEOFF to the search altitude, DO_CHANGE_SPEED,
+uploads (after the fence of :func:`fence_items`, when the scenario has keep-outs): item 0 home, NAV_TAKEOFF to the search altitude, DO_CHANGE_SPEED,
 DO_MOUNT_CONTROL (gimbal pitch), one NAV_WAYPOINT per plan point, then
 NAV_RETURN_TO_LAUNCH. The first and last plan points are where the sweep
 starts and ends (:attr:`UavMission.sweep_first_seq` / ``sweep_last_seq``).
@@ -35,7 +35,11 @@ MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_DO_MOUNT_CONTROL = 205
-REGION_CLEARANCE_M = 2.0  # with search.stay_inside: distance kept from the region's border (ArduPilot's FENCE_MARGIN)
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
+MAV_MISSION_TYPE_FENCE = 1
+REGION_CLEARANCE_M = 2.0  # with search.stay_inside: distance plans keep from the region's border (ArduPilot's FENCE_MARGIN)
+INCLUSION_FENCE_MARGIN_M = 5.0  # the inclusion fence is the region grown by this: room for overshoot in turns
 FIRST_WAYPOINT_SEQ = 4  # home, takeoff, speed, mount, then the plan's points
 
 
@@ -50,14 +54,20 @@ class SearchPlan:
     speed_m_s: float
     planner: str
     tasks: tuple[UavTask, ...]
+    margin_m: float = 0.0  # how far outside the region flight may go: search.turn_margin_m, 0 with stay_inside
+    nofly: NoFly | None = None  # what the plans avoid (make_nofly)
 
 
 @dataclass(frozen=True)
 class UavMission:
+    """One UAV's mission items and, in ``fence``, the fence the GCS uploads before them (empty:
+    none)."""
+
     uav_id: int
     items: tuple[MissionItem, ...]
     sweep_first_seq: int
     sweep_last_seq: int
+    fence: tuple[MissionItem, ...] = ()
 
 
 def region_polygon(sc: Scenario) -> Polygon:
@@ -110,7 +120,28 @@ def plan_search(sc: Scenario) -> SearchPlan:
                             f"{sc.search.planner.value}, mission.altitude_m={sc.mission.altitude_m}): {exc}") from None
     return SearchPlan(region=region_polygon(sc), camera=camera, gimbal_pitch_rad=pitch,
                       altitude_m=sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
-                      planner=sc.search.planner.value, tasks=tuple(tasks))
+                      planner=sc.search.planner.value, tasks=tuple(tasks),
+                      margin_m=0.0 if sc.search.stay_inside else sc.search.turn_margin_m, nofly=make_nofly(sc))
+
+
+def fence_items(sc: Scenario) -> tuple[MissionItem, ...]:
+    """The scenario's fence as ArduPilot fence items (MAV_MISSION_TYPE_FENCE, as MAVProxy's ``fence
+    load`` uploads them): one exclusion polygon per keep-out and, with ``search.stay_inside``, the
+    region grown by ``INCLUSION_FENCE_MARGIN_M`` as an inclusion polygon (the plans keep
+    ``REGION_CLEARANCE_M`` inside the region itself; the margin leaves room for a vehicle's
+    overshoot in a turn before the breach sends it home); param1 is each polygon's vertex count,
+    frame MAV_FRAME_GLOBAL."""
+    polys = [(MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, z) for z in sc.search.keep_out_m]
+    if sc.search.stay_inside:
+        grown = Polygon(sc.search.region_m).buffer(INCLUSION_FENCE_MARGIN_M, join_style="mitre", mitre_limit=2.0)
+        polys.append((MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, list(grown.exterior.coords)[:-1]))
+    items: list[MissionItem] = []
+    for cmd, verts in polys:
+        for x, y in verts:
+            lat, lon = _global(sc, x, y)
+            items.append(MissionItem(seq=len(items), frame=MAV_FRAME_GLOBAL, command=cmd, param1=float(len(verts)),
+                                     x=lat, y=lon, z=0.0, mission_type=MAV_MISSION_TYPE_FENCE))
+    return tuple(items)
 
 
 def _global(sc: Scenario, x: float, y: float) -> tuple[int, int]:
@@ -141,7 +172,8 @@ def mission_items(sc: Scenario, plan: SearchPlan, uav_id: int) -> UavMission:
     last = len(items) - 1
     items.append(MissionItem(seq=len(items), frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
                              command=MAV_CMD_NAV_RETURN_TO_LAUNCH, x=0, y=0, z=0.0))
-    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last)
+    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last,
+                      fence=fence_items(sc))
 
 
 def remainder_mission(sc: Scenario, old: UavMission, from_seq: int, uav_id: int) -> UavMission:
@@ -158,4 +190,5 @@ def remainder_mission(sc: Scenario, old: UavMission, from_seq: int, uav_id: int)
         items.append(dataclasses.replace(it, seq=len(items)))
     last = len(items) - 1
     items.append(dataclasses.replace(old.items[-1], seq=len(items)))
-    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last)
+    return UavMission(uav_id=uav_id, items=tuple(items), sweep_first_seq=FIRST_WAYPOINT_SEQ, sweep_last_seq=last,
+                      fence=old.fence)

@@ -16,7 +16,7 @@ is pending, the bundle the previous network phase delivered to it:
 Nothing here reads the wall clock: retries count simulated time.
 
 Results: ``DIR/missions/uav<i>.waypoints`` (QGC WPL 110, written before the
-first tick) and ``DIR/gcs.json`` (plan figures, each UAV's timeline in
+first tick; ``fence.waypoints``, the keep-outs as fence items, for MAVProxy's ``fence load``) and ``DIR/gcs.json`` (plan figures, each UAV's timeline in
 simulated time, traffic and error counts).
 """
 
@@ -95,7 +95,9 @@ class AssistRelay:
 class Sortie(Plan):
     """One UAV's search flight, driven from the GCS: upload, GUIDED, arm, MISSION_START, follow.
 
-    Phases: wait_vehicle, upload, guided, arm, start, transit, sweep, return, done (or failed;
+    Phases: wait_vehicle, fence (when the scenario has keep-outs: they go up as exclusion fences
+    first, so the autopilot refuses a waypoint inside one and flies round them), upload, guided,
+    arm, start, transit, sweep, return, done (or failed;
     or abandoned: it left AUTO on its own, e.g. to track or to hand a track over, and landed
     before its sweep was done; or reassigned: it went tracking and the GCS gave the rest of its
     sweep to another UAV, and the sortie ends when it lands; or lost: silent for longer than it
@@ -161,10 +163,22 @@ class Sortie(Plan):
                 self.error = (f"no heartbeat and position within gcs.link_timeout_s="
                               f"{self.link_timeout_ns / 1e9:g} s (out of radio range?)")
                 self._enter("failed", now_ns)
+            elif v.heartbeat and v.has_position and mi.fence:
+                link.start_upload(list(mi.fence), mav.MAV_MISSION_TYPE_FENCE)
+                self._enter("fence", now_ns)
             elif v.heartbeat and v.has_position:
                 link.start_upload(list(mi.items))
                 link.uploads += 1
                 self._enter("upload", now_ns)
+        elif ph == "fence":
+            up = link.upload
+            if up.state == "accepted":
+                link.start_upload(list(mi.items))
+                link.uploads += 1
+                self._enter("upload", now_ns)
+            elif up.state == "failed":
+                self.error = f"fence upload failed: {up.detail}"
+                self._enter("failed", now_ns)
         elif ph == "upload":
             up = link.upload
             if up.state == "accepted":
@@ -629,6 +643,9 @@ class GcsService:
         d.mkdir(parents=True, exist_ok=True)
         for uid, mi in self.missions.items():
             write_qgc_wpl(d / f"uav{uid}.waypoints", list(mi.items))
+        fence = next((mi.fence for mi in self.missions.values() if mi.fence), ())
+        if fence:
+            write_qgc_wpl(d / "fence.waypoints", list(fence))  # MAVProxy: fence load
 
     def summary(self) -> dict:
         period_s = self.sc.period_ns / 1e9

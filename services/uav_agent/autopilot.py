@@ -723,7 +723,7 @@ class Autopilot:
             return None
         key = (self._p("OA_MARGIN_MAX"),)
         if self._nofly is None or self._nofly_key != key:
-            self._nofly = NoFly(excl, incl, max(0.0, key[0]), min(max(0.0, key[0]), self._p("FENCE_MARGIN")))
+            self._nofly = NoFly(excl, incl, max(0.0, key[0]))
             self._nofly_key = key
         return self._nofly
 

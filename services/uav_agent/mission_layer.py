@@ -150,8 +150,9 @@ class VehicleView:
 class _Uploader:
     """The sending side of the MAVLink mission protocol (MISSION_COUNT, then one item per request)."""
 
-    def __init__(self, items: list[MissionItem]):
+    def __init__(self, items: list[MissionItem], mission_type: int = 0):
         self.items = items
+        self.mission_type = int(mission_type)  # MAV_MISSION_TYPE: 0 the mission, 1 the fence
         self.state = "start"  # start | sending | accepted | failed
         self.detail = ""
         self.requests: list[tuple[int, bool]] = []  # (seq, as MISSION_ITEM_INT) received this batch
@@ -636,11 +637,12 @@ class VehicleLink:
             v.texts.append(text)
             log.info("UAV %d autopilot: %s", self.uav_id, text)
         elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if self.upload is not None and msg.target_component in (0, self.component_id):
+            if self.upload is not None and msg.target_component in (0, self.component_id) \
+                    and msg.mission_type == self.upload.mission_type:
                 self.upload.requests.append((msg.seq, mtype == "MISSION_REQUEST_INT"))
         elif mtype == "MISSION_ACK":
             up = self.upload
-            if up is not None and up.state == "sending" and msg.mission_type == mav.MAV_MISSION_TYPE_MISSION:
+            if up is not None and up.state == "sending" and msg.mission_type == up.mission_type:
                 if msg.type == mav.MAV_MISSION_ACCEPTED:
                     up.state = "accepted"
                 else:
@@ -652,9 +654,10 @@ class VehicleLink:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         self.mav.command_long_send(self.target_system, AUTOPILOT_COMPONENT, command, 0, *p)
 
-    def start_upload(self, items: list[MissionItem]) -> None:
-        """Upload a mission (item 0 = home); progress in ``self.upload.state``."""
-        self.upload = _Uploader(list(items))
+    def start_upload(self, items: list[MissionItem], mission_type: int = mav.MAV_MISSION_TYPE_MISSION) -> None:
+        """Upload a mission (item 0 = home), or with ``mission_type`` MAV_MISSION_TYPE_FENCE the
+        fence; progress in ``self.upload.state``."""
+        self.upload = _Uploader(list(items), mission_type)
 
     def _service_upload(self) -> None:
         up = self.upload
@@ -668,8 +671,7 @@ class VehicleLink:
             up.tries += 1
             up.state = "sending"
             up.last_activity_ns = now
-            self.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items),
-                                             mav.MAV_MISSION_TYPE_MISSION)
+            self.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items), up.mission_type)
             return
         for seq, as_int in up.requests:
             if not 0 <= seq < len(up.items):
@@ -681,14 +683,12 @@ class VehicleLink:
                 x, y = mission_item_int_fields(it)
                 self.mav.mission_item_int_send(
                     self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
-                    mav.MAV_MISSION_TYPE_MISSION)
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, up.mission_type)
             else:
                 x, y = mission_item_float_fields(it)
                 self.mav.mission_item_send(
                     self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
-                    mav.MAV_MISSION_TYPE_MISSION)
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, up.mission_type)
 
 
 # ---------------------------------------------------------------------- the layer

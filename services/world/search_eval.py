@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from shapely.geometry import Polygon
 
 from shared import plotting
 from shared.camera import ground_footprint
@@ -72,6 +73,49 @@ def sweep_windows(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> list[t
                     ok = (s, s + 1 + int(j))
                     break
         out.append(ok)
+    return out
+
+
+def keep_out_flight(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> dict:
+    """Flight where it should not be, per UAV (keys "1".."n"), from the true trajectory (``t_ns``
+    (T,), ``pos`` (T, n, 3) world ENU [m]): ``inside_keep_out_m`` / ``_s``, distance [m] and time [s]
+    flown inside any keep-out (a step counts when its midpoint is inside), ``entries`` (how often
+    it went in) and ``entry_xy`` (where, [m]); ``outside_region_m`` / ``_s``, the same for flight
+    more than ``margin_m`` outside the region (search.turn_margin_m; 0 with search.stay_inside),
+    and ``outside_region_max_m``, how far beyond that margin it went at most [m]."""
+    import shapely
+
+    n = pos.shape[1] if pos.ndim == 3 else 0
+    out: dict = {"margin_m": plan.margin_m, "inside_keep_out_m": {}, "inside_keep_out_s": {}, "entries": {},
+                 "entry_xy": {}, "outside_region_m": {}, "outside_region_s": {}, "outside_region_max_m": {}}
+    holes = [Polygon(r.coords) for r in plan.region.interiors]
+    blocked = shapely.union_all(holes) if holes else None
+    allowed = Polygon(plan.region.exterior.coords).buffer(plan.margin_m) if plan.margin_m > 0 \
+        else Polygon(plan.region.exterior.coords)
+    dt = np.diff(np.asarray(t_ns, dtype=np.int64)) / 1e9 if len(t_ns) > 1 else np.zeros(0)
+    for u in range(n):
+        uid = str(u + 1)
+        xy = pos[:, u, :2]
+        if len(xy) < 2:
+            for k in ("inside_keep_out_m", "inside_keep_out_s", "outside_region_m", "outside_region_s",
+                      "outside_region_max_m"):
+                out[k][uid] = 0.0
+            out["entries"][uid], out["entry_xy"][uid] = 0, []
+            continue
+        step = np.hypot(*np.diff(xy, axis=0).T)
+        mid = 0.5 * (xy[1:] + xy[:-1])
+        ins = shapely.contains_xy(blocked, mid[:, 0], mid[:, 1]) if blocked is not None else np.zeros(len(mid), bool)
+        outside = ~shapely.intersects_xy(allowed, mid[:, 0], mid[:, 1])
+        starts = np.flatnonzero(ins & ~np.concatenate([[False], ins[:-1]]))
+        out["inside_keep_out_m"][uid] = float(step[ins].sum())
+        out["inside_keep_out_s"][uid] = float(dt[ins].sum())
+        out["entries"][uid] = int(len(starts))
+        out["entry_xy"][uid] = [[round(float(mid[k, 0]), 2), round(float(mid[k, 1]), 2)] for k in starts[:20]]
+        out["outside_region_m"][uid] = float(step[outside].sum())
+        out["outside_region_s"][uid] = float(dt[outside].sum())
+        far = mid[outside]
+        out["outside_region_max_m"][uid] = float(shapely.distance(allowed, shapely.points(far)).max()) \
+            if len(far) else 0.0
     return out
 
 
@@ -242,6 +286,7 @@ class SearchEvaluation:
             "frames_without_footprint": res.rejected_samples,
             "region_m2": self.plan.region.area,
             "detectable": self._detectable_metrics(),
+            "keep_out": keep_out_flight(t_ns, pos, self.plan),
         }
 
     def _detectable_metrics(self) -> dict | None:
@@ -290,8 +335,8 @@ class SearchEvaluation:
                   subtitle: str = "") -> Path:
         """coverage.png: the map in world ENU metres (north up, scale bar, north arrow), the
         region, its keep-out zones, each UAV's sub-area and flown path (``pos`` (T, n, 3) [m]; the
-        paths are drawn above the keep-outs, so a path through one shows), and a legend with the
-        covered fractions."""
+        paths are drawn above the keep-outs, so a path through one shows, and every entry into a
+        keep-out is marked with a red cross), and a legend with the covered fractions."""
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
         from matplotlib.patches import Polygon as MplPolygon
@@ -349,6 +394,16 @@ class SearchEvaluation:
             n = pos.shape[1]
             handles.append(Line2D([], [], color=plotting.uav_color(1), lw=1.2, marker="o", ms=3.5,
                                   label="flown path, start" + (f" (UAV 1-{n}, one colour each)" if n > 1 else "")))
+            if len(region.interiors):
+                ko = keep_out_flight(np.arange(len(pos)), pos, self.plan)
+                entries = [xy for v in ko["entry_xy"].values() for xy in v]
+                if entries:
+                    e = np.asarray(entries)
+                    ax.plot(e[:, 0], e[:, 1], ls="none", marker="X", ms=9, mfc="#ff2020", mec="black", mew=0.8,
+                            zorder=7)
+                total = sum(ko["inside_keep_out_m"].values())
+                handles.append(Line2D([], [], ls="none", marker="X", ms=8, mfc="#ff2020", mec="black",
+                                      label=f"keep-out entries: {sum(ko['entries'].values())} ({total:.1f} m inside)"))
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
