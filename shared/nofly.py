@@ -345,6 +345,22 @@ class NoFly:
         return float(LineString(path).difference(self.inside.buffer(margin_m)).length)
 
 
+REGION_CLEARANCE_M = 2.0  # search.stay_inside: distance plans keep from the region's border (ArduPilot's FENCE_MARGIN)
+
+
+def scenario_nofly(sc) -> NoFly:
+    """What flight in a search scenario (:class:`shared.scenario.Scenario`) avoids: every keep-out
+    (``search.keep_out_m``), kept ``search.keep_out_clearance_m`` away from, and with
+    ``search.stay_inside`` the outside of the region, kept ``REGION_CLEARANCE_M`` (at most the
+    keep-out clearance) inside its border. Empty for other missions."""
+    s = sc.search
+    if getattr(sc.mission.kind, "value", sc.mission.kind) != "search":
+        return NoFly()
+    inside = [Polygon(s.region_m)] if s.stay_inside else []
+    return NoFly([Polygon(z) for z in s.keep_out_m], inside, s.keep_out_clearance_m,
+                 min(s.keep_out_clearance_m, REGION_CLEARANCE_M))
+
+
 def point(p: XY) -> Point:
     """A shapely point at ``p`` (for callers that import no shapely)."""
     return Point(p)

@@ -133,3 +133,27 @@ def test_bad_keep_outs_are_refused_naming_the_cause(search, match):
             "search": {"region_m": [[0, 0], [120, 0], [120, 80], [0, 80]], **search}}
     with pytest.raises((ScenarioError, ValueError), match=match):
         parse_scenario(base)
+
+
+def test_cooperation_flights_go_round_keep_outs():
+    """The cooperative layer's approach (assist, handover, recovery: velocity towards a point) heads
+    for the corners of the route round a keep-out instead of straight through it."""
+    import math
+
+    from services.uav_agent.coop import Cooperation, CoopConfig
+    from shared.nofly import NoFly
+
+    hole = box(40, -20, 60, 20)
+    coop = Cooperation(1, CoopConfig(), (0.0, 0.0, 0.0), nofly=NoFly([hole], [], CLEARANCE))
+    pos = [0.0, 0.0, 10.0]
+    track = [tuple(pos[:2])]
+    for _ in range(4000):  # 0.02 s steps, flown exactly as commanded
+        v = coop._fly_to((100.0, 0.0, 10.0), tuple(pos), 0.0).velocity_m_s
+        pos[0] += v[0] * 0.02
+        pos[1] += v[1] * 0.02
+        track.append(tuple(pos[:2]))
+    assert math.dist(pos[:2], (100.0, 0.0)) < 0.5
+    assert LineString(track).distance(hole) >= 0.9 * CLEARANCE - 1e-6
+    # without the keep-outs it flies straight through
+    v = Cooperation(1, CoopConfig(), (0.0, 0.0, 0.0))._fly_to((100.0, 0.0, 10.0), (0.0, 0.0, 10.0), 0.0).velocity_m_s
+    assert v[1] == 0.0 and v[0] > 0.0

@@ -20,7 +20,7 @@ from shapely.geometry import Polygon
 
 from shared import geometry
 from shared.camera import Camera, FootprintExtent
-from shared.nofly import NoFly
+from shared.nofly import REGION_CLEARANCE_M, NoFly, scenario_nofly  # noqa: F401 (REGION_CLEARANCE_M: re-exported)
 from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
 from services.gcs.decomposition import UavTask, plan_mission
 from services.gcs.planning import CoveragePlanner, PaperPlanner, Planner, PlanningError
@@ -38,7 +38,6 @@ MAV_CMD_DO_MOUNT_CONTROL = 205
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
 MAV_MISSION_TYPE_FENCE = 1
-REGION_CLEARANCE_M = 2.0  # with search.stay_inside: distance plans keep from the region's border (ArduPilot's FENCE_MARGIN)
 INCLUSION_FENCE_MARGIN_M = 5.0  # the inclusion fence is the region grown by this: room for overshoot in turns
 FIRST_WAYPOINT_SEQ = 4  # home, takeoff, speed, mount, then the plan's points
 
@@ -81,12 +80,8 @@ def keep_out_polygons(sc: Scenario) -> list[Polygon]:
 
 
 def make_nofly(sc: Scenario) -> NoFly:
-    """What planned flight avoids: every keep-out, kept ``search.keep_out_clearance_m`` away from,
-    and with ``search.stay_inside`` the outside of the region, kept ``REGION_CLEARANCE_M`` (at
-    most the keep-out clearance) inside its border."""
-    inside = [Polygon(sc.search.region_m)] if sc.search.stay_inside else []
-    clearance = sc.search.keep_out_clearance_m
-    return NoFly(keep_out_polygons(sc), inside, clearance, min(clearance, REGION_CLEARANCE_M))
+    """What planned flight avoids (:func:`shared.nofly.scenario_nofly`)."""
+    return scenario_nofly(sc)
 
 
 def make_planner(sc: Scenario) -> Planner:

@@ -32,6 +32,7 @@ from shared.bus import BusSettings, open_session
 from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
+from shared.nofly import scenario_nofly
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
 from services.uav_agent.coop import CoopConfig, Cooperation
@@ -212,7 +213,8 @@ class Agent:
         state = self.states[tick]
         now = state.sim_time_ns
         if self.cooperative and self.coop is None:
-            self.coop = Cooperation(self.uav_id, coop_config(self.sc), tuple(state.position_m))
+            self.coop = Cooperation(self.uav_id, coop_config(self.sc), tuple(state.position_m),
+                                    nofly=scenario_nofly(self.sc))
         bundle = self.bundles.get(tick - 1)
         if bundle is not None:
             self._deliver(bundle, state)

@@ -82,6 +82,7 @@ import math
 from dataclasses import dataclass, field
 
 from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
+from shared.nofly import NoFly, NoFlyError, polyline_length
 
 _NS = 1_000_000_000
 OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
@@ -210,11 +211,12 @@ def predict(position_m: Vec3, velocity_m_s: Vec3, at_ns: int, now_ns: int, max_s
 class Cooperation:
     """One UAV's cooperative layer (see the module notes)."""
 
-    def __init__(self, uav_id: int, config: CoopConfig, home_m: Vec3):
+    def __init__(self, uav_id: int, config: CoopConfig, home_m: Vec3, nofly: NoFly | None = None):
         self.uav_id = uav_id
         self.node = f"uav{uav_id}"
         self.cfg = config
         self.home_m = home_m
+        self.nofly = nofly if nofly is not None and not nofly.empty else None  # keep-outs: flights go round them
         self.homebound = False  # flying home or landing (RTL, LAND, a mission's RTL item): offers no help (agent sets it)
         # Disarmed on the ground (agent sets it): it offers no help of its own; the GCS may send it
         # as a recovery UAV (an 'assign' with relayed_by 'gcs', services/gcs/recovery.py).
@@ -624,10 +626,27 @@ class Cooperation:
         """A 'guided' command towards ``point`` (its altitude as the height target) as a horizontal
         velocity, FLY_TO_GAIN_PER_S of the distance, capped at the cruise speed (a position target
         far away would let the autopilot's position controller fly faster than the cruise speed),
-        heading ``yaw_rad``, the camera at the search pitch."""
+        heading ``yaw_rad``, the camera at the search pitch. With ``nofly`` (the scenario's
+        keep-outs) it heads for the next corner of the shortest route round them instead."""
         vmax = max(0.5, self.cfg.speed_m_s)
-        v = _clip_speed((FLY_TO_GAIN_PER_S * (point[0] - position_m[0]),
-                         FLY_TO_GAIN_PER_S * (point[1] - position_m[1]), 0.0), vmax)
+        aim, togo = (point[0], point[1]), None
+        nf = self.nofly
+        if nf is not None:
+            # Round the keep-outs: towards the route's next corner, at the speed the whole route's
+            # length allows (a goal inside a keep-out becomes the nearest point clear of it).
+            try:
+                goal = nf.escape(aim) if nf.violates(aim) else aim
+                path = nf.route((position_m[0], position_m[1]), goal)
+            except NoFlyError:
+                path = None
+            if path is not None:
+                aim, togo = (path[1] if len(path) > 1 else goal), polyline_length(path)
+        dx, dy = aim[0] - position_m[0], aim[1] - position_m[1]
+        if togo is not None and math.hypot(dx, dy) > 1e-9:
+            scale = min(vmax, FLY_TO_GAIN_PER_S * togo) / math.hypot(dx, dy)
+            v = (dx * scale, dy * scale, 0.0)
+        else:
+            v = _clip_speed((FLY_TO_GAIN_PER_S * dx, FLY_TO_GAIN_PER_S * dy, 0.0), vmax)
         return Command("guided", (position_m[0], position_m[1], point[2]), yaw_rad, self.cfg.camera_pitch_rad,
                        velocity_m_s=v)
 
