@@ -173,6 +173,13 @@ def record_from_run(run: Path, command: str | None = None) -> tuple[str, dict]:
         det = cov.get("detectable") or {}
         if isinstance(det.get("fraction"), (int, float)):
             figs.append(["coverage where a target is detectable", _fmt(float(det["fraction"]), "", 4)])
+        ko = cov.get("keep_out") or {}
+        if ko.get("inside_keep_out_m"):
+            figs.append(["flown inside keep-outs", f"{_fmt(sum(ko['inside_keep_out_m'].values()))} m, "
+                         f"{_fmt(sum(ko['inside_keep_out_s'].values()))} s, {sum(ko['entries'].values())} entries"])
+            figs.append([f"flown more than {_fmt(ko.get('margin_m'))} m outside the region",
+                         f"{_fmt(sum(ko['outside_region_m'].values()))} m, at most "
+                         f"{_fmt(max(ko['outside_region_max_m'].values()))} m out"])
     if met.get("battery_swaps") is not None:
         figs.append(["battery swaps", str(len(met["battery_swaps"]))])
     net = met.get("network") or {}
