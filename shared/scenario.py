@@ -130,6 +130,11 @@ class Timing(_Section):
         None, gt=0,
         description="Pace the run to at most this many simulated seconds per wall second (None = as fast as possible)",
     )
+    start_epoch_s: int = Field(
+        1_767_225_600, ge=0, le=4_102_444_800,
+        description="Calendar time at simulated time 0, Unix seconds UTC (default 2026-01-01T00:00:00Z); "
+        "SYSTEM_TIME.time_unix_usec is this plus the simulated time, never the wall clock",
+    )
 
     @model_validator(mode="after")
     def _commensurate(self) -> "Timing":

@@ -177,7 +177,9 @@ def test_default_streams_without_any_request(sitl):
     home = [m for m in got if m.get_type() == "HOME_POSITION"][-1]
     assert abs(home.latitude / 1e7 - 47.397742) < 1e-6
     st = [m for m in got if m.get_type() == "SYSTEM_TIME"][-1]
-    assert st.time_unix_usec == 0 and st.time_boot_ms <= sitl.sim_time_ns // 1_000_000
+    # The scenario's start epoch plus simulated time, never the wall clock.
+    assert st.time_unix_usec == sitl.sc.timing.start_epoch_s * 1_000_000 + st.time_boot_ms * 1000
+    assert st.time_boot_ms <= sitl.sim_time_ns // 1_000_000
 
 
 def test_outputs_get_telemetry_without_sending_anything():
@@ -515,11 +517,13 @@ def test_mission_download_clear_and_set_current(sitl, tmp_path):
         gcs.mav.mission_request_int_send(1, 1, seq, 0)
         m = gcs.wait_type("MISSION_ITEM_INT", seq=seq)
         w = loader.wp(seq)
-        assert (m.command, m.frame) == (w.command, w.frame)
-        if seq == 0:  # item 0 is the vehicle's home
-            assert (m.x, m.y) == (int(round(lat0 * 1e7)), int(round(lon0 * 1e7)))
-            assert m.z == pytest.approx(alt0, abs=1e-3)
-        elif w.command == 16:
+        assert m.command == w.command
+        if seq == 0:  # item 0 is the vehicle's home, 0 m above itself (a frame MAVSDK accepts)
+            assert (m.x, m.y, m.frame, m.z) == (int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
+                                                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, 0.0)
+        else:
+            assert m.frame == w.frame
+        if seq > 0 and w.command == 16:
             assert (m.x, m.y, m.z) == (int(round(w.x * 1e7)), int(round(w.y * 1e7)), w.z)
     gcs.mav.mission_request_send(1, 1, 3, 0)  # the float flavour
     m = gcs.wait_type("MISSION_ITEM", seq=3)

@@ -94,7 +94,8 @@ def mission_plan(sc: Scenario, uav_id: int):
         if sc.mission.kind == MissionKind.SEARCH and sc.search.return_reserve is not None:
             # The energy-aware return (the GCS cannot do it: out of radio range most of the sweep).
             plan = EnergyReturnPlan(plan, sc.search.return_reserve, sc.uavs.airframe.battery_capacity_wh,
-                                    sc.mission.speed_m_s, rtl_alt_m=Autopilot.PARAM_DEFAULTS["RTL_ALT"] / 100.0)
+                                    sc.mission.speed_m_s, rtl_alt_m=Autopilot.PARAM_DEFAULTS["RTL_ALT"] / 100.0,
+                                    nofly=scenario_nofly(sc), origin=(sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m))
     else:
         mi = sc.mission
         plan = SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s,
@@ -153,7 +154,8 @@ class Agent:
         self.public_port = mavlink_port or sc.mavlink_port(uav_id)
         self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
                                         mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs,
-                                        signing_key=signing_key, radio=sc.mission.kind == MissionKind.SEARCH)
+                                        signing_key=signing_key, radio=sc.mission.kind == MissionKind.SEARCH,
+                                        start_epoch_s=sc.timing.start_epoch_s)
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
         self.states: dict[int, m.UavState] = {}

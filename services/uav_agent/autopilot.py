@@ -90,6 +90,7 @@ class Mode(IntEnum):
     LOITER = 5
     RTL = 6
     LAND = 9
+    BRAKE = 17  # stop and hold (MAVSDK's Hold and pause_mission on ArduCopter); not armable, as in Copter
 
 
 Vec = tuple[float, ...] | np.ndarray
@@ -626,10 +627,13 @@ class Autopilot:
                 breach = self._zone_breach((x, y))
                 if breach:
                     return FAILED, f"Mission: item {it.seq} is {breach}"
+        running = self._nav is not None
         self.mission = items
         self._mission_done = False
-        if self.mode == Mode.AUTO and self.armed and self._nav is not None and len(items) > 1:
-            seq = min(max(1, self.mission_current), len(items) - 1)
+        if self.mode == Mode.AUTO and self.armed and (running or self._flying()) and len(items) > 1:
+            # A new mission in AUTO flies at once: from the current item if one was running (AP_Mission
+            # reloads it), else from item 1 (a finished or stopped mission; MAVSDK's upload + start_mission).
+            seq = min(max(1, self.mission_current), len(items) - 1) if running else 1
             self._auto_start(seq)
         else:
             if self.mode == Mode.AUTO and len(items) <= 1:
@@ -1022,7 +1026,7 @@ class Autopilot:
             self._run_auto()
         elif mode == Mode.RTL or mode == Mode.LAND:
             self._run_nav_sequence()
-        elif mode == Mode.LOITER:
+        elif mode == Mode.LOITER or mode == Mode.BRAKE:
             self._run_hold()
         else:  # STABILIZE without a pilot: level, hold altitude
             self._pt[0], self._pt[1] = pos[0], pos[1]
@@ -1398,6 +1402,16 @@ class Autopilot:
     @property
     def landed(self) -> bool:
         return (not self.armed) or self._landed
+
+    @property
+    def mission_complete(self) -> bool:
+        """The mission ran to its end (AP_Mission's MISSION_COMPLETE) and has not been restarted."""
+        return self._mission_done
+
+    @property
+    def mission_running(self) -> bool:
+        """AUTO is flying the mission (AP_Mission's MISSION_RUNNING)."""
+        return self.mode == Mode.AUTO and self._nav is not None
 
     @property
     def home_geodetic(self) -> tuple[float, float, float]:

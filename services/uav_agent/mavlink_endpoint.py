@@ -473,8 +473,9 @@ class MavlinkEndpoint:
 
     def __init__(self, autopilot: Autopilot, sysid: int, public_port: int, mission_port: int,
                  outputs: tuple[tuple[str, int], ...] | list = (), bind_host: str = "0.0.0.0",
-                 signing_key: bytes | None = None, radio: bool = False):
+                 signing_key: bytes | None = None, radio: bool = False, start_epoch_s: int = 0):
         self.ap = autopilot
+        self.start_epoch_us = int(start_epoch_s) * 1_000_000  # calendar time at simulated time 0 (SYSTEM_TIME)
         self.sysid = int(sysid)
         self.public_port = int(public_port)
         self.mission_port = int(mission_port)
@@ -1376,11 +1377,17 @@ class MavlinkEndpoint:
         return items
 
     def _home_item(self) -> MissionItem | None:
+        """Item 0 as a download returns it: home, at 0 m relative to itself (MAV_FRAME_GLOBAL_RELATIVE_ALT).
+
+        ArduPilot sends home in MAV_FRAME_GLOBAL at its AMSL altitude, which MAVSDK's mission download
+        refuses ("Waypoint frame not supported"); the same point in the relative frame is accepted by
+        MAVSDK, MAVProxy and QGroundControl alike (the latter two take item 0 as home whatever its frame).
+        """
         if self.ap.home_enu is None:
             return None
-        lat, lon, alt = self.ap.home_geodetic
-        return MissionItem(seq=0, frame=mav.MAV_FRAME_GLOBAL, command=mav.MAV_CMD_NAV_WAYPOINT,
-                           x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
+        lat, lon, _alt = self.ap.home_geodetic
+        return MissionItem(seq=0, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, command=mav.MAV_CMD_NAV_WAYPOINT,
+                           x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=0.0)
 
     def _on_mission_request_list(self, peer: _Peer, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -1507,7 +1514,9 @@ class MavlinkEndpoint:
                                               max(-1, min(curr_ca, 32767)), remaining, 0, 0, 0, 0, 0, 0)
 
     def _system_time(self):
-        return mav.MAVLink_system_time_message(0, self._time_boot_ms())  # no simulated calendar time
+        # The scenario's start epoch plus simulated time (timing.start_epoch_s): a clock for
+        # QGroundControl and log tools that never reads the wall clock.
+        return mav.MAVLink_system_time_message(self.start_epoch_us + self._now_ns // 1000, self._time_boot_ms())
 
     def _gps_raw_int(self):
         s = self.ap.sensors
@@ -1594,20 +1603,23 @@ class MavlinkEndpoint:
         return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, landed)
 
     def _mission_current(self):
-        n = len(self.ap.mission)
-        cur = int(self.ap.mission_current)
+        """ArduPilot's MISSION_CURRENT (GCS_MAVLINK::send_mission_current): total excludes home; the
+        state is NO_MISSION with home alone, COMPLETE once the mission ran to its end (MAVSDK's
+        is_mission_finished reads it), ACTIVE while AUTO flies it, NOT_STARTED otherwise (stopped,
+        as ArduPilot reports a paused mission); mission_mode is 1 in AUTO, else 0."""
+        ap = self.ap
+        n = len(ap.mission)
+        total = max(0, n - 1)
         if n <= 1:
-            total, state = 65535, mav.MISSION_STATE_NO_MISSION
+            state = mav.MISSION_STATE_NO_MISSION
+        elif ap.mission_complete:
+            state = mav.MISSION_STATE_COMPLETE
+        elif ap.mission_running:
+            state = mav.MISSION_STATE_ACTIVE
         else:
-            total = n - 1
-            if self.ap.mode == Mode.AUTO:
-                state = mav.MISSION_STATE_ACTIVE
-            elif cur <= 1:
-                state = mav.MISSION_STATE_NOT_STARTED
-            else:
-                state = mav.MISSION_STATE_PAUSED
-        mode = 1 if self.ap.mode == Mode.AUTO else 2
-        return mav.MAVLink_mission_current_message(cur, total, state, mode)
+            state = mav.MISSION_STATE_NOT_STARTED
+        mode = 1 if ap.mode == Mode.AUTO else 0
+        return mav.MAVLink_mission_current_message(int(ap.mission_current), total, state, mode)
 
     def _battery_status(self):
         s = self.ap.sensors

@@ -61,7 +61,8 @@ class Sitl:
             pub, mis = ports.get(uid, (sc.mavlink_port(uid), sc.mission_link_port(uid)))
             self.ports[uid] = (pub, mis)
             self.endpoints[uid] = MavlinkEndpoint(ap, sysid=uid, public_port=pub, mission_port=mis,
-                                                  outputs=outputs, bind_host=bind_host)
+                                                  outputs=outputs, bind_host=bind_host,
+                                                  start_epoch_s=sc.timing.start_epoch_s)
             self.plans[uid] = plans.get(uid) or mission_plan(sc, uid)
         self.missions: dict[int, MissionLayer] = {}
         self.tick = 0
