@@ -157,3 +157,37 @@ def test_cooperation_flights_go_round_keep_outs():
     # without the keep-outs it flies straight through
     v = Cooperation(1, CoopConfig(), (0.0, 0.0, 0.0))._fly_to((100.0, 0.0, 10.0), (0.0, 0.0, 10.0), 0.0).velocity_m_s
     assert v[1] == 0.0 and v[0] > 0.0
+
+
+def test_energy_aware_return_counts_the_way_round_keep_outs():
+    """The energy home is that of the route RTL flies round a keep-out, not the straight line."""
+    from services.uav_agent.mission_layer import EnergyReturnPlan, IdlePlan, VehicleView
+    from shared import geometry
+    from shared.nofly import NoFly
+
+    origin = (47.397742, 8.545594, 488.0)
+    wall = box(40, -60, 60, 60)  # between the UAV and its home
+    v = VehicleView()
+    v.home = origin
+    v.lat_deg, v.lon_deg, _ = geometry.enu_to_geodetic(100.0, 0.0, 0.0, *origin)
+    v.alt_amsl_m, v.rel_alt_m, v.battery_power_w = origin[2] + 10.0, 10.0, 200.0
+    straight = EnergyReturnPlan(IdlePlan(), 0.25, 36.6, 8.0).energy_home_j(v)
+    nf = NoFly([wall], [], CLEARANCE)
+    routed = EnergyReturnPlan(IdlePlan(), 0.25, 36.6, 8.0, nofly=nf, origin=origin).energy_home_j(v)
+    assert straight[0] == pytest.approx(100.0, abs=0.05)
+    assert routed[0] == pytest.approx(nf.route_length((100.0, 0.0), (0.0, 0.0)), abs=0.1) and routed[0] > 150.0
+    assert routed[1] > straight[1]
+
+
+def test_paper_planner_goes_round_keep_outs_too():
+    """The paper's lawnmower (its bounding-box pattern) is routed round the holes as well."""
+    from services.gcs.planning import PaperPlanner
+    from shared.nofly import NoFly
+
+    hole = box(20, 150, 60, 190)
+    area = Polygon(U, holes=[hole.exterior.coords])
+    free = PaperPlanner().plan(area, (0.0, -10.0), CAM, ALT, SPEED)
+    assert LineString(free.waypoints).intersection(hole).length > 0.0
+    p = PaperPlanner(nofly=NoFly([hole], [], CLEARANCE)).plan(area, (0.0, -10.0), CAM, ALT, SPEED)
+    assert LineString(p.waypoints).distance(hole) >= 0.9 * CLEARANCE - 1e-6
+    assert p.extras["detour_m"] == pytest.approx(p.path_length_m - free.path_length_m, abs=1e-6)

@@ -232,7 +232,8 @@ class EnergyReturnPlan(Plan):
 
     While the vehicle flies its mission in AUTO, each exchange estimates the energy to fly home
     from what MAVLink shows: SYS_STATUS's charge and draw (voltage x current), the distance from
-    GLOBAL_POSITION_INT to HOME_POSITION at the cruise speed, then the RTL climb and the descent.
+    GLOBAL_POSITION_INT to HOME_POSITION at the cruise speed (round the keep-outs, with ``nofly``),
+    then the RTL climb and the descent.
     When the charge less ``MARGIN`` times that energy would fall below the reserve, it commands
     RTL (MAV_CMD_NAV_RETURN_TO_LAUNCH): the UAV leaves its sweep at the current item and lands
     home with the reserve left, before the autopilot's fixed BATT_LOW failsafe would have sent it
@@ -244,8 +245,13 @@ class EnergyReturnPlan(Plan):
     MARGIN = 1.2  # on the estimated energy home (wind, the draw varying along the way)
 
     def __init__(self, inner: Plan, reserve: float, capacity_wh: float, speed_m_s: float,
-                 rtl_alt_m: float = 15.0, descent_m_s: float = 1.0):
+                 rtl_alt_m: float = 15.0, descent_m_s: float = 1.0, nofly=None,
+                 origin: tuple[float, float, float] | None = None):
         self.inner = inner
+        # Keep-outs (shared.nofly.NoFly in the world frame, whose geodetic origin is ``origin``):
+        # the way home is the route round them, as the autopilot's RTL flies it.
+        self.nofly = nofly if nofly is not None and not nofly.empty and origin is not None else None
+        self.origin = origin
         self.reserve = float(reserve)
         self.capacity_j = float(capacity_wh) * 3600.0
         self.speed_m_s = max(0.5, float(speed_m_s))
@@ -264,6 +270,14 @@ class EnergyReturnPlan(Plan):
             return None
         e, n, _ = geometry.geodetic_to_enu(v.lat_deg, v.lon_deg, v.home[2], *v.home)
         dist = math.hypot(e, n)
+        if self.nofly is not None:
+            o = self.origin
+            px, py, _ = geometry.geodetic_to_enu(v.lat_deg, v.lon_deg, o[2], *o)
+            hx, hy, _ = geometry.geodetic_to_enu(v.home[0], v.home[1], o[2], *o)
+            try:
+                dist = max(dist, self.nofly.route_length((px, py), (hx, hy)))
+            except ValueError:  # no route (NoFlyError): the straight distance
+                pass
         alt = max(v.rel_alt_m, self.rtl_alt_m)
         t = dist / self.speed_m_s + (alt - v.rel_alt_m) / self.descent_m_s + alt / self.descent_m_s
         return dist, v.battery_power_w * t
