@@ -142,9 +142,9 @@ def test_fence_upload_download_and_guided_targets_inside_are_refused_and_routes_
     assert gcs.wait_type("MISSION_ACK").type == mav.MAV_MISSION_ACCEPTED and ap.fence_items == []
 
 
-@pytest.mark.parametrize("action, mode", [(1, 6), (2, 9), (4, 5)], ids=["RTL", "LAND", "brake"])
+@pytest.mark.parametrize("action, mode", [(1, 6), (2, 9), (4, 17)], ids=["RTL", "LAND", "BRAKE"])
 def test_a_breach_takes_fence_action(sitl, tmp_path, action, mode):
-    """A fence that appears around the flying vehicle is breached: FENCE_ACTION 1 RTL, 2 LAND, 4 brake (LOITER)."""
+    """A fence that appears around the flying vehicle is breached: FENCE_ACTION 1 RTL, 2 LAND, 4 BRAKE."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
     gcs = Gcs(sitl)

@@ -42,8 +42,8 @@ Behaviour (ArduCopter's, where it has one):
   changes nothing. DO_CHANGE_SPEED lasts until the next mode change.
 * Geofence (FENCE_ENABLE; FENCE_TYPE bits 1 altitude FENCE_ALT_MAX, 2 circle
   FENCE_RADIUS around home, 4 polygons): a breach while flying takes
-  FENCE_ACTION once per excursion (0 report only, 2 LAND, 4 brake: LOITER,
-  otherwise RTL), with a STATUSTEXT; RTL returns below the altitude fence.
+  FENCE_ACTION once per excursion (0 report only, 2 LAND, 4 BRAKE, otherwise
+  RTL), with a STATUSTEXT; RTL returns below the altitude fence.
   Polygon fences are uploaded with the mission protocol's fence type
   (:meth:`Autopilot.set_fence`, ArduPilot's items: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_
   INCLUSION/EXCLUSION with the vertex count in param1, CIRCLE_INCLUSION/EXCLUSION
@@ -279,7 +279,7 @@ class Autopilot:
         "DISARM_DELAY": 10.0,  # s armed on the ground before the auto-disarm (0: never)
         "FENCE_ENABLE": 1.0,
         "FENCE_TYPE": 7.0,  # bitmask: 1 max altitude, 2 circle around home, 4 polygons (and their circles)
-        "FENCE_ACTION": 1.0,  # on a breach: 0 report only, 1 RTL, 2 LAND, 3/5 (SmartRTL) RTL, 4 brake (LOITER)
+        "FENCE_ACTION": 1.0,  # on a breach: 0 report only, 1 RTL, 2 LAND, 3/5 (SmartRTL) RTL, 4 BRAKE
         "FENCE_MARGIN": 2.0,  # m: GUIDED velocity targets stop this far from a polygon fence
         "FENCE_RADIUS": 300.0,  # m around home
         "FENCE_ALT_MAX": 100.0,  # m above home
@@ -1176,7 +1176,7 @@ class Autopilot:
             return
         self._fence_tripped = True
         action = int(self._p("FENCE_ACTION"))
-        new = None if action == 0 else {2: Mode.LAND, 4: Mode.LOITER}.get(action, Mode.RTL)
+        new = None if action == 0 else {2: Mode.LAND, 4: Mode.BRAKE}.get(action, Mode.RTL)
         self._text(f"Fence Breach: {kind}" + (f", {new.name}" if new else ""), SEV_CRITICAL)
         if new is not None and self.mode not in (Mode.RTL, Mode.LAND) and self.mode != new:
             self.mode = new
