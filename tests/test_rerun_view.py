@@ -177,6 +177,9 @@ def _near(img: np.ndarray, rgb, tol: int = 30) -> np.ndarray:
     return (np.abs(img[..., ::-1].astype(int) - np.array(rgb)) <= tol).all(axis=-1)
 
 
+# The web viewer is WebAssembly drawn by software GL here: 1.5 min on idle cores, over 2 min
+# under load, so it runs in make test-long.
+@pytest.mark.long
 @pytest.mark.skipif(chromium() is None, reason="Debian's chromium is not installed (make install-test installs it)")
 def test_the_web_viewer_shows_every_view_of_a_recording(tmp_path):
     """``rerun --serve-web run.rrd`` in headless Chromium: the layout comes from the recording
@@ -191,7 +194,7 @@ def test_the_web_viewer_shows_every_view_of_a_recording(tmp_path):
             Chromium(w, h, log=tmp_path / "chromium.log") as browser:
         browser.open(page)
         img = None
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 300
         while time.monotonic() < deadline:  # until the map and the camera are drawn
             time.sleep(4)
             img = cv2.imread(str(browser.screenshot(shot)))
