@@ -895,7 +895,18 @@ class Autopilot:
             if c in (CMD_NAV_WAYPOINT, CMD_NAV_SPLINE_WAYPOINT) and nav.hold_s == 0.0:
                 nxt = self._next_nav_item(it.seq)
                 if nxt is not None and nxt.command in (CMD_NAV_WAYPOINT, CMD_NAV_SPLINE_WAYPOINT):
-                    v_end = self._corner_speed(origin, dest, self._item_location(nxt))
+                    there = self._item_location(nxt)
+                    v_end = self._corner_speed(origin, dest, there)
+                    # Look one leg further: pass this waypoint no faster than braking at WPNAV_ACCEL
+                    # over the next leg allows for the speed at its end (a short leg into a sharp
+                    # corner, e.g. the stop before a keep-out, is entered slowly, as S-curves do).
+                    v_next = 0.0
+                    nxt2 = self._next_nav_item(nxt.seq)
+                    if nxt.param1 <= 0.0 and nxt2 is not None and nxt2.command in (CMD_NAV_WAYPOINT,
+                                                                                   CMD_NAV_SPLINE_WAYPOINT):
+                        v_next = self._corner_speed(dest, there, self._item_location(nxt2))
+                    a = max(0.2, self._p("WPNAV_ACCEL") / 100.0)
+                    v_end = min(v_end, math.sqrt(v_next * v_next + 2.0 * a * math.dist(dest[:2], there[:2])))
             nav.track, nav.route = self._routed_track(dest, v_end=v_end, origin=origin, v_start=self._carry_speed)
             self._carry_speed = 0.0
             nav.stage = "fly"
