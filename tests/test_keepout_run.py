@@ -4,7 +4,7 @@ as an exclusion fence before the mission, the planned paths go round it, and the
 
 from __future__ import annotations
 
-import pytest
+import numpy as np
 
 # A small U (140 x 100 m, a 40 x 60 m notch from the north), a keep-out in its west arm and one
 # 6 m from the southern border: two UAVs, about a minute of simulated flight.
@@ -41,6 +41,12 @@ def test_keep_outs_are_fenced_planned_round_and_never_flown_into(tmp_path, make_
     assert all(d < INCLUSION_FENCE_MARGIN_M for d in ko["outside_region_max_m"].values()), ko
     assert all(g["times_s"].get("left_auto") is None for g in met["gcs"]["uavs"].values())
     assert cov["fraction"] >= 0.995, cov  # the region less its keep-outs, from the true trajectories
+    # Every tick of the true trajectories: they keep most of the 5 m clearance (the planned legs stop
+    # 6.5 m short of a keep-out they run into; the autopilot brakes for that stop a leg ahead).
+    pos = np.load(tmp_path / "run" / "trajectory.npz")["uav_pos"]
+    closest = min(LineString(pos[:, u, :2]).distance(Polygon(z)) for u in range(pos.shape[1]) for z in KEEP_OUTS)
+    print(f"closest flown approach to a keep-out: {closest:.2f} m")
+    assert closest > 2.5
     # The GCS put the keep-outs up as exclusion fences first, and wrote them for MAVProxy's fence load.
     for uid, g in met["gcs"]["uavs"].items():
         assert g["error"] is None and "fence" in g["times_s"], g

@@ -33,7 +33,8 @@ Behaviour (ArduCopter's, where it has one):
   item must be NAV_TAKEOFF ("Auto: Missing Takeoff Cmd"). DO items between
   two NAV items run when the mission advances past them (AP_Mission order).
   Waypoints with a hold time (and the last one) are stopped at; others are
-  passed at a speed set by the turn angle. The nose turns to face each leg
+  passed at a speed set by the turn angle, and no faster than braking over
+  the next leg allows for the speed at its end. The nose turns to face each leg
   (WP_YAW_BEHAVIOR, ArduCopter's default 2), which keeps a forward-looking
   camera along the track. MISSION_ITEM_REACHED is emitted
   when a NAV item completes (after its hold), MISSION_CURRENT when one
