@@ -148,6 +148,14 @@ class NoFly:
         pt = Point(p)
         return (not g[0].is_empty and g[0].intersects(pt)) or (g[1] is not None and not g[1].covers(pt))
 
+    def crosses(self, a: XY, b: XY) -> bool:
+        """The straight segment a -> b enters an exclusion zone or leaves the inclusion zones (no
+        clearance)."""
+        seg = LineString([a, b]) if math.dist(a, b) > _EPS else Point(a)
+        if not self.blocked.is_empty and self.blocked.relate_pattern(seg, "T********"):  # interiors meet
+            return True
+        return self.inside is not None and not self.inside.covers(seg)
+
     def is_clear_point(self, p: XY) -> bool:
         """``p`` is outside the clearance band (free for routing)."""
         pt = Point(p)

@@ -246,3 +246,26 @@ def test_real_mavproxy_fence_load_round_trips_and_stops_a_guided_target_inside(t
     assert len(got) == len(exp)
     assert moved < 1.0
     assert not Point(ap.sensors.position_m[:2]).within(box(*ZONE))
+
+
+def test_a_position_and_velocity_target_across_a_fence_is_refused(sitl, tmp_path):
+    """Tracking guidance sends position-and-velocity targets, flown straight: one whose way crosses an
+    exclusion zone (a target that walked through a keep-out) is refused; one on the near side is flown."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    gcs = Gcs(sitl)
+    ap = sitl.autopilots[1]
+    fly_to_altitude(gcs, 8.0)
+    h = ap.home_enu
+    assert upload_fence(gcs, load_fence(tmp_path, ap.home_geodetic,
+                                        zones=((h[0] + 10.0, h[1] - 20.0, h[0] + 20.0, h[1] + 20.0),))) == 0
+    ep = sitl.endpoints[1]
+    mask = 0b110111000000  # position and velocity
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, h[1], h[0] + 30.0, -8.0,
+                                               0, 1.0, 0, 0, 0, 0, 0, 0)
+    gcs.run(0.5)
+    assert ep.rejected.get("target_refused") == 1
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, h[1], h[0] + 3.0, -8.0,
+                                               0, 0.5, 0, 0, 0, 0, 0, 0)
+    gcs.run(0.5)
+    assert ep.rejected.get("target_refused") == 1 and ap.mode == 4

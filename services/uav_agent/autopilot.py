@@ -572,6 +572,12 @@ class Autopilot:
             breach = self._destination_breach(dest)
             if breach:
                 return DENIED, f"Guided target outside the fence ({breach})"
+            if velocity_enu is not None and self._polygon_fence_on():
+                # A position-and-velocity target is flown straight (no route): refused when the way
+                # there crosses a polygon fence (e.g. a tracked target that walked through a keep-out).
+                nf = self._fence_nofly()
+                if nf is not None and nf.crosses((self._pos[0], self._pos[1]), (dest[0], dest[1])):
+                    return DENIED, "Guided target across the fence"
             if velocity_enu is not None:
                 self._guided_vel = _vec3(np.asarray(velocity_enu, dtype=float))
                 self._guided_vel_ns = self._now_ns
