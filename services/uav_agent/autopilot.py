@@ -51,7 +51,8 @@ Behaviour (ArduCopter's, where it has one):
   with the radius in param1, RETURN_POINT kept but unused, as in Copter). Flight
   stays inside every inclusion zone and outside every exclusion zone. A GUIDED
   position target outside the polygon fences is refused (ArduCopter's
-  check_destination_within_fence); so is a mission whose NAV items lie there
+  check_destination_within_fence), and so is a position-and-velocity target
+  whose straight way there crosses one; so is a mission whose NAV items lie there
   (stricter than ArduPilot, which only fails at the breach). GUIDED velocity
   targets stop FENCE_MARGIN short of a polygon fence (ArduCopter's AC_Avoid).
 * Path planning round the fences (OA_TYPE 2, ArduCopter's Dijkstra's object
