@@ -9,6 +9,13 @@ planned paths, and the planning time. Paths include the transit from each UAV's 
 for the unconstrained plan, routed for the other). Numbers only, never asserted.
 
     python benchmarks/bench_keepout.py [--record docs/data/bench-keepout-<date>.json]
+    python benchmarks/bench_keepout.py --flown [--record docs/data/bench-keepout-flown-<date>.json]
+
+``--flown`` flies each shape instead, with ``stay_inside`` (the UAVs start in the region's
+south-west corner), as a whole run of scenarios/search_keepout5.yaml with that region, its
+keep-outs and UAV count (``mtst run``, a minute or two each), and prints what the world
+measured from the true trajectories: coverage of the allowed area, distance flown inside a
+keep-out, the closest approach to one, flight outside the region.
 """
 
 from __future__ import annotations
@@ -72,10 +79,74 @@ def measure(region, holes, starts, stay_inside, camera, planner_free, planner_no
     return out
 
 
+def flown(args) -> None:
+    """Whole runs of each shape (see the module docstring)."""
+    import subprocess
+    import tempfile
+
+    import numpy as np
+
+    from tests.helpers import write_scenario
+    from tests.test_keepout_planning import SHAPES
+
+    figures = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (outer, holes, n) in SHAPES.items():
+            zones = [[list(map(float, c)) for c in list(h.exterior.coords)[:-1]] for h in holes]
+            path = write_scenario(Path(tmp), name, "search_keepout5", uavs__count=n,
+                                  uavs__layout={"kind": "line", "spacing_m": 5.0, "origin_m": [4.0, 4.0]},
+                                  search__region_m=[list(map(float, c)) for c in outer], search__keep_out_m=zones,
+                                  search__stay_inside=True, timing__duration_s=600)
+            out = Path(tmp) / f"run-{name}"
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out), "--quiet"],
+                               cwd=ROOT, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            met = json.loads((out / "metrics.json").read_text())
+            cov = met["coverage"]
+            ko = cov["keep_out"]
+            pos = np.load(out / "trajectory.npz")["uav_pos"]
+            closest = min(LineString(pos[:, u, :2]).distance(h) for u in range(pos.shape[1]) for h in holes)
+            fig = (f"{n} UAVs, {met['end_reason']} (exit {r.returncode}) after {met['sim_time_s']:.0f} s simulated, "
+                   f"{wall:.0f} s wall: coverage {100 * cov['fraction']:.3f} %, inside keep-outs "
+                   f"{sum(ko['inside_keep_out_m'].values()):.2f} m ({sum(ko['entries'].values())} entries), closest "
+                   f"approach {closest:.2f} m, outside the region {sum(ko['outside_region_m'].values()):.1f} m "
+                   f"(at most {max(ko['outside_region_max_m'].values()):.2f} m out)")
+            print(f"{name:28s} {fig}", flush=True)
+            figures.append([name + " (stay_inside, flown)", fig])
+    if args.record:
+        _record(args, figures, "Keep-outs as no-fly zones: whole runs of the planner tests' shapes",
+                "scenarios/search_keepout5.yaml with each shape's region, keep-outs and UAV count, "
+                "search.stay_inside, UAVs starting in the region's south-west corner; the world's coverage "
+                "and keep-out measures from the true trajectories (0.5 m cells); closest approach from "
+                "trajectory.npz (shapely, every tick)")
+
+
+def _record(args, figures, title: str, configuration: str) -> None:
+    rec = {
+        "title": title,
+        "section": "performance",
+        "date": time.strftime("%Y-%m-%d"),
+        "date_source": "the day the benchmark ran (2-core machine shared with two other sessions)",
+        "command": "python benchmarks/bench_keepout.py " + ("--flown " if args.flown else "")
+                   + "--record " + str(args.record),
+        "configuration": configuration,
+        "source": "raw",
+        "raw_files": ["bench_keepout.py output"],
+        "figures": figures,
+    }
+    args.record.write_text(json.dumps(rec, indent=2) + "\n")
+    print(f"wrote {args.record}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--record", type=Path, help="also write the figures as a docs/data record")
+    ap.add_argument("--flown", action="store_true", help="fly each shape as a whole run instead of planning it")
     args = ap.parse_args()
+    if args.flown:
+        flown(args)
+        return
     cam = Camera()
     rows = []
     for name, region, holes, starts, stay in cases():
@@ -107,22 +178,10 @@ def main() -> None:
                                f"({100 * extra / f['length_m']:+.1f} %), makespan {f['time_s']:.0f} -> "
                                f"{c['time_s']:.0f} s, planned in {r['plan_s'][1]:.2f} s")])
     if args.record:
-        rec = {
-            "title": "Keep-outs as no-fly zones: extra path length against the unconstrained plan",
-            "section": "performance",
-            "date": time.strftime("%Y-%m-%d"),
-            "date_source": "the day the benchmark ran",
-            "command": "python benchmarks/bench_keepout.py --record " + str(args.record),
-            "configuration": (f"coverage planner, paper camera at {ALT:g} m and {SPEED:g} m/s, clearance "
-                              f"{CLEARANCE:g} m from keep-outs ({REGION_CLEARANCE_M:g} m from the region's border "
-                              "with stay_inside); paths include the transit from each start; coverage of the "
-                              "region less its keep-outs from the planned paths at 0.5 m"),
-            "source": "raw",
-            "raw_files": ["bench_keepout.py output"],
-            "figures": figures,
-        }
-        args.record.write_text(json.dumps(rec, indent=2) + "\n")
-        print(f"wrote {args.record}")
+        _record(args, figures, "Keep-outs as no-fly zones: extra path length against the unconstrained plan",
+                f"coverage planner, paper camera at {ALT:g} m and {SPEED:g} m/s, clearance {CLEARANCE:g} m from "
+                f"keep-outs ({REGION_CLEARANCE_M:g} m from the region's border with stay_inside); paths include the "
+                "transit from each start; coverage of the region less its keep-outs from the planned paths at 0.5 m")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 :func:`plan_search` is a pure function of the scenario, so every service that
 needs the plan (the GCS that flies it, the world that scores it) computes the
 same one. :func:`mission_items` turns one UAV's plan into the mission the GCS
-uploads (after the fence of :func:`fence_items`, when the scenario has keep-outs): item 0 home, NAV_TAKEOFF to the search altitude, DO_CHANGE_SPEED,
+uploads (after the fence of :func:`fence_items`, when the scenario has
+keep-outs): item 0 home, NAV_TAKEOFF to the search altitude, DO_CHANGE_SPEED,
 DO_MOUNT_CONTROL (gimbal pitch), one NAV_WAYPOINT per plan point, then
 NAV_RETURN_TO_LAUNCH. The first and last plan points are where the sweep
 starts and ends (:attr:`UavMission.sweep_first_seq` / ``sweep_last_seq``).

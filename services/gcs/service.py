@@ -16,7 +16,8 @@ is pending, the bundle the previous network phase delivered to it:
 Nothing here reads the wall clock: retries count simulated time.
 
 Results: ``DIR/missions/uav<i>.waypoints`` (QGC WPL 110, written before the
-first tick; ``fence.waypoints``, the keep-outs as fence items, for MAVProxy's ``fence load``) and ``DIR/gcs.json`` (plan figures, each UAV's timeline in
+first tick; ``fence.waypoints``, the keep-outs as fence items, for MAVProxy's
+``fence load``) and ``DIR/gcs.json`` (plan figures, each UAV's timeline in
 simulated time, traffic and error counts).
 """
 
