@@ -125,7 +125,7 @@ def flown(args) -> None:
 def _record(args, figures, title: str, configuration: str) -> None:
     rec = {
         "title": title,
-        "section": "performance",
+        "section": "runs" if args.flown else "performance",
         "date": time.strftime("%Y-%m-%d"),
         "date_source": "the day the benchmark ran (2-core machine shared with two other sessions)",
         "command": "python benchmarks/bench_keepout.py " + ("--flown " if args.flown else "")
