@@ -35,7 +35,7 @@ XY = tuple[float, float]
 DEFAULT_LATERAL_ACCEL_M_S2 = 2.5
 _TURN_SEGMENTS = 8  # polyline segments per half-circle turn
 _POLYGON_TYPE_ID = 3  # shapely.get_type_id of a Polygon
-NOFLY_CANDIDATES = 3  # sweep directions planned in full (with their detours) when there are no-fly zones
+SEEN_TOLERANCE = 0.002  # with no-fly zones: sweep directions seeing this much less than the best are not taken
 
 
 class PlanningError(ValueError):
@@ -116,6 +116,24 @@ def _time_estimate(straight_m: float, turn_arcs_m: list[float], turn_radii_m: li
     return t, v_min
 
 
+def corner_time_s(path: list[XY], new: set[XY], speed_m_s: float, accel_m_s2: float) -> float:
+    """Time [s] lost at the corners of ``path`` that are in ``new`` (a route's corners): each is
+    passed at ``speed * cos(turn)^2`` (the autopilot's corner speed, 0 from 90 degrees), slowing
+    down and speeding up again at ``accel_m_s2``."""
+    t = 0.0
+    for k in range(1, len(path) - 1):
+        if path[k] not in new:
+            continue
+        (ax, ay), (bx, by), (cx, cy) = path[k - 1], path[k], path[k + 1]
+        u, w = (bx - ax, by - ay), (cx - bx, cy - by)
+        nu, nw = math.hypot(*u), math.hypot(*w)
+        if nu < 1e-9 or nw < 1e-9:
+            continue
+        v = speed_m_s * max(0.0, (u[0] * w[0] + u[1] * w[1]) / (nu * nw)) ** 2
+        t += (speed_m_s - v) ** 2 / (accel_m_s2 * speed_m_s)
+    return t
+
+
 def _pick_start(variants: list[list[XY]], start_xy: XY | None) -> tuple[list[XY], float]:
     if start_xy is None:
         return variants[0], 0.0
@@ -135,17 +153,21 @@ class Planner:
     name = "planner"
     nofly: NoFly | None = None
 
-    def _avoid(self, pts: list[XY], start_xy: XY | None) -> tuple[list[XY], float, float]:
-        """(path, detour [m], transit [m]) of ``pts`` routed around ``self.nofly``."""
+    def _avoid(self, pts: list[XY], start_xy: XY | None, speed_m_s: float = 1.0,
+               accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2) -> tuple[list[XY], float, float, float]:
+        """(path, detour [m], transit [m], detour time [s]) of ``pts`` routed around ``self.nofly``:
+        the detour flown at ``speed_m_s``, and the time its new corners cost (:func:`corner_time_s`)."""
         nf = self.nofly
         if nf is None or nf.empty:
-            return pts, 0.0, (math.dist(pts[0], start_xy) if start_xy is not None else 0.0)
+            return pts, 0.0, (math.dist(pts[0], start_xy) if start_xy is not None else 0.0), 0.0
         try:
             out = nf.avoid(pts)
             transit = nf.route_length(start_xy, out[0]) if start_xy is not None else 0.0
         except NoFlyError as exc:
             raise PlanningError(str(exc)) from None
-        return out, polyline_length(out) - polyline_length(pts), transit
+        detour = polyline_length(out) - polyline_length(pts)
+        new = set(out) - set(map(tuple, pts))
+        return out, detour, transit, detour / speed_m_s + corner_time_s(out, new, speed_m_s, accel_m_s2)
 
     def plan(self, area: Polygon, start_xy: XY | None, camera: Camera, altitude_m: float,
              speed_m_s: float, gimbal_pitch_from_nadir_rad: float = 0.0) -> Plan:
@@ -222,9 +244,9 @@ class PaperPlanner(Planner):
         wp, transit = _pick_start(variants, start_xy)
         extras = {}
         if self.nofly is not None and not self.nofly.empty:
-            wp, detour, transit = self._avoid(wp, start_xy)
+            wp, detour, transit, dt = self._avoid(wp, start_xy, speed_m_s)
             length += detour
-            t += detour / speed_m_s
+            t += dt
             extras["detour_m"] = detour
         return Plan(waypoints=wp, length_m=length, time_s=t, path_length_m=polyline_length(wp),
                     lanes=m, turns=m - 1, spacing_m=gdx, sweep_angle_rad=0.0 if along_x else math.pi / 2,
@@ -331,25 +353,24 @@ class CoveragePlanner(Planner):
         ranked.sort(key=lambda r: (r[0], r[1]))
         if self.nofly is None or self.nofly.empty:
             return self._to_plan(ranked[0][2], start_xy, ext, altitude_m, speed_m_s)
-        # Routing around no-fly zones costs each direction differently: the quickest of the
-        # NOFLY_CANDIDATES best directions, detours included, wins. With an inclusion zone
-        # (stay inside the region) lanes oblique to its border lose their ends, so every
-        # direction is tried and the one that sees most of the area (to 0.1 %) wins, then the
-        # quickest.
-        bounded = self.nofly.inside is not None
+        # Routing round no-fly zones costs each direction differently, and can leave part of the
+        # area unseen (a route round a keep-out on the far side of the strip it should sweep, a
+        # lane oblique to the border of an inclusion zone losing its end): every direction is
+        # planned in full, and the quickest (detours and their corners included) of those that
+        # see within SEEN_TOLERANCE of the most of the area wins.
         plans = []
         last: PlanningError | None = None
-        for _, k, sw in (ranked if bounded else ranked[:NOFLY_CANDIDATES]):
+        for _, k, sw in ranked:
             try:
                 p = self._to_plan(sw, start_xy, ext, altitude_m, speed_m_s)
             except PlanningError as exc:
                 last = exc
                 continue
-            seen = round(_swept_fraction(area, p.waypoints, ext.swath_m), 3) if bounded else 1.0
-            plans.append((-seen, p.time_s, k, p))
+            plans.append((_swept_fraction(area, p.waypoints, ext), p.time_s, k, p))
         if not plans:
             raise last
-        return min(plans, key=lambda r: r[:3])[3]
+        most = max(r[0] for r in plans)
+        return min((r for r in plans if r[0] >= most - SEEN_TOLERANCE), key=lambda r: (r[1], r[2]))[3]
 
     def _plan_at(self, area: Polygon, start_xy: XY | None, ext, altitude_m: float,
                  speed_m_s: float, angle: float) -> Plan:
@@ -416,9 +437,9 @@ class CoveragePlanner(Planner):
         length = sw.straight_m + sum(sw.arcs_m)
         extras = {"swath_m": ext.swath_m, "overlap": self.overlap}
         if self.nofly is not None and not self.nofly.empty:
-            pts, detour, transit = self._avoid(pts, start_xy)
+            pts, detour, transit, dt = self._avoid(pts, start_xy, speed_m_s, self.a_lat)
             length += detour
-            t += detour / speed_m_s  # routes are flown at cruise speed (their corners are not costed)
+            t += dt
             extras["detour_m"] = detour
         return Plan(waypoints=pts, length_m=length, time_s=t, path_length_m=polyline_length(pts),
                     lanes=len(sw.legs), turns=len(sw.arcs_m), spacing_m=sw.spacing_m, sweep_angle_rad=sw.angle,
@@ -495,13 +516,25 @@ def _route(sw: _Sweep, uv: list[XY] | None) -> None:
     sw.straight_m, sw.arcs_m, sw.radii_m, sw.max_out_m = straight, arcs, radii, max_out
 
 
-def _swept_fraction(area: Polygon, pts: list[XY], swath_m: float) -> float:
-    """Share of ``area`` within half a swath of the path (flat ends): a quick proxy for what the
-    camera sees, to compare sweep directions."""
-    if len(pts) < 2:
+def _swept_fraction(area: Polygon, pts: list[XY], ext) -> float:
+    """Share of ``area`` the footprint ``ext`` sweeps flying the path with the camera ahead
+    (each straight segment sweeps a rectangle a swath wide, from ``near_m`` past its start to
+    ``far_m`` past its end): a quick estimate of what the camera sees, to compare sweep
+    directions."""
+    a = np.asarray(pts, dtype=float)
+    if len(a) < 2:
         return 0.0
-    band = shapely.LineString(pts).buffer(swath_m / 2.0, cap_style="flat", join_style="mitre")
-    return float(area.intersection(band).area / area.area)
+    d = np.diff(a, axis=0)
+    n = np.hypot(d[:, 0], d[:, 1])
+    keep = n > 1e-6
+    a0, d, n = a[:-1][keep], d[keep], n[keep]
+    u = d / n[:, None]
+    w = np.column_stack([-u[:, 1], u[:, 0]]) * (ext.swath_m / 2.0)
+    p0 = a0 + u * ext.near_m
+    p1 = a0 + d + u * ext.far_m
+    rings = np.stack([p0 - w, p1 - w, p1 + w, p0 + w], axis=1)
+    swept = shapely.union_all(shapely.polygons(rings))
+    return float(area.intersection(swept).area / area.area)
 
 
 def _hull_edge_angles(area: Polygon, limit: int = 16) -> list[float]:
