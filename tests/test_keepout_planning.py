@@ -191,3 +191,14 @@ def test_paper_planner_goes_round_keep_outs_too():
     p = PaperPlanner(nofly=NoFly([hole], [], CLEARANCE)).plan(area, (0.0, -10.0), CAM, ALT, SPEED)
     assert LineString(p.waypoints).distance(hole) >= 0.9 * CLEARANCE - 1e-6
     assert p.extras["detour_m"] == pytest.approx(p.path_length_m - free.path_length_m, abs=1e-6)
+
+
+def test_route_corners_are_costed_as_the_autopilot_flies_them():
+    from services.gcs.planning import corner_time_s
+
+    path = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (20.0, 10.0)]
+    # a right angle at a new corner: slowed to 0 and back at 2.5 m/s^2 from 8 m/s = 64 / 20 s
+    assert corner_time_s(path, {(10.0, 0.0)}, 8.0, 2.5) == pytest.approx(3.2)
+    assert corner_time_s(path, set(), 8.0, 2.5) == 0.0  # old corners are in the pattern's own estimate
+    straight = [(0.0, 0.0), (5.0, 0.0), (10.0, 0.0)]
+    assert corner_time_s(straight, {(5.0, 0.0)}, 8.0, 2.5) == 0.0

@@ -5,6 +5,7 @@ as an exclusion fence before the mission, the planned paths go round it, and the
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 # A small U (140 x 100 m, a 40 x 60 m notch from the north), a keep-out in its west arm and one
 # 6 m from the southern border: two UAVs, about a minute of simulated flight.
@@ -56,3 +57,30 @@ def test_keep_outs_are_fenced_planned_round_and_never_flown_into(tmp_path, make_
                                                                   for i in fence_items(sc)]
     assert [i.command for i in fence] == [5002] * 8 + [5001] * 8  # the keep-outs, then the region
     assert sc.search.stay_inside
+
+
+def test_keep_out_flight_measures_distance_time_entries_and_flight_outside():
+    """metrics.json coverage.keep_out from a trajectory: a pass through a keep-out, and a flight more
+    than the margin outside the region."""
+    from services.gcs.search import plan_search
+    from services.world.search_eval import keep_out_flight
+    from shared.scenario import parse_scenario
+
+    sc = parse_scenario({"uavs": {"count": 1, "layout": {"kind": "line", "spacing_m": 6.0, "origin_m": [0.0, -10.0]}},
+                         "mission": {"kind": "search", "altitude_m": 10, "speed_m_s": 8},
+                         "search": {"region_m": [[0, 0], [120, 0], [120, 80], [0, 80]],
+                                    "keep_out_m": [[[40, 20], [60, 20], [60, 40], [40, 40]]]}})
+    plan = plan_search(sc)
+    t = np.arange(101, dtype=np.int64) * 10**9  # 1 m/s for 100 s
+    pos = np.zeros((101, 1, 3))
+    pos[:, 0, 0] = np.linspace(0.0, 100.0, 101)
+    pos[:, 0, 1] = 30.0  # straight through the keep-out, x 40..60
+    ko = keep_out_flight(t, pos, plan)
+    assert ko["inside_keep_out_m"] == {"1": 20.0} and ko["inside_keep_out_s"] == {"1": 20.0}
+    assert ko["entries"] == {"1": 1} and ko["entry_xy"]["1"] == [[40.5, 30.0]]
+    assert ko["outside_region_m"] == {"1": 0.0} and ko["margin_m"] == 30.0
+    pos[:, 0, 0], pos[:, 0, 1] = 10.0, np.linspace(-100.0, 0.0, 101)  # from 100 m south of the region
+    ko = keep_out_flight(t, pos, plan)
+    assert ko["inside_keep_out_m"] == {"1": 0.0} and ko["entries"] == {"1": 0}
+    assert ko["outside_region_m"]["1"] == pytest.approx(70.0) and ko["outside_region_s"]["1"] == pytest.approx(70.0)
+    assert ko["outside_region_max_m"]["1"] == pytest.approx(69.5)
