@@ -92,6 +92,23 @@ class Uavs(_Section):
         14560, ge=1024, le=65000,
         description="UAV i listens for MAVLink (UDP) on base + i; the mission layer uses base + 1000 + i",
     )
+    autopilot: Literal["builtin", "ardupilot"] | tuple[Literal["builtin", "ardupilot"], ...] = Field(
+        "builtin",
+        description="Each UAV's autopilot: 'builtin' (the project's own) or 'ardupilot' (ArduCopter SITL, "
+        "flying the world's quadrotor over SITL's JSON interface); one value for every UAV, or a list for "
+        "UAV 1, 2, ... (missing ones builtin)",
+    )
+    ardupilot_binary: str | None = Field(
+        None, max_length=1024,
+        description="ArduCopter SITL binary for 'ardupilot' UAVs; null: the ARDUPILOT_SITL environment "
+        "variable, else ../shared/ardupilot/arducopter next to the checkout",
+    )
+
+    def autopilot_of(self, uav_id: int) -> str:
+        """'builtin' or 'ardupilot' for UAV ``uav_id`` (1-based)."""
+        if isinstance(self.autopilot, str):
+            return self.autopilot
+        return self.autopilot[uav_id - 1] if uav_id <= len(self.autopilot) else "builtin"
 
 
 class Timing(_Section):
@@ -748,6 +765,9 @@ class Scenario(_Section):
         for uid in self.tracking.uavs:
             if not 1 <= uid <= self.uavs.count:
                 raise ValueError(f"tracking.uavs names UAV {uid}, but uavs.count is {self.uavs.count}")
+        if not isinstance(self.uavs.autopilot, str) and len(self.uavs.autopilot) > self.uavs.count:
+            raise ValueError(f"uavs.autopilot has {len(self.uavs.autopilot)} entries, but uavs.count is "
+                             f"{self.uavs.count}")
         if len(self.uavs.battery_initial) > self.uavs.count:
             raise ValueError(f"uavs.battery_initial has {len(self.uavs.battery_initial)} entries, but uavs.count "
                              f"is {self.uavs.count}")

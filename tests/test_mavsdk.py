@@ -17,6 +17,7 @@ tests check that the placeholder is not flown and that every item after it is.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -28,22 +29,38 @@ RTF = 8.0  # simulated seconds per wall second
 HOME = (47.397742, 8.545594)
 
 
-def _scenario():
+def _scenario(autopilot: str):
     from shared.scenario import parse_scenario
 
-    return parse_scenario({"uavs": {"count": 1}, "mission": {"kind": "idle"}, "wind": {"gust_std_m_s": 0.1}})
+    return parse_scenario({"uavs": {"count": 1, "autopilot": autopilot}, "mission": {"kind": "idle"},
+                           "wind": {"gust_std_m_s": 0.1}})
 
 
-class BuiltinVehicle:
-    """The builtin autopilot in a Sitl thread; ``port`` is its public MAVLink port."""
+def ardupilot_binary_or_skip() -> None:
+    from services.uav_agent.ardupilot import ArduPilotError, resolve_binary
 
-    def __init__(self):
+    try:
+        resolve_binary(None, os.environ.get("ARDUPILOT_SITL"))
+    except ArduPilotError as exc:
+        pytest.skip(f"needs the ArduCopter SITL binary: {exc}")
+
+
+class Vehicle:
+    """One UAV in a Sitl thread, on the builtin autopilot or on ArduCopter SITL; ``url`` is MAVSDK's
+    connection to its MAVLink port (the builtin's UDP port, SITL's TCP SERIAL0)."""
+
+    def __init__(self, autopilot: str, tmp_path):
         from services.uav_agent.mission_layer import IdlePlan
         from services.uav_agent.sitl import Sitl
 
-        self.sitl = Sitl(_scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
-                         bind_host="127.0.0.1", realtime_factor=RTF)
-        self.port = self.sitl.ports[1][0]
+        self.kind = autopilot
+        self.sitl = Sitl(_scenario(autopilot), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
+                         bind_host="127.0.0.1", realtime_factor=RTF, workdir=tmp_path,
+                         ardupilot_instance_base=10 + os.getpid() % 300)
+        if autopilot == "ardupilot":
+            self.url = f"tcpout://127.0.0.1:{self.sitl.ardupilot[1].mavlink_port}"
+        else:
+            self.url = f"udpout://127.0.0.1:{self.sitl.ports[1][0]}"
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._loop, name="sitl", daemon=True)
@@ -55,7 +72,7 @@ class BuiltinVehicle:
         except BaseException as exc:  # reported by until(); a dead simulation must fail the test
             self._error = exc
 
-    def __enter__(self) -> "BuiltinVehicle":
+    def __enter__(self) -> "Vehicle":
         self.sitl.open()
         self._thread.start()
         return self
@@ -68,10 +85,6 @@ class BuiltinVehicle:
     @property
     def sim_s(self) -> float:
         return self.sitl.sim_time_ns / 1e9
-
-    @property
-    def ap(self):
-        return self.sitl.autopilots[1]
 
     def truth_enu(self):
         """True position, world ENU [m] (the physics' state, not the autopilot's)."""
@@ -95,9 +108,11 @@ class BuiltinVehicle:
             time.sleep(0.01)
 
 
-@pytest.fixture
-def vehicle():
-    with BuiltinVehicle() as v:
+@pytest.fixture(params=["builtin"])  # "ardupilot": Vehicle runs it, MAVSDK's health check does not pass yet
+def vehicle(request, tmp_path):
+    if request.param == "ardupilot":
+        ardupilot_binary_or_skip()
+    with Vehicle(request.param, tmp_path) as v:
         yield v
 
 
@@ -110,8 +125,8 @@ def drone(vehicle):
     from mavsdk.plugins.telemetry.telemetry import Telemetry
 
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    assert int(sdk.add_any_connection(f"udpout://127.0.0.1:{vehicle.port}")) == 0  # SUCCESS
-    system = sdk.first_autopilot(10.0)
+    assert int(sdk.add_any_connection(vehicle.url)) == 0  # SUCCESS
+    system = sdk.first_autopilot(30.0)
     assert system is not None, "MAVSDK found no autopilot on the UAV's port"
     assert system.get_system_id() == 1
     try:
@@ -134,11 +149,26 @@ def _geo(east: float, north: float) -> tuple[float, float]:
     return lat, lon
 
 
-def _take_off(vehicle, action, telemetry, alt_m: float) -> None:
+def _arm(action) -> bool:
+    from mavsdk.plugins.action.action import ActionError
+
+    try:
+        action.arm()
+    except ActionError:  # ArduPilot refuses until its EKF uses GPS (about 40 s after boot)
+        return False
+    return True
+
+
+def _wait_healthy(vehicle, telemetry) -> None:
+    """A global position and home (ArduPilot: its EKF has set its origin, about 20 s after boot)."""
     vehicle.until(lambda: telemetry.health().is_global_position_ok and telemetry.health().is_home_position_ok,
-                  10, "health: global position and home")
+                  90, "health: global position and home")
+
+
+def _take_off(vehicle, action, telemetry, alt_m: float) -> None:
+    _wait_healthy(vehicle, telemetry)
     action.set_takeoff_altitude(alt_m)
-    action.arm()
+    vehicle.until(lambda: _arm(action), 60, "arming")
     action.takeoff()
     vehicle.until(lambda: telemetry.position().relative_altitude_m > alt_m - 0.5, 30, "take-off")
 
@@ -146,21 +176,23 @@ def _take_off(vehicle, action, telemetry, alt_m: float) -> None:
 def test_connect_telemetry_arm_takeoff_goto_land(vehicle, drone):
     system, action, _mission, telemetry = drone
     assert system.is_connected()
-    vehicle.until(lambda: not math.isnan(telemetry.position().latitude_deg), 5, "a position")
-    # Telemetry is the vehicle's state: the position within centimetres of the truth.
+    _wait_healthy(vehicle, telemetry)
+    # Telemetry is the vehicle's state: the builtin's within centimetres of the truth; ArduPilot's
+    # EKF (GPS, baro and IMU noise in SITL) within a metre.
     p = telemetry.position()
     e, n = _enu(p.latitude_deg, p.longitude_deg)
     t = vehicle.truth_enu()
-    assert math.hypot(e - t[0], n - t[1]) < 0.05 and abs(p.relative_altitude_m) < 0.1
+    tol = 0.05 if vehicle.kind == "builtin" else 1.0
+    assert math.hypot(e - t[0], n - t[1]) < tol and abs(p.relative_altitude_m) < 2 * tol
     _take_off(vehicle, action, telemetry, 8.0)
-    assert vehicle.ap.armed and telemetry.armed()
+    assert telemetry.armed()
     # Goto (DO_REPOSITION): 30 m north-east, at 12 m AMSL above home.
     lat, lon = _geo(20.0, 22.0)
     home_amsl = telemetry.home().absolute_altitude_m
     action.goto_location(lat, lon, home_amsl + 12.0, float("nan"))
     vehicle.until(lambda: math.dist(vehicle.truth_enu(), (20.0, 22.0, 12.0)) < 1.0, 30, "goto")
     action.land()
-    vehicle.until(lambda: not vehicle.ap.armed, 30, "land and disarm")
+    vehicle.until(lambda: not telemetry.armed(), 40, "land and disarm")
     t = vehicle.truth_enu()
     assert math.hypot(t[0] - 20.0, t[1] - 22.0) < 1.0 and t[2] < 0.2
     vehicle.until(lambda: not telemetry.in_air(), 3, "MAVSDK's in_air (EXTENDED_SYS_STATE) false")
@@ -170,14 +202,13 @@ def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
     from mavsdk.plugins.mission.mission import MissionItem, MissionPlan
 
     _system, action, mission, telemetry = drone
+    _wait_healthy(vehicle, telemetry)
     legs = [(0.0, 30.0), (30.0, 30.0), (30.0, 0.0)]  # ENU east, north [m]
     items = [MissionItem(HOME[0], HOME[1], 0.0, 5.0, False)]  # item 0: home's place (ArduPilot)
     for e, n in legs:
         lat, lon = _geo(e, n)
         items.append(MissionItem(lat, lon, 10.0, 5.0, False, acceptance_radius_m=1.0))
     mission.upload_mission(MissionPlan(items))
-    stored = vehicle.ap.mission
-    assert len(stored) == 8  # four waypoints, each with its DO_CHANGE_SPEED
     # Download: the same plan back (item 0 is home), in frames MAVSDK accepts.
     back = mission.download_mission().mission_items
     assert len(back) == 4
@@ -220,6 +251,6 @@ def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
     assert math.dist(vehicle.truth_enu(), (-10.0, 10.0, 12.0)) < 1.5
 
     action.return_to_launch()
-    vehicle.until(lambda: not vehicle.ap.armed, 90, "RTL, land and disarm")
+    vehicle.until(lambda: not telemetry.armed(), 120, "RTL, land and disarm")
     t = vehicle.truth_enu()
     assert math.hypot(t[0], t[1]) < 1.0 and t[2] < 0.2

@@ -16,12 +16,17 @@ computed, only when.
 from __future__ import annotations
 
 import logging
+import os
 import select
+import tempfile
 import time
+from pathlib import Path
 from typing import Callable
 
 from shared.scenario import Scenario
+from shared import geometry
 from services.uav_agent.agent import autopilot_config, configure_autopilot, mission_plan, sensors_from_state
+from services.uav_agent.ardupilot import ArduPilotSitl, resolve_binary
 from services.uav_agent.autopilot import Autopilot
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
 from services.uav_agent.mission_layer import MissionLayer, Plan
@@ -35,11 +40,17 @@ class Sitl:
 
     ``plans`` overrides the scenario's mission plan per UAV; ``ports`` maps a
     UAV to (public MAVLink port, mission-link port) instead of the scenario's.
+
+    A UAV with ``uavs.autopilot`` 'ardupilot' is flown by ArduCopter SITL
+    (:class:`services.uav_agent.ardupilot.ArduPilotSitl`, instance ``ardupilot_instance_base + uav id``,
+    working files under ``workdir``): it has no builtin autopilot, endpoint or mission layer here;
+    its MAVLink is SITL's own, on TCP ``ardupilot[uid].mavlink_port``.
     """
 
     def __init__(self, sc: Scenario, plans: dict[int, Plan] | None = None,
                  ports: dict[int, tuple[int, int]] | None = None, outputs: tuple[tuple[str, int], ...] = (),
-                 realtime_factor: float | None = None, bind_host: str = "0.0.0.0"):
+                 realtime_factor: float | None = None, bind_host: str = "0.0.0.0",
+                 workdir: str | Path | None = None, ardupilot_instance_base: int = 0):
         if realtime_factor is not None and not realtime_factor > 0:
             raise ValueError(f"realtime_factor must be > 0, got {realtime_factor}")
         self.sc = sc
@@ -54,7 +65,21 @@ class Sitl:
         self.endpoints: dict[int, MavlinkEndpoint] = {}
         self.plans: dict[int, Plan] = {}
         self.ports: dict[int, tuple[int, int]] = {}
+        self.ardupilot: dict[int, ArduPilotSitl] = {}
+        ap_ids = [uid for uid in self.ids if sc.uavs.autopilot_of(uid) == "ardupilot"]
+        if ap_ids:
+            binary = resolve_binary(sc.uavs.ardupilot_binary, os.environ.get("ARDUPILOT_SITL"))
+            root = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="mtst-ardupilot-"))
+        for uid in ap_ids:
+            x, y = sc.start_positions()[uid - 1]
+            lat, lon, alt = geometry.enu_to_geodetic(x, y, 0.0, sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
+            # Yaw 90: the world's UAVs start with the nose east (body x along world x).
+            self.ardupilot[uid] = ArduPilotSitl(binary, root / f"uav{uid}", ardupilot_instance_base + uid,
+                                                (lat, lon, alt, 90.0), (x, y, 0.0), sysid=uid,
+                                                start_epoch_s=sc.timing.start_epoch_s)
         for uid in self.ids:
+            if uid in self.ardupilot:
+                continue
             ap = Autopilot(autopilot_config(sc, uid))
             configure_autopilot(ap, sc, uid)
             self.autopilots[uid] = ap
@@ -76,10 +101,12 @@ class Sitl:
     # ----- lifecycle -----
     def open(self) -> "Sitl":
         try:
-            for uid in self.ids:
+            for sitl in self.ardupilot.values():
+                sitl.start()
+            for uid in self.endpoints:
                 self.endpoints[uid].open()
                 self.missions[uid] = MissionLayer(uid, self.ports[uid][1], self.plans[uid])
-        except OSError:
+        except Exception:
             self.close()
             raise
         return self
@@ -89,6 +116,8 @@ class Sitl:
             ep.close()
         for ml in self.missions.values():
             ml.close()
+        for sitl in self.ardupilot.values():
+            sitl.close()
 
     def __enter__(self) -> "Sitl":
         return self.open()
@@ -103,6 +132,9 @@ class Sitl:
         ph = self.physics
         for uid in self.ids:
             state = ph.uav_state(uid, tick, now)
+            if uid in self.ardupilot:
+                ph.apply(uid, self.ardupilot[uid].step_tick(state, now, self.period_ns), 0.0)
+                continue
             ep = self.endpoints[uid]
             ep.publish_telemetry(now)
             if tick % self.mission_every == 0:

@@ -1,0 +1,171 @@
+"""ArduCopter SITL as a UAV's autopilot (services/uav_agent/ardupilot.py).
+
+The protocol tests run everywhere: the pure conversions, and a stand-in speaking SITL's side
+of the JSON interface (servo packets out, one JSON reply per packet in) against the real
+backend. The flight test needs the ArduCopter SITL binary (ARDUPILOT_SITL, or the prebuilt one
+in ../shared/ardupilot) and skips, naming it, where it is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import threading
+
+import pytest
+
+
+def test_servo_packet_round_trip_and_bad_packets():
+    from services.uav_agent.ardupilot import parse_servo_packet, servo_packet
+
+    f = parse_servo_packet(servo_packet(1200, 7, [1100, 1200, 1300, 1400]))
+    assert (f.frame_rate_hz, f.frame_count, f.pwm_us[:5]) == (1200, 7, (1100, 1200, 1300, 1400, 0))
+    with pytest.raises(ValueError, match="magic 1234"):
+        parse_servo_packet(b"\xd2\x04" + servo_packet(1200, 0, [])[2:])
+    with pytest.raises(ValueError, match="expected 40"):
+        parse_servo_packet(servo_packet(1200, 0, [])[:30])
+    with pytest.raises(ValueError, match="shorter"):
+        parse_servo_packet(b"\x00")
+
+
+def test_motors_from_pwm_order_and_scaling():
+    from services.uav_agent.ardupilot import motors_from_pwm
+
+    assert motors_from_pwm((1000, 1500, 2000, 2500, 1700)) == (0.0, 0.5, 1.0, 1.0)
+    assert motors_from_pwm((0, 0, 0, 0)) == (0.0, 0.0, 0.0, 0.0)  # channels not yet output
+
+
+def test_fdm_json_frames():
+    """ENU/FLU in, NED/FRD out: a UAV 3 m east, 4 m north, 5 m up of its home, nose north, level."""
+    from services.uav_agent.ardupilot import fdm_json
+
+    half = math.sqrt(0.5)
+    q_north = (half, 0.0, 0.0, half)  # world_from_body: body x (forward) along world y (north)
+    d = json.loads(fdm_json(1.25, (13.0, 24.0, 5.0), (1.0, 2.0, 3.0), q_north, (0.1, 0.2, 0.3), (0.0, 0.0, 9.81),
+                            (10.0, 20.0, 0.0)))
+    assert d["timestamp"] == 1.25
+    assert d["position"] == pytest.approx([4.0, 3.0, -5.0])  # north, east, down
+    assert d["velocity"] == pytest.approx([2.0, 1.0, -3.0])
+    assert d["attitude"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)  # yaw 0 = north
+    assert d["imu"]["gyro"] == pytest.approx([0.1, -0.2, -0.3])
+    assert d["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -9.81])  # at rest, FRD
+    d = json.loads(fdm_json(0.0, (0, 0, 0), (0, 0, 0), (1.0, 0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 9.81), (0, 0, 0)))
+    assert d["attitude"] == pytest.approx([0.0, 0.0, math.pi / 2])  # nose east: yaw 90 deg
+    # Rolled right 10 deg (right-handed about the forward axis: the left side up) reads roll +10 deg in FRD.
+    a = math.radians(10.0) / 2
+    d = json.loads(fdm_json(0.0, (0, 0, 0), (0, 0, 0), (math.cos(a), math.sin(a), 0.0, 0.0), (0, 0, 0), (0, 0, 9.81),
+                            (0, 0, 0)))
+    assert d["attitude"][0] == pytest.approx(math.radians(10.0))
+
+
+def test_resolve_binary_names_the_missing_path(tmp_path):
+    from services.uav_agent.ardupilot import ArduPilotError, resolve_binary
+
+    with pytest.raises(ArduPilotError, match=r"nope.*uavs\.ardupilot_binary"):
+        resolve_binary(str(tmp_path / "nope"), None)
+    with pytest.raises(ArduPilotError, match="ARDUPILOT_SITL"):
+        resolve_binary(None, str(tmp_path / "nope"))
+
+
+def test_lockstep_tick_against_a_sitl_stand_in(tmp_path):
+    """A stand-in for SITL's side: one servo packet per frame from its own UDP port, one JSON reply per
+    packet back to that port. A 20 ms tick at 1200 Hz is 24 frames, stamped 1/1200 s apart from the
+    tick's start, with the position advanced by the velocity; the tick's command is the mean of the
+    frames' outputs."""
+    from shared import messages as m
+    from services.uav_agent.ardupilot import ArduPilotSitl, servo_packet
+
+    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 300,
+                         home=(47.0, 8.0, 488.0, 90.0), home_enu=(0.0, 0.0, 0.0), sysid=1)
+    link.bind()
+    replies: list[dict] = []
+
+    def stand_in():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.settimeout(10)
+            for k in range(24):
+                pwm = [1000 + 40 * k, 1500, 2000, 1000]
+                s.sendto(servo_packet(1200, k, pwm), ("127.0.0.1", link.json_port))
+                data, _ = s.recvfrom(4096)
+                assert data.endswith(b"\n") and data.count(b"\n") == 1
+                replies.append(json.loads(data))
+
+    th = threading.Thread(target=stand_in)
+    th.start()
+    state = m.UavState.model_construct(
+        uav_id=1, tick=50, sim_time_ns=1_000_000_000, position_m=(1.0, 2.0, 10.0), velocity_m_s=(1.2, 0.0, 0.0),
+        quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), angular_velocity_rad_s=(0.0, 0.0, 0.0),
+        specific_force_m_s2=(0.0, 0.0, 9.81), battery_voltage_v=12.4, battery_current_a=10.0,
+        battery_remaining=0.9, gimbal_pitch_rad=0.0, on_ground=False, rx_pending=False)
+    try:
+        motors = link.step_tick(state, 1_000_000_000, 20_000_000)
+    finally:
+        th.join(10)
+        link.close()
+    assert len(replies) == 24
+    assert [r["timestamp"] for r in replies] == pytest.approx([1.0 + j / 1200 for j in range(24)], abs=1e-9)
+    assert replies[0]["position"] == pytest.approx([2.0, 1.0, -10.0])
+    assert replies[-1]["position"] == pytest.approx([2.0, 1.0 + 1.2 * 23 / 1200, -10.0])
+    assert motors == pytest.approx((sum(40 * k for k in range(24)) / 24 / 1000, 0.5, 1.0, 0.0))
+    with pytest.raises(Exception, match="20000001 ns is not a whole number"):
+        link.step_tick(state, 0, 20_000_001)
+
+
+@pytest.mark.slow
+def test_arducopter_flies_the_world_quadrotor(tmp_path):
+    """Real ArduCopter SITL, in lockstep with the world's physics: GUIDED, arm, take off to 10 m,
+    hold, land and disarm, commanded with pymavlink over SITL's own MAVLink port."""
+    from pymavlink import mavutil
+
+    from services.uav_agent.ardupilot import ArduPilotError, resolve_binary
+    from services.uav_agent.sitl import Sitl
+    from shared.scenario import parse_scenario
+
+    try:
+        resolve_binary(None, os.environ.get("ARDUPILOT_SITL"))
+    except ArduPilotError as exc:
+        pytest.skip(f"needs the ArduCopter SITL binary: {exc}")
+    sc = parse_scenario({"uavs": {"count": 1, "autopilot": "ardupilot"}, "mission": {"kind": "idle"},
+                         "wind": {"gust_std_m_s": 0.1}})
+    sitl = Sitl(sc, workdir=tmp_path, ardupilot_instance_base=40 + os.getpid() % 300)
+    with sitl:
+        sitl.step()
+        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.ardupilot[1].mavlink_port}", source_system=255)
+
+        def truth():
+            return sitl.physics.uav_state(1, sitl.tick, sitl.sim_time_ns)
+
+        def step_until(cond, max_sim_s: float, what: str, every_s: float = 0.0, action=None):
+            end, last = sitl.sim_time_ns + int(max_sim_s * 1e9), -math.inf
+            while sitl.sim_time_ns < end:
+                sitl.step()
+                while conn.recv_msg() is not None:
+                    pass
+                if action is not None and sitl.sim_time_ns / 1e9 - last >= every_s:
+                    last = sitl.sim_time_ns / 1e9
+                    action()
+                if cond():
+                    return
+            raise AssertionError(f"{what}: not within {max_sim_s} s of simulated time")
+
+        def armed():
+            hb = conn.messages.get("HEARTBEAT")
+            return hb is not None and hb.get_srcSystem() == 1 and bool(hb.base_mode & 128)
+
+        def arm():
+            conn.mav.command_long_send(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0)  # GUIDED
+            conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+
+        step_until(armed, 90, "arming in GUIDED (ArduPilot's EKF needs GPS first)", every_s=2.0, action=arm)
+        conn.mav.command_long_send(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 10.0)
+        step_until(lambda: truth().position_m[2] > 9.5, 30, "take-off to 10 m")
+        heights = []
+        step_until(lambda: heights.append(truth().position_m[2]) or len(heights) >= 500, 11, "10 s of hold")
+        assert 9.5 < min(heights) and max(heights) < 10.5
+        x, y, _ = truth().position_m
+        assert math.hypot(x, y) < 1.0  # it took off straight up
+        conn.mav.command_long_send(1, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0)  # LAND
+        step_until(lambda: not armed(), 40, "land and disarm")
+        assert truth().on_ground
