@@ -146,6 +146,9 @@ class Agent:
                  mavlink_port: int | None = None, signing_key: bytes | None = None):
         if not 1 <= uav_id <= sc.uavs.count:
             raise ValueError(f"--uav-id {uav_id} is outside 1..{sc.uavs.count} (uavs.count)")
+        if sc.uavs.autopilot_of(uav_id) != "builtin":
+            raise ValueError(f"UAV {uav_id}: uavs.autopilot 'ardupilot' flies only in the in-process Sitl "
+                             "(services/uav_agent/sitl.py) so far; the agent on the bus runs the builtin one")
         self.sc = sc
         self.uav_id = uav_id
         self.node = uav_node(uav_id)
