@@ -52,6 +52,8 @@ def test_keep_outs_are_fenced_planned_round_and_never_flown_into(tmp_path, make_
     for uid, g in met["gcs"]["uavs"].items():
         assert g["error"] is None and "fence" in g["times_s"], g
         assert g["times_s"]["fence"] <= g["times_s"]["upload"], g
+        assert g["fence_items"] == 16, g
+    assert sum(abs(g["planned_detour_m"]) for g in met["gcs"]["uavs"].values()) > 0.0
     fence = load_qgc_wpl(tmp_path / "run" / "missions" / "fence.waypoints")
     assert [(i.command, i.param1, i.x, i.y) for i in fence] == [(i.command, i.param1, i.x, i.y)
                                                                   for i in fence_items(sc)]

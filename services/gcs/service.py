@@ -664,9 +664,11 @@ class GcsService:
                 "sweep_time_s_seen_by_gcs": (t["sweep_done"] - t["sweep"]) if "sweep_done" in t and "sweep" in t
                 else None,
                 "mission_items": len(s.mission.items),
+                "fence_items": len(s.mission.fence),
                 "subarea_m2": task.subarea.area,
                 "planned_length_m": task.plan.length_m,
                 "planned_time_s": task.plan.time_s,
+                "planned_detour_m": task.plan.extras.get("detour_m", 0.0),
                 "lanes": task.plan.lanes,
                 "turns": task.plan.turns,
                 "uploads": link.uploads,
