@@ -48,7 +48,7 @@ from services.tracker.service import make_detector  # noqa: E402
 from services.tracker.training.detection_eval import Tally, load_frames, score_frame, table  # noqa: E402
 
 HELDOUT_CMD = ("--split", "heldout", "--seed", "90", "--frames", "1200")
-SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)  # other thresholds of the learned detector, reported beside
+SWEEP = (0.3, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999)  # other thresholds of the learned detector
 
 
 def context(rec: dict) -> FrameContext:
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
         sm = tally.summary()
         out["learned_sweep"][str(t)] = sm
         r16 = [sm["recall"][v][">=16"]["recall"] for v in ("nadir", "oblique")]
-        print(f"  {t:.2f}  {sm['fp_per_frame']['all']:8.3f}  {sm['recall']['all']['10-16']['recall']}  "
+        print(f"  {t:<6g} {sm['fp_per_frame']['all']:8.4f}  {sm['recall']['all']['10-16']['recall']}  "
               f"{sm['recall']['all']['>=16']['recall']} ({r16[0]}, {r16[1]})")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)

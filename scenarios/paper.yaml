@@ -39,31 +39,12 @@ search:
   planner: coverage
   overlap: 0.08
 network: {backend: netem}
-# At 8 m/s the walking figure stays detectable for well under a second of a pass (measured: UAV 5
-# found it in 11 of 14 frames over 0.38 s, 12-9 m ahead, then lost it as the view steepened), so a
-# candidate is confirmed from 0.3 s on instead of 0.5 s.
-# Without a track the detector looks only within 12 m (the oblique cascade's training band): farther
-# out on this open grass it confirmed two false tracks, 13 and 17 m ahead. Within 12 m it still
-# confirmed three, on spots of the grass texture; the verifier (a second look at each box's shape and
-# colour, services/tracker/verifier.py) rejects all the cascade's false detections on this scene's
-# grass in 800 test views and keeps every true one (services/tracker/data/README.md).
-# A whole-frame scan covers only the rows of the ground 3-12 m ahead, the oblique cascade's training
-# band (search_ahead_min_m): the rows below it are most of the image, and a target crosses the band
-# before it comes nearer. Measured on 120 simulated lane passes over this scene
-# (benchmarks/bench_search_scan.py, seeds 5 and 6): the band costs 0.35 times the detection CPU of the
-# 12 m range scan and finds the target about as often: at least one hit in 60 passes (range: 57), at
-# least two, as a track needs, in 43 (range: 45): 30 of 35 passes within 4 m of the lane, 13 of 47 at
-# 4-8 m, none of 38 farther (docs/detection.md).
-# Whole-frame scans use the oblique cascade's first 12 stages at window scales 1.05 apart
-# (search_stages, search_scale_factor): they find the walker in more views than all 15 stages at 1.1
-# (verified recall on 800 views of this scene 0.9675 against 0.7375) and fire on more clutter for the
-# verifier to reject. The whole run with them on a verifier that had never been shown a UAV
-# (2026-12-22) confirmed false tracks on the fleet's own parked UAVs, seen by UAVs climbing out of the
-# home grid after their battery swaps; the verifier now has a second stage trained on views of the
-# fleet (parked on the home grid, neighbours in the air) with a threshold of its own: of 318 cascade
-# detections on airframes in 800 held-out fleet views it keeps none (the verifier without it: 194;
-# services/tracker/data/README.md), and the whole run with it (2026-12-23) confirmed no false track.
-tracking: {enabled: true, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
+# Detection: the learned detector (tracking.detector: learned; services/tracker/data/README.md), in
+# every view, at its own threshold (chosen for 0.01 false detections per frame on validation renders).
+# A candidate is confirmed from 0.3 s on: at 8 m/s the walker stays in view for under a second of a
+# pass. The cascade keys below (band, verifier, stages) apply to `detector: cascade`, the paper's
+# baseline (docs/detection.md).
+tracking: {enabled: true, detector: learned, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
 cooperation: {enabled: true, handover_reserve_s: 60}

@@ -542,16 +542,17 @@ class Tracking(_Section):
     enabled: bool = Field(False, description="Run the onboard trackers")
     uavs: tuple[int, ...] = Field((), description="UAVs that carry a tracker (empty: every UAV)")
     detector: Literal["cascade", "learned"] = Field(
-        "cascade", description="'learned': the small convolutional network of learned_model "
-        "(services/tracker/learned.py), every view, no pose needed, for the scenario's first target's kind "
+        "learned", description="'learned': the small convolutional network of learned_model and its second "
+        "stage (services/tracker/learned.py), every view, no pose needed, for the scenario's first target's kind "
         "(pedestrian or vehicle); 'cascade': the Haar/LBP cascades below with their verifier and scan band (the "
         "paper's baseline). Figures of both on held-out scene families: services/tracker/data/README.md")
     learned_model: str = Field(
         "services/tracker/data/learned_detector.onnx", description="ONNX model of the learned detector, relative "
         "to the repository root or absolute (services/tracker/training/train_learned.py)")
     learned_threshold: float | None = Field(
-        None, gt=0, lt=1, description="Heatmap score a learned detection needs [0..1]; None: the model's own "
-        "(chosen on validation renders, in the JSON beside the model)")
+        None, gt=0, lt=1, description="Score a learned detection needs [0..1] (the second stage's probability "
+        "when the model has one, else the heatmap value); None: the model's own (chosen on validation renders, "
+        "in the JSON beside the model)")
     cascade: str | None = Field(
         "services/tracker/data/target_cascade.xml",
         description="OpenCV cascade XML of the target detector (below oblique_from_deg of gimbal pitch when "

@@ -49,18 +49,24 @@ def _found(det, frames, cls: int, min_h: float):
 
 
 def test_shipped_model_finds_the_walker_on_unseen_frames(frames):
-    """Recall of the pedestrians at least 16 px tall at threshold 0.3 (held-out figures at it: recall
-    0.76, 2.7 false detections per frame; services/tracker/data/README.md), with no camera pose; at
-    the shipped threshold (chosen for 0.01 false detections per frame) few false detections."""
+    """Recall of the pedestrians at least 16 px tall with the second stage at 0.9 (held-out figures
+    at it: recall 0.81, 0.23 false detections per frame; services/tracker/data/README.md), with no
+    camera pose; the first stage alone at its proposal threshold finds more; at the shipped
+    threshold (chosen for 0.01 false detections per frame) few false detections."""
     from shared.camera import Camera
     from services.tracker.detector import TargetExtent
     from services.tracker.learned import LearnedDetector
 
     cam = Camera(hfov_rad=frames[0].pose["hfov_rad"])
-    hits, n, _ = _found(LearnedDetector(cam, TargetExtent(1.75, 0.5), 0.3), frames, 0, 16.0)
+    walker = TargetExtent(1.75, 0.5)
+    shipped = LearnedDetector(cam, walker)
+    assert shipped.second_stage is not None and shipped.threshold > 0.9  # the JSON's pair and threshold
+    hits, n, _ = _found(LearnedDetector(cam, walker, 0.9), frames, 0, 16.0)
     assert n >= 10, f"only {n} scorable pedestrians in {len(frames)} frames"
     assert hits / n >= 0.5, f"found {hits} of {n} pedestrians >= 16 px"
-    _, _, false = _found(LearnedDetector(cam, TargetExtent(1.75, 0.5)), frames, 0, 16.0)
+    first, _, _ = _found(LearnedDetector(cam, walker, shipped.proposal_threshold, second_stage=None), frames, 0, 16.0)
+    assert first >= hits
+    _, _, false = _found(shipped, frames, 0, 16.0)
     assert false <= 2, f"{false} false detections in {len(frames)} frames at the shipped threshold"
 
 
@@ -68,11 +74,14 @@ def test_same_boxes_twice_and_raw_detections(frames):
     from services.tracker.learned import LearnedDetector
 
     a, b = LearnedDetector(threshold=0.2), LearnedDetector(threshold=0.2)
+    alone = LearnedDetector(threshold=a.proposal_threshold, second_stage=None, max_detections=16)
     for fr in frames[:6]:
         first = a.scan(fr.image)
         assert first.kept == b.detect(fr.image) == a.detect(fr.image)
-        assert first.raw == first.kept  # a whole-frame scan gates nothing
-        assert all(0.0 < d.score <= 1.0 for d in first.raw)
+        # raw: the first stage's proposals, before the second stage looks again
+        assert first.raw == alone.detect(fr.image)
+        assert {d.box_px for d in first.kept} <= {d.box_px for d in first.raw}
+        assert all(0.0 < d.score <= 1.0 for d in first.raw + first.kept)
 
 
 def test_window_scan_keeps_what_the_window_allows(frames):
@@ -118,6 +127,10 @@ def test_constructor_checks_and_needs_no_scenario(tmp_path):
         LearnedDetector(threshold=1.5)
     with pytest.raises(FileNotFoundError):
         LearnedDetector(model_path=tmp_path / "none.onnx")
+    with pytest.raises(FileNotFoundError, match="second_stage"):
+        LearnedDetector(second_stage=tmp_path / "none.onnx")
+    with pytest.raises(ValueError, match="proposal_threshold"):
+        LearnedDetector(proposal_threshold=0.0)
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not a model")
     with pytest.raises(ValueError, match="OpenCV"):

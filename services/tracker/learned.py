@@ -4,10 +4,15 @@ The network (``services/tracker/training/train_learned.py``; recipe and figures
 in ``services/tracker/data/README.md``) takes the BGR camera image at its own
 resolution and gives, on a grid of 8 x 8 px cells, a centre heatmap per class
 (0 pedestrian, 1 vehicle), the centre's offset in its cell and the box's log
-size: a detection is a local maximum (3 x 3 cells) of the target class's
-heatmap at or above ``threshold``, its box ``(x, y, w, h)`` [px] in OpenCV's
-image frame (:mod:`services.tracker.detector`), its score the heatmap value
-(a probability, 0..1).
+size: a *proposal* is a local maximum (3 x 3 cells) of the target class's
+heatmap, its box ``(x, y, w, h)`` [px] in OpenCV's image frame
+(:mod:`services.tracker.detector`). Without a second stage a detection is a
+proposal at or above ``threshold``, its score the heatmap value (a
+probability, 0..1). With one (``train_second_stage.py``), each proposal at or
+above ``proposal_threshold`` is looked at again at full resolution (a
+:func:`patch` around it, classified background / pedestrian / vehicle), and a
+detection is one whose probability of the target's class reaches
+``threshold``, its score that probability.
 
 Contracts:
 
@@ -16,8 +21,8 @@ Contracts:
   whole frame's grid of 32 px blocks) is run through the network, and only detections centred
   in the window whose size is within ``window_size_ratio`` of the expected
   box's are kept;
-* :meth:`LearnedDetector.scan` returns the raw detections (every peak at or
-  above ``threshold``, before the window's position and size gate) beside the
+* :meth:`LearnedDetector.scan` returns the raw detections (the proposals,
+  before any second stage and the window's position and size gate) beside the
   kept ones;
 * single-threaded (``cv2.setNumThreads(threads)`` at construction; OpenCV's
   setting is process-wide) and deterministic: the same image gives the same
@@ -43,6 +48,26 @@ CLASSES = ("pedestrian", "vehicle")
 STRIDE = 8  # px per heatmap cell
 BLOCK = 32  # the network's input sides must be multiples of this [px]
 WINDOW_CONTEXT_PX = 64  # context around a search window given to the network [px]
+PATCH = 32  # side of the second stage's input patch [px]
+MAX_PROPOSALS = 16  # heatmap peaks per image the second stage looks at, strongest first
+PATCH_SIDE_PX = (16.0, 192.0)  # least and greatest side of the image square a patch is cut from [px]
+
+
+def patch_side(box_px) -> float:
+    """Side [px] of the image square the second stage looks at for a proposed box: twice the box's
+    longer side, within :data:`PATCH_SIDE_PX`."""
+    return float(np.clip(2.0 * max(box_px[2], box_px[3]), *PATCH_SIDE_PX))
+
+
+def patch(image_bgr: np.ndarray, box_px) -> np.ndarray:
+    """The second stage's input for ``box_px`` (x, y, w, h) [px]: the square of :func:`patch_side`
+    centred on the box, resampled (bilinear, edges replicated) to PATCH x PATCH, BGR uint8."""
+    x, y, w, h = box_px
+    side = patch_side(box_px)
+    k = PATCH / side
+    cx, cy = x + w / 2.0, y + h / 2.0
+    m = np.array([[k, 0.0, PATCH / 2.0 - k * cx], [0.0, k, PATCH / 2.0 - k * cy]])
+    return cv2.warpAffine(image_bgr, m, (PATCH, PATCH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 @dataclass(frozen=True)
@@ -70,12 +95,19 @@ class LearnedDetector(Detector):
     ``window_size_ratio`` (low, high): the sizes (square root of the box area relative to the
     window's expected box) a detection inside a search window may have; ``max_detections``:
     at most this many per image, best first.
+
+    ``second_stage``: the patch classifier (ONNX, ``train_second_stage.py``) that looks again at
+    each heatmap peak at or above ``proposal_threshold`` (a :func:`patch` of it); a detection's
+    score is then the classifier's probability of ``kind``, and ``threshold`` applies to it.
+    "auto" (the default): the one the model's JSON names (``second_stage``, beside the model), if
+    any, with its ``proposal_threshold``; None: none (the heatmap value is the score).
     """
 
     def __init__(self, camera: Camera = Camera(), extent: TargetExtent = TargetExtent(),
                  threshold: float | None = None, *, kind: str = "pedestrian",
                  model_path: str | Path = DEFAULT_MODEL, window_size_ratio: tuple[float, float] = (0.4, 2.5),
-                 max_detections: int = 10, threads: int = 1):
+                 max_detections: int = 10, threads: int = 1, second_stage: str | Path | None = "auto",
+                 proposal_threshold: float | None = None):
         path = Path(model_path)
         if not path.is_file():
             raise FileNotFoundError(f"model_path={str(model_path)!r}: no such model file")
@@ -83,10 +115,18 @@ class LearnedDetector(Detector):
         if kind not in CLASSES:
             raise ValueError(f"kind={kind!r} must be one of {CLASSES}")
         meta = model_meta(path)
-        if threshold is None:
-            threshold = float(meta.get("thresholds", {}).get(kind, meta.get("threshold", 0.5)))
+        shipped = path.parent / meta["second_stage"] if meta.get("second_stage") else None
+        if second_stage == "auto":
+            second_stage = shipped
+        if threshold is None:  # the JSON's thresholds hold for the pair it names
+            same = (None if second_stage is None else Path(second_stage)) == shipped
+            threshold = float(meta.get("thresholds", {}).get(kind, 0.5)) if same else 0.5
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"threshold={threshold!r} must be in (0, 1)")
+        if proposal_threshold is None:
+            proposal_threshold = float(meta.get("proposal_threshold", 0.15)) if second_stage is not None else threshold
+        if not 0.0 < proposal_threshold < 1.0:
+            raise ValueError(f"proposal_threshold={proposal_threshold!r} must be in (0, 1)")
         lo, hi = (float(v) for v in window_size_ratio)
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"window_size_ratio={window_size_ratio!r} must be (low, high), 0 < low <= 1 <= high")
@@ -103,6 +143,20 @@ class LearnedDetector(Detector):
             raise ValueError(f"model_path={str(model_path)!r}: OpenCV could not load the network: {exc}") from exc
         self._net.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
         self._net.setPreferableTarget(cv2.dnn.DNN_TARGET_CPU)
+        self._second = None
+        if second_stage is not None:
+            sp = Path(second_stage)
+            if not sp.is_file():
+                raise FileNotFoundError(f"second_stage={str(second_stage)!r}: no such model file")
+            try:
+                self._second = cv2.dnn.readNetFromONNX(str(sp))
+            except cv2.error as exc:
+                raise ValueError(f"second_stage={str(second_stage)!r}: OpenCV could not load the network: "
+                                 f"{exc}") from exc
+            self._second.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
+            self._second.setPreferableTarget(cv2.dnn.DNN_TARGET_CPU)
+        self.second_stage = None if second_stage is None else Path(second_stage)
+        self.proposal_threshold = float(proposal_threshold)
         self.model_path = path
         self.camera = camera
         self.extent = extent
@@ -120,9 +174,9 @@ class LearnedDetector(Detector):
         self._net.setInput(blob)
         return self._net.forward()[0]
 
-    def _peaks(self, maps: np.ndarray, ox: float, oy: float) -> list[Detection]:
+    def _peaks(self, maps: np.ndarray, ox: float, oy: float, threshold: float, limit: int) -> list[Detection]:
         logit = maps[self.class_index]
-        floor = math.log(self.threshold / (1.0 - self.threshold))  # sigmoid(logit) >= threshold
+        floor = math.log(threshold / (1.0 - threshold))  # sigmoid(logit) >= threshold
         peak = (logit >= floor) & (logit >= cv2.dilate(logit, np.ones((3, 3), np.uint8)))
         rows, cols = np.nonzero(peak)
         if not len(rows):
@@ -137,6 +191,17 @@ class LearnedDetector(Detector):
         out = [Detection((round(float(a - bw / 2), 3), round(float(b - bh / 2), 3), round(float(bw), 3),
                           round(float(bh), 3)), round(float(s), 6))
                for a, b, bw, bh, s in zip(cx, cy, w, h, score)]
+        out.sort(key=lambda d: (-d.score, d.box_px))
+        return out[:limit]
+
+    def _rescore(self, image: np.ndarray, proposals: list[Detection]) -> list[Detection]:
+        """The proposals the second stage gives ``threshold`` or more, scored by it, best first."""
+        if not proposals:
+            return []
+        blob = np.stack([patch(image, d.box_px) for d in proposals]).transpose(0, 3, 1, 2).astype(np.float32)
+        self._second.setInput(np.ascontiguousarray(blob))
+        prob = self._second.forward()[:, 1 + self.class_index]
+        out = [Detection(d.box_px, round(float(p), 6)) for d, p in zip(proposals, prob) if p >= self.threshold]
         out.sort(key=lambda d: (-d.score, d.box_px))
         return out[:self.max_detections]
 
@@ -166,8 +231,15 @@ class LearnedDetector(Detector):
         ph, pw = -(-part.shape[0] // BLOCK) * BLOCK, -(-part.shape[1] // BLOCK) * BLOCK
         if (ph, pw) != part.shape[:2]:
             part = cv2.copyMakeBorder(part, 0, ph - part.shape[0], 0, pw - part.shape[1], cv2.BORDER_REPLICATE)
-        raw = self._peaks(self._maps(part), float(x0), float(y0))
-        kept = raw if window is None else self._in_window(raw, window)
+        maps = self._maps(part)
+        if self._second is None:
+            raw = self._peaks(maps, float(x0), float(y0), self.threshold, self.max_detections)
+            kept = raw
+        else:
+            raw = self._peaks(maps, float(x0), float(y0), self.proposal_threshold, MAX_PROPOSALS)
+            kept = self._rescore(img, raw)
+        if window is not None:
+            kept = self._in_window(kept, window)
         return Scan(kept, raw)
 
     def _in_window(self, dets: list[Detection], window: SearchWindow) -> list[Detection]:

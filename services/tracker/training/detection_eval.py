@@ -35,6 +35,8 @@ from services.tracker.metrics import DETECTION_MATCH_IOU, iou  # noqa: E402
 HEIGHT_BINS = ((0.0, 10.0, "<10"), (10.0, 16.0, "10-16"), (16.0, 24.0, "16-24"), (24.0, 32.0, "24-32"),
                (32.0, math.inf, ">=32"))
 NADIR_DEG = 15.0
+THRESHOLDS = tuple(float(t) for t in np.round(np.arange(0.05, 0.96, 0.01), 2)) + (
+    0.96, 0.97, 0.98, 0.99, 0.993, 0.995, 0.997, 0.998, 0.999)
 CLASS_NAMES = ("pedestrian", "vehicle")
 
 
@@ -147,10 +149,11 @@ def learned_scores(model: Path, records: list[dict], kind: str, floor: float = 0
 
 
 def choose_threshold(records: list[dict], scored: list[list], cls: int, max_fp: float) -> tuple[float, dict]:
-    """The lowest threshold (0.05-0.95 in steps of 0.01) whose false detections per frame are at most
-    ``max_fp`` (the one with the fewest if none reaches it), and the figures at it."""
+    """The lowest threshold (0.05-0.95 in steps of 0.01, then 0.96-0.999: :data:`THRESHOLDS`) whose
+    false detections per frame are at most ``max_fp`` (the one with the fewest if none reaches it),
+    and the figures at it."""
     best = None
-    for t in np.round(np.arange(0.05, 0.96, 0.01), 2):
+    for t in THRESHOLDS:
         tally = Tally()
         for r, dets in zip(records, scored):
             tally.add(r, *score_frame(r, [b for b, s in dets if s >= t], cls))
@@ -180,7 +183,7 @@ def main(argv=None) -> int:
         t, fig = choose_threshold(records, scored, cls, a.max_fp)
         meta["thresholds"][kind] = t
         meta.setdefault("val", {})[kind] = {**fig, "max_fp_per_frame": a.max_fp, "frames": len(records)}
-        print(f"{kind}: threshold {t:.2f}: {fig}")
+        print(f"{kind}: threshold {t:g}: {fig}")
     meta["threshold"] = meta["thresholds"]["pedestrian"]
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     return 0

@@ -61,6 +61,11 @@ WIN_W, WIN_H = 192, 160  # training windows [px]
 CROP_W, CROP_H = 320, 240  # stored crops [px] (render_dataset.py)
 MIN_TRAIN_PX = 8  # targets whose box is smaller than this both ways are ignore boxes in training [px]
 TARGET_WINDOW_SHARE = 0.7  # windows placed to hold a target, where the crop has one
+# Least spread of a target's Gaussian splat [cells]. A walker is narrower than a cell: with a
+# smaller spread the cells beside its centre cell count as full negatives, and a centre near a
+# cell border leaves the network unsure which of two cells to fire (it learns ~0.4 on both).
+SIGMA_MIN_CELLS = 0.7
+HARD_MIN_SCORE = 0.35  # a crop whose strongest false peak reaches this is a hard negative (mine_hard)
 
 
 def _cbr(i: int, o: int, k: int = 3, s: int = 1, groups: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -154,7 +159,7 @@ def _gaussian(hm: np.ndarray, cx: float, cy: float, sx: float, sy: float) -> Non
     np.maximum(hm[y0:y1, x0:x1], g, out=hm[y0:y1, x0:x1])
 
 
-def targets(objects, w: int, h: int):
+def targets(objects, w: int, h: int, sigma_min: float = SIGMA_MIN_CELLS):
     """(heatmaps (C, h/8, w/8), heatmap weight (h/8, w/8), regression targets (4, h/8, w/8), regression mask)
     for boxes ``objects`` [px] in a ``w`` x ``h`` window."""
     gh, gw = h // STRIDE, w // STRIDE
@@ -173,7 +178,8 @@ def targets(objects, w: int, h: int):
         i, j = int(cx), int(cy)
         if not (0 <= i < gw and 0 <= j < gh):
             continue
-        _gaussian(hm[o["class"]], cx, cy, max(0.35, bw / STRIDE / 6), max(0.35, bh / STRIDE / 6))
+        _gaussian(hm[o["class"]], cx, cy, max(sigma_min, bw / STRIDE / 6),
+                  max(sigma_min, bh / STRIDE / 6))
         hm[o["class"], j, i] = 1.0
         reg[:, j, i] = (cx - i, cy - j, math.log(max(bw, 1.0) / STRIDE), math.log(max(bh, 1.0) / STRIDE))
         mask[j, i] = 1.0
@@ -213,11 +219,70 @@ def _window_origin(objs, rng: np.random.Generator) -> tuple[int, int]:
     return int(rng.integers(0, CROP_W - WIN_W + 1)), int(rng.integers(0, CROP_H - WIN_H + 1))
 
 
-def batch(data: Crops, idx, rng: np.random.Generator):
-    ims, hms, ws, regs, masks = [], [], [], [], []
-    for k in idx:
+def _window_around(px: float, py: float, rng: np.random.Generator) -> tuple[int, int]:
+    """A training window's corner in its crop, the window holding the point (``px``, ``py``) [px]."""
+    lo_x, hi_x = max(0, math.ceil(px - WIN_W + 8)), min(CROP_W - WIN_W, int(px - 8))
+    lo_y, hi_y = max(0, math.ceil(py - WIN_H + 8)), min(CROP_H - WIN_H, int(py - 8))
+    x0 = int(rng.integers(lo_x, hi_x + 1)) if lo_x <= hi_x else int(np.clip(px - WIN_W / 2, 0, CROP_W - WIN_W))
+    y0 = int(rng.integers(lo_y, hi_y + 1)) if lo_y <= hi_y else int(np.clip(py - WIN_H / 2, 0, CROP_H - WIN_H))
+    return x0, y0
+
+
+def mine_hard(model: "CenterNet", data: Crops, crops, min_score: float = HARD_MIN_SCORE, log=print
+              ) -> list[tuple[int, float, float, float]]:
+    """The crops (of the indices ``crops``) where ``model`` fires on no target: [(crop, x, y, score)]
+    of each crop's strongest pedestrian or vehicle heatmap peak at or above ``min_score`` that lies
+    farther than a cell from every object box (ignore boxes included), strongest first. Runs the
+    exported network through ``cv2.dnn``, as the tracker does (several times faster than torch here)."""
+    import tempfile
+
+    import cv2
+
+    t0 = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "mine.onnx"
+        export_onnx(copy_to_contiguous(model), path)
+        net = cv2.dnn.readNetFromONNX(str(path))
+    model.train()
+    out = []
+    pad = -CROP_H % 32  # the network's sides are multiples of 32 px: edge rows below, cut off after
+    for k in crops:
         img, objs = data.get(int(k))
-        x0, y0 = _window_origin(objs, rng)
+        blob = np.pad(img, ((0, pad), (0, 0), (0, 0)), mode="edge").transpose(2, 0, 1)[None].astype(np.float32)
+        net.setInput(blob)
+        logit = net.forward()[0, :N_CLASSES, :CROP_H // STRIDE].max(axis=0)
+        for o in objs:
+            bx, by, bw, bh = o["box"]
+            c0, r0 = max(0, int(bx / STRIDE) - 1), max(0, int(by / STRIDE) - 1)
+            c1, r1 = int(math.ceil((bx + bw) / STRIDE)) + 1, int(math.ceil((by + bh) / STRIDE)) + 1
+            logit[r0:r1, c0:c1] = -1e9
+        j, i = np.unravel_index(int(logit.argmax()), logit.shape)
+        score = 1.0 / (1.0 + math.exp(-float(logit[j, i])))
+        if score >= min_score:
+            out.append((int(k), (i + 0.5) * STRIDE, (j + 0.5) * STRIDE, score))
+    out.sort(key=lambda h: -h[3])
+    log(f"[train_learned] mined {len(out)} of {len(crops)} crops with a false peak >= {min_score} "
+        f"({(time.time() - t0) / 60:.1f} min)", flush=True)
+    return out
+
+
+def copy_to_contiguous(model: "CenterNet") -> "CenterNet":
+    """An eval-mode copy of ``model`` in the default memory format (what the exporter takes)."""
+    import copy
+
+    return copy.deepcopy(model).to(memory_format=torch.contiguous_format).eval()
+
+
+def batch(data: Crops, idx, rng: np.random.Generator, points=None):
+    """A training batch of the crops ``idx``; ``points`` (None, or per crop None or the (x, y) [px]
+    of a false peak, :func:`mine_hard`) places those crops' windows around that point."""
+    ims, hms, ws, regs, masks = [], [], [], [], []
+    for n, k in enumerate(idx):
+        img, objs = data.get(int(k))
+        if points is not None and points[n] is not None:
+            x0, y0 = _window_around(*points[n], rng)
+        else:
+            x0, y0 = _window_origin(objs, rng)
         win = img[y0:y0 + WIN_H, x0:x0 + WIN_W]
         out = []
         for o in objs:
@@ -287,10 +352,12 @@ def export_onnx(model: CenterNet, path: Path) -> None:
 
 
 def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, threads: int, log=print,
-          init: Path | None = None) -> dict:
+          init: Path | None = None, hard_share: float = 0.0, mine_every: int = 2000, mine_crops: int = 4000) -> dict:
     """Train for ``steps`` batches (AdamW, linear warm-up then cosine decay), from the weights ``init``
     (.pt of an earlier run) when given, save ``out`` (.onnx) and the weights beside it (.pt); returns
-    the run's figures."""
+    the run's figures. With ``hard_share`` > 0 that share of each batch is drawn from the hard
+    negatives (:func:`mine_hard` on ``mine_crops`` crops drawn at random), mined again every
+    ``mine_every`` steps."""
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
@@ -306,12 +373,25 @@ def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, th
     t0 = time.time()
     hist = []
     order, pos = rng.permutation(len(data)), 0
+    n_hard = int(round(hard_share * batch_size))
+    hard, hard_keys, mined = None, [], []
     model.train()
     for step in range(steps):
+        if n_hard and step % mine_every == 0:
+            found = mine_hard(model, data, rng.choice(len(data), min(mine_crops, len(data)), replace=False), log=log)
+            mined.append(len(found))
+            hard = {k: (x, y) for k, x, y, _ in found}
+            hard_keys = np.array(sorted(hard), dtype=np.int64)
         if pos + batch_size > len(order):
             order, pos = rng.permutation(len(data)), 0
-        x, hm, w, reg, mask = batch(data, order[pos:pos + batch_size], rng)
-        pos += batch_size
+        idx = order[pos:pos + batch_size - (n_hard if len(hard_keys) else 0)]
+        pos += len(idx)
+        points = None
+        if n_hard and len(hard_keys):
+            extra = rng.choice(hard_keys, n_hard)
+            points = [None] * len(idx) + [hard[int(k)] for k in extra]
+            idx = np.concatenate([idx, extra])
+        x, hm, w, reg, mask = batch(data, idx, rng, points)
         warm = min(1.0, (step + 1) / 100)
         for g in opt.param_groups:
             g["lr"] = lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * step / steps)))
@@ -330,7 +410,8 @@ def train(dirs, out: Path, steps: int, seed: int, batch_size: int, lr: float, th
     export_onnx(model, out)
     return {"steps": steps, "batch": batch_size, "window_px": [WIN_W, WIN_H], "crops": len(data),
             "parameters": n_params, "minutes": round((time.time() - t0) / 60, 1), "lr": lr, "seed": seed,
-            "threads": threads, "init": None if init is None else str(init),
+            "threads": threads, "init": None if init is None else str(init), "sigma_min_cells": SIGMA_MIN_CELLS,
+            "hard_share": hard_share, "mine_every": mine_every, "mine_crops": mine_crops, "hard_crops_mined": mined,
             "final_heatmap_loss": round(float(np.mean([h[0] for h in hist[-200:]])), 4),
             "final_box_loss": round(float(np.mean([h[1] for h in hist[-200:]])), 4)}
 
@@ -345,8 +426,22 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", type=Path, default=None, help="start from these weights (.pt of an earlier run)")
+    ap.add_argument("--hard-share", type=float, default=0.0,
+                    help="share of each batch drawn from the mined hard negatives (0: no mining)")
+    ap.add_argument("--mine-every", type=int, default=2000, help="steps between two minings")
+    ap.add_argument("--mine-crops", type=int, default=4000, help="crops (drawn at random) searched at each mining")
+    ap.add_argument("--export", type=Path, default=None, metavar="PT",
+                    help="only export these weights (.pt) to --out (.onnx), no training")
     a = ap.parse_args(argv)
-    info = train(a.train, a.out, a.steps, a.seed, a.batch, a.lr, a.threads, init=a.init)
+    if a.export is not None:
+        model = CenterNet()
+        model.load_state_dict(torch.load(a.export))
+        export_onnx(model.eval(), a.out)
+        return 0
+    if not 0.0 <= a.hard_share < 1.0:
+        raise SystemExit(f"--hard-share {a.hard_share} must be in [0, 1)")
+    info = train(a.train, a.out, a.steps, a.seed, a.batch, a.lr, a.threads, init=a.init,
+                 hard_share=a.hard_share, mine_every=a.mine_every, mine_crops=a.mine_crops)
     info["train"] = [str(p) for p in a.train]
     a.out.with_suffix(".train.json").write_text(json.dumps(info, indent=2) + "\n")
     print(json.dumps(info, indent=2))
