@@ -174,7 +174,9 @@ def test_velocity_targets_stop_at_the_fence_margin(sitl, tmp_path):
                                                    0.0, 3.0, 0, 0, 0, 0, 0, 0)
         gcs.run(1.0)
     assert ap.mode == 4 and not ap.fence_breached()
-    assert 12.0 - 2.0 - 1.5 < ap.sensors.position_m[0] - h[0] < 12.0  # stopped about FENCE_MARGIN short
+    margin = ap.params["FENCE_MARGIN"]  # the agent sets it to search.keep_out_clearance_m (5 m by default)
+    assert margin == 5.0
+    assert 12.0 - margin - 1.5 < ap.sensors.position_m[0] - h[0] < 12.0 - margin + 1.0  # stopped FENCE_MARGIN short
 
 
 def test_bad_fences_are_refused_naming_the_cause(sitl):
@@ -269,3 +271,20 @@ def test_a_position_and_velocity_target_across_a_fence_is_refused(sitl, tmp_path
                                                0, 0.5, 0, 0, 0, 0, 0, 0)
     gcs.run(0.5)
     assert ep.rejected.get("target_refused") == 1 and ap.mode == 4
+
+
+def test_a_position_and_velocity_target_within_the_margin_is_refused(sitl, tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    gcs = Gcs(sitl)
+    ap = sitl.autopilots[1]
+    fly_to_altitude(gcs, 8.0)
+    h = ap.home_enu
+    ap.params["FENCE_MARGIN"] = 5.0
+    assert upload_fence(gcs, load_fence(tmp_path, ap.home_geodetic,
+                                        zones=((h[0] + 10.0, h[1] - 20.0, h[0] + 20.0, h[1] + 20.0),))) == 0
+    mask = 0b110111000000  # position and velocity
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, h[1], h[0] + 7.0, -8.0,
+                                               0, 0.5, 0, 0, 0, 0, 0, 0)  # 3 m from the zone
+    gcs.run(0.5)
+    assert sitl.endpoints[1].rejected.get("target_refused") == 1

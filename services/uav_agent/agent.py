@@ -68,6 +68,7 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
     # the planner keeps its paths.
     p["OA_TYPE"] = 2.0
     p["OA_MARGIN_MAX"] = float(sc.search.keep_out_clearance_m)
+    p["FENCE_MARGIN"] = float(sc.search.keep_out_clearance_m)  # tracking and velocity flight stop this far out
     p["WPNAV_SPEED"] = float(sc.mission.speed_m_s * 100.0)
     p["BATT_CAPACITY"] = float(sc.uavs.airframe.battery_capacity_wh)
 

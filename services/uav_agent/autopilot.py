@@ -52,7 +52,8 @@ Behaviour (ArduCopter's, where it has one):
   stays inside every inclusion zone and outside every exclusion zone. A GUIDED
   position target outside the polygon fences is refused (ArduCopter's
   check_destination_within_fence), and so is a position-and-velocity target
-  whose straight way there crosses one; so is a mission whose NAV items lie there
+  whose straight way there crosses one or that lies within FENCE_MARGIN of one;
+  so is a mission whose NAV items lie there
   (stricter than ArduPilot, which only fails at the breach). GUIDED velocity
   targets stop FENCE_MARGIN short of a polygon fence (ArduCopter's AC_Avoid).
 * Path planning round the fences (OA_TYPE 2, ArduCopter's Dijkstra's object
@@ -575,10 +576,14 @@ class Autopilot:
                 return DENIED, f"Guided target outside the fence ({breach})"
             if velocity_enu is not None and self._polygon_fence_on():
                 # A position-and-velocity target is flown straight (no route): refused when the way
-                # there crosses a polygon fence (e.g. a tracked target that walked through a keep-out).
+                # there crosses a polygon fence (e.g. a tracked target that walked through a keep-out)
+                # or when it lies within FENCE_MARGIN of one (the vehicle waits at the margin).
                 nf = self._fence_nofly()
                 if nf is not None and nf.crosses((self._pos[0], self._pos[1]), (dest[0], dest[1])):
                     return DENIED, "Guided target across the fence"
+                if nf is not None and nf.within((dest[0], dest[1]), self._p("FENCE_MARGIN")) \
+                        and not nf.within((self._pos[0], self._pos[1]), self._p("FENCE_MARGIN")):
+                    return DENIED, "Guided target within FENCE_MARGIN of the fence"
             if velocity_enu is not None:
                 self._guided_vel = _vec3(np.asarray(velocity_enu, dtype=float))
                 self._guided_vel_ns = self._now_ns
