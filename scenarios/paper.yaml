@@ -41,10 +41,13 @@ search:
 network: {backend: netem}
 # Detection: the learned detector (tracking.detector: learned; services/tracker/data/README.md), in
 # every view, at its own threshold (chosen for 0.01 false detections per frame on validation renders).
-# A candidate is confirmed from 0.3 s on: at 8 m/s the walker stays in view for under a second of a
+# Search frames at 3 per second: on 60 simulated lane passes over this scene the walker was
+# detected in two frames or more of every pass within half a lane spacing, at 3 as at 5 frames/s
+# (benchmarks/bench_search_scan.py; docs/results.md); rendering is most of the run's CPU. A
+# candidate is confirmed from 0.3 s on: at 8 m/s the walker stays in view for under a second of a
 # pass. The cascade keys below (band, verifier, stages) apply to `detector: cascade`, the paper's
 # baseline (docs/detection.md).
-tracking: {enabled: true, detector: learned, cascade: null, search_fps: 5, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
+tracking: {enabled: true, detector: learned, cascade: null, search_fps: 3, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
 cooperation: {enabled: true, handover_reserve_s: 60}
