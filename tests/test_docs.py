@@ -13,7 +13,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 150
-DOC_PAGES = ("architecture", "search", "detection", "cooperation", "network", "deployment", "results")
+DOC_PAGES = ("architecture", "search", "detection", "cooperation", "network", "deployment", "viewing", "ardupilot",
+             "results")
 # A default location a binary may be looked for in, beside the checkout (not a reference to read).
 ALLOWED_OUTSIDE = ("../shared/ardupilot",)
 LINK = re.compile(r"\]\(([^)\s]+)\)")
