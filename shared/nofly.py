@@ -75,6 +75,7 @@ class NoFly:
         self.inclusions = tuple(inclusions)
         self.clearance_m = float(clearance_m)
         self._margins: dict[float, tuple] = {}
+        self._blocked_edge = self._inside_edge = None
         m = self.clearance_m
         self.blocked = unary_union(self.exclusions) if self.exclusions else Polygon()
         self.inside = None
@@ -92,6 +93,8 @@ class NoFly:
         mc = CHECK_FRACTION * m
         self._obst = self.blocked.buffer(mc, quad_segs=8) if not self.blocked.is_empty else Polygon()
         self._room = self.inside.buffer(-CHECK_FRACTION * mi, quad_segs=8) if self.inside is not None else None
+        self._blocked_edge = self.blocked.boundary if not self.blocked.is_empty else None
+        self._inside_edge = self.inside.boundary if self.inside is not None else None
         shapely.prepare(self._obst)
         shapely.prepare(self.blocked)
         if self._room is not None:
@@ -133,6 +136,20 @@ class NoFly:
         if not self.blocked.is_empty and self.blocked.contains(pt):
             return True
         return self.inside is not None and not self.inside.covers(pt)
+
+    def gap(self, p: XY) -> float:
+        """Signed distance [m] from ``p`` to the nearest zone border: positive where ``p`` is
+        allowed (outside every exclusion zone, inside the inclusion zones), negative inside an
+        exclusion zone or outside the inclusion zones; inf with no zones."""
+        pt = Point(p)
+        g = math.inf
+        if not self.blocked.is_empty:
+            d = self._blocked_edge.distance(pt)
+            g = -d if self.blocked.contains(pt) else d
+        if self.inside is not None:
+            d = self._inside_edge.distance(pt)
+            g = min(g, d if self.inside.covers(pt) else -d)
+        return float(g)
 
     def within(self, p: XY, margin_m: float) -> bool:
         """``p`` is inside an exclusion zone grown by ``margin_m`` [m] or outside the inclusion zones

@@ -288,3 +288,29 @@ def test_a_position_and_velocity_target_within_the_margin_is_refused(sitl, tmp_p
                                                0, 0.5, 0, 0, 0, 0, 0, 0)  # 3 m from the zone
     gcs.run(0.5)
     assert sitl.endpoints[1].rejected.get("target_refused") == 1
+
+
+def test_a_target_walking_into_a_keep_out_is_followed_only_to_the_margin(sitl, tmp_path):
+    """Tracking guidance as it flies a walking target: position-and-velocity targets that creep
+    towards a keep-out at 1.4 m/s, re-sent every tick, also from inside the margin. The vehicle
+    stops FENCE_MARGIN out and never goes nearer."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+    from shapely.geometry import Point
+
+    gcs = Gcs(sitl)
+    ap = sitl.autopilots[1]
+    fly_to_altitude(gcs, 8.0)
+    h = ap.home_enu
+    zone = (h[0] + 10.0, h[1] - 20.0, h[0] + 20.0, h[1] + 20.0)
+    assert upload_fence(gcs, load_fence(tmp_path, ap.home_geodetic, zones=(zone,))) == 0
+    margin = ap.params["FENCE_MARGIN"]
+    x = h[0]
+    closest = math.inf
+    for _ in range(600):  # 12 s: the target walks from x = 0 to 16.8 m, into the zone
+        x += 1.4 * 0.02
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111000000, h[1], x, -8.0,
+                                                   0, 1.4, 0, 0, 0, 0, 0, 0)
+        gcs.run(0.02)
+        closest = min(closest, box(*zone).distance(Point(ap.sensors.position_m[:2])))
+    assert not ap.fence_breached() and ap.mode == 4
+    assert margin - 1.0 < closest <= margin, closest

@@ -52,10 +52,11 @@ Behaviour (ArduCopter's, where it has one):
   stays inside every inclusion zone and outside every exclusion zone. A GUIDED
   position target outside the polygon fences is refused (ArduCopter's
   check_destination_within_fence), and so is a position-and-velocity target
-  whose straight way there crosses one or that lies within FENCE_MARGIN of one;
-  so is a mission whose NAV items lie there
+  whose straight way there crosses one or that lies within FENCE_MARGIN of one
+  and nearer than the vehicle; so is a mission whose NAV items lie there
   (stricter than ArduPilot, which only fails at the breach). GUIDED velocity
-  targets stop FENCE_MARGIN short of a polygon fence (ArduCopter's AC_Avoid).
+  targets stop FENCE_MARGIN short of a polygon fence (ArduCopter's AC_Avoid):
+  within the margin they may only take the vehicle away from it.
 * Path planning round the fences (OA_TYPE 2, ArduCopter's Dijkstra's object
   avoidance): every straight leg of AUTO, GUIDED, RTL and LAND that would break
   OA_MARGIN_MAX from a polygon fence is flown as the shortest route round them
@@ -581,9 +582,10 @@ class Autopilot:
                 nf = self._fence_nofly()
                 if nf is not None and nf.crosses((self._pos[0], self._pos[1]), (dest[0], dest[1])):
                     return DENIED, "Guided target across the fence"
-                if nf is not None and nf.within((dest[0], dest[1]), self._p("FENCE_MARGIN")) \
-                        and not nf.within((self._pos[0], self._pos[1]), self._p("FENCE_MARGIN")):
-                    return DENIED, "Guided target within FENCE_MARGIN of the fence"
+                if nf is not None:
+                    g = nf.gap((dest[0], dest[1]))
+                    if g < self._p("FENCE_MARGIN") and g < nf.gap((self._pos[0], self._pos[1])):
+                        return DENIED, "Guided target within FENCE_MARGIN of the fence"
             if velocity_enu is not None:
                 self._guided_vel = _vec3(np.asarray(velocity_enu, dtype=float))
                 self._guided_vel_ns = self._now_ns
@@ -1299,9 +1301,10 @@ class Autopilot:
             if self._fence_zones[0] or self._fence_zones[1]:
                 nxt = (pt[0] + v[0] * dt, pt[1] + v[1] * dt)
                 nf = self._fence_nofly()
-                if nf is not None and self._polygon_fence_on() and nf.within(nxt, self._p("FENCE_MARGIN")) \
-                        and not nf.within((pt[0], pt[1]), self._p("FENCE_MARGIN")):
-                    v = (0.0, 0.0, v[2])  # AC_Avoid: stop at the margin instead of crossing it
+                if nf is not None and self._polygon_fence_on():
+                    g = nf.gap(nxt)
+                    if g < self._p("FENCE_MARGIN") and g < nf.gap((pt[0], pt[1])):
+                        v = (0.0, 0.0, v[2])  # AC_Avoid: no closer than the margin (moving away is allowed)
                     if g == "vel":
                         self._guided_vcmd = v
             pt[0] += v[0] * dt
