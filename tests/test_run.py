@@ -77,9 +77,12 @@ def test_same_seed_same_digest_other_seed_or_parameter_differs(tmp_path, make_sc
     ({"uavs__count": 0}, "uavs.count"),
     # the tracker's detector is built before any process starts: a bad cascade cut or a missing
     # verifier is named then, not by a tracker process minutes into the run
-    ({"tracking__enabled": True, "tracking__search_stages": 16},
+    ({"tracking__enabled": True, "tracking__detector": "cascade", "tracking__search_stages": 16},
      "tracking.search_stages=16 for tracking.cascade_oblique: search_stages=16 for"),
-    ({"tracking__enabled": True, "tracking__verifier": "missing.npz"}, "tracking.verifier='missing.npz': no such file"),
+    ({"tracking__enabled": True, "tracking__detector": "cascade", "tracking__verifier": "missing.npz"},
+     "tracking.verifier='missing.npz': no such file"),
+    ({"tracking__enabled": True, "tracking__learned_model": "missing.onnx"},
+     "tracking.learned_model='missing.onnx': no such file"),
 ])
 def test_broken_scenario_fails_before_any_process(tmp_path, overrides, needle, make_scenario, start_run):
     sc = make_scenario("broken", **overrides)

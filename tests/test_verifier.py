@@ -91,7 +91,7 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     from services.tracker.service import make_detector
     from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
-    base = {"tracking": {"enabled": True, "cascade": None}, "targets": [{"motion": "still"}]}
+    base = {"tracking": {"enabled": True, "detector": "cascade", "cascade": None}, "targets": [{"motion": "still"}]}
     plain = make_detector(parse_scenario(base, "t"))  # cascade null: no nadir detection, the oblique unverified
     assert isinstance(plain, ViewSwitchingDetector) and plain.nadir is None
     assert isinstance(plain.oblique, CascadeDetector)
@@ -116,17 +116,17 @@ def test_scenario_verifier_wraps_the_oblique_detector():
     assert (fine.oblique.scale_factor, fine.oblique.search_scale_factor) == (1.1, 1.05)
     with pytest.raises(ScenarioError, match="search_scale_factor"):
         parse_scenario({**base, "tracking": {**base["tracking"], "search_scale_factor": 1.0}}, "t")
-    cut = make_detector(parse_scenario({"tracking": {"enabled": True, "verifier": str(MODEL), "search_stages": 12},
+    cut = make_detector(parse_scenario({"tracking": {"enabled": True, "detector": "cascade", "verifier": str(MODEL), "search_stages": 12},
                                         "targets": [{"motion": "still"}]}, "t"))
     assert cut.oblique.base._search_clf is not cut.oblique.base._clf  # the verified one's scans are cut
     assert cut.nadir._search_clf is cut.nadir._clf  # the unverified nadir cascade keeps all its stages
     with pytest.raises(ValueError, match=r"tracking.search_stages=16 for tracking.cascade_oblique"):
         make_detector(parse_scenario({**base, "tracking": {**base["tracking"], "search_stages": 16}}, "t"))
-    single = make_detector(parse_scenario({"tracking": {"enabled": True, "cascade_oblique": None,
+    single = make_detector(parse_scenario({"tracking": {"enabled": True, "detector": "cascade", "cascade_oblique": None,
                                                         "verifier": "services/tracker/data/target_verifier.npz"},
                                            "targets": [{"motion": "still"}]}, "t"))
     assert isinstance(single, VerifiedDetector)  # one cascade for every view: it is the one verified
-    both = make_detector(parse_scenario({"tracking": {"enabled": True, "verifier": str(MODEL)},
+    both = make_detector(parse_scenario({"tracking": {"enabled": True, "detector": "cascade", "verifier": str(MODEL)},
                                          "targets": [{"motion": "still"}]}, "t"))
     assert isinstance(both, ViewSwitchingDetector) and isinstance(both.oblique, VerifiedDetector)
     assert isinstance(both.nadir, CascadeDetector)
@@ -298,7 +298,7 @@ def fleet_views():
     from services.tracker.training.train_verifier import airframe_flags, fleet_poses, pose_fleet
 
     raw = load_scenario(PAPER).model_dump(mode="json")
-    raw["tracking"].update(search_stages=12, search_scale_factor=1.05)
+    raw["tracking"].update(detector="cascade", search_stages=12, search_scale_factor=1.05)
     sc = parse_scenario(raw, "paper-12-stages")
     det = make_detector(sc)
     det = det.oblique if isinstance(det, ViewSwitchingDetector) else det  # every view here is oblique (>= 20 deg)
