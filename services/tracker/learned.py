@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -157,6 +158,7 @@ class LearnedDetector(Detector):
             self._second.setPreferableTarget(cv2.dnn.DNN_TARGET_CPU)
         self.second_stage = None if second_stage is None else Path(second_stage)
         self.proposal_threshold = float(proposal_threshold)
+        self.verify_cpu_s = 0.0  # thread CPU spent in the second stage [s] (for benchmarks; never read back)
         self.model_path = path
         self.camera = camera
         self.extent = extent
@@ -198,11 +200,13 @@ class LearnedDetector(Detector):
         """The proposals the second stage gives ``threshold`` or more, scored by it, best first."""
         if not proposals:
             return []
+        t0 = time.thread_time()
         blob = np.stack([patch(image, d.box_px) for d in proposals]).transpose(0, 3, 1, 2).astype(np.float32)
         self._second.setInput(np.ascontiguousarray(blob))
         prob = self._second.forward()[:, 1 + self.class_index]
         out = [Detection(d.box_px, round(float(p), 6)) for d, p in zip(proposals, prob) if p >= self.threshold]
         out.sort(key=lambda d: (-d.score, d.box_px))
+        self.verify_cpu_s += time.thread_time() - t0
         return out[:self.max_detections]
 
     # ----- the interface -----

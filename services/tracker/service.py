@@ -135,9 +135,10 @@ def learned_detector(sc: Scenario) -> Detector:
         raise ValueError(f"tracking.learned_model={value!r}: {exc}") from exc
 
 
-def second_stages(det: Detector | None) -> list[VerifiedDetector]:
-    """The :class:`VerifiedDetector` stages inside ``det`` (through view switching)."""
-    if isinstance(det, VerifiedDetector):
+def second_stages(det: Detector | None) -> list:
+    """The second stages inside ``det`` (through view switching): each :class:`VerifiedDetector`, and a
+    learned detector with a second stage; each has ``verify_cpu_s``."""
+    if isinstance(det, VerifiedDetector) or getattr(det, "second_stage", None) is not None:
         return [det]
     if isinstance(det, ViewSwitchingDetector):
         return second_stages(det.nadir) + second_stages(det.oblique)
