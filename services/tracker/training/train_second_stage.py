@@ -160,6 +160,7 @@ def train(dirs, first: Path, out: Path, steps: int, seed: int, batch_size: int, 
     counts = np.bincount([p[2] for p in props], minlength=N_OUT)
     log(f"[second_stage] {len(props)} proposals (background, pedestrian, vehicle: {counts.tolist()}), "
         f"{len(pos_true)} true boxes", flush=True)
+    cls_idx = np.array([i for i, p in enumerate(props) if p[2] > 0], dtype=np.int64)  # proposals of a class
     model = PatchNet(tuple(widths))
     n_params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
@@ -173,7 +174,6 @@ def train(dirs, first: Path, out: Path, steps: int, seed: int, batch_size: int, 
         # Half proposals as they come (mostly background), a quarter true boxes and a quarter
         # proposals of a class, both jittered.
         n_true = batch_size // 4
-        cls_idx = _positives(props)
         items = [(props[i], False) for i in rng.integers(0, len(props), batch_size - 2 * n_true)]
         items += [(pos_true[i], True) for i in rng.integers(0, len(pos_true), n_true)]
         items += [(props[i], True) for i in rng.choice(cls_idx, n_true)] if len(cls_idx) else []
@@ -195,16 +195,6 @@ def train(dirs, first: Path, out: Path, steps: int, seed: int, batch_size: int, 
             "parameters": n_params, "patch_px": PATCH, "proposal_threshold": proposal_threshold,
             "proposals": counts.tolist(), "true_boxes": len(pos_true), "first_stage": str(first),
             "minutes": round((time.time() - t0) / 60, 1), "final_loss": round(float(np.mean(hist[-200:])), 4)}
-
-
-_POS_CACHE: dict[int, np.ndarray] = {}
-
-
-def _positives(props) -> np.ndarray:
-    key = id(props)
-    if key not in _POS_CACHE:
-        _POS_CACHE[key] = np.array([i for i, p in enumerate(props) if p[2] > 0], dtype=np.int64)
-    return _POS_CACHE[key]
 
 
 def export(model: PatchNet, path: Path) -> None:
