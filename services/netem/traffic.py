@@ -90,3 +90,40 @@ def run_contention(model: LinkModel, pps_per_node: float, *, n_nodes: int = 10, 
         p95_latency_ms=float(np.percentile(lat, 95)) if len(lat) else float("nan"),
         sent=sent, delivered=delivered,
     )
+
+
+def swarm_positions(n_nodes: int, t_ns: int, seed: int | None = None) -> dict[str, tuple[float, float, float]]:
+    """``uav1..uavN`` spread over a 1 km square at 30 m, each flying straight at up to 8 m/s
+    (the per-step cost workload of ``benchmarks/bench_netem_curve.py``); positions at ``t_ns``."""
+    rng = np.random.Generator(np.random.PCG64(n_nodes if seed is None else seed))
+    base = rng.uniform(0, 1000, size=(n_nodes, 2))
+    vel = rng.uniform(-8, 8, size=(n_nodes, 2))
+    xy = base + vel * (t_ns * 1e-9)
+    return {f"uav{i + 1}": (float(xy[i, 0]), float(xy[i, 1]), 30.0) for i in range(n_nodes)}
+
+
+def swarm_steps(model: LinkModel, n_nodes: int, n_steps: int = 300, step_ns: int = 10_000_000,
+                unicast_hz: float = 20.0, broadcast_hz: float = 2.0, payload_bytes: int = 200):
+    """Step ``model`` through the swarm workload: ``n_nodes`` UAVs (see :func:`swarm_positions`),
+    each sending Poisson unicast at ``unicast_hz`` to a random other UAV and broadcast at
+    ``broadcast_hz``. Yields ``(packets, StepResult)`` per step; traffic is seeded by ``n_nodes``."""
+    rng = np.random.Generator(np.random.PCG64(n_nodes))
+    names = [f"uav{k + 1}" for k in range(n_nodes)]
+    base = rng.uniform(0, 1000, size=(n_nodes, 2))
+    vel = rng.uniform(-8, 8, size=(n_nodes, 2))
+    seq = dict.fromkeys(names, 0)
+    payload = bytes(payload_bytes)
+    for k in range(n_steps):
+        t = k * step_ns
+        xy = base + vel * (t * 1e-9)
+        positions = {n: (float(xy[i, 0]), float(xy[i, 1]), 30.0) for i, n in enumerate(names)}
+        pkts = []
+        for i, n in enumerate(names):
+            for ts in poisson_times_ns(rng, unicast_hz, t, t + step_ns):
+                dst = names[(i + 1 + int(rng.integers(n_nodes - 1))) % n_nodes]
+                pkts.append(Packet(n, dst, seq[n], "coop", int(ts), payload))
+                seq[n] += 1
+            for ts in poisson_times_ns(rng, broadcast_hz, t, t + step_ns):
+                pkts.append(Packet(n, BROADCAST, seq[n], "coop", int(ts), payload))
+                seq[n] += 1
+        yield pkts, model.step(t, t + step_ns, positions, pkts)
