@@ -29,7 +29,9 @@ false detections per frame; detection CPU time per frame [ms] and its ratio to
 except the timing.
 
 Last, the probability of detection per pass (POD: the share of passes with at
-least two detections) against the cross-track offset, in ``--pod-bin`` m bins.
+least two detections) against the cross-track offset, in ``--pod-bin`` m bins,
+and the same as a scenario's ``search.pod_curve`` (what the coverage evaluator
+maps over the flown passes, :mod:`shared.pod`).
 ``--learned`` adds the learned detector (``tracking.detector: learned``),
 ``--learned-only`` runs it alone; ``--json`` writes the POD curves.
 
@@ -189,6 +191,13 @@ def main() -> None:
             cells.append(f"{'-' if pod is None else f'{pod:.2f}':>4}({int(sel.sum()):>2})")
         curves[k] = row
         print(f"{k:>8} " + " ".join(cells))
+    for k in variants:  # the scenario's search.pod_curve (a bin without passes ends the curve)
+        pairs = []
+        for b in curves[k]:
+            if b["pod"] is None:
+                break
+            pairs.append(f"[{b['offset_m'][1]:g}, {b['pod']:.2f}]")
+        print(f"{k:>8} search.pod_curve: [{', '.join(pairs)}]")
     if a.json:
         import json
 

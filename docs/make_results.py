@@ -173,6 +173,11 @@ def record_from_run(run: Path, command: str | None = None) -> tuple[str, dict]:
         det = cov.get("detectable") or {}
         if isinstance(det.get("fraction"), (int, float)):
             figs.append(["coverage where a target is detectable", _fmt(float(det["fraction"]), "", 4)])
+        pod = det.get("pod") or {}
+        if isinstance(pod.get("mean"), (int, float)):
+            figs.append(["probability of detection over the region (measured POD curve)",
+                         f"mean {_fmt(float(pod['mean']), '', 3)}, {_fmt(100 * float(pod['fraction_ge_0_95']), '', 2)} % "
+                         "of the region at >= 0.95"])
         ko = cov.get("keep_out") or {}
         if ko.get("inside_keep_out_m"):
             figs.append(["flown inside keep-outs", f"{_fmt(sum(ko['inside_keep_out_m'].values()))} m, "

@@ -38,6 +38,13 @@ search:
   region_m: [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]
   planner: coverage
   overlap: 0.08
+  # The learned detector's probability of detection per pass against the walker's cross-track
+  # offset at this geometry (10 m, 8 m/s, gimbal 30 deg, 3 frames/s) over this scene, as
+  # benchmarks/bench_search_scan.py measured it (120 passes, 7-13 a bin; docs/results.md): the
+  # evaluator maps it over the flown passes (metrics coverage.detectable.pod). The lanes stay
+  # 19.5 m apart; `lane_pod: 0.95` would space them by it (36 m: sweeps of 382 s instead of 697 s).
+  pod_curve: [[2, 1.0], [4, 1.0], [6, 1.0], [8, 1.0], [10, 1.0], [12, 1.0], [14, 1.0], [16, 1.0], [18, 1.0],
+              [20, 1.0], [22, 0.91], [24, 0.88]]
 network: {backend: netem}
 # Detection: the learned detector (tracking.detector: learned; services/tracker/data/README.md), in
 # every view, at its own threshold (chosen for 0.01 false detections per frame on validation renders).

@@ -13,6 +13,8 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from shared.pod import PodCurve
+
 
 # Limits every scenario file is held to (a file beyond them gets an error naming the cause):
 MAX_FILE_BYTES = 1 << 20  # 1 MiB of YAML
@@ -272,6 +274,15 @@ class Search(_Section):
         30.0, gt=0, description="Coverage evaluator: also count coverage only where the target would be "
         "detectable: its image box (an upright cylinder of the first target's size) wholly in the image "
         "and its longer side at least this many pixels [px]; null: not evaluated")
+    pod_curve: tuple[tuple[float, float], ...] | None = Field(
+        None, max_length=200, description="Probability of detection per pass against |cross-track offset| as "
+        "benchmarks/bench_search_scan.py measures it at this scenario's search geometry: [[edge_m, pod], ...], "
+        "bin upper edges [m] strictly increasing, POD 0 beyond the last (shared.pod.PodCurve); the coverage "
+        "evaluator maps it over the flown sweeps (metrics coverage.detectable.pod); null: not evaluated")
+    lane_pod: float | None = Field(
+        None, gt=0, le=1, description="Coverage planner: space lanes at twice the offset out to which "
+        "search.pod_curve holds at least this POD, so a target anywhere between two lanes is passed within "
+        "that reach (instead of the footprint with overlap; needs pod_curve)")
     lateral_accel_m_s2: float = Field(2.5, gt=0, le=20, description="Lateral acceleration bound in turns [m/s^2]")
     turn_margin_m: float = Field(30.0, ge=0, description="How far outside its sub-area a turn may go [m] "
                                  "(never into a keep-out, and with stay_inside never outside the region)")
@@ -761,6 +772,16 @@ class Scenario(_Section):
         band = self.search.plan_band_m
         if band is not None and not (band[1] > band[0] and band[2] > 0):
             raise ValueError(f"search.plan_band_m={band!r}: needs far > near and a positive width [m]")
+        if self.search.pod_curve is not None:
+            try:
+                curve = PodCurve.from_pairs(self.search.pod_curve)
+            except ValueError as exc:
+                raise ValueError(f"search.pod_curve: {exc}") from None
+            if self.search.lane_pod is not None and curve.reach_m(self.search.lane_pod) <= 0:
+                raise ValueError(f"search.lane_pod={self.search.lane_pod}: search.pod_curve's first bin is "
+                                 "already below it, so no lane spacing reaches it")
+        elif self.search.lane_pod is not None:
+            raise ValueError("search.lane_pod needs search.pod_curve (the measured POD curve to space lanes by)")
         if self.mission.kind == MissionKind.SEARCH:
             _check_search(self)
         for uid in self.tracking.uavs:

@@ -24,7 +24,8 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path,
     from services.gcs.search import mission_items, plan_search
     from services.uav_agent.mission_layer import load_qgc_wpl
 
-    sc_path = make_scenario("s", base="search_small")
+    # A POD curve (made up for the test: 1 out to 6 m, 0.5 out to 12 m) to map over the flown passes.
+    sc_path = make_scenario("s", base="search_small", search__pod_curve=[[6.0, 1.0], [12.0, 0.5]])
     a = run_to_end(sc_path, tmp_path / "a")
     assert a["end_reason"] == "completed", a["_output"]
     assert "every UAV swept" in a["end_detail"]
@@ -47,6 +48,11 @@ def test_search_covers_the_region_writes_missions_and_is_deterministic(tmp_path,
     det = cov["detectable"]
     assert det["min_px"] == 30.0 and 0.2 < det["fraction"] < cov["fraction"], det
     assert 0.3 * det["footprint_area_m2"] < det["frame_area_m2"] < det["footprint_area_m2"], det
+    # The POD map: the lanes are farther apart than 12 m (the nadir footprint is about 31 m wide),
+    # so part of the region lies beyond the curve's 1.0 and the mean falls between its bins.
+    pod = det["pod"]
+    assert 0.5 < pod["mean"] < 0.99 and 0.0 < pod["fraction_ge_0_95"] < 1.0, pod
+    assert pod["curve"] == [[6.0, 1.0], [12.0, 0.5]]
     # About 30 frames/s per UAV over the whole run.
     assert cov["camera_frames"] == pytest.approx(2 * 30 * a["sim_time_s"], rel=0.02)
     # The GCS saw the same sweeps through MAVLink (MISSION_ITEM_REACHED), one network hop late.

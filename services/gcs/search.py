@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from shapely.geometry import Polygon
 
 from shared import geometry
-from shared.camera import Camera, FootprintExtent
+from shared.camera import Camera, FootprintExtent, footprint_extent
+from shared.pod import PodCurve
 from shared.nofly import REGION_CLEARANCE_M, NoFly, scenario_nofly  # noqa: F401 (REGION_CLEARANCE_M: re-exported)
 from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
 from services.gcs.decomposition import UavTask, plan_mission
@@ -94,6 +95,12 @@ def make_planner(sc: Scenario) -> Planner:
     if s.plan_band_m is not None:
         near, far, width = s.plan_band_m
         band = FootprintExtent(near_m=near, far_m=far, near_width_m=width, far_width_m=width)
+    if s.lane_pod is not None:
+        # Lanes 2 * reach apart: the planner spaces them at swath * (1 - overlap).
+        reach = PodCurve.from_pairs(s.pod_curve).reach_m(s.lane_pod)
+        ext = band or footprint_extent(sc.camera.model(), sc.mission.altitude_m, math.radians(sc.camera.gimbal_pitch_deg))
+        width = 2.0 * reach / (1.0 - s.overlap)
+        band = FootprintExtent(near_m=ext.near_m, far_m=ext.far_m, near_width_m=width, far_width_m=width)
     return CoveragePlanner(overlap=s.overlap, lateral_accel_m_s2=s.lateral_accel_m_s2, margin_m=s.turn_margin_m,
                            band=band, nofly=nofly)
 

@@ -173,7 +173,9 @@ def _coverage(cov: dict) -> str:
         return f"<h3>Search coverage</h3><p class='err'>{_e(cov['error'])}</p>"
     det = cov.get("detectable") or {}
     cards = [("Region seen", _pct(cov.get("fraction"))),
-             ("Where a target was detectable", _pct(det.get("fraction")) if det else "not evaluated"),
+             ("Where a target was detectable", _pct(det.get("fraction")) if "fraction" in det else "not evaluated"),
+             ("Mean POD (measured curve)", _fmt((det.get("pod") or {}).get("mean"), 3) if det.get("pod") else "not evaluated"),
+             ("Region at POD ≥ 0.95", _pct((det.get("pod") or {}).get("fraction_ge_0_95")) if det.get("pod") else "not evaluated"),
              ("Sweeps completed", f"{cov.get('sweeps_completed', '?')} of {len(cov.get('per_uav') or {})}"),
              ("Longest sweep", _unit(cov.get("search_time_s_max"), "s", 1)),
              ("Region", _unit(cov.get("region_m2"), "m²", 0)),
@@ -185,7 +187,11 @@ def _coverage(cov: dict) -> str:
                      _unit((cov.get("planned_length_m") or {}).get(uid), "m", 0),
                      _unit((cov.get("flown_length_m") or {}).get(uid), "m", 0)])
     note = (f"<p class='muted'>Planner {_e(cov.get('planner'))}, {_e(cov.get('cell_m'))} m cells; detectable: the "
-            f"target's image box at least {_e(det.get('min_px'))} px and wholly in the image.</p>" if det else "")
+            f"target's image box at least {_e(det.get('min_px'))} px and wholly in the image.</p>" if "min_px" in det else "")
+    if det.get("pod"):
+        note += ("<p class='muted'>POD: the scenario's measured probability of detection per pass "
+                 "(search.pod_curve, benchmarks/bench_search_scan.py) at each cell's distance from the flown "
+                 "passes, UAVs counted as independent looks.</p>")
     return ("<h3>Search coverage</h3>" + _cards(cards)
             + _table(["UAV", "sub-area seen", "detectable", "sweep time", "planned", "flown"], rows,
                      num={1, 2, 3, 4, 5}) + note)

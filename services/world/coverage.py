@@ -325,6 +325,28 @@ class CoverageGrid:
         if g1 >= g0:
             self.covered[row0:row1, g0:g1 + 1] |= inside[:, g0 - c_lo:g1 - c_lo + 1]
 
+    def distance_to_segments(self, a: np.ndarray, b: np.ndarray, max_m: float) -> np.ndarray:
+        """Horizontal distance [m] from every cell centre to the nearest of the segments a[k]-b[k]
+        ((k, 2) each, world ENU [m]), float32 (ny, nx); ``inf`` where none is within ``max_m``.
+        Each segment touches only the cells of its bounding box grown by ``max_m``."""
+        out = np.full((self.ny, self.nx), np.inf, dtype=np.float32)
+        a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+        for pa, pb in zip(a, b):
+            span = self._cell_span(np.array([np.minimum(pa, pb) - max_m, np.maximum(pa, pb) + max_m]))
+            if span is None:
+                continue
+            i0, i1, j0, j1 = span
+            dx, dy = pb - pa
+            L2 = dx * dx + dy * dy
+            px = (self.xc[i0:i1 + 1] - pa[0])[None, :]
+            py = (self.yc[j0:j1 + 1] - pa[1])[:, None]
+            s = np.clip((px * dx + py * dy) / L2, 0.0, 1.0) if L2 > 0 else np.zeros((len(py), px.shape[1]))
+            d = np.hypot(px - s * dx, py - s * dy).astype(np.float32)
+            d[d > max_m] = np.inf
+            win = out[j0:j1 + 1, i0:i1 + 1]
+            np.minimum(win, d, out=win)
+        return out
+
     def result(self) -> CoverageResult:
         n_in = int(self.inside.sum())
         cov = self.covered & self.inside

@@ -29,11 +29,13 @@ import math
 from pathlib import Path
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from shared import plotting
 from shared.camera import ground_footprint
 from shared.plotting import COLORS
+from shared.pod import PodCurve
 from shared.scenario import Target
 from services.gcs.search import SearchPlan
 from services.world.coverage import CoverageGrid, DetectableFootprint
@@ -74,6 +76,61 @@ def sweep_windows(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> list[t
                     break
         out.append(ok)
     return out
+
+
+# A flown pass counts towards the POD map at the geometry the curve was measured at:
+PASS_ALT_TOL_M = 1.5  # altitude within this of the mission altitude [m]
+PASS_SPEED_MAX = 1.2  # horizontal speed at most this times the search speed
+PASS_PITCH_TOL_RAD = math.radians(3.0)  # gimbal within this of the search pitch
+PASS_STEP_S = 0.5  # path points this far apart before simplification [s]
+PASS_SIMPLIFY_M = 0.25  # path simplification tolerance [m]
+
+
+def search_geometry(t_ns: np.ndarray, pos: np.ndarray, gimbal: np.ndarray, plan: SearchPlan) -> np.ndarray:
+    """(T, n) bool: ticks at which a UAV flew at the search geometry the POD curve holds for:
+    altitude within ``PASS_ALT_TOL_M`` of the mission altitude, horizontal speed at most
+    ``PASS_SPEED_MAX`` times the search speed (slower passes take more frames, not fewer) and
+    the gimbal within ``PASS_PITCH_TOL_RAD`` of the search pitch (a tracking UAV's camera is not)."""
+    t = np.asarray(t_ns, dtype=np.float64) / 1e9
+    p = np.asarray(pos, dtype=np.float64)
+    v = np.zeros(p.shape[:2])
+    if len(t) >= 2:
+        dt = np.maximum(np.diff(t), 1e-9)[:, None]
+        v[1:] = np.hypot(*np.moveaxis(np.diff(p[..., :2], axis=0), -1, 0)) / dt
+        v[0] = v[1]
+    return ((np.abs(p[..., 2] - plan.altitude_m) <= PASS_ALT_TOL_M)
+            & (v <= PASS_SPEED_MAX * plan.speed_m_s)
+            & (np.abs(np.asarray(gimbal, dtype=np.float64) - plan.gimbal_pitch_rad) <= PASS_PITCH_TOL_RAD))
+
+
+def pass_segments(t_ns: np.ndarray, xy: np.ndarray, ok: np.ndarray, window: tuple[int, int]):
+    """One UAV's flown passes as segments (a (k, 2), b (k, 2)) [m, world ENU]: its path ``xy``
+    (T, 2) within ``window`` (start, end) tick indices, at points ``PASS_STEP_S`` apart, split
+    where ``ok`` (T,) is false, each run simplified to ``PASS_SIMPLIFY_M``."""
+    s, e = window
+    t = np.asarray(t_ns[s:e + 1], dtype=np.float64) / 1e9
+    if len(t) < 2:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    dt = float(np.median(np.diff(t)))
+    step = max(1, int(round(PASS_STEP_S / max(dt, 1e-9))))
+    idx = np.arange(s, e + 1, step)
+    if idx[-1] != e:
+        idx = np.append(idx, e)
+    good = np.asarray(ok)[idx]
+    a_out, b_out = [], []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], good.astype(np.int8), [0]])))
+    for r0, r1 in zip(edges[::2], edges[1::2]):
+        pts = np.asarray(xy)[idx[r0:r1]]
+        if len(pts) < 2:
+            continue
+        line = shapely.LineString(pts).simplify(PASS_SIMPLIFY_M)
+        c = np.asarray(line.coords)
+        if len(c) >= 2:
+            a_out.append(c[:-1])
+            b_out.append(c[1:])
+    if not a_out:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(a_out), np.concatenate(b_out)
 
 
 def keep_out_flight(t_ns: np.ndarray, pos: np.ndarray, plan: SearchPlan) -> dict:
@@ -128,6 +185,11 @@ def detectable_footprint(sc, camera) -> DetectableFootprint | None:
     return DetectableFootprint(camera, sc.search.detect_min_px, height, width)
 
 
+def pod_curve(sc) -> PodCurve | None:
+    """The scenario's measured POD curve (``search.pod_curve``), or None."""
+    return None if sc.search.pod_curve is None else PodCurve.from_pairs(sc.search.pod_curve)
+
+
 class SearchEvaluation:
     """Accumulates camera frames over the run's true trajectory and reports coverage.
 
@@ -139,8 +201,10 @@ class SearchEvaluation:
     FRAMES_PER_CALL = 1024  # frames of one UAV rasterised in one call (bounds the window and temporaries)
 
     def __init__(self, plan: SearchPlan, cell_m: float, detectable: DetectableFootprint | None = None,
-                 snapshot_every_s: float = SNAPSHOT_EVERY_S, snapshot_max_side_px: int = 500):
+                 snapshot_every_s: float = SNAPSHOT_EVERY_S, snapshot_max_side_px: int = 500,
+                 pod_curve: PodCurve | None = None):
         self.plan = plan
+        self.pod_curve = pod_curve  # measured POD per pass (None: not evaluated)
         self.grid = CoverageGrid(plan.region, cell_m, [t.subarea for t in plan.tasks])
         # Coverage counted only where a target would have been detectable (None: not evaluated).
         self.detectable = detectable
@@ -254,7 +318,9 @@ class SearchEvaluation:
                 if self.detect_grid is not None:
                     self.detect_grid.add_edges(self.detectable.edges_world(p[u], float(y[u]), float(g[u])))
 
-    def metrics(self, t_ns: np.ndarray, pos: np.ndarray) -> dict:
+    def metrics(self, t_ns: np.ndarray, pos: np.ndarray, gimbal: np.ndarray | None = None) -> dict:
+        """The coverage metrics of the run: ``t_ns`` (T,) [ns], ``pos`` (T, n, 3) [m, world ENU],
+        ``gimbal`` (T, n) pitch from nadir [rad] (the POD map needs it; None: not evaluated)."""
         res = self.grid.result()
         windows = sweep_windows(t_ns, pos, self.plan)
         search_time, flown, per_uav, planned, planned_time = {}, {}, {}, {}, {}
@@ -285,19 +351,53 @@ class SearchEvaluation:
             "camera_frames": res.samples,
             "frames_without_footprint": res.rejected_samples,
             "region_m2": self.plan.region.area,
-            "detectable": self._detectable_metrics(),
+            "detectable": self._detectable_metrics(t_ns, pos, gimbal),
             "keep_out": keep_out_flight(t_ns, pos, self.plan),
         }
 
-    def _detectable_metrics(self) -> dict | None:
-        """Coverage counted only where the target would have been detectable, and the detectable
-        part of one frame at the mission altitude and search gimbal pitch beside the footprint."""
-        if self.detect_grid is None:
+    def pod_map(self, t_ns: np.ndarray, pos: np.ndarray, gimbal: np.ndarray) -> np.ndarray:
+        """Per cell, the probability that the flown search passes detected a target standing there
+        (float32 (ny, nx)), from :attr:`pod_curve`: each UAV's passes are its path wherever it flew
+        at the search geometry (:func:`search_geometry`: in its sweep, in transit or on the way
+        home, never while tracking or climbing); a cell's POD from one UAV is the curve at its distance to that
+        UAV's nearest pass, and UAVs count as independent looks: 1 - prod(1 - POD_u). A UAV's own
+        second pass near a cell (its neighbouring lane) is not counted: the map is conservative."""
+        curve, grid = self.pod_curve, self.grid
+        miss = np.ones((grid.ny, grid.nx), dtype=np.float32)
+        ok = search_geometry(t_ns, pos, gimbal, self.plan)
+        for i in range(pos.shape[1]):
+            a, b = pass_segments(t_ns, pos[:, i, :2], ok[:, i], (0, len(t_ns) - 1))
+            if len(a):
+                d = grid.distance_to_segments(a, b, curve.max_offset_m)
+                miss *= (1.0 - curve.at(d)).astype(np.float32)
+        return 1.0 - miss
+
+    def _pod_metrics(self, t_ns, pos, gimbal) -> dict | None:
+        if self.pod_curve is None or gimbal is None or len(t_ns) < 2:
             return None
+        pod = self.pod_map(t_ns, pos, gimbal)
+        g = self.grid
+        inside = pod[g.inside]
+        return {
+            "mean": float(inside.mean()) if inside.size else 0.0,
+            "fraction_ge_0_95": float((inside >= 0.95).mean()) if inside.size else 0.0,
+            "per_uav": {str(i + 1): float(pod[m].mean()) if m.any() else 0.0 for i, m in enumerate(g.sub_masks)},
+            "curve": [[e, p] for e, p in zip(self.pod_curve.edges_m, self.pod_curve.pod)],
+        }
+
+    def _detectable_metrics(self, t_ns=None, pos=None, gimbal=None) -> dict | None:
+        """Coverage counted only where the target would have been detectable, and the detectable
+        part of one frame at the mission altitude and search gimbal pitch beside the footprint;
+        ``pod``: the measured POD curve mapped over the flown passes (:meth:`pod_map`): its mean
+        over the region and the share of the region at POD >= 0.95."""
+        pod = self._pod_metrics(t_ns, pos, gimbal) if t_ns is not None else None
+        if self.detect_grid is None:
+            return None if pod is None else {"pod": pod}
         d, res = self.detectable, self.detect_grid.result()
         plan = self.plan
         _, area = d.local(plan.altitude_m, plan.gimbal_pitch_rad)
         return {
+            "pod": pod,
             "fraction": res.total,
             "per_uav": {str(i + 1): f for i, f in enumerate(res.per_subarea)},
             "min_px": d.min_px,

@@ -155,12 +155,12 @@ class WorldServer:
         self.coverage = None  # the search's SearchEvaluation, fed as the run goes (_advance_coverage)
         self._coverage_from = 0  # the first recorded tick it still needs
         if self.search_plan is not None and out_dir is not None:
-            from services.world.search_eval import SearchEvaluation, detectable_footprint
+            from services.world.search_eval import SearchEvaluation, detectable_footprint, pod_curve
 
             # Coverage snapshots (for Rerun) as often as the evaluation is fed: the map grows live.
             self.coverage = SearchEvaluation(self.search_plan, sc.search.cell_m,
                                              detectable_footprint(sc, self.search_plan.camera),
-                                             snapshot_every_s=COVERAGE_EVERY_S)
+                                             snapshot_every_s=COVERAGE_EVERY_S, pod_curve=pod_curve(sc))
         self._coverage_every = max(1, int(round(COVERAGE_EVERY_S * 1e9 / sc.period_ns)))
         self.expected |= {f"tracker{u}" for u in sc.tracking.tracked(sc.uavs.count)}
         self.allowed = frozenset(self.expected)  # the scenario's participants: no other token is registered
@@ -838,7 +838,7 @@ class WorldServer:
         self._coverage_from = i0 + used
 
     def _evaluate_search(self, out: Path) -> dict:
-        from services.world.search_eval import SearchEvaluation, detectable_footprint
+        from services.world.search_eval import SearchEvaluation, detectable_footprint, pod_curve
 
         t0 = time.perf_counter()
         self._results_phase("coverage")
@@ -849,9 +849,9 @@ class WorldServer:
         ev = self.coverage
         if ev is None:  # not fed during the run (or that failed): every frame now
             ev = SearchEvaluation(self.search_plan, self.sc.search.cell_m,
-                                  detectable_footprint(self.sc, self.search_plan.camera))
+                                  detectable_footprint(self.sc, self.search_plan.camera), pod_curve=pod_curve(self.sc))
             ev.run(t, pos, np.array(self.traj_quat), np.array(self.traj_gimbal))
-        res = ev.metrics(t, pos)
+        res = ev.metrics(t, pos, np.array(self.traj_gimbal))
         t_eval = time.perf_counter() - t0
         self._results_phase("plots")
         ev.write_png(out / "coverage.png", pos, title=f"Search coverage: {self.sc.name} (seed {self.sc.seed})")
@@ -863,9 +863,13 @@ class WorldServer:
         log.info("coverage %.2f %% of %.0f m^2 (%d camera frames; %.1f s after the last tick, plots %.1f s)",
                  100 * res["fraction"], res["region_m2"], res["camera_frames"], t_eval,
                  time.perf_counter() - t0 - t_eval)
-        if res["detectable"] is not None:
+        det = res["detectable"] or {}
+        if "fraction" in det:
             log.info("coverage where a target would be detectable (>= %.0f px): %.2f %%",
-                     res["detectable"]["min_px"], 100 * res["detectable"]["fraction"])
+                     det["min_px"], 100 * det["fraction"])
+        if det.get("pod") is not None:
+            log.info("probability of detection over the region (measured POD curve): mean %.3f, %.2f %% at >= 0.95",
+                     det["pod"]["mean"], 100 * det["pod"]["fraction_ge_0_95"])
         return res
 
 
