@@ -112,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--uav-id", type=_parse_ids, required=True, metavar="ID[S]",
                    help="the UAV this process flies; several (e.g. 1-5) share one process, for sweeps")
     a.add_argument("--seed", type=int, default=None)
+    a.add_argument("--out", default=None, help="run folder: ArduCopter SITL's files go to OUT/ardupilot/uavN "
+                                               "(uavs.autopilot: ardupilot; default a temporary folder)")
     a.add_argument("--mavlink-port", type=int, default=None, help="public MAVLink UDP port (default from scenario)")
     a.add_argument("--mavlink-out", action="append", type=_parse_host_port, default=[],
                    metavar="udp:HOST:PORT", help="also stream telemetry to this address (e.g. QGC on 14550)")
@@ -254,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
             sc = load(args.scenario, args.seed)
             try:
                 return serve(sc, args.uav_id, run_id_from_args(args), settings_from_args(args),
-                             tuple(args.mavlink_out), args.mavlink_port, args.mavlink_signing_key_file)
+                             tuple(args.mavlink_out), args.mavlink_port, args.mavlink_signing_key_file,
+                             args.out)
             except ValueError as exc:
                 print(f"mtst agent: {exc}", file=sys.stderr)
                 return 2

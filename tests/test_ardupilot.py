@@ -13,6 +13,7 @@ import math
 import os
 import socket
 import threading
+import time
 
 import pytest
 
@@ -169,3 +170,100 @@ def test_arducopter_flies_the_world_quadrotor(tmp_path):
         conn.mav.command_long_send(1, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0)  # LAND
         step_until(lambda: not armed(), 40, "land and disarm")
         assert truth().on_ground
+
+
+# --------------------------------------------------------------------------- the bus agent's bridge
+def test_split_frames_mavlink1_2_signed_partial_and_junk():
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from services.uav_agent.ardupilot_bridge import frame_fields, split_frames
+
+    m2 = mav.MAVLink(None, srcSystem=3, srcComponent=1)
+    hb = m2.heartbeat_encode(2, 3, 89, 4, 4).pack(m2)
+    ts = m2.timesync_encode(0, 123).pack(m2)
+    signed = bytearray(ts)
+    signed[2] |= 1  # the signed flag: 13 more bytes of signature after the checksum
+    signed += bytes(13)
+    m1 = mav.MAVLink(None, srcSystem=4, srcComponent=190)
+    m1.WIRE_PROTOCOL_VERSION = "1.0"
+    v1 = m1.heartbeat_encode(6, 8, 0, 0, 0).pack(m1, force_mavlink1=True)
+    frames, rest, junk = split_frames(b"xx" + hb + bytes(signed) + v1 + ts[:7])
+    assert frames == [hb, bytes(signed), v1] and rest == ts[:7] and junk == 2
+    assert frame_fields(hb)[:3] == (3, 1, 0)
+    assert frame_fields(v1)[:3] == (4, 190, 0)
+    assert frame_fields(ts)[2] == mav.MAVLINK_MSG_ID_TIMESYNC
+    assert split_frames(ts[:1]) == ([], ts[:1], 0)
+
+
+def test_mount_pitch_and_sitl_params_from_the_scenario():
+    import math
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from services.uav_agent.ardupilot_bridge import mount_pitch_rad, sitl_params
+    from shared.scenario import parse_scenario
+
+    m2 = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+    down = m2.command_long_encode(1, 1, mav.MAV_CMD_DO_MOUNT_CONTROL, 0, -90, 0, 0, 0, 0, 0, 2).pack(m2)
+    oblique = m2.command_long_encode(1, 1, mav.MAV_CMD_DO_MOUNT_CONTROL, 0, -45, 0, 0, 0, 0, 0, 2).pack(m2)
+    other = m2.command_long_encode(1, 1, mav.MAV_CMD_NAV_LAND, 0, -45, 0, 0, 0, 0, 0, 0).pack(m2)
+    assert mount_pitch_rad(down) == 0.0
+    assert mount_pitch_rad(oblique) == pytest.approx(math.radians(45))
+    assert mount_pitch_rad(other) is None
+    sc = parse_scenario({"uavs": {"count": 2, "autopilot": ["ardupilot"]}, "mission": {"kind": "search", "speed_m_s": 8},
+                         "geofence": {"enabled": True, "radius_m": 900, "alt_max_m": 80}})
+    p = sitl_params(sc, 1, battery=True, radio=True)
+    assert (p["FENCE_ENABLE"], p["FENCE_RADIUS"], p["FENCE_ALT_MAX"], p["WPNAV_SPEED"]) == (1.0, 900.0, 80.0, 800.0)
+    assert p["BATT_MONITOR"] == 29 and p["SCR_ENABLE"] == 1  # the world's battery, through the Lua script
+    assert p["SR1_POSITION"] == 0 and p["SR2_EXT_STAT"] == 0  # the bridge asks for its own streams
+    assert "BATT_MONITOR" not in sitl_params(sc, 1, battery=False, radio=True)
+
+
+def test_resent_servo_packets_are_dropped_and_an_untaken_reply_is_answered_again(tmp_path):
+    """SITL sends a packet again after 1 s without a reply: copies that arrive while the backend
+    holds the tick's first packet are not answered (one reply per frame). A packet repeated after
+    the reply (SITL did not take it, as its parser does with the very first one) is answered."""
+    from shared import messages as m
+    from services.uav_agent.ardupilot import ArduPilotSitl, servo_packet
+
+    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 300,
+                         home=(47.0, 8.0, 488.0, 90.0), home_enu=(0.0, 0.0, 0.0), sysid=1)
+    link.bind()
+    stamps: list[float] = []
+    held = threading.Event()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(10)
+        addr = ("127.0.0.1", link.json_port)
+
+        def stand_in():
+            s.sendto(servo_packet(1200, 7, [1500] * 4), addr)
+            held.wait(10)
+            s.sendto(servo_packet(1200, 7, [1500] * 4), addr)  # two resends while the backend holds 7
+            s.sendto(servo_packet(1200, 7, [1500] * 4), addr)
+            s.sendto(servo_packet(1200, 7, [1500] * 4), addr)  # (held.wait: all in the socket before the reply)
+            stamps.append(json.loads(s.recvfrom(4096)[0])["timestamp"])
+            s.sendto(servo_packet(1200, 7, [1500] * 4), addr)  # the reply not taken: 7 again
+            for k in range(8, 8 + 23):
+                stamps.append(json.loads(s.recvfrom(4096)[0])["timestamp"])
+                s.sendto(servo_packet(1200, k, [1500] * 4), addr)
+
+        state = m.UavState.model_construct(
+            uav_id=1, tick=0, sim_time_ns=0, position_m=(0.0, 0.0, 0.0), velocity_m_s=(0.0, 0.0, 0.0),
+            quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), angular_velocity_rad_s=(0.0, 0.0, 0.0),
+            specific_force_m_s2=(0.0, 0.0, 9.81))
+        th = threading.Thread(target=stand_in)
+        th.start()
+        try:
+            assert link.begin_tick().frame_count == 7
+            held.set()
+            time.sleep(0.3)
+            link.finish_tick(state, 0, 20_000_000)
+            th.join(10)
+            assert link.resends == 3
+            assert len(stamps) == 24
+            assert stamps == pytest.approx([j / 1200 for j in range(24)], abs=1e-9)
+            # The 25th packet (k = 30) starts the next tick.
+            assert link.begin_tick().frame_count == 30
+        finally:
+            th.join(10)
+            link.close()

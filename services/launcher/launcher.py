@@ -231,8 +231,8 @@ class Launcher:
             for group in (self.uav_ids[j:j + k] for j in range(0, len(self.uav_ids), k)):
                 ids = ",".join(str(i) for i in group)
                 name = f"uav{group[0]}" if len(group) == 1 else f"uav{group[0]}-{group[-1]}"
-                self._spawn(name, ["agent", self.scenario_path, "--uav-id", ids, *self._seed_args(),
-                                   *self._mavlink_args(), *self._bus_args()])
+                self._spawn(name, ["agent", self.scenario_path, "--uav-id", ids, "--out", str(self.out),
+                                   *self._seed_args(), *self._mavlink_args(), *self._bus_args()])
                 if not self.quiet:
                     for i in group:
                         print(f"UAV {i}: MAVLink udp:127.0.0.1:{self.sc.mavlink_port(i)}", flush=True)

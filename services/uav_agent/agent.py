@@ -22,8 +22,11 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import queue
+import tempfile
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -34,6 +37,7 @@ from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.nofly import scenario_nofly
 from shared.scenario import MissionKind, Scenario
+from services.uav_agent.ardupilot_bridge import ArduPilotVehicle
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
 from services.uav_agent.coop import CoopConfig, Cooperation
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
@@ -43,6 +47,9 @@ log = logging.getLogger("mtst.agent")
 
 BEACON_PERIOD_NS = 1_000_000_000
 BEACON_STAGGER_NS = 997_000
+# SITL's -I for UAV n is this plus n (its ports shift by 10 per instance): set ARDUPILOT_INSTANCE_BASE
+# to run two fleets with ArduPilot UAVs on one machine.
+ARDUPILOT_INSTANCE_BASE = int(os.environ.get("ARDUPILOT_INSTANCE_BASE", "0"))
 RADIO_CHUNK_BYTES = 1024  # MAVLink bytes per network packet to the GCS (whole frames)
 GCS_NODE = "gcs"
 
@@ -119,6 +126,15 @@ def done_fields(node: str, uav_id: int, tick: int, sim_time_ns: int, net_tx: int
 
 
 
+def mode_name(custom_mode: int) -> str:
+    """An ArduCopter mode number's name (the builtin's modes by name; others, which only ArduPilot
+    flies, as MODE<n>)."""
+    try:
+        return Mode(custom_mode).name
+    except ValueError:
+        return f"MODE{int(custom_mode)}"
+
+
 def sensors_from_state(s: m.UavState) -> Sensors:
     return Sensors(
         sim_time_ns=s.sim_time_ns,
@@ -144,22 +160,37 @@ class Agent:
     """
 
     def __init__(self, sc: Scenario, uav_id: int, mavlink_outputs: tuple[tuple[str, int], ...] = (),
-                 mavlink_port: int | None = None, signing_key: bytes | None = None):
+                 mavlink_port: int | None = None, signing_key: bytes | None = None,
+                 workdir: str | Path | None = None):
         if not 1 <= uav_id <= sc.uavs.count:
             raise ValueError(f"--uav-id {uav_id} is outside 1..{sc.uavs.count} (uavs.count)")
-        if sc.uavs.autopilot_of(uav_id) != "builtin":
-            raise ValueError(f"UAV {uav_id}: uavs.autopilot 'ardupilot' flies only in the in-process Sitl "
-                             "(services/uav_agent/sitl.py) so far; the agent on the bus runs the builtin one")
         self.sc = sc
         self.uav_id = uav_id
         self.node = uav_node(uav_id)
-        self.autopilot = Autopilot(autopilot_config(sc, uav_id))
-        configure_autopilot(self.autopilot, sc, uav_id)
         self.public_port = mavlink_port or sc.mavlink_port(uav_id)
-        self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
-                                        mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs,
-                                        signing_key=signing_key, radio=sc.mission.kind == MissionKind.SEARCH,
-                                        start_epoch_s=sc.timing.start_epoch_s)
+        radio = sc.mission.kind == MissionKind.SEARCH
+        self.ardupilot: ArduPilotVehicle | None = None
+        if sc.uavs.autopilot_of(uav_id) == "ardupilot":
+            # ArduCopter SITL in lockstep, its MAVLink bridged to this UAV's links (ardupilot_bridge.py).
+            if uav_id in sc.tracking.tracked(sc.uavs.count):
+                raise ValueError(f"UAV {uav_id}: an onboard tracker on an 'ardupilot' UAV (uavs.autopilot) is not "
+                                 "supported yet; leave it out of tracking.uavs")
+            if signing_key is not None:
+                raise ValueError(f"UAV {uav_id}: --mavlink-signing-key-file applies to the builtin autopilot; "
+                                 "ArduPilot signs with its own key (SETUP_SIGNING from MAVProxy or QGC)")
+            root = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="mtst-ardupilot-"))
+            self.ardupilot = ArduPilotVehicle(
+                sc, uav_id, root / f"uav{uav_id}", ARDUPILOT_INSTANCE_BASE + uav_id, self.public_port,
+                sc.mission_link_port(uav_id), outputs=mavlink_outputs, radio=radio)
+            self.autopilot = self.ardupilot.autopilot
+            self.endpoint = self.ardupilot
+        else:
+            self.autopilot = Autopilot(autopilot_config(sc, uav_id))
+            configure_autopilot(self.autopilot, sc, uav_id)
+            self.endpoint = MavlinkEndpoint(self.autopilot, sysid=uav_id, public_port=self.public_port,
+                                            mission_port=sc.mission_link_port(uav_id), outputs=mavlink_outputs,
+                                            signing_key=signing_key, radio=radio,
+                                            start_epoch_s=sc.timing.start_epoch_s)
         self.plan = mission_plan(sc, uav_id)
         self.mission: MissionLayer | None = None
         self.states: dict[int, m.UavState] = {}
@@ -187,7 +218,8 @@ class Agent:
 
     def open(self) -> None:
         self.endpoint.open()
-        print(f"UAV {self.uav_id}: MAVLink on udp:0.0.0.0:{self.public_port} "
+        kind = f" (ArduCopter SITL, files in {self.ardupilot.sitl.workdir})" if self.ardupilot is not None else ""
+        print(f"UAV {self.uav_id}: MAVLink on udp:0.0.0.0:{self.public_port}{kind} "
               f"(e.g. mavproxy.py --master=udpout:127.0.0.1:{self.public_port})", flush=True)
         self.mission = MissionLayer(self.uav_id, self.sc.mission_link_port(self.uav_id), self.plan)
 
@@ -243,7 +275,7 @@ class Agent:
             self.next_beacon_ns = now + BEACON_PERIOD_NS
             ap = self.autopilot
             beacon = m.Beacon(uav_id=self.uav_id, sim_time_ns=now, position_m=state.position_m,
-                              velocity_m_s=state.velocity_m_s, mode=Mode(ap.mode).name,
+                              velocity_m_s=state.velocity_m_s, mode=mode_name(ap.mode),
                               battery_remaining=state.battery_remaining)
             # Sent a UAV-specific moment into the tick: radios of different UAVs do not
             # all key up in the same microsecond (they would always collide).
@@ -392,7 +424,7 @@ class Agent:
             return
         self.last_status = cur
         self.pub_status.put(codec.encode(m.AgentStatus(
-            uav_id=self.uav_id, sim_time_ns=now, mode=Mode(ap.mode).name, armed=bool(ap.armed),
+            uav_id=self.uav_id, sim_time_ns=now, mode=mode_name(ap.mode), armed=bool(ap.armed),
             mission_phase=mission.phase, detail=mission.error or "")))
 
 
@@ -401,7 +433,7 @@ class AgentHost:
 
     def __init__(self, sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
                  mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, out_dir: str | Path | None = None):
         if not uav_ids:
             raise ValueError("no UAV ids given")
         if mavlink_port is not None and len(uav_ids) > 1:
@@ -409,7 +441,8 @@ class AgentHost:
         self.sc = sc
         self.keys = Keys(run_id)
         self.bus = bus
-        self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port, signing_key)
+        ap_dir = Path(out_dir) / "ardupilot" if out_dir is not None else None
+        self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port, signing_key, workdir=ap_dir)
                        for uid in sorted(set(uav_ids))}
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.end: m.RunEnd | None = None
@@ -564,9 +597,9 @@ class AgentHost:
 
 def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
           mavlink_outputs: tuple[tuple[str, int], ...] = (), mavlink_port: int | None = None,
-          mavlink_signing_key_file: str | None = None) -> int:
+          mavlink_signing_key_file: str | None = None, out_dir: str | None = None) -> int:
     signing_key = load_signing_key(mavlink_signing_key_file) if mavlink_signing_key_file else None
-    host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port, signing_key)
+    host = AgentHost(sc, uav_ids, run_id, bus, mavlink_outputs, mavlink_port, signing_key, out_dir)
 
     on_stop_signals(lambda _name: host.events.put(("stop",)))
     return host.run()

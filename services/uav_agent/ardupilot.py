@@ -144,6 +144,18 @@ def fdm_json(timestamp_s: float, position_enu, velocity_enu, quaternion_wxyz, gy
             f'"velocity":{_v3(vel)}}}\n').encode()
 
 
+def _die_with_parent() -> None:
+    """In the SITL child before exec: SIGTERM when the process that started it dies (Linux
+    PR_SET_PDEATHSIG), so a killed agent leaves no SITL holding its ports."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
 def resolve_binary(configured: str | None, env_value: str | None) -> Path:
     """The SITL binary to run: ``uavs.ardupilot_binary``, else ``ARDUPILOT_SITL``, else the prebuilt one
     in ``../shared/ardupilot``. Raises ArduPilotError naming the path when it is not an executable file."""
@@ -177,11 +189,15 @@ class ArduPilotSitl:
         self.rate_hz = int(self.params["SIM_RATE_HZ"])
         self.json_port = JSON_BASE_PORT + 10 * self.instance
         self.mavlink_port = MAVLINK_BASE_PORT + 10 * self.instance
+        self.serial_ports = tuple(self.mavlink_port + k for k in (0, 2, 3))  # TCP SERIAL0, SERIAL1, SERIAL2
+        self.scripts: dict[str, str] = {}  # Lua scripts for SITL's scripts/ folder (name: source)
         self.proc: subprocess.Popen | None = None
         self.sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
-        self._last_count: int | None = None
+        self._queued: list[ServoFrame] = []  # received while dropping resends, not yet handed out
+        self._pending: ServoFrame | None = None  # the tick's first packet, received, not yet answered
         self.frames = 0
+        self.resends = 0  # packets SITL sent again (a reply later than SITL's 1 s of wall time)
 
     def bind(self) -> None:
         """Open the JSON physics socket (UDP 127.0.0.1:json_port), where SITL sends its servo packets."""
@@ -201,16 +217,29 @@ class ArduPilotSitl:
         parm.write_text("".join(f"{k} {v:g}\n" for k, v in sorted(self.params.items())))
         defaults = [self.binary.parent / "copter.parm", self.binary.parent / "copter-X.parm", parm]
         defaults = [str(p) for p in defaults if p.is_file()]
+        if self.scripts:
+            (self.workdir / "scripts").mkdir(exist_ok=True)
+            for name, text in self.scripts.items():
+                (self.workdir / "scripts" / name).write_text(text)
+        for port in self.serial_ports:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    probe.bind(("0.0.0.0", port))
+                except OSError as exc:
+                    raise ArduPilotError(
+                        f"SITL's MAVLink port TCP {port} (instance {self.instance}) is taken ({exc.strerror}): another "
+                        "SITL with this -I still running? (ARDUPILOT_INSTANCE_BASE shifts the instances)") from None
         self.bind()
         lat, lon, alt, yaw = self.home
         cmd = [str(self.binary), "--model", "JSON:127.0.0.1", "--speedup", "1000", "-w",
                "-I", str(self.instance), "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{yaw:.1f}",
                "--sysid", str(self.sysid), "--start-time", str(self.start_epoch_s),
-               "--serial0", "tcp:0", "--defaults", ",".join(defaults)]
+               "--serial0", "tcp:0", "--serial1", "tcp:2", "--serial2", "tcp:3", "--defaults", ",".join(defaults)]
         logf = open(self.workdir / "arducopter.log", "wb")
         try:
             self.proc = subprocess.Popen(cmd, cwd=self.workdir, stdout=logf, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL)
+                                         stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         except OSError as exc:
             self.close()
             raise ArduPilotError(f"could not start {self.binary}: {exc}") from exc
@@ -239,11 +268,15 @@ class ArduPilotSitl:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _recv_frame(self) -> ServoFrame:
-        """The next servo packet."""
+    def _recv_frame(self, wait: bool = True) -> ServoFrame | None:
+        """The next servo packet (None if ``wait`` is False and none is queued)."""
+        if self._queued:
+            return self._queued.pop(0)
         while True:
-            ready, _, _ = select.select([self.sock], [], [], REPLY_TIMEOUT_S)
+            ready, _, _ = select.select([self.sock], [], [], REPLY_TIMEOUT_S if wait else 0.0)
             if not ready:
+                if not wait:
+                    return None
                 rc = None if self.proc is None else self.proc.poll()
                 state = f"exited with status {rc}" if rc is not None else "running but silent"
                 raise ArduPilotError(f"ArduCopter SITL instance {self.instance} sent no servo packet for "
@@ -254,35 +287,76 @@ class ArduPilotSitl:
             except ValueError as exc:
                 raise ArduPilotError(f"ArduCopter SITL instance {self.instance}: {exc}") from exc
             # frame_rate is the rate SITL achieves (it varies); the backend's frame length is SIM_RATE_HZ's.
-            # A resend (SITL repeats a packet left unanswered for 1 s of wall time) is answered again:
-            # SITL reads the last reply it holds, so a late one does no harm.
             self._peer = addr
-            self._last_count = frame.frame_count
             return frame
 
-    def step_tick(self, state, t0_ns: int, period_ns: int) -> tuple[float, float, float, float]:
-        """Run SITL for one sync period from the world's ``state`` at ``t0_ns`` (a
-        :class:`shared.messages.UavState`); returns the mean motor command (0..1, quad-X order).
+    def _drop_resends(self, frame: ServoFrame) -> None:
+        """Before answering ``frame``: drop the copies of it SITL sent meanwhile.
 
-        Frame j of the tick is answered with the state at ``t0 + j / SIM_RATE_HZ``: the position
-        advanced by the velocity, everything else as at the tick's start (the world integrates the
-        tick). Deterministic: the same states give SITL the same replies at the same SITL times.
-        """
+        SITL sends a packet again when it has waited 1 s of wall time for the reply (the world is
+        slow between two ticks, or starting). Answered too, a copy would take the place of the next
+        frame's reply, and the ticks would lose their alignment with SITL's frames. (A packet with
+        the same frame_count *after* the reply is answered: SITL did not take the reply, as with
+        the very first one, which its parser only uses as the start of its buffer.)"""
+        while True:
+            f = self._recv_frame(wait=False)
+            if f is None:
+                return
+            if f.frame_count == frame.frame_count:
+                self.resends += 1
+            else:
+                self._queued.append(f)
+                return
+
+    def begin_tick(self) -> ServoFrame:
+        """Receive the first servo packet of the next tick and hold it unanswered (idempotent until
+        :meth:`finish_tick`). SITL then waits: everything it wrote to its serial ports before that packet
+        is in their sockets, and what is written to them now is there before it runs on."""
+        if self._pending is None:
+            self._pending = self._recv_frame()
+            if self.frames == 0 and self.proc is not None and self.proc.poll() is not None:
+                raise ArduPilotError(f"ArduCopter SITL instance {self.instance} exited with status "
+                                     f"{self.proc.returncode} (see {self.workdir / 'arducopter.log'})")
+        return self._pending
+
+    def _reply(self, t_ns: int, p, vel, state) -> None:
+        self.sock.sendto(fdm_json(t_ns / 1e9, p, vel, state.quaternion_wxyz, state.angular_velocity_rad_s,
+                                  state.specific_force_m_s2, self.home_enu), self._peer)
+        self.frames += 1
+
+    def frames_per_tick(self, period_ns: int) -> int:
         k, rem = divmod(period_ns * self.rate_hz, 1_000_000_000)
         if rem or k < 1:
             raise ArduPilotError(f"a sync period of {period_ns} ns is not a whole number of SITL frames at "
                                  f"{self.rate_hz} Hz")
+        return k
+
+    def finish_tick(self, state, t0_ns: int, period_ns: int) -> tuple[float, float, float, float]:
+        """Answer the held first packet and run the rest of the tick's frames (see :meth:`step_tick`)."""
+        k = self.frames_per_tick(period_ns)
         pos, vel = state.position_m, state.velocity_m_s
         acc = [0.0, 0.0, 0.0, 0.0]
         for j in range(k):
-            frame = self._recv_frame()
+            frame = self.begin_tick() if j == 0 else self._recv_frame()
+            self._pending = None
+            self._drop_resends(frame)
             mo = motors_from_pwm(frame.pwm_us)
             for i in range(4):
                 acc[i] += mo[i]
             dt = j / self.rate_hz
             p = (pos[0] + vel[0] * dt, pos[1] + vel[1] * dt, pos[2] + vel[2] * dt)
-            t = (t0_ns + j * 1_000_000_000 // self.rate_hz) / 1e9
-            self.sock.sendto(fdm_json(t, p, vel, state.quaternion_wxyz, state.angular_velocity_rad_s,
-                                      state.specific_force_m_s2, self.home_enu), self._peer)
-            self.frames += 1
+            self._reply(t0_ns + j * 1_000_000_000 // self.rate_hz, p, vel, state)
         return acc[0] / k, acc[1] / k, acc[2] / k, acc[3] / k
+
+    def step_tick(self, state, t0_ns: int, period_ns: int) -> tuple[float, float, float, float]:
+        """Run SITL for one sync period from the world's ``state`` at ``t0_ns`` (a
+        :class:`shared.messages.UavState`, or anything with its position, velocity, quaternion, angular
+        velocity and specific force); returns the mean motor command (0..1, quad-X order).
+
+        Frame j of the tick is answered with the state at ``t0 + j / SIM_RATE_HZ``: the position
+        advanced by the velocity, everything else as at the tick's start (the world integrates the
+        tick). Deterministic: the same states give SITL the same replies at the same SITL times.
+        """
+        self.frames_per_tick(period_ns)
+        self.begin_tick()
+        return self.finish_tick(state, t0_ns, period_ns)

@@ -27,6 +27,7 @@ from shared.scenario import Scenario
 from shared import geometry
 from services.uav_agent.agent import autopilot_config, configure_autopilot, mission_plan, sensors_from_state
 from services.uav_agent.ardupilot import ArduPilotSitl, resolve_binary
+from services.uav_agent.ardupilot_bridge import ArduPilotVehicle
 from services.uav_agent.autopilot import Autopilot
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
 from services.uav_agent.mission_layer import MissionLayer, Plan
@@ -44,13 +45,17 @@ class Sitl:
     A UAV with ``uavs.autopilot`` 'ardupilot' is flown by ArduCopter SITL
     (:class:`services.uav_agent.ardupilot.ArduPilotSitl`, instance ``ardupilot_instance_base + uav id``,
     working files under ``workdir``): it has no builtin autopilot, endpoint or mission layer here;
-    its MAVLink is SITL's own, on TCP ``ardupilot[uid].mavlink_port``.
+    its MAVLink is SITL's own, on TCP ``ardupilot[uid].mavlink_port``. With ``ardupilot_bridge``
+    it is flown as on the bus instead (:class:`services.uav_agent.ardupilot_bridge.ArduPilotVehicle`
+    in ``bridged[uid]``, also its endpoint and autopilot): SITL's MAVLink on the UAV's public UDP
+    port and its mission layer, the battery the world's.
     """
 
     def __init__(self, sc: Scenario, plans: dict[int, Plan] | None = None,
                  ports: dict[int, tuple[int, int]] | None = None, outputs: tuple[tuple[str, int], ...] = (),
                  realtime_factor: float | None = None, bind_host: str = "0.0.0.0",
-                 workdir: str | Path | None = None, ardupilot_instance_base: int = 0):
+                 workdir: str | Path | None = None, ardupilot_instance_base: int = 0,
+                 ardupilot_bridge: bool = False):
         if realtime_factor is not None and not realtime_factor > 0:
             raise ValueError(f"realtime_factor must be > 0, got {realtime_factor}")
         self.sc = sc
@@ -70,6 +75,18 @@ class Sitl:
         if ap_ids:
             binary = resolve_binary(sc.uavs.ardupilot_binary, os.environ.get("ARDUPILOT_SITL"))
             root = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="mtst-ardupilot-"))
+        self.bridged: dict[int, ArduPilotVehicle] = {}
+        if ardupilot_bridge:
+            for uid in ap_ids:
+                pub, mis = ports.get(uid, (sc.mavlink_port(uid), sc.mission_link_port(uid)))
+                self.ports[uid] = (pub, mis)
+                v = ArduPilotVehicle(sc, uid, root / f"uav{uid}", ardupilot_instance_base + uid, pub, mis,
+                                     outputs=outputs, bind_host=bind_host, radio=False, binary=str(binary))
+                self.bridged[uid] = v
+                self.endpoints[uid] = v
+                self.autopilots[uid] = v.autopilot
+                self.plans[uid] = plans.get(uid) or mission_plan(sc, uid)
+            ap_ids = []
         for uid in ap_ids:
             x, y = sc.start_positions()[uid - 1]
             lat, lon, alt = geometry.enu_to_geodetic(x, y, 0.0, sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
@@ -78,7 +95,7 @@ class Sitl:
                                                 (lat, lon, alt, 90.0), (x, y, 0.0), sysid=uid,
                                                 start_epoch_s=sc.timing.start_epoch_s)
         for uid in self.ids:
-            if uid in self.ardupilot:
+            if uid in self.ardupilot or uid in self.bridged:
                 continue
             ap = Autopilot(autopilot_config(sc, uid))
             configure_autopilot(ap, sc, uid)
