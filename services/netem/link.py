@@ -41,13 +41,15 @@ events are processed in a fixed order, so a seed fixes the result.
 from __future__ import annotations
 
 import math
+from itertools import chain
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Iterable, Mapping, Protocol
+from typing import Iterable, Mapping, NamedTuple, Protocol
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .phy import PhyMode, dsss
 from .radio import (
@@ -85,8 +87,9 @@ class PacketLike(Protocol):
     payload: bytes
 
 
-@dataclass(frozen=True)
-class Delivery:
+class Delivery(NamedTuple):
+    """One packet arriving at one node (a named tuple: a swarm's step makes many)."""
+
     src: str
     dst: str          # the receiving node (for a broadcast: each receiver)
     seq: int
@@ -97,8 +100,9 @@ class Delivery:
     broadcast: bool = False
 
 
-@dataclass(frozen=True)
-class Drop:
+class Drop(NamedTuple):
+    """One packet lost, for one destination (a named tuple: a swarm's step makes many)."""
+
     src: str
     dst: str          # the packet's destination ('*' for a broadcast dropped from the queue)
     seq: int
@@ -154,18 +158,41 @@ class _Frame:
     airtime_ns: int
 
 
-@dataclass
-class _Node:
-    queue: deque = field(default_factory=deque)
-    backoff: int = 0          # remaining slots, as of max(idle_from, count_from)
-    count_from: int = 0       # earliest time the countdown runs from [ns]
-    idle_from: int = 0        # medium idle (after DIFS/EIFS) from here, as this node senses it [ns]
-    cw: int = 31
-    retries: int = 0
-    tx_at: int | None = None  # when the head frame goes on the air [ns]
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the undirected graph on ``n`` nodes with edges ``a[i]-b[i]``:
+    each node's label is the smallest node of its component (hooking and pointer jumping)."""
+    lab = np.arange(n)
+    while len(a):
+        la, lb = lab[a], lab[b]
+        differ = la != lb
+        if not differ.any():
+            break
+        la, lb = la[differ], lb[differ]
+        low = np.minimum(la, lb)
+        lab[np.maximum(la, lb)] = low  # hook the higher root under a lower one (any will do)
+        while True:
+            up = lab[lab]
+            if np.array_equal(up, lab):
+                break
+            lab = up
+    return lab
+
+
+_NEVER = np.iinfo(np.int64).max  # tx_at of a node with nothing to send
 
 
 class DcfLinkModel(LinkModel):
+    """802.11 DCF (see the module's docstring).
+
+    Node state (backoff, windows, next transmission time) lives in arrays, so a
+    transmission updates its collision domain with a few vectorised operations;
+    the carrier-sense graph is built each step from a k-d tree over the positions
+    (pairs within the carrier-sense range only), and received power is computed
+    per transmitter for the nodes it is sent to. ``propagation.path_loss_db``
+    must be non-decreasing in distance (the k-d tree's radius comes from
+    ``propagation.range_m``).
+    """
+
     def __init__(
         self,
         seed: int = 0,
@@ -190,18 +217,42 @@ class DcfLinkModel(LinkModel):
         self.queue_limit = queue_limit
         self.queue_age_ns = queue_age_ns
         self.vulnerable_ns = vulnerable_ns
+        # pairs farther apart than this neither hear nor receive each other on mean power (a margin over
+        # the bisection's answer)
+        budget_db = tx_power_dbm - min(cs_threshold_dbm, self.mode.min_rx_dbm)
+        self._reach_m = self.propagation.range_m(budget_db) * (1 + 1e-6) + 1e-3
+        self._ack_timeout_ns = self.mode.ack_timeout_ns
+        self._power_at_0 = float(tx_power_dbm - self.propagation.path_loss_db(np.zeros(1))[0])
         self._rng = np.random.Generator(np.random.PCG64(seed))
-        self._nodes: dict[str, _Node] = {}
+        # no fading, threshold reception: a unicast's outcome is one comparison (no draws either way)
+        self._plain = type(self.fading) is NoFading and type(self.reception) is ThresholdReception
         self._counters: dict[tuple[str, str], LinkCounters] = {}
         self._pending: list[Delivery] = []
         self._now_ns = 0
-        # per-step geometry
+        # per node, by the id it got when first seen
+        self._gid: dict[str, int] = {}
+        self._queues: list[deque] = []
+        self._backoff = np.zeros(0, dtype=np.int64)     # remaining slots, as of max(idle_from, count_from)
+        self._count_from = np.zeros(0, dtype=np.int64)  # earliest time the countdown runs from [ns]
+        self._idle_from = np.zeros(0, dtype=np.int64)   # medium idle (after DIFS/EIFS) from here, as this node senses it [ns]
+        self._cw = np.zeros(0, dtype=np.int64)
+        self._retries = np.zeros(0, dtype=np.int64)
+        self._tx_at = np.zeros(0, dtype=np.int64)       # when the head frame goes on the air [ns]; _NEVER: idle
+        self._qlen = np.zeros(0, dtype=np.int64)        # len(self._queues[g])
+        # per-step geometry (positions are the step's, in name order)
         self._names: list[str] = []
         self._index: dict[str, int] = {}
-        self._power_dbm = np.zeros((0, 0))
-        self._dist_m = np.zeros((0, 0))
-        self._component: dict[str, int] = {}
-        self._members: dict[int, list[str]] = {}
+        self._cur = np.zeros(0, dtype=np.int64)         # gid of each position
+        self._identity = True                           # self._cur == arange(len(self._names))
+        self._arange = np.zeros(0, dtype=np.int64)
+        self._xyz = np.zeros((0, 3))
+        self._label = np.zeros(0, dtype=np.int64)       # component of each position
+        self._members: dict[int, np.ndarray] = {}       # component -> its positions, in name order
+        self._edges: np.ndarray | None = None           # carrier-sense pairs (a * n + b, a < b), sorted
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # position -> (distance [m], power [dBm]) to all
+        self._dist = np.zeros((0, 0))                   # [m] between positions within reach, else inf
+        self._power = np.zeros((0, 0))                  # mean received power [dBm] within reach, else -inf
+        self._hears = np.zeros((0, 0), dtype=bool)      # mean power >= the carrier-sense threshold
 
     # -- public -----------------------------------------------------------
 
@@ -210,8 +261,8 @@ class DcfLinkModel(LinkModel):
         return self._counters
 
     def queued(self, node: str) -> int:
-        n = self._nodes.get(node)
-        return len(n.queue) if n else 0
+        g = self._gid.get(node)
+        return len(self._queues[g]) if g is not None else 0
 
     def step(self, t_start_ns: int, t_end_ns: int, positions: Mapping[str, Vec3],
              packets: Iterable[PacketLike]) -> StepResult:
@@ -248,46 +299,84 @@ class DcfLinkModel(LinkModel):
 
     # -- geometry ---------------------------------------------------------
 
+    def _add_node(self, name: str) -> None:
+        g = len(self._queues)
+        self._gid[name] = g
+        self._queues.append(deque())
+        if g == len(self._tx_at):
+            grow = max(8, g)
+            for attr, fill in (("_backoff", 0), ("_count_from", 0), ("_idle_from", 0), ("_cw", self.mode.cw_min),
+                               ("_retries", 0), ("_tx_at", _NEVER), ("_qlen", 0)):
+                setattr(self, attr, np.concatenate([getattr(self, attr), np.full(grow, fill, dtype=np.int64)]))
+
     def _set_geometry(self, positions: Mapping[str, Vec3]) -> None:
         names = sorted(positions)
-        self._names = names
-        self._index = {n: k for k, n in enumerate(names)}
-        for n in names:
-            if n not in self._nodes:
-                self._nodes[n] = _Node(cw=self.mode.cw_min)
-        xyz = np.array([positions[n] for n in names], dtype=float).reshape(len(names), 3)
-        diff = xyz[:, None, :] - xyz[None, :, :]
-        self._dist_m = np.sqrt((diff ** 2).sum(axis=2))
-        self._power_dbm = self.tx_power_dbm - self.propagation.path_loss_db(self._dist_m)
-        hears = self._power_dbm >= self.cs_threshold_dbm
-        comp = [-1] * len(names)
-        members: dict[int, list[str]] = {}
-        for k in range(len(names)):
-            if comp[k] >= 0:
-                continue
-            comp[k] = k
-            stack, group = [k], []
-            while stack:
-                a = stack.pop()
-                group.append(a)
-                for b in np.flatnonzero(hears[a]):
-                    if comp[b] < 0:
-                        comp[b] = k
-                        stack.append(int(b))
-            members[k] = [names[a] for a in sorted(group)]
-        self._component = {names[k]: comp[k] for k in range(len(names))}
-        self._members = members
+        n = len(names)
+        if names != self._names:
+            self._names = names
+            self._index = {nm: k for k, nm in enumerate(names)}
+            for nm in names:
+                if nm not in self._gid:
+                    self._add_node(nm)
+            self._cur = np.array([self._gid[nm] for nm in names], dtype=np.int64)
+            self._arange = np.arange(n)
+            self._identity = bool((self._cur == self._arange).all())  # gid == position: skip the mapping
+            self._edges = None
+        xyz = np.fromiter(chain.from_iterable(positions[nm] for nm in names), dtype=float, count=3 * n).reshape(n, 3)
+        self._xyz = xyz
+        self._rows = {}
+        # pairs within reach (heard or received on mean power) from the k-d tree; the rest are -inf dBm apart
+        if n > 1 and math.isfinite(self._reach_m):
+            pairs = cKDTree(xyz).query_pairs(self._reach_m, output_type="ndarray")
+        elif n > 1:
+            pairs = np.stack(np.triu_indices(n, 1), axis=1)
+        else:
+            pairs = np.zeros((0, 2), dtype=np.intp)
+        a, b = pairs[:, 0], pairs[:, 1]
+        dist = np.sqrt(((xyz[a] - xyz[b]) ** 2).sum(axis=1))
+        power = self.tx_power_dbm - self.propagation.path_loss_db(dist)
+        self._dist = np.full((n, n), np.inf)
+        self._dist[a, b] = self._dist[b, a] = dist
+        np.fill_diagonal(self._dist, 0.0)
+        self._power = np.full((n, n), -np.inf)
+        self._power[a, b] = self._power[b, a] = power
+        np.fill_diagonal(self._power, self._power_at_0)
+        self._hears = self._power >= self.cs_threshold_dbm
+        # carrier-sense graph: its components are the collision domains
+        hears = power >= self.cs_threshold_dbm
+        a, b = a[hears], b[hears]
+        edges = np.sort(a * n + b)
+        if self._edges is None or not np.array_equal(edges, self._edges):  # the graph changed
+            self._edges = edges
+            self._label = _components(n, a, b)
+            self._members = {}
+
+    def _component(self, s: int) -> np.ndarray:
+        """Positions sharing the channel with position ``s`` (``s`` included), in name order."""
+        lab = int(self._label[s])
+        m = self._members.get(lab)
+        if m is None:
+            m = self._members[lab] = (self._label == lab).nonzero()[0]
+        return m
+
+    def _row(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        """Distance [m] and mean received power [dBm] from position ``s`` to every position, beyond reach too."""
+        r = self._rows.get(s)
+        if r is None:
+            dist = np.sqrt(((self._xyz - self._xyz[s]) ** 2).sum(axis=1))
+            r = self._rows[s] = (dist, self.tx_power_dbm - self.propagation.path_loss_db(dist))
+        return r
 
     # -- events -----------------------------------------------------------
 
-    def _next_tx(self) -> tuple[float, str | None]:
-        best: float = math.inf
-        who = None
-        for name in self._names:
-            t = self._nodes[name].tx_at
-            if t is not None and t < best:
-                best, who = t, name
-        return best, who
+    def _next_tx(self) -> tuple[float, int]:
+        """(time, position) of the earliest pending transmission; the first name wins a tie."""
+        if not self._names:
+            return math.inf, -1
+        tx = self._tx_at[:len(self._names)] if self._identity else self._tx_at[self._cur]
+        k = int(tx.argmin())
+        t = int(tx[k])
+        return (math.inf, -1) if t == _NEVER else (t, k)
 
     def _counter(self, src: str, dst: str) -> LinkCounters:
         c = self._counters.get((src, dst))
@@ -300,151 +389,187 @@ class DcfLinkModel(LinkModel):
         self._counter(f.src, d).drop(reason)
         drops.append(Drop(f.src, d, f.seq, f.channel, f.sent_ns, t_ns, reason))
 
-    def _purge_expired(self, node: _Node, t_ns: int, drops: list[Drop]) -> None:
-        q = node.queue
+    def _purge_expired(self, g: int, t_ns: int, drops: list[Drop]) -> None:
+        q = self._queues[g]
         while q and t_ns - q[0].sent_ns > self.queue_age_ns:
             self._drop(q.popleft(), t_ns, DropReason.QUEUE_AGE, drops)
-            node.retries = 0  # the contention window stays as it is (ns-3 resets it only on success or retry limit)
+            self._qlen[g] -= 1
+            self._retries[g] = 0  # the contention window stays as it is (ns-3 resets it only on success or retry limit)
 
     def _draw_backoff(self, cw: int) -> int:
         return int(self._rng.integers(0, cw + 1))
 
     def _arrive(self, p: PacketLike, drops: list[Drop]) -> None:
         t = p.sim_time_ns
-        node = self._nodes[p.src]
+        g = self._gid[p.src]
         f = _Frame(p.src, p.dst, p.seq, p.channel, t, bytes(p.payload), self.mode.data_ns(len(p.payload)))
         if f.dst != BROADCAST:
             self._counter(f.src, f.dst).sent += 1
-        if node.tx_at is None or node.tx_at > t:
-            self._purge_expired(node, t, drops)
-        if len(node.queue) >= self.queue_limit:
+        if int(self._tx_at[g]) > t:
+            self._purge_expired(g, t, drops)
+        q = self._queues[g]
+        if len(q) >= self.queue_limit:
             if f.dst == BROADCAST:
                 self._counter(f.src, BROADCAST).sent += 1
             self._drop(f, t, DropReason.QUEUE_FULL, drops)
             return
-        was_empty = not node.queue
-        node.queue.append(f)
+        was_empty = not q
+        q.append(f)
+        self._qlen[g] += 1
         if not was_empty:
             return
-        self._bring_counter_to(node, t)
-        if node.backoff == 0:
-            if t >= node.idle_from - self.mode.difs_ns:
+        idle_from = int(self._idle_from[g])
+        backoff = int(self._backoff[g])
+        start = max(idle_from, int(self._count_from[g]))
+        if backoff > 0 and t > start:  # count the idle slots elapsed before t off the backoff counter
+            backoff = self._backoff[g] = max(0, backoff - (t - start) // self.mode.slot_ns)
+            self._count_from[g] = t
+        if backoff == 0:
+            if t >= idle_from - self.mode.difs_ns:
                 # medium idle and no backoff pending: access after DIFS (ns-3: 661 us = DIFS + airtime)
-                node.tx_at = max(t + self.mode.difs_ns, node.idle_from)
+                self._tx_at[g] = max(t + self.mode.difs_ns, idle_from)
                 return
-            node.backoff = self._draw_backoff(node.cw)
-        node.count_from = t
-        node.tx_at = max(node.idle_from, t) + node.backoff * self.mode.slot_ns
+            backoff = self._backoff[g] = self._draw_backoff(int(self._cw[g]))
+        self._count_from[g] = t
+        self._tx_at[g] = max(idle_from, t) + backoff * self.mode.slot_ns
 
-    def _bring_counter_to(self, node: _Node, t_ns: int) -> None:
-        """Count the idle slots elapsed before ``t_ns`` off the backoff counter."""
-        start = max(node.idle_from, node.count_from)
-        if node.backoff > 0 and t_ns > start:
-            node.backoff = max(0, node.backoff - (t_ns - start) // self.mode.slot_ns)
-            node.count_from = t_ns
+    def _bring_counters_to(self, gs: np.ndarray, t_ns: int) -> None:
+        """Count the idle slots elapsed before ``t_ns`` off the backoff counters of nodes ``gs``."""
+        start = np.maximum(self._idle_from[gs], self._count_from[gs])
+        backoff = self._backoff[gs]
+        run = (backoff > 0) & (t_ns > start)
+        if len(run) and run[run.argmax()]:  # any (the method call is far cheaper than .any() on short arrays)
+            g = gs[run]
+            self._backoff[g] = np.maximum(0, backoff[run] - (t_ns - start[run]) // self.mode.slot_ns)
+            self._count_from[g] = t_ns
 
-    def _transmit(self, t: int, first: str, drops: list[Drop]) -> None:
+    def _transmit(self, t: int, first: int, drops: list[Drop]) -> None:
         mode = self.mode
-        comp = self._members[self._component[first]]
-        group = []
-        for name in comp:
-            n = self._nodes[name]
-            if n.tx_at is not None and n.tx_at < t + self.vulnerable_ns:
-                self._purge_expired(n, n.tx_at, drops)
-                if n.queue:
-                    group.append(name)
-                else:
-                    n.tx_at = None
+        comp = self._component(first)  # positions, in name order
+        comp_g = comp if self._identity else self._cur[comp]
+        group: list[int] = []  # positions of this transmission's senders, in name order
+        for k in (self._tx_at[comp_g] < t + self.vulnerable_ns).nonzero()[0].tolist():
+            pos, g = int(comp[k]), int(comp_g[k])
+            self._purge_expired(g, int(self._tx_at[g]), drops)
+            if self._queues[g]:
+                group.append(pos)
+            else:
+                self._tx_at[g] = _NEVER
         if not group:
             return
-        tx_idx = [self._index[g] for g in group]
         collided = len(group) > 1
-        outcomes = []  # (name, frame, start, data_end, busy_end, per-receiver results)
-        for name in group:
-            n = self._nodes[name]
-            f = n.queue[0]
-            start = n.tx_at
-            s = self._index[name]
-            receivers = ([r for r in self._names if r != name] if f.dst == BROADCAST
-                         else [f.dst])
-            results = []
-            if receivers:
-                known = [r for r in receivers if r in self._index]
-                ridx = np.array([self._index[r] for r in known], dtype=int)
-                mean = self._power_dbm[s, ridx] if len(known) else np.zeros(0)
-                power = mean + self.fading.gain_db(self._rng, len(known))
-                ok = self.reception.received(power, mode.min_rx_dbm)
-                in_range = mean >= mode.min_rx_dbm
-                k = 0
-                for r in receivers:
-                    if r not in self._index:
-                        results.append((r, False, DropReason.RANGE, 0))
-                        continue
-                    ri = self._index[r]
-                    interfered = any(j != s and (j == ri or self._power_dbm[j, ri] >= self.cs_threshold_dbm)
-                                     for j in tx_idx)
-                    if interfered:
-                        reason = DropReason.COLLISION
-                    elif not ok[k]:
-                        # a fade on an in-range unicast link ends, after the retries, as 'retries';
-                        # a broadcast gets one try, so a fade is a plain 'range' loss
-                        reason = (DropReason.RETRIES if in_range[k] and f.dst != BROADCAST
-                                  else DropReason.RANGE)
-                    else:
-                        reason = None
-                    prop_ns = int(round(self._dist_m[s, ri] / SPEED_OF_LIGHT_M_S * 1e9))
-                    results.append((r, reason is None, reason, prop_ns))
-                    k += 1
+        outcomes = []  # (position, frame, start, data_end, busy_end, per-receiver results)
+        names = self._names
+        cs = self.cs_threshold_dbm
+        for s in group:
+            g = s if self._identity else int(self._cur[s])
+            f = self._queues[g][0]
+            start = int(self._tx_at[g])
             data_end = start + f.airtime_ns
             if f.dst == BROADCAST:
+                # everyone else, in name order
+                ridx = self._arange[self._arange != s]
+                if self._plain:
+                    dist = self._dist[s, ridx]
+                    ok = self._power[s, ridx] >= mode.min_rx_dbm
+                else:
+                    dist, power_row = self._row(s)
+                    dist = dist[ridx]
+                    power = power_row[ridx] + self.fading.gain_db(self._rng, len(ridx))
+                    ok = np.asarray(self.reception.received(power, mode.min_rx_dbm))
+                if collided:
+                    interfered = np.zeros(len(ridx), dtype=bool)
+                    for j in group:
+                        if j != s:
+                            interfered |= (ridx == j) | self._hears[j, ridx]
+                    ok &= ~interfered
+                # per receiver: 0 delivered, 1 collision, 2 range (one try, so a fade is a plain
+                # 'range' loss); the arrival time where delivered
+                code = np.where(ok, 0, 2)
+                if collided:
+                    code[interfered] = 1
+                prop = np.rint(np.where(ok, dist, 0.0) / SPEED_OF_LIGHT_M_S * 1e9).astype(np.int64)
+                results = (names[:s] + names[s + 1:], code.tolist(), (prop + data_end).tolist())
                 busy_end = data_end
-            elif results and results[0][1]:
-                busy_end = data_end + mode.sifs_ns + mode.ack_ns + 2 * results[0][3]
             else:
-                busy_end = data_end + mode.ack_timeout_ns
-            outcomes.append((name, f, start, data_end, busy_end, results))
+                r = self._index.get(f.dst)
+                if r is None:
+                    res = (f.dst, False, DropReason.RANGE, 0)
+                else:
+                    if self._plain or self._power[s, r] > -np.inf:
+                        d_m, mean = float(self._dist[s, r]), float(self._power[s, r])
+                    else:  # beyond reach on mean power, within it on a fade
+                        d_m, mean = self._row(s)[0][r], self._row(s)[1][r]
+                    if self._plain:
+                        okk = mean >= mode.min_rx_dbm
+                    else:
+                        okk = bool(self.reception.received(mean + self.fading.gain_db(self._rng, 1),
+                                                           mode.min_rx_dbm)[0])
+                    if collided and any(j != s and (j == r or self._hears[j, r]) for j in group):
+                        reason = DropReason.COLLISION
+                    elif not okk:
+                        # a fade on an in-range unicast link ends, after the retries, as 'retries'
+                        reason = DropReason.RETRIES if mean >= mode.min_rx_dbm else DropReason.RANGE
+                    else:
+                        reason = None
+                    res = (f.dst, reason is None, reason,
+                           int(round(float(d_m) / SPEED_OF_LIGHT_M_S * 1e9)) if reason is None else 0)
+                results = [res]
+                if res[1]:
+                    busy_end = data_end + mode.sifs_ns + mode.ack_ns + 2 * res[3]
+                else:
+                    busy_end = data_end + self._ack_timeout_ns
+            outcomes.append((s, f, start, data_end, busy_end, results))
         busy_end_all = max(o[4] for o in outcomes)
         idle_from = busy_end_all + mode.difs_ns
         if collided:
             idle_from = max(idle_from, max(o[3] for o in outcomes) + mode.eifs_ns)
         t0 = min(o[2] for o in outcomes)
-        for name in comp:
-            n = self._nodes[name]
-            if name not in group:
-                self._bring_counter_to(n, t0)
-            n.idle_from = idle_from
-        for name, f, start, data_end, busy_end, results in outcomes:
-            n = self._nodes[name]
+        # the senders' counters too: their backoff and count_from are set anew below
+        self._bring_counters_to(comp_g, t0)
+        self._idle_from[comp_g] = idle_from
+        for s, f, start, data_end, busy_end, results in outcomes:
+            g = s if self._identity else int(self._cur[s])
             done = True
             if f.dst == BROADCAST:
-                for r, ok, reason, prop_ns in results:
-                    c = self._counter(f.src, r)
+                counters, pending = self._counters, self._pending
+                src, seq, channel, sent_ns, payload = f.src, f.seq, f.channel, f.sent_ns, f.payload
+                lost = (None, DropReason.COLLISION, DropReason.RANGE)
+                for r, code, t_ns in zip(*results):
+                    c = counters.get((src, r))
+                    if c is None:
+                        c = counters[(src, r)] = LinkCounters()
                     c.sent += 1
-                    if ok:
-                        self._deliver(f, r, data_end + prop_ns, c, broadcast=True)
+                    if code == 0:
+                        c.delivered += 1
+                        c.latency_ns.append(t_ns - sent_ns)
+                        pending.append(Delivery(src, r, seq, channel, sent_ns, t_ns, payload, True))
                     else:
-                        self._drop(f, data_end, reason, drops, dst=r)
+                        reason = lost[code]
+                        c.dropped[reason] = c.dropped.get(reason, 0) + 1
+                        drops.append(Drop(src, r, seq, channel, sent_ns, data_end, reason))
             else:
                 r, ok, reason, prop_ns = results[0]
                 if ok:
                     self._deliver(f, r, data_end + prop_ns, self._counter(f.src, r))
                 elif reason is DropReason.RANGE and r not in self._index:
                     self._drop(f, data_end, reason, drops)
-                elif n.retries < self.max_retries:
-                    n.retries += 1
-                    n.cw = min(2 * n.cw + 1, mode.cw_max)
+                elif int(self._retries[g]) < self.max_retries:
+                    self._retries[g] += 1
+                    self._cw[g] = min(2 * int(self._cw[g]) + 1, mode.cw_max)
                     done = False
                 else:
                     self._drop(f, busy_end, reason, drops)
             if done:
-                n.queue.popleft()
-                n.retries = 0
-                n.cw = mode.cw_min
-            n.backoff = self._draw_backoff(n.cw)
-            n.count_from = idle_from
-        for name in comp:
-            n = self._nodes[name]
-            n.tx_at = (max(n.idle_from, n.count_from) + n.backoff * mode.slot_ns) if n.queue else None
+                self._queues[g].popleft()
+                self._qlen[g] -= 1
+                self._retries[g] = 0
+                self._cw[g] = mode.cw_min
+            self._backoff[g] = self._draw_backoff(int(self._cw[g]))
+            self._count_from[g] = idle_from
+        due = np.maximum(self._count_from[comp_g], idle_from) + self._backoff[comp_g] * mode.slot_ns
+        due[self._qlen[comp_g] == 0] = _NEVER
+        self._tx_at[comp_g] = due
 
     def _deliver(self, f: _Frame, dst: str, t_ns: int, c: LinkCounters, broadcast: bool = False) -> None:
         c.delivered += 1
