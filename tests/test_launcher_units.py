@@ -152,3 +152,18 @@ def test_progress_display_plain_lines_off_a_terminal_and_in_place_on_one():
     d.show(v)
     d.close()
     assert "\x1b[1A" in term.getvalue() and "\x1b[2K" in term.getvalue()
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/autogroup"), reason="no scheduler autogroups "
+                    "(/proc/self/autogroup): a child's nice value alone sets its share")
+def test_a_niced_run_starts_its_children_in_niced_autogroups():
+    """Each child gets its own session, hence its own autogroup: `nice mtst run` must carry over."""
+    import subprocess
+    import sys
+
+    code = ("import subprocess; from services.launcher.launcher import _child_setup; "
+            "print(subprocess.run(['cat', '/proc/self/autogroup'], preexec_fn=_child_setup, "
+            "capture_output=True, text=True).stdout)")
+    out = subprocess.run(["nice", "-n", "7", sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip().endswith("nice 7"), out

@@ -76,6 +76,16 @@ def default_out_dir(sc: Scenario, root: Path = Path("runs")) -> Path:
 
 def _child_setup() -> None:  # runs in the child between fork and exec
     os.setsid()
+    # A new session is a new scheduler autogroup on Linux, whose weight ignores the process's
+    # nice value: carry `nice mtst run`'s niceness over to the child's group, so a run started
+    # with nice yields to other work as its user asked.
+    niceness = os.nice(0)
+    if niceness > 0:
+        try:
+            with open("/proc/self/autogroup", "w") as f:
+                f.write(str(niceness))
+        except OSError:
+            pass  # no autogroups here (or not Linux): the process's own nice value rules
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
