@@ -166,4 +166,5 @@ def test_a_niced_run_starts_its_children_in_niced_autogroups():
             "capture_output=True, text=True).stdout)")
     out = subprocess.run(["nice", "-n", "7", sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
-    assert out.strip().endswith("nice 7"), out
+    want = min(19, __import__("os").nice(0) + 7)  # nice adds to the test's own niceness
+    assert out.strip().endswith(f"nice {want}"), out
