@@ -52,9 +52,11 @@ network: {backend: netem}
 # detected in two frames or more of every pass within half a lane spacing, at 3 as at 5 frames/s
 # (benchmarks/bench_search_scan.py; docs/results.md); rendering is most of the run's CPU. A
 # candidate is confirmed from 0.3 s on: at 8 m/s the walker stays in view for under a second of a
-# pass. The cascade keys below (band, verifier, stages) apply to `detector: cascade`, the paper's
+# pass. A tracking UAV takes 10 frames per second, not the camera's 30: on track_small.yaml the
+# track's continuity (0.997) and precision at 20 px (0.997) are the same at 10 as at 30, for a
+# third of the frames (docs/results.md). The cascade keys below (band, verifier, stages) apply to `detector: cascade`, the paper's
 # baseline (docs/detection.md).
-tracking: {enabled: true, detector: learned, cascade: null, search_fps: 3, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
+tracking: {enabled: true, detector: learned, cascade: null, search_fps: 3, track_fps: 10, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
 cooperation: {enabled: true, handover_reserve_s: 60}
