@@ -17,6 +17,11 @@ Last, the real agents at other sync periods (``--periods``, default 40 ms),
 beside the autopilot's stability margins at each period.
 
     python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30] [--periods 40] [--repeat 1]
+
+``--ardupilot N`` runs only a comparison of the fleet with its first N UAVs on ArduCopter SITL
+against the same fleet all builtin (RTF, CPU, digest of two runs):
+
+    python benchmarks/bench_lockstep.py --sizes 1,9 --duration 90 --ardupilot 1
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ def scenario(tmp: Path, n: int, duration: float, base_port: int, period_ms: int 
 
 
 CPU_LINE = re.compile(r"process CPU ([0-9.]+) us per tick")
+SITL_CPU_LINE = re.compile(r"SITL CPU [0-9.]+ us per frame \(([0-9.]+) us per 20 ms tick\)")
 
 
 def cpu_per_tick_ms(out: Path) -> dict[str, float]:
@@ -241,9 +247,16 @@ def main() -> None:
                          "'' for none")
     ap.add_argument("--repeat", type=int, default=1, metavar="K",
                     help="run each period K times, interleaved, and print the median RTF and its range")
+    ap.add_argument("--ardupilot", type=int, default=0, metavar="N",
+                    help="instead of the sections above: the fleet with its first N UAVs on ArduCopter SITL "
+                         "(uavs.autopilot) against the same fleet all builtin, and two runs with ArduPilot "
+                         "compared by digest (needs the SITL binary; use a --duration past its ~45 s to arm)")
     a = ap.parse_args()
     sizes = [int(x) for x in a.sizes.split(",")]
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
+    if a.ardupilot:
+        ardupilot_section(sizes, a.duration, a.ardupilot)
+        return
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
                                f"tcp/127.0.0.1:{port}"], cwd=ROOT)
@@ -347,6 +360,49 @@ def main() -> None:
               f"{world:>7.2f}ms {sum(agents):>6.2f}ms  {g['state_digest'] == real['state_digest']}")
     if periods:
         print_periods(rows, a.repeat)
+
+
+def ardupilot_section(sizes: list[int], duration: float, n_ap: int) -> None:
+    """``--ardupilot N``: for each fleet size, hover.yaml all builtin and with its first N UAVs on
+    ArduCopter SITL (one agent process per UAV), the latter twice: RTF, tick p50, the CPU per tick of
+    an ArduPilot UAV's agent process (SITL's own process not counted) against a builtin one's, and
+    whether the two ArduPilot runs give the same state digest."""
+    os.environ.setdefault("ARDUPILOT_INSTANCE_BASE", "100")
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        for n in sizes:
+            k = min(n_ap, n)
+            sc = scenario(tmp, n, duration, 20000 + 100 * n)
+            data = yaml.safe_load(sc.read_text())
+            data["uavs"]["autopilot"] = ["ardupilot"] * k
+            data["name"] = f"bench{n}ap{k}"
+            sc_ap = tmp / f"bench{n}_ap{k}.yaml"
+            sc_ap.write_text(yaml.safe_dump(data))
+            builtin = real_run(sc, tmp / f"builtin{n}")
+            ap1 = real_run(sc_ap, tmp / f"ap{n}")
+            ap2 = real_run(sc_ap, tmp / f"ap{n}_again")
+            ap1["_sitl_us_per_tick"] = [float(v) for log in sorted((tmp / f"ap{n}" / "logs").glob("uav*.log"))
+                                        for v in SITL_CPU_LINE.findall(log.read_text(errors="replace"))]
+            rows.append((n, k, builtin, ap1, ap2))
+    print(f"\n{'UAVs':>4} {'on AP':>5} {'RTF':>7} {'tick p50':>9} {'CPU AP agent':>12} {'CPU builtin agent':>17} "
+          f"{'RTF again':>9}  same digest  end")
+    for n, k, builtin, ap1, ap2 in rows:
+        for run, kk in ((builtin, 0), (ap1, k)):
+            c = run.get("_cpu_ms", {})
+            ap_cpu = [v for name, v in c.items() if name.startswith("uav") and int(name[3:].split("-")[0]) <= kk]
+            b_cpu = [v for name, v in c.items() if name.startswith("uav") and int(name[3:].split("-")[0]) > kk]
+            again = f"{ap2['rtf']:>9.2f}" if kk else f"{'':>9}"
+            same = str(ap2["state_digest"] == ap1["state_digest"]) if kk else ""
+            print(f"{n:>4} {kk:>5} {run['rtf']:>7.2f} {run['barrier']['tick_wall_ms_p50']:>8.2f}ms "
+                  f"{(sum(ap_cpu) / len(ap_cpu) if ap_cpu else float('nan')):>10.2f}ms "
+                  f"{(sum(b_cpu) / len(b_cpu) if b_cpu else float('nan')):>15.2f}ms {again}  {same:>11}  "
+                  f"{run['end_reason']}")
+    for n, k, _b, ap1, _a2 in rows:
+        if ap1.get("_sitl_us_per_tick"):
+            print(f"{n} UAVs: SITL's own CPU per tick (its process, beside the agent's): "
+                  + ", ".join(f"{v / 1e3:.2f}ms" for v in ap1["_sitl_us_per_tick"]))
+    print("(CPU per tick of each agent process from its log; an ArduPilot UAV's SITL process runs beside it)")
 
 
 def print_periods(rows, repeat: int = 1) -> None:

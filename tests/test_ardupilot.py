@@ -267,3 +267,87 @@ def test_resent_servo_packets_are_dropped_and_an_untaken_reply_is_answered_again
         finally:
             th.join(10)
             link.close()
+
+
+def _binary_or_skip() -> None:
+    from services.uav_agent.ardupilot import ArduPilotError, resolve_binary
+
+    try:
+        resolve_binary(None, os.environ.get("ARDUPILOT_SITL"))
+    except ArduPilotError as exc:
+        pytest.skip(f"needs the ArduCopter SITL binary: {exc}")
+
+
+@pytest.mark.slow
+@pytest.mark.long
+def test_the_mission_layer_flies_arducopter_through_the_bridge(tmp_path):
+    """As on the bus (Sitl with ardupilot_bridge): the mission layer's square plan (GUIDED, arm, take off,
+    an AUTO mission, land) flown by real ArduCopter over the deterministic exchange; the world's charge
+    is what ArduPilot reports; a tool on the public UDP port hears ArduPilot (SERIAL0) with its streams."""
+    from pymavlink import mavutil
+
+    from services.uav_agent.sitl import Sitl
+    from shared.scenario import parse_scenario
+    from tests.helpers import free_udp_port
+
+    _binary_or_skip()
+    sc = parse_scenario({"uavs": {"count": 1, "autopilot": "ardupilot"},
+                         "mission": {"kind": "square", "altitude_m": 8, "speed_m_s": 5, "square_side_m": 20,
+                                     "hover_s": 1}, "wind": {"gust_std_m_s": 0.2}})
+    sitl = Sitl(sc, ports={1: (free_udp_port(), free_udp_port())}, bind_host="127.0.0.1", workdir=tmp_path,
+                ardupilot_instance_base=40 + os.getpid() % 300, ardupilot_bridge=True)
+    seen: dict[str, object] = {}
+    corners = {(20, 0): 99.0, (20, 20): 99.0, (0, 20): 99.0}
+    top = 0.0
+    with sitl:
+        tool = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.ports[1][0]}", source_system=250)
+        while sitl.sim_time_ns < 200e9 and not sitl.finished():
+            if sitl.tick % 50 == 0:
+                tool.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            sitl.step()
+            while (msg := tool.recv_msg()) is not None:
+                seen[msg.get_type()] = msg
+            x, y, z = sitl.physics.uav_state(1, sitl.tick, sitl.sim_time_ns).position_m
+            top = max(top, z)
+            for c in corners:
+                corners[c] = min(corners[c], math.hypot(x - c[0], y - c[1]))
+            if sitl.tick % 500 == 0 and sitl.missions[1].vehicle.battery_remaining is not None:
+                truth = sitl.physics.uav_state(1, sitl.tick, sitl.sim_time_ns).battery_remaining
+                assert sitl.missions[1].vehicle.battery_remaining == pytest.approx(truth, abs=0.015)
+        layer, vehicle = sitl.missions[1], sitl.bridged[1]
+        assert sitl.finished() and layer.phase == "done", (layer.phase, layer.error, vehicle.errors)
+        final = sitl.physics.uav_state(1, sitl.tick, sitl.sim_time_ns)
+    assert 7.5 < top < 9.0
+    assert max(corners.values()) < 1.0, corners
+    assert final.on_ground and math.hypot(*final.position_m[:2]) < 1.0
+    assert final.battery_remaining < 0.98 and layer.vehicle.battery_remaining == pytest.approx(
+        final.battery_remaining, abs=0.015)
+    hb = seen["HEARTBEAT"]
+    assert (hb.get_srcSystem(), hb.autopilot, hb.type) == (1, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                           mavutil.mavlink.MAV_TYPE_QUADROTOR)
+    for t in ("SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "HOME_POSITION", "EXTENDED_SYS_STATE"):
+        assert t in seen, f"{t} not streamed on the public port"
+    assert vehicle.errors == {}
+    assert (tmp_path / "uav1" / "scripts" / "mtst_battery.lua").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.long
+def test_mtst_run_hover_with_uav1_on_arducopter(tmp_path, make_scenario, run_to_end, monkeypatch):
+    """A mixed fleet through `mtst run`: UAV 1 on ArduCopter SITL, UAVs 2-9 builtin, fly hover.yaml's
+    square and land; SITL's files are in the run folder."""
+    _binary_or_skip()
+    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 300))
+    out = tmp_path / "out"
+    met = run_to_end(make_scenario("hover_ap", uavs__autopilot=["ardupilot"]), out, timeout=1200)
+    assert met["end_reason"] == "completed", met["_output"]
+    assert set(met["exit_codes"].values()) == {0}, met["exit_codes"]
+    for uid, f in met["flight"]["per_uav"].items():
+        tol = 0.5 if uid == "1" else 0.1  # ArduPilot's EKF (SITL's GPS noise) against the builtin's truth
+        assert f["final_phase"] == "done", (uid, f)
+        assert max(f["pass_distance_m"]) < tol and f["landing_offset_m"] < tol, (uid, f)
+        assert f["final_altitude_m"] < 0.3, (uid, f)
+        assert f["hover_rms_m"] < (0.3 if uid == "1" else 0.05), (uid, f)
+    log = (out / "ardupilot" / "uav1" / "arducopter.log").read_text()
+    assert "ArduCopter" in log
+    assert (out / "ardupilot" / "uav1" / "eeprom.bin").is_file()

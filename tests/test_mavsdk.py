@@ -47,20 +47,18 @@ def ardupilot_binary_or_skip() -> None:
 
 class Vehicle:
     """One UAV in a Sitl thread, on the builtin autopilot or on ArduCopter SITL; ``url`` is MAVSDK's
-    connection to its MAVLink port (the builtin's UDP port, SITL's TCP SERIAL0)."""
+    connection to its public MAVLink UDP port (ArduPilot's: SITL's SERIAL0 through the bridge)."""
 
     def __init__(self, autopilot: str, tmp_path):
         from services.uav_agent.mission_layer import IdlePlan
         from services.uav_agent.sitl import Sitl
 
         self.kind = autopilot
+        # ArduPilot as on the bus (ardupilot_bridge): SITL's SERIAL0 on the UAV's public UDP port.
         self.sitl = Sitl(_scenario(autopilot), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
                          bind_host="127.0.0.1", realtime_factor=RTF, workdir=tmp_path,
-                         ardupilot_instance_base=10 + os.getpid() % 300)
-        if autopilot == "ardupilot":
-            self.url = f"tcpout://127.0.0.1:{self.sitl.ardupilot[1].mavlink_port}"
-        else:
-            self.url = f"udpout://127.0.0.1:{self.sitl.ports[1][0]}"
+                         ardupilot_instance_base=10 + os.getpid() % 300, ardupilot_bridge=True)
+        self.url = f"udpout://127.0.0.1:{self.sitl.ports[1][0]}"
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._loop, name="sitl", daemon=True)
@@ -108,7 +106,7 @@ class Vehicle:
             time.sleep(0.01)
 
 
-@pytest.fixture(params=["builtin"])  # "ardupilot": Vehicle runs it, MAVSDK's health check does not pass yet
+@pytest.fixture(params=["builtin", pytest.param("ardupilot", marks=[pytest.mark.slow, pytest.mark.long])])
 def vehicle(request, tmp_path):
     if request.param == "ardupilot":
         ardupilot_binary_or_skip()

@@ -249,7 +249,21 @@ class ArduPilotSitl:
                  self.instance, self.proc.pid, self.mavlink_port, self.json_port)
         return self
 
+    def cpu_s(self) -> float | None:
+        """CPU time [s] the SITL process has used so far (Linux /proc), None when not running."""
+        if self.proc is None or self.proc.poll() is not None:
+            return None
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
     def close(self) -> None:
+        cpu = self.cpu_s()
+        if cpu is not None and self.frames:
+            log.info("ArduCopter SITL instance %d: %d frames, SITL CPU %.1f us per frame (%.0f us per 20 ms tick)",
+                     self.instance, self.frames, cpu * 1e6 / self.frames, cpu * 1e6 / self.frames * self.rate_hz / 50)
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             try:

@@ -26,7 +26,9 @@ requests are answered on the channel they came in on. SITL's stream rates on SER
 SERIAL2 are all 0 (``SRn_*``); the bridge asks, with MAV_CMD_SET_MESSAGE_INTERVAL, for the
 builtin endpoint's streams on each (``MISSION_LINK_INTERVALS_NS``, ``RADIO_INTERVALS_NS``),
 so the mission layer and the GCS see the same messages at the same rates as from the
-builtin autopilot. ArduPilot's TIMESYNC requests are not passed to the mission layer
+builtin autopilot. On SERIAL0 the ``SR0_*`` groups stream what the builtin streams unasked
+(this build's defaults stream nothing, so MAVSDK, which asks for none of them, never saw a
+healthy GPS), plus HOME_POSITION and EXTENDED_SYS_STATE asked for by the bridge. ArduPilot's TIMESYNC requests are not passed to the mission layer
 (they would read as markers).
 
 Lockstep and order (per tick): :meth:`publish_telemetry` takes SITL's first servo packet
@@ -67,7 +69,7 @@ from shared.scenario import Scenario
 from services.uav_agent.ardupilot import ArduPilotError, ArduPilotSitl, resolve_binary
 from services.uav_agent.autopilot import Autopilot, Mode
 from services.uav_agent.mavlink_endpoint import (
-    MAX_PEERS, MISSION_LINK_HOST, MISSION_LINK_INTERVALS_NS, RADIO_INTERVALS_NS, RCVBUF_BYTES, UDP_MAX,
+    DEFAULT_INTERVALS_NS, MAX_PEERS, MISSION_LINK_HOST, MISSION_LINK_INTERVALS_NS, RADIO_INTERVALS_NS, RCVBUF_BYTES, UDP_MAX,
 )
 
 log = logging.getLogger(__name__)
@@ -78,6 +80,8 @@ REQUEST_RETRY_NS = 1_000_000_000  # a message-interval request without an ACK is
 BATTERY_PERIOD_NS = 1_000_000_000
 TCP_CHUNK = 1 << 16
 LINKS = ("external", "mission", "radio")  # SITL's SERIAL0, SERIAL1, SERIAL2
+# On SERIAL0, on top of SR0_*: what the builtin streams there and ArduPilot has in no stream group.
+EXTERNAL_REQUESTS = (mav.MAVLINK_MSG_ID_HOME_POSITION, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
 
 _HEARTBEAT = struct.Struct("<IBBBB")  # custom_mode, type, autopilot, base_mode, system_status
 _COMMAND_ACK = struct.Struct("<HBBiBB")  # command, result, progress, result_param2, target sys, target comp
@@ -197,6 +201,10 @@ def sitl_params(sc: Scenario, uav_id: int, battery: bool, radio: bool) -> dict[s
         for group in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3",
                       "PARAMS", "ADSB"):
             p[f"SR{n}_{group}"] = 0.0
+    # SERIAL0 (external tools): this build streams nothing there unasked (SR0_* 0), and MAVSDK asks for
+    # nothing it reads for its health (SYS_STATUS, GPS_RAW_INT); these are the builtin's default streams
+    # by group (MAVProxy and QGC set their own).
+    p.update({"SR0_EXT_STAT": 2.0, "SR0_POSITION": 10.0, "SR0_EXTRA1": 10.0, "SR0_EXTRA2": 4.0, "SR0_EXTRA3": 1.0})
     if battery:
         af = sc.uavs.airframe
         p.update({"SCR_ENABLE": 1.0, "BATT_MONITOR": 29.0,
@@ -325,7 +333,8 @@ class ArduPilotVehicle:
         self._marker_mav = mav.MAVLink(None, srcSystem=self.uav_id, srcComponent=AUTOPILOT_COMPONENT)
         # Message intervals to ask for, per link: {msgid: interval us}; acknowledged ones are removed.
         self._requests: list[dict[int, int]] = [
-            {}, {k: v // 1000 for k, v in MISSION_LINK_INTERVALS_NS.items() if k != mav.MAVLINK_MSG_ID_HEARTBEAT},
+            {k: v // 1000 for k, v in DEFAULT_INTERVALS_NS.items() if k in EXTERNAL_REQUESTS},
+            {k: v // 1000 for k, v in MISSION_LINK_INTERVALS_NS.items() if k != mav.MAVLINK_MSG_ID_HEARTBEAT},
             {k: v // 1000 for k, v in RADIO_INTERVALS_NS.items() if k != mav.MAVLINK_MSG_ID_HEARTBEAT}
             if self.radio else {}]
         self._requested_ns = [None, None, None]
