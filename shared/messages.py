@@ -326,6 +326,19 @@ class Beacon(Message):
     battery_remaining: float = Field(ge=0, le=1, description="Sender state of charge [fraction]")
 
 
+class TrackBrief(Message):
+    """One confirmed track of a multi-target tracker (``tracking.multi_target``), inside a report."""
+
+    SCHEMA_ID: ClassVar[int] = 22
+    track_id: int = Field(ge=1, description="The tracker's id for the track (kept for its life, never reused)")
+    kind: str = Field("", max_length=32, description="Target kind of its detections ('pedestrian', 'vehicle'; '' any)")
+    position_m: Vec3 = Field(description="Estimated target position, world ENU [m] (z = 0)")
+    velocity_m_s: Vec3 = Field(description="Estimated target velocity, world ENU [m/s]")
+    position_cov_m2: tuple[Coord, Coord, Coord] = Field(description="Position covariance (xx, xy, yy) [m^2]")
+    last_update_ns: int = Field(ge=0, le=SIM_TIME_MAX_NS, description="Time of its latest measurement update [ns]")
+    confirmed_ns: int = Field(ge=0, le=SIM_TIME_MAX_NS, description="Time it was confirmed [ns]")
+
+
 class TrackerReport(Message):
     """What a UAV's onboard tracker tells its own agent after each UAV phase (key uav/<id>/tracker).
 
@@ -347,6 +360,9 @@ class TrackerReport(Message):
     setpoint_yaw_rad: float | None = Field(None, description="Commanded heading, CCW from east [rad]")
     gimbal_pitch_rad: float | None = Field(None, description="Commanded gimbal pitch from nadir [rad]")
     frames: int = Field(0, ge=0, description="Camera frames processed so far [count]")
+    tracks: tuple[TrackBrief, ...] = Field(
+        (), max_length=64, description="tracking.multi_target: every confirmed track this frame (the followed one "
+        "is target_position_m); empty otherwise")
 
 
 class DetectionReport(Message):

@@ -293,11 +293,15 @@ class Search(_Section):
         False, description="Keep all flight inside search.region_m: turns and routes never leave it, and the GCS "
         "uploads the region as an inclusion fence (every UAV must then start inside the region)")
     cell_m: float = Field(0.5, gt=0, le=0.5, description="Cell size of the coverage raster [m]")
-    end: Literal["sweep", "landed"] = Field(
+    end: Literal["sweep", "landed", "targets_found"] = Field(
         "sweep",
         description="When the run completes: 'sweep' once every UAV has flown its last lane, "
-        "'landed' once every UAV is back home and disarmed",
+        "'landed' once every UAV is back home and disarmed, 'targets_found' once the GCS's fleet targets "
+        "(services/gcs/fleet.py) number search.expected_targets (unknown: as 'sweep', the targets found reported)",
     )
+    expected_targets: int | None = Field(
+        None, ge=1, le=1000, description="With end: targets_found, how many targets there are to find [count]; "
+        "null: unknown (the search sweeps the whole region and reports what it found)")
     return_reserve: float | None = Field(
         0.25, gt=0, lt=1,
         description="Energy-aware return: a searching UAV leaves its sweep for home (RTL) when its charge, less "
@@ -623,6 +627,12 @@ class Tracking(_Section):
     altitude_m: float | None = Field(None, gt=0, le=500, description="Tracking altitude (None: mission.altitude_m)")
     max_speed_m_s: float = Field(8.0, gt=0, le=30, description="Speed limit while tracking [m/s]")
     record_hz: float = Field(2.0, ge=0, le=30, description="Camera images with boxes logged to Rerun per second")
+    multi_target: bool = Field(
+        False, description="Track every target in view (services/tracker/mtt.py: GNN association, M-of-N, one id "
+        "per track), each scenario target kind detected; the UAV follows its oldest confirmed track, and its "
+        "tracker reports all of them. False: the single-target tracker (services/tracker/estimator.py)")
+    mot_match_m: float = Field(
+        3.0, gt=0, le=50, description="Multi-target metrics: a track matches a target within this ground distance [m]")
 
     @model_validator(mode="after")
     def _search_band(self) -> "Tracking":
@@ -784,6 +794,10 @@ class Scenario(_Section):
             raise ValueError("search.lane_pod needs search.pod_curve (the measured POD curve to space lanes by)")
         if self.mission.kind == MissionKind.SEARCH:
             _check_search(self)
+        if self.search.expected_targets is not None and self.search.end != "targets_found":
+            raise ValueError(f"search.expected_targets={self.search.expected_targets} needs search.end: targets_found")
+        if self.search.end == "targets_found" and not self.tracking.enabled:
+            raise ValueError("search.end: targets_found needs tracking.enabled (targets are found by the trackers)")
         for uid in self.tracking.uavs:
             if not 1 <= uid <= self.uavs.count:
                 raise ValueError(f"tracking.uavs names UAV {uid}, but uavs.count is {self.uavs.count}")
