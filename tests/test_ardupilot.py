@@ -351,3 +351,29 @@ def test_mtst_run_hover_with_uav1_on_arducopter(tmp_path, make_scenario, run_to_
     log = (out / "ardupilot" / "uav1" / "arducopter.log").read_text()
     assert "ArduCopter" in log
     assert (out / "ardupilot" / "uav1" / "eeprom.bin").is_file()
+
+
+def test_gcs_sortie_keeps_the_furthest_item_when_arducopter_resets_its_mission_on_disarm():
+    """ArduCopter resets its mission when it disarms (MISSION_CURRENT back to 0): a sweep left for an
+    energy-aware RTL at item 77 and landed is open from item 77, not from the start."""
+    from services.gcs.search import UavMission
+    from services.gcs.service import Sortie
+    from services.uav_agent.mission_layer import MODE_AUTO, MODE_RTL, VehicleView
+
+    class Link:
+        uav_id = 1
+        vehicle = VehicleView()
+
+    s = Sortie(UavMission(uav_id=1, items=(), sweep_first_seq=4, sweep_last_seq=104), end_after_sweep=True,
+               link_timeout_ns=10**10)
+    link, v = Link(), Link.vehicle
+    s._enter("transit", 0)
+    v.heartbeat, v.armed, v.mode = True, True, MODE_AUTO
+    for t, seq in enumerate((5, 40, 77)):
+        v.mission_seq = seq
+        s.advance(link, (t + 1) * 10**9)
+    v.mode = MODE_RTL  # the energy-aware return
+    s.advance(link, 5 * 10**9)
+    v.armed, v.mission_seq = False, 0  # landed and disarmed: ArduCopter's mission reset
+    s.advance(link, 6 * 10**9)
+    assert s.phase == "abandoned" and s.abandoned_from_seq == 77

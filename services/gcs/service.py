@@ -116,6 +116,9 @@ class Sortie(Plan):
         self.times_ns: dict[str, int] = {}
         self.sweep_done = False
         self.abandoned_from_seq: int | None = None  # mission item at which it left for good
+        # The furthest mission item heard while armed on this sortie: ArduCopter resets its mission
+        # (MISSION_CURRENT 0) when it disarms, so after landing the current item no longer tells.
+        self.furthest_seq = 0
         self.lost_detail: str | None = None
         self.dropped_ns: int | None = None  # when the world's clock first named this UAV dropped
 
@@ -131,6 +134,8 @@ class Sortie(Plan):
         # (Only once this sortie's mission runs: a re-planned sortie starts on a vehicle that has
         # flown another mission.)
         started = "transit" in self.times_ns
+        if started and v.armed:
+            self.furthest_seq = max(self.furthest_seq, v.mission_seq)
         if started and "sweep" not in self.times_ns and (mi.sweep_first_seq in v.reached
                                                          or v.mission_seq > mi.sweep_first_seq):
             self.times_ns["sweep"] = now_ns
@@ -144,7 +149,7 @@ class Sortie(Plan):
             self.lost_detail = (f"dropped by the world's barrier (its process died or stopped) by t="
                                 f"{self.dropped_ns / 1e9:.1f} s, during the {ph}")
             log.error("UAV %d lost: %s", link.uav_id, self.lost_detail)
-            self.abandoned_from_seq = v.mission_seq
+            self.abandoned_from_seq = max(v.mission_seq, self.furthest_seq)
             self.finished = True
             self._enter("lost", now_ns)
             return
@@ -154,7 +159,7 @@ class Sortie(Plan):
                                 f"with {v.battery_time_remaining_s:.0f} s of flight left then")
             log.error("UAV %d presumed lost: %s (BATTERY_STATUS), plus gcs.link_timeout_s", link.uav_id,
                       self.lost_detail)
-            self.abandoned_from_seq = v.mission_seq
+            self.abandoned_from_seq = max(v.mission_seq, self.furthest_seq)
             self.finished = True
             self._enter("lost", now_ns)
             return
@@ -212,7 +217,7 @@ class Sortie(Plan):
                 # and landed (perhaps unheard until now, out of radio range): the rest of its sweep
                 # is abandoned, not failed.
                 self.times_ns.setdefault("left_auto", now_ns)
-                self.abandoned_from_seq = v.mission_seq
+                self.abandoned_from_seq = max(v.mission_seq, self.furthest_seq)
                 log.warning("UAV %d landed after leaving its %s at mission item %d: the rest of its sub-area "
                             "is not searched", link.uav_id, ph, v.mission_seq)
                 self.finished = True
