@@ -687,22 +687,19 @@ class VehicleLink:
             up.last_activity_ns = now
             self.mav.mission_count_send(self.target_system, AUTOPILOT_COMPONENT, len(up.items), up.mission_type)
             return
-        for seq, as_int in up.requests:
+        # Every request, MISSION_REQUEST_INT or the deprecated MISSION_REQUEST (which ArduCopter still
+        # sends), is answered with MISSION_ITEM_INT: exact degE7 coordinates (a float MISSION_ITEM
+        # rounds a latitude of 47 deg to 0.4 m, and ArduPilot warns "GCS should send MISSION_ITEM_INT").
+        for seq, _as_int in up.requests:
             if not 0 <= seq < len(up.items):
                 self._count("request for mission item %d of %d" % (seq, len(up.items)))
                 continue
             up.last_activity_ns = now
             it = up.items[seq]
-            if as_int:
-                x, y = mission_item_int_fields(it)
-                self.mav.mission_item_int_send(
-                    self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, up.mission_type)
-            else:
-                x, y = mission_item_float_fields(it)
-                self.mav.mission_item_send(
-                    self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, up.mission_type)
+            x, y = mission_item_int_fields(it)
+            self.mav.mission_item_int_send(
+                self.target_system, AUTOPILOT_COMPONENT, seq, it.frame, it.command, it.current,
+                it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, up.mission_type)
 
 
 # ---------------------------------------------------------------------- the layer
