@@ -385,6 +385,18 @@ class DetectionReport(Message):
         "(who tracked first keeps a target two UAVs found; services/uav_agent/coop.py)")
 
 
+class TracksReport(Message):
+    """A multi-target tracker's confirmed tracks, from its UAV to the GCS once a second (channel 'tracks',
+    ``tracking.multi_target`` only); the GCS fuses them into fleet targets (services/gcs/fleet.py)."""
+
+    SCHEMA_ID: ClassVar[int] = 23
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="Reporting UAV")
+    sim_time_ns: int = SimTime
+    uav_position_m: Vec3 = Field(description="Reporter position, world ENU [m]")
+    followed_track_id: int | None = Field(None, ge=1, description="The track its guidance follows, if any")
+    tracks: tuple[TrackBrief, ...] = Field((), max_length=64, description="Its confirmed tracks")
+
+
 class CoopMessage(Message):
     """Assist and handover protocol between the UAVs and the GCS (channel 'assist', paper 5.3).
 

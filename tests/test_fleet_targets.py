@@ -87,3 +87,20 @@ def test_targets_found_count_and_summary():
     assert [t["target_id"] for t in s] == [1, 2, 3] and s[2]["found_s"] == 2.0 and s[0]["reported_by"] == [[1, 1]]
     with pytest.raises(ValueError):
         FleetTargets(gate_d2=0)
+
+
+def test_fleet_frames_pair_the_log_with_the_truth_and_count_held_targets_only():
+    import numpy as np
+
+    from services.gcs.fleet_eval import fleet_frames
+    from services.tracker.mot import evaluate_mot
+
+    t_ns = np.arange(0, 10 * NS, NS // 2)  # ticks every 0.5 s
+    pos = np.stack([np.column_stack([t_ns / NS, np.zeros(len(t_ns)), np.zeros(len(t_ns))]),
+                    np.column_stack([np.zeros(len(t_ns)), 50 + t_ns / NS, np.zeros(len(t_ns))])], axis=1)
+    log = [{"t_s": float(t), "targets": {"1": [t + 0.2, 0.0, [3], 3]} | ({"2": [0.0, 50.0 + t, [], 4]} if t > 4 else {})}
+           for t in range(2, 9)]
+    frames = fleet_frames(log, t_ns, pos)
+    assert len(frames) == 7 and frames[0].truth[2] == (0.0, 52.0) and list(frames[-1].tracks) == [1]
+    r = evaluate_mot(frames, 1.0)
+    assert r["targets"]["1"]["continuity"] == 1.0 and r["targets"]["2"]["first_confirmation_s"] is None

@@ -37,6 +37,7 @@ from shared.heartbeat import declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario
+from services.gcs.fleet import FleetTargets, reports_from_briefs
 from services.gcs.recovery import Recovery
 from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search, remainder_mission
 from services.uav_agent.mission_layer import MODE_AUTO, MODE_GUIDED, Plan, VehicleLink, write_qgc_wpl
@@ -328,6 +329,10 @@ class GcsService:
         self.stop_sent = False
         self.next_heartbeat_ns = 0
         self.detections: list[dict] = []  # DetectionReports heard, in arrival order
+        self.fleet_targets = FleetTargets()  # tracking.multi_target: the UAVs' tracks fused (fleet.py)
+        self.fleet_log: list[dict] = []  # once a second: fleet estimates, holders, assignment
+        self.next_fleet_ns = 0
+        self.targets_found_ns: int | None = None  # search.end targets_found: when the last was found
         self.last_report: dict[int, tuple[int, str]] = {}  # per UAV: (delivered ns, status) of its latest
         self.fleet: dict[int, dict] = {}  # latest beacon of each UAV heard
         self.abandoned: set[int] = set()  # UAVs whose sweeps were abandoned
@@ -387,6 +392,8 @@ class GcsService:
                     self.links[uid].feed(d.payload)
                 elif d.channel == "detect":
                     self._on_detection(uid, d)
+                elif d.channel == "tracks":
+                    self._on_tracks(uid, d)
                 elif d.channel == "assist":
                     relay.extend(self._on_assist(uid, d))
                 elif d.channel == "coop":
@@ -424,6 +431,11 @@ class GcsService:
         # An abandoned sweep waiting for a UAV keeps the search open; so does a recovery dispatch,
         # and a recovery UAV that took a track over, until it lands.
         finished = all(link.finished for link in self.links.values()) and not self.orphans
+        if self._fleet_step(now) and not self.targets_found_ns:
+            self.targets_found_ns = now
+            log.info("all %d expected targets found (t=%.1f s): the search is complete",
+                     self.sc.search.expected_targets, now / 1e9)
+        finished = finished or self.targets_found_ns is not None
         if self.recovery is not None and finished:
             finished = not self.recovery.open() and not any(self.links[u].vehicle.armed
                                                             for u in self.recovery.took_over() if u in self.links)
@@ -436,6 +448,40 @@ class GcsService:
                 reason=m.EndReason.ERROR, detail="GCS: " + "; ".join(failed))))
         pub_done.put(codec.encode(m.PhaseDone(participant=NODE, phase=m.Phase.UAV, tick=tick.tick, sim_time_ns=now,
                                               net_tx=sent, finished=finished)))
+
+    def _on_tracks(self, uid: int, d: m.NetDelivery) -> None:
+        """A multi-target tracker's TracksReport: its tracks into the fleet targets."""
+        try:
+            r = codec.decode(m.TracksReport, d.payload)
+        except codec.DecodeError as exc:
+            self.bad[f"tracks from uav{uid}"] = self.bad.get(f"tracks from uav{uid}", 0) + 1
+            log.error("malformed tracks report from UAV %d: %s", uid, exc)
+            return
+        if r.uav_id != uid:
+            self.bad[f"tracks from uav{uid}"] = self.bad.get(f"tracks from uav{uid}", 0) + 1
+            return
+        before = self.fleet_targets.found
+        for tr in reports_from_briefs(uid, r.sim_time_ns, r.tracks):
+            self.fleet_targets.update(tr)
+        if self.fleet_targets.found > before:
+            log.info("UAV %d: fleet targets found: %d (t=%.1f s)", uid, self.fleet_targets.found, r.sim_time_ns / 1e9)
+
+    def _fleet_step(self, now_ns: int) -> bool:
+        """Once a second: the fleet assignment (recorded) and its estimates for the record; True when
+        ``search.end: targets_found`` and every expected target has been found."""
+        if now_ns >= self.next_fleet_ns and self.fleet_targets.found:
+            self.next_fleet_ns = now_ns + 1_000_000_000
+            free = {u: tuple(v["position_m"][:2]) for u, v in self.fleet.items()
+                    if "position_m" in v and not self._tracking(u, now_ns)}
+            a = self.fleet_targets.assign(now_ns, free)
+            est = {}
+            for tid in sorted(self.fleet_targets.targets):
+                x, _ = self.fleet_targets.estimate(tid, now_ns)
+                est[str(tid)] = [round(float(x[0]), 3), round(float(x[1]), 3),
+                                 self.fleet_targets.holders(tid, now_ns), a.tracker.get(tid)]
+            self.fleet_log.append({"t_s": now_ns / 1e9, "targets": est,
+                                   "release": [list(x) for x in a.release], "dispatch": a.dispatch})
+        return self.sc.search.end == "targets_found" and self.fleet_targets.all_found(self.sc.search.expected_targets)
 
     def _on_detection(self, uid: int, d: m.NetDelivery) -> None:
         try:
@@ -698,6 +744,13 @@ class GcsService:
                 "events": [e for i, e in enumerate(self.detections)
                            if i == 0 or (e["uav_id"], e["status"]) != (self.detections[i - 1]["uav_id"],
                                                                       self.detections[i - 1]["status"])],
+            },
+            "fleet_targets": {
+                "found": self.fleet_targets.found,
+                "expected": self.sc.search.expected_targets,
+                "all_found_s": self.targets_found_ns / 1e9 if self.targets_found_ns is not None else None,
+                "targets": self.fleet_targets.summary((self.last_tick + 1) * self.sc.period_ns),
+                "log": self.fleet_log,
             },
             "coop_relay": self.relay.stats,
             "replans": self.replans,

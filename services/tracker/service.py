@@ -40,6 +40,7 @@ import logging
 import math
 import queue
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,8 @@ from services.tracker.detector import (CascadeDetector, Detector, FrameContext, 
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
 from services.tracker.metrics import FrameRecord, evaluate_tracking, match_detections, write_frames_csv, write_plots
+from services.tracker.mot import MotFrame, evaluate_mot, write_timeline
+from services.tracker.mtt import MultiTargetConfig, MultiTargetTracker, MultiTrackerOutput, as_single
 from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
 log = logging.getLogger("mtst.tracker")
@@ -135,6 +138,27 @@ def learned_detector(sc: Scenario) -> Detector:
         raise ValueError(f"tracking.learned_model={value!r}: {exc}") from exc
 
 
+def kind_detectors(sc: Scenario, detector: Detector) -> dict[str | None, Detector]:
+    """``tracking.multi_target``: a detector per target kind of the scenario's targets, by kind
+    ('pedestrian', 'vehicle'): ``detector`` (the scenario's, for the first target's kind) and, with
+    the learned detector, one more of the same model for each other kind. The cascades detect one
+    kind: {None: detector} (detections of no kind, measured with the first target's shape)."""
+    if sc.tracking.detector != "learned" or not sc.targets:
+        return {None: detector}
+    from services.tracker.learned import LearnedDetector
+
+    first = sc.targets[0].kind.value
+    out: dict[str | None, Detector] = {first: detector}
+    value = sc.tracking.learned_model
+    path = Path(value) if Path(value).is_absolute() else ROOT / value
+    for t in sc.targets:
+        k = t.kind.value
+        if k not in out:
+            out[k] = LearnedDetector(sc.camera.model(), TargetExtent(*t.extent_m), sc.tracking.learned_threshold,
+                                     kind=k, model_path=path)
+    return out
+
+
 def second_stages(det: Detector | None) -> list:
     """The second stages inside ``det`` (through view switching): each :class:`VerifiedDetector`, and a
     learned detector with a second stage; each has ``verify_cpu_s``."""
@@ -192,16 +216,32 @@ def _yaw(q) -> float:
 
 
 class OnboardTracker:
-    """One UAV's camera pipeline: detector, Kalman tracker, guidance, and its frame records."""
+    """One UAV's camera pipeline: detector, Kalman tracker, guidance, and its frame records.
 
-    def __init__(self, sc: Scenario, uav_id: int, detector: Detector):
+    With ``tracking.multi_target`` the tracker is :class:`MultiTargetTracker` over the detections of
+    every kind (``detectors``: :func:`kind_detectors`), whole frames always (a UAV following one
+    target still finds others); the guidance follows one confirmed track (``followed``: the oldest
+    when it has none, kept until that track is deleted), and ``mot_frames`` records, per frame, the
+    targets in view, their detections and the confirmed tracks (:mod:`services.tracker.mot`)."""
+
+    def __init__(self, sc: Scenario, uav_id: int, detector: Detector,
+                 detectors: dict[str | None, Detector] | None = None):
         self.sc = sc
         self.uav_id = uav_id
         self.detector = detector
         self.camera = sc.camera.model()
         t = sc.tracking
-        self.tracker = TargetTracker(EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s),
-                                                     confirm_min_age_s=t.confirm_min_age_s), target_extent(sc))
+        self.multi = t.multi_target
+        est = EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s), confirm_min_age_s=t.confirm_min_age_s)
+        if self.multi:
+            self.detectors = detectors or {None: detector}
+            extents = {tg.kind.value: TargetExtent(*tg.extent_m) for tg in reversed(sc.targets)}
+            self.mtt = MultiTargetTracker(MultiTargetConfig(estimator=replace(est, accel_std_mps2=0.5)),
+                                          target_extent(sc), extents)
+            self.followed: int | None = None
+            self.last_multi: MultiTrackerOutput | None = None
+            self.mot_frames: list[MotFrame] = []
+        self.tracker = TargetTracker(est, target_extent(sc))
         self.guidance = TrackingGuidance(GuidanceConfig(
             altitude_m=t.altitude_m or sc.mission.altitude_m, standoff_m=t.standoff_m,
             max_speed_mps=t.max_speed_m_s, lost_after_s=t.lost_after_s))
@@ -219,8 +259,10 @@ class OnboardTracker:
         self._viz_after = [0, 0]  # frames since, of them with the target in view and confirmed
         self.detect_cpu_s = 0.0  # thread CPU in the detector, second stage included [s] (benchmarks only)
 
-    def frame(self, now_ns: int, state: m.UavState, image: np.ndarray | None, gt_box, true_xy, viz: Viz | None):
-        """Process the frame taken at ``now_ns`` (``image`` None: camera below the ground)."""
+    def frame(self, now_ns: int, state: m.UavState, image: np.ndarray | None, gt_box, true_xy, viz: Viz | None,
+              all_gt: dict | None = None, all_true: dict | None = None):
+        """Process the frame taken at ``now_ns`` (``image`` None: camera below the ground); multi-target:
+        ``all_gt`` {target id: true box or None} and ``all_true`` {target id: (x, y, z)} for the records."""
         pos = tuple(state.position_m)
         yaw = _yaw(state.quaternion_wxyz)
         pitch = float(state.gimbal_pitch_rad)
@@ -232,9 +274,20 @@ class OnboardTracker:
             ctx = FrameContext(sim_time_ns=now_ns, position_enu=pos, yaw_rad=yaw, gimbal_pitch_rad=pitch,
                                camera=self.camera)
             c0 = time.thread_time()
-            dets = self.detector.detect(image, ctx, self._search_window(now_ns, ctx))
-            self.detect_cpu_s += time.thread_time() - c0
-            out = self.tracker.step(ctx, dets)
+            if self.multi:
+                kinds = []
+                for kind, det in self.detectors.items():
+                    found = det.detect(image, ctx, None)
+                    dets.extend(found)
+                    kinds.extend([kind] * len(found))
+                self.detect_cpu_s += time.thread_time() - c0
+                out = self._multi_step(ctx, dets, kinds)
+            else:
+                dets = self.detector.detect(image, ctx, self._search_window(now_ns, ctx))
+                self.detect_cpu_s += time.thread_time() - c0
+                out = self.tracker.step(ctx, dets)
+        if self.multi:
+            self._mot_record(now_ns, dets, all_gt or {}, all_true or {})
         self.last_out = out
         confirmed = bool(out is not None and out.confirmed)
         uav = UavState(position_enu=pos, velocity_enu=tuple(state.velocity_m_s), yaw_rad=yaw, gimbal_pitch_rad=pitch)
@@ -263,6 +316,29 @@ class OnboardTracker:
         if viz is not None and viz.enabled:
             self._viz_frame(now_ns, viz, image, dets, out, gt_box, pos, yaw, pitch)
 
+    def _multi_step(self, ctx: FrameContext, dets, kinds):
+        """Step the multi-target tracker; the followed track's view of the frame (:func:`as_single`)."""
+        mo = self.mtt.step(ctx, dets, kinds)
+        self.last_multi = mo
+        if self.followed is not None and mo.track(self.followed) is None and self.followed not in mo.lost_ids:
+            self.followed = None  # deleted in an earlier frame
+        if self.followed is None and mo.tracks:
+            self.followed = min(mo.tracks, key=lambda te: (te.confirmed_ns, te.track_id)).track_id
+        out = as_single(mo, self.followed)
+        if self.followed in mo.lost_ids:
+            self.followed = None
+        return out
+
+    def _mot_record(self, now_ns: int, dets, all_gt: dict, all_true: dict) -> None:
+        """This frame for the multi-target metrics: the targets in view (a true box in the image), those a
+        detection matches, and the confirmed tracks (none when the tracker did not run)."""
+        boxes = [d.box_px for d in dets]
+        in_view = {j: tuple(all_true[j][:2]) for j, b in all_gt.items() if b is not None and j in all_true}
+        detected = frozenset(j for j in in_view if match_detections(boxes, all_gt[j])[0])
+        mo = self.last_multi if self.last_multi is not None and self.last_multi.sim_time_ns == now_ns else None
+        tracks = {te.track_id: te.position_enu[:2] for te in mo.tracks} if mo is not None else {}
+        self.mot_frames.append(MotFrame(now_ns, in_view, tracks, detected))
+
     def _viz_frame(self, now_ns: int, viz: Viz, image, dets, out, gt_box, pos, yaw: float, pitch: float) -> None:
         """The frame in Rerun at ``tracking.record_hz``: the camera at its pose with its image and
         boxes, the target estimate, and the running continuity (frames with the target in view
@@ -289,6 +365,18 @@ class OnboardTracker:
     def _search_window(self, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
         return search_window(self.tracker, now_ns, ctx)
 
+    def track_briefs(self) -> tuple[m.TrackBrief, ...]:
+        """Multi-target: the confirmed tracks of the latest frame, for the report (empty otherwise)."""
+        mo = self.last_multi if self.multi else None
+        if mo is None:
+            return ()
+        return tuple(m.TrackBrief(track_id=te.track_id, kind=te.kind or "", position_m=te.position_enu,
+                                  velocity_m_s=te.velocity_enu,
+                                  position_cov_m2=(te.position_cov_m2[0][0], te.position_cov_m2[0][1],
+                                                   te.position_cov_m2[1][1]),
+                                  last_update_ns=te.last_update_ns, confirmed_ns=te.confirmed_ns)
+                     for te in mo.tracks[:64])
+
     def report(self, tick: int, now_ns: int) -> m.TrackerReport:
         out, sp = self.last_out, self.setpoint
         status = out.status.value if out is not None else TrackStatus.NONE.value
@@ -303,7 +391,8 @@ class OnboardTracker:
             setpoint_position_m=sp.position_enu if tracking else None,
             setpoint_velocity_m_s=sp.velocity_enu if tracking else None,
             setpoint_yaw_rad=sp.yaw_rad if tracking else None,
-            gimbal_pitch_rad=sp.gimbal_pitch_rad if tracking else None, frames=len(self.frames))
+            gimbal_pitch_rad=sp.gimbal_pitch_rad if tracking else None, frames=len(self.frames),
+            tracks=self.track_briefs())
 
 
 class TrackerService:
@@ -325,7 +414,8 @@ class TrackerService:
         self._frames_flushed: dict[int, int] = {}  # frames already in each camera_frames_uav<i>.csv
         self._ckpt_at = time.monotonic()
         detector = make_detector(sc)
-        self.onboard = {u: OnboardTracker(sc, u, detector) for u in self.uav_ids}
+        detectors = kind_detectors(sc, detector) if sc.tracking.multi_target else None
+        self.onboard = {u: OnboardTracker(sc, u, detector, detectors) for u in self.uav_ids}
         self.renderer = SceneRenderer(sc)
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         self.states: dict[int, m.UavStates] = {}
@@ -368,7 +458,8 @@ class TrackerService:
         if self.cpu_ticks0 is None:
             self.cpu_ticks0 = time.process_time()
         st = self.states.pop(tick)
-        truths = [self.truth.pop(tick)[j] for j in range(1, self.n_targets + 1)]
+        by_id = self.truth.pop(tick, {})  # (popped once: a pop per target lost the second target's truth)
+        truths = [by_id[j] for j in range(1, self.n_targets + 1)]
         now = st.sim_time_ns
         t1 = now + self.sc.period_ns
         posed = False
@@ -387,7 +478,12 @@ class TrackerService:
             gt = self.renderer.gt_box(uid, 1) if self.n_targets and image is not None else None
             self.render_cpu_s += time.thread_time() - c0
             true_xy = tuple(truths[0].position_m) if truths else None
-            ob.frame(now, s, image, gt, true_xy, self.viz)
+            all_gt = all_true = None
+            if ob.multi:
+                all_gt = {j: (self.renderer.gt_box(uid, j) if image is not None else None)
+                          for j in range(1, self.n_targets + 1)}
+                all_true = {j: tuple(truths[j - 1].position_m) for j in range(1, self.n_targets + 1)}
+            ob.frame(now, s, image, gt, true_xy, self.viz, all_gt, all_true)
             self.hb.advance()
         dones = []
         for uid in self.uav_ids:
@@ -476,6 +572,8 @@ class TrackerService:
                 out[str(uid)] = {"frames": 0}
                 continue
             res = evaluate_tracking(ob.frames)
+            if ob.multi:
+                res["mot"] = evaluate_mot(ob.mot_frames, self.sc.tracking.mot_match_m)
             res["frames"] = len(ob.frames)
             res["frames_with_target"] = sum(1 for f in ob.frames if f.gt_box_px is not None)
             out[str(uid)] = res
@@ -509,6 +607,16 @@ class TrackerService:
         (self.out_dir / f"{name}.json").write_text(json.dumps(met, indent=2, default=float))
         for uid, ob in self.onboard.items():
             self._flush_frames(uid, ob)
+        for uid, ob in self.onboard.items():
+            if ob.multi and any(f.truth for f in ob.mot_frames):
+                try:
+                    write_timeline(ob.mot_frames, self.sc.tracking.mot_match_m,
+                                   self.out_dir / f"targets_timeline_uav{uid}.png",
+                                   title=f"UAV {uid}: targets in view and its tracks",
+                                   subtitle=f"{self.sc.name}, seed {self.sc.seed}; grey: in view, colour: "
+                                            f"the track within {self.sc.tracking.mot_match_m:g} m")
+                except Exception:
+                    log.exception("target timeline of UAV %d failed", uid)
         best = max(self.onboard.values(), key=lambda ob: sum(1 for f in ob.frames if f.gt_box_px is not None))
         if best.frames and any(f.gt_box_px is not None for f in best.frames):
             try:

@@ -200,6 +200,7 @@ class Agent:
         self.reports: dict[int, m.TrackerReport] = {}
         self.tracking_since_ns: int | None = None
         self.next_detect_ns = 0
+        self.next_tracks_ns = 0  # next TracksReport (tracking.multi_target) [ns]
         self.detections_heard: dict[int, m.DetectionReport] = {}  # latest report of each other UAV
         self.coop: Cooperation | None = None  # made at the first state (it needs the home position)
         self.cooperative = self.tracked and sc.cooperation.enabled
@@ -285,6 +286,7 @@ class Agent:
             self.seq += 1
             sent += 1
         sent += self._detection_report(tick, now, state)
+        sent += self._tracks_report(tick, now, state)
         sent += self._coop_output(now)
         chunks = ep.take_radio_output(RADIO_CHUNK_BYTES)
         if chunks:
@@ -329,6 +331,24 @@ class Agent:
                                 tracking_since_ns=self.tracking_since_ns)
         sent_ns = now + (self.uav_id * BEACON_STAGGER_NS + self.sc.period_ns // 4) % (self.sc.period_ns // 2)
         self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="*", seq=self.seq, channel="detect",
+                                                 sim_time_ns=sent_ns, payload=codec.encode(msg))))
+        self.seq += 1
+        return 1
+
+    def _tracks_report(self, tick: int, now: int, state: m.UavState) -> int:
+        """``tracking.multi_target``: the tracker's confirmed tracks to the GCS once a second while it has
+        any (a TracksReport on channel 'tracks'; services/gcs/fleet.py fuses them)."""
+        if not (self.tracked and self.sc.tracking.multi_target) or now < self.next_tracks_ns:
+            return 0
+        rep = self.reports.get(tick - 1)
+        if rep is None or not rep.tracks:
+            return 0
+        self.next_tracks_ns = now + BEACON_PERIOD_NS
+        followed = next((b.track_id for b in rep.tracks if b.position_m == rep.target_position_m), None)
+        msg = m.TracksReport(uav_id=self.uav_id, sim_time_ns=now, uav_position_m=state.position_m,
+                             followed_track_id=followed, tracks=rep.tracks)
+        sent_ns = now + (self.uav_id * BEACON_STAGGER_NS + self.sc.period_ns // 4) % (self.sc.period_ns // 2)
+        self.pub_tx.put(codec.encode(m.NetPacket(src=self.node, dst="gcs", seq=self.seq, channel="tracks",
                                                  sim_time_ns=sent_ns, payload=codec.encode(msg))))
         self.seq += 1
         return 1

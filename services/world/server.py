@@ -514,6 +514,9 @@ class WorldServer:
             return self.stop_requested.reason, self.stop_requested.detail or "stop requested"
         if self._all_finished():
             if self.search_plan is not None:
+                if self.sc.search.end == "targets_found":
+                    return m.EndReason.COMPLETED, ("the GCS reports the search complete (every expected target "
+                                                   "found, or every sweep flown)")
                 what = "swept its sub-area" if self.sc.search.end == "sweep" else "swept its sub-area and landed"
                 return m.EndReason.COMPLETED, f"the GCS reports every UAV {what}"
             return m.EndReason.COMPLETED, "every UAV's mission layer finished"
