@@ -1,20 +1,28 @@
 """The network emulator's contention curve beside ns-3.44's, and its per-step cost.
 
-    python benchmarks/bench_netem_curve.py [--duration-s 5] [--reference PATH]
+    python benchmarks/bench_netem_curve.py [--duration-s 5] [--reference PATH] [--sizes 9,27,81,100,200]
+                                           [--baseline REV] [--skip-curve] [--json PATH]
 
 Part 1: 10 nodes within 1 m, Poisson 512-byte UDP at 1..1000 packets/s per
 node, 802.11b 11 Mb/s, unicast to the next node (ns-3 contention.csv
 ``80211b_DSSS11_uni_ring_R0.4``) and broadcast (``80211b_DSSS11_bcast11_R0.4``).
-Part 2: wall time of one 10 ms ``LinkModel.step`` for 9, 27 and 81 UAVs spread
-over a 1 km square at 30 m, each sending 20 unicast packets/s of 200 bytes to
-a random other UAV plus a 2 Hz broadcast.
+Part 2: the cost of one 10 ms ``LinkModel.step`` (CPU time of this process, and
+wall time) for 9 .. 200 UAVs spread over a 1 km square at 30 m, each sending 20
+unicast packets/s of 200 bytes to a random other UAV plus a 2 Hz broadcast
+(``services.netem.traffic.swarm_steps``, 300 steps). ``--baseline REV`` measures
+the link model of git revision REV on the same workload in the same run (the
+two alternate, three rounds, the quickest round of each is reported) and checks
+that both give the same deliveries and drops.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
+import subprocess
 import sys
+import types
 import time
 from pathlib import Path
 
@@ -23,8 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.netem import DcfLinkModel  # noqa: E402
-from services.netem.link import BROADCAST  # noqa: E402
-from services.netem.traffic import Packet, poisson_times_ns, run_contention  # noqa: E402
+from services.netem.traffic import run_contention, swarm_steps  # noqa: E402
 
 # The ns-3.44 reference rows this benchmark compares with (measured for this project; see the file's header).
 REFERENCE = Path(__file__).resolve().parent / "data" / "ns3_contention.csv"
@@ -61,51 +68,81 @@ def curve(duration_s: float, ref: dict) -> None:
                   f"{r.p95_latency_ms:>8.3f} {ns.get('p95', float('nan')):>8.3f}")
 
 
-def step_cost(n_uav: int, n_steps: int = 300) -> tuple[float, float, int]:
-    rng = np.random.Generator(np.random.PCG64(n_uav))
-    names = [f"uav{k + 1}" for k in range(n_uav)]
-    base = rng.uniform(0, 1000, size=(n_uav, 2))
-    vel = rng.uniform(-8, 8, size=(n_uav, 2))
-    model = DcfLinkModel(seed=1)
-    seq = dict.fromkeys(names, 0)
-    step_ns = 10_000_000
-    walls = []
-    delivered = 0
-    for k in range(n_steps):
-        t = k * step_ns
-        xy = base + vel * (t * 1e-9)
-        positions = {n: (float(xy[i, 0]), float(xy[i, 1]), 30.0) for i, n in enumerate(names)}
-        pkts = []
-        for i, n in enumerate(names):
-            for ts in poisson_times_ns(rng, 20.0, t, t + step_ns):
-                dst = names[(i + 1 + int(rng.integers(n_uav - 1))) % n_uav]
-                pkts.append(Packet(n, dst, seq[n], "coop", int(ts), bytes(200)))
-                seq[n] += 1
-            for ts in poisson_times_ns(rng, 2.0, t, t + step_ns):
-                pkts.append(Packet(n, BROADCAST, seq[n], "coop", int(ts), bytes(200)))
-                seq[n] += 1
-        w0 = time.perf_counter()
-        res = model.step(t, t + step_ns, positions, pkts)
+def baseline_model(rev: str):
+    """``DcfLinkModel`` as services/netem/link.py was at git revision ``rev`` (imported beside today's)."""
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.check_output(["git", "show", f"{rev}:services/netem/link.py"], cwd=root)
+    name = "services.netem._baseline_link"
+    mod = types.ModuleType(name)
+    mod.__package__ = "services.netem"
+    sys.modules[name] = mod
+    exec(compile(src, f"link.py@{rev}", "exec"), mod.__dict__)
+    return mod.DcfLinkModel
+
+
+def step_cost(cls, n_uav: int, n_steps: int = 300) -> tuple[float, float, float, int, list]:
+    """(mean CPU ms, mean wall ms, p95 wall ms, deliveries, fates) of ``cls(seed=1).step`` on the swarm workload."""
+    model = cls(seed=1)
+    step = model.step
+    cpu, walls = [], []
+
+    def timed(*a):
+        c0, w0 = time.process_time(), time.perf_counter()
+        res = step(*a)
         walls.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+        return res
+
+    model.step = timed
+    delivered = 0
+    fates = []
+    for _, res in swarm_steps(model, n_uav, n_steps):
         delivered += len(res.deliveries)
+        fates.append(([(d.src, d.dst, d.seq, d.delivered_ns) for d in res.deliveries],
+                      [(d.src, d.dst, d.seq, d.drop_ns, d.reason.value) for d in res.drops]))
     w = np.array(walls) * 1e3
-    return float(w.mean()), float(np.percentile(w, 95)), delivered
+    return float(np.mean(cpu) * 1e3), float(w.mean()), float(np.percentile(w, 95)), delivered, fates
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration-s", type=float, default=5.0, help="simulated seconds per contention point")
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="ns-3 contention.csv")
+    ap.add_argument("--sizes", default="9,27,81,100,200", help="UAV counts of the per-step cost")
+    ap.add_argument("--baseline", metavar="REV", help="also time the link model of this git revision")
+    ap.add_argument("--skip-curve", action="store_true", help="only the per-step cost")
+    ap.add_argument("--json", type=Path, help="write the per-step rows here")
     args = ap.parse_args()
-    ref = load_reference(args.reference)
-    if not ref:
-        print(f"(no reference at {args.reference}: ns-3 columns are nan)")
-    curve(args.duration_s, ref)
-    print("\nper-step cost, 10 ms steps, 20 pkt/s unicast + 2 Hz broadcast per UAV, 1 km square")
-    print(f"{'UAVs':>5} {'mean ms':>8} {'p95 ms':>8} {'deliveries':>10}")
-    for n in (9, 27, 81):
-        mean, p95, d = step_cost(n)
-        print(f"{n:>5} {mean:>8.3f} {p95:>8.3f} {d:>10}")
+    if not args.skip_curve:
+        ref = load_reference(args.reference)
+        if not ref:
+            print(f"(no reference at {args.reference}: ns-3 columns are nan)")
+        curve(args.duration_s, ref)
+    base = baseline_model(args.baseline) if args.baseline else None
+    print("\nper-step cost, 10 ms steps, 20 pkt/s unicast + 2 Hz broadcast per UAV, 1 km square (ms per step)")
+    print(f"{'UAVs':>5} {'CPU':>7} {'wall':>7} {'p95':>7} {'deliveries':>10}"
+          + (f" | {'base CPU':>8} {'wall':>7} {'p95':>7} {'same':>5}" if base else ""))
+    rows = []
+    for n in (int(x) for x in args.sizes.split(",")):
+        best = best_base = None
+        for _ in range(3 if base else 1):
+            r = step_cost(DcfLinkModel, n)
+            best = r if best is None or r[0] < best[0] else best
+            if base:
+                rb = step_cost(base, n)
+                best_base = rb if best_base is None or rb[0] < best_base[0] else best_base
+        row = {"uavs": n, "cpu_ms": round(best[0], 3), "wall_ms": round(best[1], 3), "wall_p95_ms": round(best[2], 3),
+               "deliveries": best[3]}
+        line = f"{n:>5} {best[0]:>7.3f} {best[1]:>7.3f} {best[2]:>7.3f} {best[3]:>10}"
+        if base:
+            same = best[4] == best_base[4]
+            row.update(base_cpu_ms=round(best_base[0], 3), base_wall_ms=round(best_base[1], 3),
+                       base_wall_p95_ms=round(best_base[2], 3), same_fates=same)
+            line += f" | {best_base[0]:>8.3f} {best_base[1]:>7.3f} {best_base[2]:>7.3f} {str(same):>5}"
+        print(line, flush=True)
+        rows.append(row)
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows, "baseline": args.baseline}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

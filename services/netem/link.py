@@ -147,15 +147,13 @@ class LinkModel(ABC):
         """Counters per (src, dst) link since construction."""
 
 
-@dataclass
 class _Frame:
-    src: str
-    dst: str
-    seq: int
-    channel: str
-    sent_ns: int
-    payload: bytes
-    airtime_ns: int
+    __slots__ = ("src", "dst", "seq", "channel", "sent_ns", "payload", "airtime_ns")
+
+    def __init__(self, src: str, dst: str, seq: int, channel: str, sent_ns: int, payload: bytes,
+                 airtime_ns: int) -> None:
+        self.src, self.dst, self.seq, self.channel = src, dst, seq, channel
+        self.sent_ns, self.payload, self.airtime_ns = sent_ns, payload, airtime_ns
 
 
 def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -178,6 +176,8 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return lab
 
 
+# Up to this many nodes the geometry is computed for every pair; above, from a k-d tree.
+DENSE_MAX_NODES = 24
 _NEVER = np.iinfo(np.int64).max  # tx_at of a node with nothing to send
 
 
@@ -222,6 +222,7 @@ class DcfLinkModel(LinkModel):
         budget_db = tx_power_dbm - min(cs_threshold_dbm, self.mode.min_rx_dbm)
         self._reach_m = self.propagation.range_m(budget_db) * (1 + 1e-6) + 1e-3
         self._ack_timeout_ns = self.mode.ack_timeout_ns
+        self._airtime: dict[int, int] = {}  # payload bytes -> data frame airtime [ns]
         self._power_at_0 = float(tx_power_dbm - self.propagation.path_loss_db(np.zeros(1))[0])
         self._rng = np.random.Generator(np.random.PCG64(seed))
         # no fading, threshold reception: a unicast's outcome is one comparison (no draws either way)
@@ -325,26 +326,29 @@ class DcfLinkModel(LinkModel):
         xyz = np.fromiter(chain.from_iterable(positions[nm] for nm in names), dtype=float, count=3 * n).reshape(n, 3)
         self._xyz = xyz
         self._rows = {}
-        # pairs within reach (heard or received on mean power) from the k-d tree; the rest are -inf dBm apart
-        if n > 1 and math.isfinite(self._reach_m):
-            pairs = cKDTree(xyz).query_pairs(self._reach_m, output_type="ndarray")
-        elif n > 1:
-            pairs = np.stack(np.triu_indices(n, 1), axis=1)
+        if n <= DENSE_MAX_NODES or not math.isfinite(self._reach_m):
+            # few nodes: every pair (a k-d tree costs more than it saves)
+            self._dist = np.sqrt(((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2))
+            self._power = self.tx_power_dbm - self.propagation.path_loss_db(self._dist)
+            self._hears = self._power >= self.cs_threshold_dbm
+            a, b = np.triu(self._hears, 1).nonzero()
         else:
-            pairs = np.zeros((0, 2), dtype=np.intp)
-        a, b = pairs[:, 0], pairs[:, 1]
-        dist = np.sqrt(((xyz[a] - xyz[b]) ** 2).sum(axis=1))
-        power = self.tx_power_dbm - self.propagation.path_loss_db(dist)
-        self._dist = np.full((n, n), np.inf)
-        self._dist[a, b] = self._dist[b, a] = dist
-        np.fill_diagonal(self._dist, 0.0)
-        self._power = np.full((n, n), -np.inf)
-        self._power[a, b] = self._power[b, a] = power
-        np.fill_diagonal(self._power, self._power_at_0)
-        self._hears = self._power >= self.cs_threshold_dbm
-        # carrier-sense graph: its components are the collision domains
-        hears = power >= self.cs_threshold_dbm
-        a, b = a[hears], b[hears]
+            # pairs within reach (heard or received on mean power) from the k-d tree; the rest are
+            # inf m and -inf dBm apart
+            pairs = cKDTree(xyz).query_pairs(self._reach_m, output_type="ndarray")
+            a, b = pairs[:, 0], pairs[:, 1]
+            dist = np.sqrt(((xyz[a] - xyz[b]) ** 2).sum(axis=1))
+            power = self.tx_power_dbm - self.propagation.path_loss_db(dist)
+            self._dist = np.full((n, n), np.inf)
+            self._dist[a, b] = self._dist[b, a] = dist
+            np.fill_diagonal(self._dist, 0.0)
+            self._power = np.full((n, n), -np.inf)
+            self._power[a, b] = self._power[b, a] = power
+            np.fill_diagonal(self._power, self._power_at_0)
+            self._hears = self._power >= self.cs_threshold_dbm
+            hears = power >= self.cs_threshold_dbm
+            a, b = a[hears], b[hears]
+        # carrier-sense graph (edges a < b): its components are the collision domains
         edges = np.sort(a * n + b)
         if self._edges is None or not np.array_equal(edges, self._edges):  # the graph changed
             self._edges = edges
@@ -379,7 +383,7 @@ class DcfLinkModel(LinkModel):
         return (math.inf, -1) if t == _NEVER else (t, k)
 
     def _counter(self, src: str, dst: str) -> LinkCounters:
-        c = self._counters.get((src, dst))
+        c = self._counters.get((src, dst))  # (inlined in the broadcast loop of _transmit)
         if c is None:
             c = self._counters[(src, dst)] = LinkCounters()
         return c
@@ -402,12 +406,16 @@ class DcfLinkModel(LinkModel):
     def _arrive(self, p: PacketLike, drops: list[Drop]) -> None:
         t = p.sim_time_ns
         g = self._gid[p.src]
-        f = _Frame(p.src, p.dst, p.seq, p.channel, t, bytes(p.payload), self.mode.data_ns(len(p.payload)))
+        size = len(p.payload)
+        airtime = self._airtime.get(size)
+        if airtime is None:
+            airtime = self._airtime[size] = self.mode.data_ns(size)
+        f = _Frame(p.src, p.dst, p.seq, p.channel, t, bytes(p.payload), airtime)
         if f.dst != BROADCAST:
             self._counter(f.src, f.dst).sent += 1
-        if int(self._tx_at[g]) > t:
-            self._purge_expired(g, t, drops)
         q = self._queues[g]
+        if q and t - q[0].sent_ns > self.queue_age_ns and int(self._tx_at[g]) > t:
+            self._purge_expired(g, t, drops)
         if len(q) >= self.queue_limit:
             if f.dst == BROADCAST:
                 self._counter(f.src, BROADCAST).sent += 1
@@ -433,25 +441,29 @@ class DcfLinkModel(LinkModel):
         self._count_from[g] = t
         self._tx_at[g] = max(idle_from, t) + backoff * self.mode.slot_ns
 
-    def _bring_counters_to(self, gs: np.ndarray, t_ns: int) -> None:
+    def _bring_counters_to(self, gs: np.ndarray | slice, t_ns: int) -> None:
         """Count the idle slots elapsed before ``t_ns`` off the backoff counters of nodes ``gs``."""
         start = np.maximum(self._idle_from[gs], self._count_from[gs])
         backoff = self._backoff[gs]
-        run = (backoff > 0) & (t_ns > start)
+        run = (backoff > 0) & (start < t_ns)
         if len(run) and run[run.argmax()]:  # any (the method call is far cheaper than .any() on short arrays)
-            g = gs[run]
-            self._backoff[g] = np.maximum(0, backoff[run] - (t_ns - start[run]) // self.mode.slot_ns)
-            self._count_from[g] = t_ns
+            backoff[run] = np.maximum(0, backoff[run] - (t_ns - start[run]) // self.mode.slot_ns)
+            self._backoff[gs] = backoff
+            self._count_from[gs] = np.where(run, t_ns, self._count_from[gs])
 
     def _transmit(self, t: int, first: int, drops: list[Drop]) -> None:
         mode = self.mode
         comp = self._component(first)  # positions, in name order
         comp_g = comp if self._identity else self._cur[comp]
+        # the state arrays' part for this component: a slice (a view, cheaper) when it is everyone
+        sel = slice(0, len(comp)) if self._identity and len(comp) == len(self._names) else comp_g
         group: list[int] = []  # positions of this transmission's senders, in name order
-        for k in (self._tx_at[comp_g] < t + self.vulnerable_ns).nonzero()[0].tolist():
+        for k in (self._tx_at[sel] < t + self.vulnerable_ns).nonzero()[0].tolist():
             pos, g = int(comp[k]), int(comp_g[k])
-            self._purge_expired(g, int(self._tx_at[g]), drops)
-            if self._queues[g]:
+            q = self._queues[g]
+            if q and int(self._tx_at[g]) - q[0].sent_ns > self.queue_age_ns:
+                self._purge_expired(g, int(self._tx_at[g]), drops)
+            if q:
                 group.append(pos)
             else:
                 self._tx_at[g] = _NEVER
@@ -526,8 +538,8 @@ class DcfLinkModel(LinkModel):
             idle_from = max(idle_from, max(o[3] for o in outcomes) + mode.eifs_ns)
         t0 = min(o[2] for o in outcomes)
         # the senders' counters too: their backoff and count_from are set anew below
-        self._bring_counters_to(comp_g, t0)
-        self._idle_from[comp_g] = idle_from
+        self._bring_counters_to(sel, t0)
+        self._idle_from[sel] = idle_from
         for s, f, start, data_end, busy_end, results in outcomes:
             g = s if self._identity else int(self._cur[s])
             done = True
@@ -567,9 +579,9 @@ class DcfLinkModel(LinkModel):
                 self._cw[g] = mode.cw_min
             self._backoff[g] = self._draw_backoff(int(self._cw[g]))
             self._count_from[g] = idle_from
-        due = np.maximum(self._count_from[comp_g], idle_from) + self._backoff[comp_g] * mode.slot_ns
-        due[self._qlen[comp_g] == 0] = _NEVER
-        self._tx_at[comp_g] = due
+        due = np.maximum(self._count_from[sel], idle_from) + self._backoff[sel] * mode.slot_ns
+        due[self._qlen[sel] == 0] = _NEVER
+        self._tx_at[sel] = due
 
     def _deliver(self, f: _Frame, dst: str, t_ns: int, c: LinkCounters, broadcast: bool = False) -> None:
         c.delivered += 1
