@@ -215,7 +215,8 @@ def test_mount_pitch_and_sitl_params_from_the_scenario():
     p = sitl_params(sc, 1, battery=True, radio=True)
     assert (p["FENCE_ENABLE"], p["FENCE_RADIUS"], p["FENCE_ALT_MAX"], p["WPNAV_SPEED"]) == (1.0, 900.0, 80.0, 800.0)
     assert p["BATT_MONITOR"] == 29 and p["SCR_ENABLE"] == 1  # the world's battery, through the Lua script
-    assert p["SR1_POSITION"] == 0 and p["SR2_EXT_STAT"] == 0  # the bridge asks for its own streams
+    assert p["MAV2_POSITION"] == 0 and p["MAV3_EXT_STAT"] == 0  # SERIAL1/2: the bridge asks for its own streams
+    assert p["MAV1_EXT_STAT"] > 0  # SERIAL0: SYS_STATUS and GPS_RAW_INT for MAVSDK's health
     assert "BATT_MONITOR" not in sitl_params(sc, 1, battery=False, radio=True)
 
 

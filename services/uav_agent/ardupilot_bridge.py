@@ -23,10 +23,11 @@ all TCP on 127.0.0.1 (``5760 + 10 * instance`` and +2, +3):
 What SITL sends goes on only if it is SITL's own (system = UAV number, component 1):
 ArduPilot routes other systems' messages between its channels, and the bridge's own
 requests are answered on the channel they came in on. SITL's stream rates on SERIAL1 and
-SERIAL2 are all 0 (``SRn_*``); the bridge asks, with MAV_CMD_SET_MESSAGE_INTERVAL, for the
+SERIAL2 are all 0 (``MAV2_*``, ``MAV3_*``: this build's names for the older
+``SRn_*``); the bridge asks, with MAV_CMD_SET_MESSAGE_INTERVAL, for the
 builtin endpoint's streams on each (``MISSION_LINK_INTERVALS_NS``, ``RADIO_INTERVALS_NS``),
 so the mission layer and the GCS see the same messages at the same rates as from the
-builtin autopilot. On SERIAL0 the ``SR0_*`` groups stream what the builtin streams unasked
+builtin autopilot. On SERIAL0 the ``MAV1_*`` groups stream what the builtin streams unasked
 (this build's defaults stream nothing, so MAVSDK, which asks for none of them, never saw a
 healthy GPS), plus HOME_POSITION and EXTENDED_SYS_STATE asked for by the bridge. ArduPilot's TIMESYNC requests are not passed to the mission layer
 (they would read as markers).
@@ -80,7 +81,7 @@ REQUEST_RETRY_NS = 1_000_000_000  # a message-interval request without an ACK is
 BATTERY_PERIOD_NS = 1_000_000_000
 TCP_CHUNK = 1 << 16
 LINKS = ("external", "mission", "radio")  # SITL's SERIAL0, SERIAL1, SERIAL2
-# On SERIAL0, on top of SR0_*: what the builtin streams there and ArduPilot has in no stream group.
+# On SERIAL0, on top of MAV1_*: what the builtin streams there and ArduPilot has in no stream group.
 EXTERNAL_REQUESTS = (mav.MAVLINK_MSG_ID_HOME_POSITION, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
 
 _HEARTBEAT = struct.Struct("<IBBBB")  # custom_mode, type, autopilot, base_mode, system_status
@@ -197,14 +198,17 @@ def sitl_params(sc: Scenario, uav_id: int, battery: bool, radio: bool) -> dict[s
         "AUTO_OPTIONS": 2.0,  # AllowTakeOffWithoutRaisingThrottle
         "MOT_BAT_VOLT_MAX": 0.0,
     }
-    for n in (1, 2):
+    # Stream rates per MAVLink channel: MAV1_* is SERIAL0, MAV2_* SERIAL1, MAV3_* SERIAL2 (this build's
+    # names; older ArduPilot called them SR0_*, SR1_*, SR2_*). SERIAL1 and SERIAL2: none (the bridge asks
+    # for its own). SERIAL0 (external tools): this build streams nothing there unasked, and MAVSDK asks
+    # for nothing it reads for its health (SYS_STATUS, GPS_RAW_INT); these are the builtin's default
+    # streams by group (MAVProxy and QGC set their own).
+    for n in (2, 3):
         for group in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3",
-                      "PARAMS", "ADSB"):
-            p[f"SR{n}_{group}"] = 0.0
-    # SERIAL0 (external tools): this build streams nothing there unasked (SR0_* 0), and MAVSDK asks for
-    # nothing it reads for its health (SYS_STATUS, GPS_RAW_INT); these are the builtin's default streams
-    # by group (MAVProxy and QGC set their own).
-    p.update({"SR0_EXT_STAT": 2.0, "SR0_POSITION": 10.0, "SR0_EXTRA1": 10.0, "SR0_EXTRA2": 4.0, "SR0_EXTRA3": 1.0})
+                      "PARAMS"):
+            p[f"MAV{n}_{group}"] = 0.0
+    p.update({"MAV1_EXT_STAT": 2.0, "MAV1_POSITION": 10.0, "MAV1_EXTRA1": 10.0, "MAV1_EXTRA2": 4.0,
+              "MAV1_EXTRA3": 1.0})
     if battery:
         af = sc.uavs.airframe
         p.update({"SCR_ENABLE": 1.0, "BATT_MONITOR": 29.0,
