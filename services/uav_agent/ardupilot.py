@@ -145,13 +145,13 @@ def fdm_json(timestamp_s: float, position_enu, velocity_enu, quaternion_wxyz, gy
 
 
 def _die_with_parent() -> None:
-    """In the SITL child before exec: SIGTERM when the process that started it dies (Linux
+    """In the SITL child before exec: SIGKILL when the process that started it dies (Linux
     PR_SET_PDEATHSIG), so a killed agent leaves no SITL holding its ports."""
     try:
         import ctypes
         import signal
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
         pass
 
