@@ -397,6 +397,25 @@ class TracksReport(Message):
     tracks: tuple[TrackBrief, ...] = Field((), max_length=64, description="Its confirmed tracks")
 
 
+class FleetOrder(Message):
+    """The GCS's fleet assignment for one UAV (channel 'fleet', unicast, once a second;
+    ``tracking.multi_target`` only; services/gcs/fleet.py decides it, services/uav_agent/coop.py acts on it).
+
+    ``target_id`` None: no target for this UAV (search). With ``track_id`` it tracks the target
+    under that track of its own; without, it is dispatched: it flies to the estimate until its
+    tracker has it. Its tracks in ``release_track_ids`` are targets other UAVs have: it does not
+    follow them."""
+
+    SCHEMA_ID: ClassVar[int] = 24
+    uav_id: int = Field(ge=1, le=UAV_ID_MAX, description="The UAV this order is for")
+    sim_time_ns: int = SimTime
+    target_id: int | None = Field(None, ge=1, description="Fleet target assigned to it (None: search)")
+    track_id: int | None = Field(None, ge=1, description="Its own track of that target (None: dispatched to it)")
+    target_position_m: Vec3 | None = Field(None, description="Fleet estimate of the target, world ENU [m]")
+    target_velocity_m_s: Vec3 | None = Field(None, description="Its velocity estimate, world ENU [m/s]")
+    release_track_ids: tuple[int, ...] = Field((), max_length=64, description="Its tracks of other UAVs' targets")
+
+
 class CoopMessage(Message):
     """Assist and handover protocol between the UAVs and the GCS (channel 'assist', paper 5.3).
 

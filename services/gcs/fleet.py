@@ -26,6 +26,9 @@ feeds it what it hears (services/gcs/service.py). Frames and units: world ENU
   seen by a UAV busy with another) goes to the nearest free UAV (not assigned,
   in the candidates the caller names: its searching UAVs). Every other holder
   is to release the target (:attr:`Assignment.release`) and go back to search.
+* Orders (:meth:`FleetTargets.orders`): what the GCS tells each UAV after an
+  assignment (shared.messages.FleetOrder): its target and its own track of it,
+  or the estimate to fly to when dispatched; the tracks it is to let go.
 * ``found``: fleet targets ever reported; :meth:`FleetTargets.all_found` says
   whether they number the expected count (``search.expected_targets``).
 """
@@ -228,6 +231,36 @@ class FleetTargets:
                 if tracker.get(tid) != u:
                     release.append((u, tid))
         return Assignment(tracker, dispatch, tuple(release))
+
+    def orders(self, a: Assignment, t_ns: int, uavs) -> dict[int, dict]:
+        """Each of ``uavs``' order after assignment ``a`` (the fields of shared.messages.FleetOrder
+        but ``uav_id`` and ``sim_time_ns``): its target (``target_id``, None: search), its own track
+        of it (``track_id``: the latest report among its holding tracks; None: dispatched), the
+        fleet estimate at ``t_ns`` and the velocity of the target's latest report, and its holding
+        tracks of targets assigned to others (``release_track_ids``, ascending)."""
+        mine = {u: tid for tid, u in a.tracker.items()}
+        out = {}
+        for u in sorted(uavs):
+            order = {"target_id": None, "track_id": None, "target_position_m": None, "target_velocity_m_s": None,
+                     "release_track_ids": ()}
+            tid = mine.get(u)
+            if tid is not None:
+                tg = self.targets[tid]
+                held = [r for k, r in tg.reports.items() if k[0] == u and self._holds(k, tg, t_ns)]
+                x, _ = self.estimate(tid, t_ns)
+                last = max(tg.reports.values(), key=lambda r: (r.sim_time_ns, r.uav_id, r.track_id))
+                order.update(target_id=tid, target_position_m=(float(x[0]), float(x[1]), 0.0),
+                             target_velocity_m_s=(float(last.velocity_xy_mps[0]), float(last.velocity_xy_mps[1]), 0.0))
+                if held:
+                    order["track_id"] = max(held, key=lambda r: (r.sim_time_ns, r.track_id)).track_id
+            rel = set()
+            for ru, rtid in a.release:
+                if ru == u and rtid != tid:
+                    tg = self.targets[rtid]
+                    rel.update(k[1] for k in tg.reports if k[0] == u and self._holds(k, tg, t_ns))
+            order["release_track_ids"] = tuple(sorted(rel))
+            out[u] = order
+        return out
 
     def summary(self, t_ns: int) -> list[dict]:
         """JSON-ready: per fleet target its id, kind, when found [s], estimate at ``t_ns`` [m], the

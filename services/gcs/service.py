@@ -332,6 +332,7 @@ class GcsService:
         self.fleet_targets = FleetTargets()  # tracking.multi_target: the UAVs' tracks fused (fleet.py)
         self.fleet_log: list[dict] = []  # once a second: fleet estimates, holders, assignment
         self.next_fleet_ns = 0
+        self.orders_out: list[tuple[str, m.FleetOrder]] = []  # this tick's fleet orders (multi_target)
         self.targets_found_ns: int | None = None  # search.end targets_found: when the last was found
         self.last_report: dict[int, tuple[int, str]] = {}  # per UAV: (delivered ns, status) of its latest
         self.fleet: dict[int, dict] = {}  # latest beacon of each UAV heard
@@ -431,7 +432,15 @@ class GcsService:
         # An abandoned sweep waiting for a UAV keeps the search open; so does a recovery dispatch,
         # and a recovery UAV that took a track over, until it lands.
         finished = all(link.finished for link in self.links.values()) and not self.orphans
-        if self._fleet_step(now) and not self.targets_found_ns:
+        all_found = self._fleet_step(now)
+        for dst, order in self.orders_out:  # the fleet assignment, to each tracked UAV (through the radio)
+            pub_tx.put(codec.encode(m.NetPacket(src=NODE, dst=dst, seq=self.seq, channel="fleet",
+                                                sim_time_ns=now + SEND_OFFSET_NS, payload=codec.encode(order))))
+            self.seq += 1
+            sent += 1
+        self.packets_out += len(self.orders_out)
+        self.orders_out = []
+        if all_found and not self.targets_found_ns:
             self.targets_found_ns = now
             log.info("all %d expected targets found (t=%.1f s): the search is complete",
                      self.sc.search.expected_targets, now / 1e9)
@@ -467,13 +476,20 @@ class GcsService:
             log.info("UAV %d: fleet targets found: %d (t=%.1f s)", uid, self.fleet_targets.found, r.sim_time_ns / 1e9)
 
     def _fleet_step(self, now_ns: int) -> bool:
-        """Once a second: the fleet assignment (recorded) and its estimates for the record; True when
-        ``search.end: targets_found`` and every expected target has been found."""
+        """Once a second: the fleet assignment (recorded, and with ``tracking.multi_target`` each tracked
+        UAV's order queued in ``orders_out``: services/gcs/fleet.py ``orders``) and its estimates for the
+        record; True when ``search.end: targets_found`` and every expected target has been found."""
         if now_ns >= self.next_fleet_ns and self.fleet_targets.found:
             self.next_fleet_ns = now_ns + 1_000_000_000
+            tracked = set(self.sc.tracking.tracked(self.sc.uavs.count))
+            # May be sent to a target: a UAV with a tracker, flying, not homeward, not tracking.
             free = {u: tuple(v["position_m"][:2]) for u, v in self.fleet.items()
-                    if "position_m" in v and not self._tracking(u, now_ns)}
+                    if "position_m" in v and u in tracked and u in self.links and self.links[u].vehicle.armed
+                    and v.get("mode") not in ("RTL", "LAND") and not self._tracking(u, now_ns)}
             a = self.fleet_targets.assign(now_ns, free)
+            if self.sc.tracking.multi_target:
+                for u, o in self.fleet_targets.orders(a, now_ns, sorted(tracked)).items():
+                    self.orders_out.append((uav_node(u), m.FleetOrder(uav_id=u, sim_time_ns=now_ns, **o)))
             est = {}
             for tid in sorted(self.fleet_targets.targets):
                 x, _ = self.fleet_targets.estimate(tid, now_ns)

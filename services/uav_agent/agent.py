@@ -91,7 +91,9 @@ def coop_config(sc: Scenario) -> CoopConfig:
         camera_pitch_rad=math.radians(sc.camera.gimbal_pitch_deg), target_max_speed_m_s=c.target_max_speed_m_s,
         altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
         outrun=c.outrun, track_speed_m_s=t.max_speed_m_s, outrun_ratio=c.outrun_ratio,
-        outrun_after_s=c.outrun_after_s, dedup_radius_m=c.dedup_radius_m)
+        outrun_after_s=c.outrun_after_s, dedup_radius_m=c.dedup_radius_m,
+        **({} if c.enabled else {"assist": False, "handover": False, "outrun": False, "home_reserve_s": None}),
+        fleet=t.multi_target)
 
 
 def mission_plan(sc: Scenario, uav_id: int):
@@ -203,7 +205,8 @@ class Agent:
         self.next_tracks_ns = 0  # next TracksReport (tracking.multi_target) [ns]
         self.detections_heard: dict[int, m.DetectionReport] = {}  # latest report of each other UAV
         self.coop: Cooperation | None = None  # made at the first state (it needs the home position)
-        self.cooperative = self.tracked and sc.cooperation.enabled
+        # (tracking.multi_target: the layer acts on the GCS's fleet orders, with or without cooperation.)
+        self.cooperative = self.tracked and (sc.cooperation.enabled or sc.tracking.multi_target)
         self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
         self.seq = 0
         self.steps = 0
@@ -423,6 +426,15 @@ class Agent:
                 self.detections_heard[r.uav_id] = r
                 if self.coop is not None:
                     self.coop.on_detection_report(r)
+            elif d.channel == "fleet" and d.src == GCS_NODE:
+                try:
+                    order = codec.decode(m.FleetOrder, d.payload)
+                except codec.DecodeError as exc:
+                    self.malformed += 1
+                    log.error("UAV %d: malformed fleet order from %s: %s", self.uav_id, d.src, exc)
+                    continue
+                if self.coop is not None:
+                    self.coop.on_fleet_order(order, state.sim_time_ns)
             elif d.channel == "assist":
                 try:
                     cm = codec.decode(m.CoopMessage, d.payload)

@@ -71,6 +71,23 @@ Protocol (one request = (requester, request_id)):
    ``left_for_home`` (the requester's flight time left, less the time home, fell
    under ``home_reserve_s`` before anyone took the track: it flies home).
 
+Several targets (``fleet``, with ``tracking.multi_target``): the GCS fuses every
+UAV's tracks into fleet targets and sends each tracked UAV its order once a
+second (:class:`shared.messages.FleetOrder`, channel 'fleet', through the
+network emulator; services/gcs/fleet.py). The tracker follows its oldest
+confirmed track; when the order lists that track among those to release (its
+target is another UAV's), the UAV leaves it (``yielding_to`` 0, the fleet): to
+its own track of the target it was given, flown as a 'guided' ``override``
+(the tracker's setpoints are not flown), or else back to its sweep
+(``search``). A UAV dispatched to a target (the order names no track of its
+own) that is not tracking flies to the fleet's estimate, predicted at
+constant velocity, facing it, role ``relieve``, until its tracker has a track
+(the GCS then binds it to the target), or for the way there plus
+``assist_search_s`` (then it gives that target up). A UAV tracking one target
+that finds another reports it with all its tracks, and the GCS assigns it. An
+order older than ``order_fresh_s`` is void. The dedup by estimates
+(Deconfliction) is off in this mode: the orders say who keeps a target.
+
 Duplicates (the GCS's relayed copies, repeated requests and assigns) are
 answered again but change nothing: each receiver keeps the set of
 (requester, request_id, kind) it has acted on.
@@ -79,9 +96,9 @@ answered again but change nothing: each receiver keeps the set of
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-from shared.messages import CoopMessage, DetectionReport, TrackerReport, Vec3
+from shared.messages import CoopMessage, DetectionReport, FleetOrder, TrackerReport, Vec3
 from shared.nofly import NoFly, NoFlyError, polyline_length
 
 _NS = 1_000_000_000
@@ -120,6 +137,8 @@ class CoopConfig:
     outrun_pass_m: float = 15.0
     dedup_radius_m: float = 20.0
     report_fresh_s: float = 2.5
+    fleet: bool = False  # tracking.multi_target: the GCS's FleetOrders say who tracks what (no dedup by estimate)
+    order_fresh_s: float = 3.5  # an order older than this is void [s] (the GCS sends one a second)
 
 
 @dataclass(frozen=True)
@@ -135,6 +154,7 @@ class Command:
     yaw_rad: float | None = None
     gimbal_pitch_rad: float = 0.0
     velocity_m_s: Vec3 | None = None  # 'guided' with a velocity: fly it from position_m (the UAV's own)
+    override: bool = False  # 'guided' flown even while the tracker tracks (a track the fleet gave to another UAV)
 
 
 @dataclass
@@ -243,6 +263,11 @@ class Cooperation:
         self._took_from: set[int] = set()  # we took it from them: ours while we see it
         self._fast_since_ns: int | None = None
         self._next_outrun_ns = 0
+        self._order: FleetOrder | None = None  # the GCS's latest fleet order (cfg.fleet)
+        self._order_rx_ns = 0
+        self._dispatch: tuple[int, int] | None = None  # (fleet target id, give-up time [ns]) while sent for it
+        self._dispatch_over: set[int] = set()  # fleet targets it was sent for and did not find in time
+        self._fleet_holding = False  # flies to its own track of its fleet target (the tracker follows another)
 
     # ------------------------------------------------------------------ helpers
     def _event(self, now_ns: int, what: str, **kw) -> None:
@@ -259,8 +284,9 @@ class Cooperation:
 
     @property
     def holding(self) -> bool:
-        """Whether this UAV tracks the target as its holder (its tracker has it and it does not yield)."""
-        return self._tracking
+        """Whether this UAV tracks the target as its holder (its tracker has it and it does not yield; or,
+        with ``fleet``, it flies to its own track of the fleet target it was given)."""
+        return self._tracking or self._fleet_holding
 
     @property
     def _done_with_target(self) -> bool:
@@ -276,6 +302,17 @@ class Cooperation:
     def on_detection_report(self, r: DetectionReport) -> None:
         if r.uav_id != self.uav_id:
             self._peer_reports[r.uav_id] = r
+
+    def on_fleet_order(self, order: FleetOrder, now_ns: int) -> None:
+        """The GCS's fleet order for this UAV (channel 'fleet'; ``fleet`` mode): the latest one counts."""
+        if order.uav_id != self.uav_id or (self._order is not None and order.sim_time_ns < self._order.sim_time_ns):
+            return
+        old = self._order
+        if old is None or (old.target_id, old.track_id, old.release_track_ids) != \
+                (order.target_id, order.track_id, order.release_track_ids):
+            self._event(now_ns, "fleet_order", target_id=order.target_id, track_id=order.track_id,
+                        release=list(order.release_track_ids))
+        self._order, self._order_rx_ns = order, now_ns
 
     def on_message(self, msg: CoopMessage, now_ns: int, position_m: Vec3, endurance_s: float | None) -> None:
         """A CoopMessage delivered by the radio (from a UAV, or a copy the GCS relayed)."""
@@ -674,11 +711,57 @@ class Cooperation:
                 and now_ns >= self._next_outrun_ns):
             self._open(now_ns, "outrun", self._last_estimate)
 
+    def _fleet_step(self, now_ns: int, position_m: Vec3, report: TrackerReport | None,
+                    seen: bool) -> tuple[bool, Command | None, str | None]:
+        """``fleet`` mode (module notes, Several targets): (whether to leave the track the tracker
+        follows, the command to fly instead or None, the role it gives)."""
+        o = self._order
+        self._fleet_holding = False
+        if o is None or now_ns - self._order_rx_ns > int(self.cfg.order_fresh_s * _NS):
+            return False, None, None
+        tracks = report.tracks if report is not None else ()
+        followed = next((b.track_id for b in tracks if b.position_m == report.target_position_m), None) \
+            if seen else None
+        own = next((b for b in tracks if o.track_id is not None and b.track_id == o.track_id), None)
+        cmd, role = None, None
+        if own is not None and own.track_id != followed:
+            # Its target, under a track of its own the tracker does not follow: fly to it.
+            goal = predict(own.position_m, own.velocity_m_s, own.last_update_ns, now_ns, self.cfg.target_max_speed_m_s)
+            cmd, role = replace(self._look_at(goal, position_m, self.cfg.altitude_m), override=True), "track"
+        elif o.target_id is not None and o.track_id is None and o.target_position_m is not None:
+            cmd, role = self._dispatch_command(now_ns, o, position_m)
+        if o.target_id is None or o.track_id is not None:
+            self._dispatch = None
+        leave = followed is not None and followed in o.release_track_ids and followed != o.track_id
+        if leave or not seen:
+            self._fleet_holding = role == "track"
+            return leave, cmd, role
+        return False, None, None
+
+    def _dispatch_command(self, now_ns: int, o: FleetOrder, position_m: Vec3) -> tuple[Command | None, str | None]:
+        """Sent for fleet target ``o.target_id``: fly to its predicted estimate, the target at the image
+        centre, until its tracker has it, for the way there plus ``assist_search_s``; then it gives up."""
+        cfg = self.cfg
+        if o.target_id in self._dispatch_over or self.homebound or self.grounded or self._done_with_target:
+            return None, None
+        goal = predict(o.target_position_m, o.target_velocity_m_s or (0.0, 0.0, 0.0), o.sim_time_ns, now_ns,
+                       cfg.target_max_speed_m_s)
+        if self._dispatch is None or self._dispatch[0] != o.target_id:
+            travel_s = _dist2d(position_m, goal) / max(0.5, cfg.speed_m_s)
+            self._dispatch = (o.target_id, now_ns + int((travel_s + cfg.assist_search_s) * _NS))
+            self._event(now_ns, "fleet_dispatch", target_id=o.target_id, distance_m=round(_dist2d(position_m, goal), 1))
+        if now_ns > self._dispatch[1]:
+            self._event(now_ns, "fleet_dispatch_timeout", target_id=o.target_id)
+            self._dispatch_over.add(o.target_id)
+            self._dispatch = None
+            return None, None
+        return replace(self._look_at(goal, position_m, cfg.altitude_m), override=True), "relieve"
+
     def _yield_target(self, now_ns: int) -> int | None:
         """The peer this UAV should leave its target to (module notes, Deconfliction), or None."""
         cfg = self.cfg
         est = self._last_estimate
-        if est is None:
+        if est is None or cfg.fleet:  # (fleet mode: the GCS's orders say who tracks which target)
             return None
         mine = self.tracking_since_ns if self._tracking else now_ns
         req = self._request
@@ -720,6 +803,10 @@ class Cooperation:
             self._yield_to.clear()
             self._took_from.clear()
         to = self._yield_target(now_ns) if seen and not self._done_with_target else None
+        leave, fleet_cmd, fleet_role = self._fleet_step(now_ns, position_m, report, seen) if cfg.fleet \
+            else (False, None, None)
+        if leave and to is None and not self._done_with_target:
+            to = 0  # the fleet gave the followed track's target to another UAV
         if to != self.yielding_to:
             if to is not None:
                 self._event(now_ns, "yield", to=to)
@@ -736,8 +823,8 @@ class Cooperation:
             self._lost_since_ns = None
             self._fast_since_ns = None
             if self._task is None:
-                self._set_role(now_ns, "search")
-                self.command = Command("search")
+                self._set_role(now_ns, fleet_role or "search")
+                self.command = fleet_cmd or Command("search")
             else:
                 self._service_task(now_ns, position_m)
             self._service_request(now_ns)
@@ -810,5 +897,9 @@ class Cooperation:
                 if self._task is None and prev.requester == self.uav_id:
                     self._set_role(now_ns, "search")
         self._service_request(now_ns)
-        if self._task is None and not tracking and self.role in ("assist", "relieve"):
+        if (fleet_cmd is not None and self.command is None and not tracking and self._task is None
+                and self._request is None and not self._done_with_target):
+            self.command = fleet_cmd  # sent for a fleet target, or flying to its own track of it
+            self._set_role(now_ns, fleet_role)
+        elif self._task is None and not tracking and self.role in ("assist", "relieve"):
             self._set_role(now_ns, "search")

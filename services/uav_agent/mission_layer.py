@@ -435,8 +435,9 @@ class TrackingPlan(Plan):
     def advance(self, layer: "VehicleLink", now_ns: int) -> None:
         rep = getattr(layer, "tracker", None)
         coop = getattr(layer, "coop", None)
-        # 'search': another UAV holds the target this tracker sees; do not follow it.
-        release = coop is not None and coop.kind == "search"
+        # 'search': another UAV holds the target this tracker sees; do not follow it. An 'override'
+        # guided command is flown even while the tracker tracks (the fleet gave that track to another UAV).
+        release = coop is not None and (coop.kind == "search" or getattr(coop, "override", False))
         track = rep is not None and rep.guidance == "track" and rep.setpoint_position_m is not None and not release
         v = layer.vehicle
         if coop is not None and coop.kind == "rtl" and self.mode != "home":

@@ -795,7 +795,7 @@ class WorldServer:
         # Write what is certain first, so that a failure below loses nothing.
         (out / "metrics.json").write_text(json.dumps(met, indent=2))
         (out / "status_log.json").write_text(json.dumps(self.status_log, indent=1))
-        if self.sc.cooperation.enabled:
+        if self.sc.cooperation.enabled or self.sc.tracking.multi_target:  # (multi: the fleet orders acted on)
             log_sorted = sorted(self.coop_log, key=lambda e: (e["t_s"], e["uav_id"]))
             (out / "coop_log.json").write_text(json.dumps(log_sorted, indent=1))
         if self.traj_t:
