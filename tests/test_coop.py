@@ -482,17 +482,22 @@ def _runner(t_ns: int, t0_ns: int = 0) -> tuple[tuple, tuple]:
     return (50.0 + 5.0 * (t_ns - t0_ns) / 1e9, 50.0, 0.0), (5.0, 0.0, 0.0)
 
 
-def test_hand_along_when_the_target_outruns_its_tracker():
+@pytest.mark.parametrize("taken_from_2_before", [False, True])
+def test_hand_along_when_the_target_outruns_its_tracker(taken_from_2_before):
     # UAV 1 (4 m/s) tracks a 5 m/s runner: after outrun_after_s it asks for a hand-along. UAV 2,
     # 100 m ahead on the runner's path, offers; UAV 3, behind it, does not (it could never catch
     # up). UAV 2 waits ahead on the path facing along it; when its tracker has the runner, UAV 1
-    # leaves it to UAV 2 and goes back to its search.
+    # leaves it to UAV 2 and goes back to its search. ``taken_from_2_before``: UAV 1 had taken the
+    # runner over from UAV 2 earlier in the chase (it would not yield it back to UAV 2 on its own):
+    # its own hand-along to UAV 2 still makes it yield.
     from services.uav_agent.coop import CoopConfig
 
     cfg = CoopConfig(track_speed_m_s=4.0, target_max_speed_m_s=8.0, speed_m_s=4.0,
                      camera_pitch_rad=math.radians(30.0))
     f = Fleet({1: (40.0, 50.0, 10.0), 2: (150.0, 53.0, 10.0), 3: (0.0, 50.0, 10.0)},
               {1: 800.0, 2: 800.0, 3: 800.0}, cfg)
+    if taken_from_2_before:
+        f.coops[1]._took_from.add(2)
 
     def chase(fl):
         pos, vel = _runner(fl.t_ns)

@@ -477,6 +477,9 @@ class Cooperation:
             self._next_outrun_ns = now_ns + int(wait_s * _NS)
             if outcome == "handed_over" and by is not None:
                 self._yield_to.add(by)
+                # Handed along to a UAV this one once took the target from: the new hand-along
+                # stands, so yield to it (the old "ours while we see it" no longer holds).
+                self._took_from.discard(by)
 
     def _leave_for_home(self, now_ns: int, endurance_s: float, home_time_s: float) -> None:
         """Nobody took the track over before the reserve for the way home ran out: give the target up
