@@ -54,8 +54,9 @@ network: {backend: netem}
 # candidate is confirmed from 0.3 s on: at 8 m/s the walker stays in view for under a second of a
 # pass. A tracking UAV takes 10 frames per second, not the camera's 30: on track_small.yaml the
 # track's continuity (0.997) and precision at 20 px (0.997) are the same at 10 as at 30, for a
-# third of the frames (docs/results.md). The cascade keys below (band, verifier, stages) apply to `detector: cascade`, the paper's
-# baseline (docs/detection.md).
+# third of the frames; through track_occlusion.yaml's crown passes, continuity 0.988 against
+# 0.991 (docs/results.md). The cascade keys below (band, verifier, stages) apply to
+# `detector: cascade`, the paper's baseline (docs/detection.md).
 tracking: {enabled: true, detector: learned, cascade: null, search_fps: 3, track_fps: 10, lost_after_s: 4, standoff_m: 5, confirm_min_age_s: 0.3,
            search_range_m: 12, search_ahead_min_m: 3, verifier: services/tracker/data/target_verifier.npz,
            search_stages: 12, search_scale_factor: 1.05}
