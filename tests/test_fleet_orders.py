@@ -197,3 +197,14 @@ def test_the_mission_layer_flies_an_override_while_its_tracker_tracks():
         assert ap.mode == Mode.GUIDED and len(vx) > 100
         steady = vx[len(vx) // 2:]
         assert max(steady) < -2.6 and min(steady) > -3.4, (min(steady), max(steady))
+
+
+def test_multi_target_scenarios_get_a_fleet_mode_layer_with_or_without_cooperation():
+    from services.uav_agent.agent import coop_config
+    from shared.scenario import load_scenario
+
+    small = coop_config(load_scenario("scenarios/track_multi_small.yaml"))  # no cooperation section
+    assert small.fleet and not (small.assist or small.handover or small.outrun) and small.home_reserve_s is None
+    paper = coop_config(load_scenario("scenarios/paper_multi.yaml"))  # cooperation.enabled
+    assert paper.fleet and paper.assist and paper.handover
+    assert not coop_config(load_scenario("scenarios/coop_assist.yaml")).fleet

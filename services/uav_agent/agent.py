@@ -82,18 +82,19 @@ def configure_autopilot(ap: Autopilot, sc: Scenario, uav_id: int) -> None:
 
 def coop_config(sc: Scenario) -> CoopConfig:
     c, t = sc.cooperation, sc.tracking
+    # Without cooperation.enabled (tracking.multi_target alone) the layer only acts on the fleet's orders.
+    on = c.enabled
     return CoopConfig(
-        assist=c.assist, handover=c.handover, lost_after_s=t.lost_after_s, assist_helpers=c.assist_helpers,
-        offer_window_s=c.offer_window_s, retry_s=c.retry_s, request_retries=c.request_retries,
-        assist_search_s=c.assist_search_s, assist_ring_m=c.assist_ring_m,
+        assist=c.assist and on, handover=c.handover and on, lost_after_s=t.lost_after_s,
+        assist_helpers=c.assist_helpers, offer_window_s=c.offer_window_s, retry_s=c.retry_s,
+        request_retries=c.request_retries, assist_search_s=c.assist_search_s, assist_ring_m=c.assist_ring_m,
         max_helper_distance_m=c.max_helper_distance_m, min_helper_endurance_s=c.min_helper_endurance_s,
-        handover_reserve_s=c.handover_reserve_s, home_reserve_s=c.home_reserve_s, relieve_climb_m=c.relieve_climb_m,
+        handover_reserve_s=c.handover_reserve_s, home_reserve_s=c.home_reserve_s if on else None,
+        relieve_climb_m=c.relieve_climb_m,
         camera_pitch_rad=math.radians(sc.camera.gimbal_pitch_deg), target_max_speed_m_s=c.target_max_speed_m_s,
         altitude_m=t.altitude_m or sc.mission.altitude_m, speed_m_s=sc.mission.speed_m_s,
-        outrun=c.outrun, track_speed_m_s=t.max_speed_m_s, outrun_ratio=c.outrun_ratio,
-        outrun_after_s=c.outrun_after_s, dedup_radius_m=c.dedup_radius_m,
-        **({} if c.enabled else {"assist": False, "handover": False, "outrun": False, "home_reserve_s": None}),
-        fleet=t.multi_target)
+        outrun=c.outrun and on, track_speed_m_s=t.max_speed_m_s, outrun_ratio=c.outrun_ratio,
+        outrun_after_s=c.outrun_after_s, dedup_radius_m=c.dedup_radius_m, fleet=t.multi_target)
 
 
 def mission_plan(sc: Scenario, uav_id: int):
