@@ -122,8 +122,8 @@ def test_bad_inputs():
         decompose(box(0, 0, 10, 10), 1, CAM, 10.0)
     with pytest.raises(PlanningError, match="holds only"):
         decompose(box(0, 0, 100, 100), 20, CAM, 10.0)
-    with pytest.raises(PlanningError, match="1..50"):
-        decompose(box(0, 0, 1000, 1000), 51)
+    with pytest.raises(PlanningError, match="1..200"):
+        decompose(box(0, 0, 1000, 1000), 201)
     with pytest.raises(PlanningError, match="altitude_m"):
         CoveragePlanner().plan(SUB, None, CAM, 0.0, 8.0)
     with pytest.raises(PlanningError, match="overlap"):

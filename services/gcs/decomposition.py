@@ -39,7 +39,7 @@ from services.gcs.planning import CoveragePlanner, Plan, Planner, PlanningError,
 
 log = logging.getLogger(__name__)
 
-MAX_UAVS = 50
+MAX_UAVS = 200  # as uavs.count allows (100 sub-areas plan in about 0.2 s, 200 in 0.5 s)
 CUT_METHODS = ("analytic", "bisect")
 _BISECT_TOL_M = 1e-9  # reference bisection: stop when the bracket is this narrow [m]
 _ANGLES = tuple(math.radians(a) for a in range(0, 180, 15))
