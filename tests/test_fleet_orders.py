@@ -208,3 +208,16 @@ def test_multi_target_scenarios_get_a_fleet_mode_layer_with_or_without_cooperati
     paper = coop_config(load_scenario("scenarios/paper_multi.yaml"))  # cooperation.enabled
     assert paper.fleet and paper.assist and paper.handover
     assert not coop_config(load_scenario("scenarios/coop_assist.yaml")).fleet
+
+
+def test_its_own_track_is_flown_to_only_instead_of_a_released_one_and_only_while_fresh():
+    # Its tracker follows nothing (its track 5 coasts): the tracker's guidance decides, not the order.
+    c = coop()
+    pos = (0.0, 0.0, 10.0)
+    run(c, 0.0, 1.0, pos, lambda t: tracker_report(t, None, [brief(5, (30.0, 0.0), t)]),
+        make_order=lambda t: order(t, target_id=4, track_id=5, xy=(30.0, 0.0)))
+    assert c.command is None and not c.holding
+    # Following released track 2 while its track 5 was last updated 4 s ago (> P = 3 s): back to the sweep.
+    run(c, 10.0, 1.0, pos, lambda t: tracker_report(t, 2, [brief(2, (0.0, 8.0), t), brief(5, (30.0, 0.0), t - 4 * NS)]),
+        make_order=lambda t: order(t, target_id=4, track_id=5, xy=(30.0, 0.0), release=(2,)))
+    assert c.command.kind == "search" and not c.holding

@@ -77,8 +77,9 @@ second (:class:`shared.messages.FleetOrder`, channel 'fleet', through the
 network emulator; services/gcs/fleet.py). The tracker follows its oldest
 confirmed track; when the order lists that track among those to release (its
 target is another UAV's), the UAV leaves it (``yielding_to`` 0, the fleet): to
-its own track of the target it was given, flown as a 'guided' ``override``
-(the tracker's setpoints are not flown), or else back to its sweep
+its own track of the target it was given (updated within ``lost_after_s``),
+flown as a 'guided' ``override`` (the tracker's setpoints are not flown), or
+else back to its sweep
 (``search``). A UAV dispatched to a target (the order names no track of its
 own) that is not tracking flies to the fleet's estimate, predicted at
 constant velocity, facing it, role ``relieve``, until its tracker has a track
@@ -725,17 +726,18 @@ class Cooperation:
         tracks = report.tracks if report is not None else ()
         followed = next((b.track_id for b in tracks if b.position_m == report.target_position_m), None) \
             if seen else None
-        own = next((b for b in tracks if o.track_id is not None and b.track_id == o.track_id), None)
+        own = next((b for b in tracks if o.track_id is not None and b.track_id == o.track_id
+                    and now_ns - b.last_update_ns <= int(self.cfg.lost_after_s * _NS)), None)
+        leave = followed is not None and followed in o.release_track_ids and followed != o.track_id
         cmd, role = None, None
-        if own is not None and own.track_id != followed:
-            # Its target, under a track of its own the tracker does not follow: fly to it.
+        if leave and own is not None:
+            # Its target, under a track of its own the tracker does not follow (seen within P s): fly to it.
             goal = predict(own.position_m, own.velocity_m_s, own.last_update_ns, now_ns, self.cfg.target_max_speed_m_s)
             cmd, role = replace(self._look_at(goal, position_m, self.cfg.altitude_m), override=True), "track"
         elif o.target_id is not None and o.track_id is None and o.target_position_m is not None:
             cmd, role = self._dispatch_command(now_ns, o, position_m)
         if o.target_id is None or o.track_id is not None:
             self._dispatch = None
-        leave = followed is not None and followed in o.release_track_ids and followed != o.track_id
         if leave or not seen:
             self._fleet_holding = role == "track"
             return leave, cmd, role
