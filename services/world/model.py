@@ -444,15 +444,17 @@ def build_mjcf(sc: Scenario, render: bool = False, fast: bool = True, camera: Ca
       <inertial pos="0 0 0" mass="{af.mass_kg:.6g}" diaginertia="{ixx:.6g} {iyy:.6g} {izz:.6g}"/>
       <geom name="{b}_hull" type="box" size="0.09 0.06 0.04" rgba="0.15 0.15 0.18 1" mass="0" contype="2" conaffinity="1"{grp}/>""")
         for name, sx, sy, _spin in ROTORS:
-            parts.append(
-                f'      <geom name="{b}_arm_{name}" type="capsule" fromto="0 0 0 {sx * a:.5g} {sy * a:.5g} 0" '
-                f'size="0.012" rgba="0.2 0.2 0.2 1" mass="0" contype="0" conaffinity="0"{grp}/>'
-            )
-            color = "0.9 0.3 0.2 0.6" if sx > 0 else "0.3 0.3 0.9 0.6"
-            parts.append(
-                f'      <geom name="{b}_prop_{name}" type="cylinder" pos="{sx * a:.5g} {sy * a:.5g} 0.03" '
-                f'size="0.127 0.004" rgba="{color}" mass="0" contype="0" conaffinity="0"{grp}/>'
-            )
+            if render:  # arms and propellers are only seen: the physics model leaves them out (massless,
+                # collision-free: the dynamics are the same without them, and each geom costs every substep)
+                parts.append(
+                    f'      <geom name="{b}_arm_{name}" type="capsule" fromto="0 0 0 {sx * a:.5g} {sy * a:.5g} 0" '
+                    f'size="0.012" rgba="0.2 0.2 0.2 1" mass="0" contype="0" conaffinity="0"{grp}/>'
+                )
+                color = "0.9 0.3 0.2 0.6" if sx > 0 else "0.3 0.3 0.9 0.6"
+                parts.append(
+                    f'      <geom name="{b}_prop_{name}" type="cylinder" pos="{sx * a:.5g} {sy * a:.5g} 0.03" '
+                    f'size="0.127 0.004" rgba="{color}" mass="0" contype="0" conaffinity="0"{grp}/>'
+                )
             parts.append(f'      <site name="{b}_{name}" pos="{sx * a:.5g} {sy * a:.5g} 0.03"/>')
         for lx, ly in ((0.1, 0.1), (0.1, -0.1), (-0.1, 0.1), (-0.1, -0.1)):
             parts.append(
@@ -460,9 +462,8 @@ def build_mjcf(sc: Scenario, render: bool = False, fast: bool = True, camera: Ca
                 f'pos="{lx} {ly} {-(LEG_DROP_M - 0.01):.4g}" size="0.01" mass="0" rgba="0.1 0.1 0.1 1" '
                 f'contype="2" conaffinity="1"{grp}/>'
             )
-        parts.append(f'      <site name="{b}_imu" pos="0 0 0"/>')
-        if not render:
-            parts.append(f'      <camera name="{b}_gimbal" pos="0 0 -0.08" xyaxes="0 -1 0 1 0 0" fovy="90"/>')
+        if render:
+            parts.append(f'      <site name="{b}_imu" pos="0 0 0"/>')
         parts.append("    </body>")
     for j, t in enumerate(sc.targets, start=1):
         parts.append(_target_render(target_body(j), t) if render else _target_physics(target_body(j), t))
