@@ -18,6 +18,14 @@ beside the autopilot's stability margins at each period.
 
     python benchmarks/bench_lockstep.py [--sizes 1,9,27] [--duration 30] [--periods 40] [--repeat 1]
 
+``--scale`` runs only the fleet-size curve: hover.yaml at each size with the launcher's default
+layout (one agent process per core), sampled from /proc every half second: RTF, tick p50/p99,
+CPU per tick and peak RSS of each kind of process (world, agents, netem, gcs, router, launcher),
+the total RSS at its peak, and what one more UAV adds to each between sizes (``--network netem``
+puts the network emulator in the loop; ``--json PATH`` writes the rows):
+
+    python benchmarks/bench_lockstep.py --scale --sizes 1,9,27,100,200 --duration 10
+
 ``--ardupilot N`` runs only a comparison of the fleet with its first N UAVs on ArduCopter SITL
 against the same fleet all builtin (RTF, CPU, digest of two runs):
 
@@ -251,8 +259,17 @@ def main() -> None:
                     help="instead of the sections above: the fleet with its first N UAVs on ArduCopter SITL "
                          "(uavs.autopilot) against the same fleet all builtin, and two runs with ArduPilot "
                          "compared by digest (needs the SITL binary; use a --duration past its ~45 s to arm)")
+    ap.add_argument("--scale", action="store_true",
+                    help="instead of the sections above: the fleet-size curve with the default layout "
+                         "(RTF, tick, CPU and RSS per kind of process, growth per added UAV)")
+    ap.add_argument("--network", default="passthrough", choices=("passthrough", "netem"),
+                    help="--scale: the network phase")
+    ap.add_argument("--json", type=Path, help="--scale: write the rows here")
     a = ap.parse_args()
     sizes = [int(x) for x in a.sizes.split(",")]
+    if a.scale:
+        scale_section(sizes, a.duration, a.network, a.json)
+        return
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
     if a.ardupilot:
         ardupilot_section(sizes, a.duration, a.ardupilot)
@@ -360,6 +377,176 @@ def main() -> None:
               f"{world:>7.2f}ms {sum(agents):>6.2f}ms  {g['state_digest'] == real['state_digest']}")
     if periods:
         print_periods(rows, a.repeat)
+
+
+PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+KINDS = ("world", "agents", "netem", "gcs", "trackers", "router", "launcher")
+
+
+def _kind(cmdline: list[str]) -> str | None:
+    """Which of KINDS a process of ``mtst run`` is, from its command line."""
+    if "services.cli" not in cmdline:
+        return None
+    sub = cmdline[cmdline.index("services.cli") + 1] if cmdline.index("services.cli") + 1 < len(cmdline) else ""
+    return {"world": "world", "agent": "agents", "netem": "netem", "gcs": "gcs", "tracker": "trackers",
+            "router": "router", "run": "launcher"}.get(sub)
+
+
+def _tree(root: int) -> dict[int, list[str]]:
+    """``root`` and its descendants: pid -> command line (from /proc)."""
+    parent: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    parent[int(d)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    keep, todo = {root}, [root]
+    while todo:
+        q = todo.pop()
+        for pid, pp in parent.items():
+            if pp == q and pid not in keep:
+                keep.add(pid)
+                todo.append(pid)
+    out = {}
+    for pid in keep:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                out[pid] = [x.decode(errors="replace") for x in f.read().split(b"\0") if x]
+        except OSError:
+            pass
+    return out
+
+
+def _sample(pid: int) -> tuple[float, float] | None:
+    """(CPU seconds so far, RSS [MiB]) of a process, or None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open(f"/proc/{pid}/statm") as f:
+            rss_pages = int(f.read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK, rss_pages * PAGE_KB / 1024.0
+
+
+def sampled_run(sc: Path, out: Path, every_s: float = 0.5, tries: int = 3) -> dict:
+    """``mtst run`` with the default layout, its process tree sampled every ``every_s``: metrics.json
+    plus ``_procs`` (per process: kind, CPU seconds at its last sample, peak RSS [MiB]) and
+    ``_rss_total_peak_mib`` (the largest sum over the processes at one sample). A run that writes no
+    metrics.json (on a loaded machine the router may miss the launcher's start-up wait) is tried
+    again, ``tries`` times in all."""
+    for attempt in range(tries):
+        try:
+            return _sampled_run(sc, out, every_s)
+        except SystemExit as exc:
+            if attempt + 1 == tries:
+                raise
+            print(f"{exc}; trying again", flush=True)
+    raise AssertionError("unreachable")
+
+
+def _sampled_run(sc: Path, out: Path, every_s: float) -> dict:
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet"],
+                         cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
+    procs: dict[int, dict] = {}
+    peak_total = 0.0
+    while p.poll() is None:
+        total = 0.0
+        for pid, cmd in _tree(p.pid).items():
+            kind = _kind(cmd)
+            smp = _sample(pid) if kind else None
+            if smp is None:
+                continue
+            rec = procs.setdefault(pid, {"kind": kind, "cpu_s": 0.0, "rss_peak_mib": 0.0})
+            rec["cpu_s"] = smp[0]
+            rec["rss_peak_mib"] = max(rec["rss_peak_mib"], smp[1])
+            total += smp[1]
+        peak_total = max(peak_total, total)
+        time.sleep(every_s)
+    if not (out / "metrics.json").is_file():
+        raise SystemExit(f"mtst run {sc.name} wrote no metrics.json (exit code {p.returncode})")
+    met = json.loads((out / "metrics.json").read_text())
+    met["_cpu_ms"] = cpu_per_tick_ms(out)
+    met["_procs"] = list(procs.values())
+    met["_rss_total_peak_mib"] = peak_total
+    return met
+
+
+def scale_row(n: int, run: dict) -> dict:
+    """One size's figures: RTF, tick p50/p99, and per kind of process: count, CPU per tick [ms]
+    (the figure a world or agent process logs at its end where there is one, else the sampled CPU
+    over the ticks), peak RSS [MiB] summed over its processes and the largest single one."""
+    b = run["barrier"]
+    ticks = max(1, b["ticks"])
+    logged_agents = [v for k, v in run["_cpu_ms"].items() if k.startswith("uav")]
+    kinds = {}
+    for kind in KINDS:
+        ps = [q for q in run["_procs"] if q["kind"] == kind]
+        if not ps:
+            continue
+        cpu = sum(q["cpu_s"] for q in ps) * 1e3 / ticks
+        if kind == "world" and "world" in run["_cpu_ms"]:
+            cpu = run["_cpu_ms"]["world"]
+        elif kind == "agents" and len(logged_agents) == len(ps):
+            cpu = sum(logged_agents)
+        kinds[kind] = {"processes": len(ps), "cpu_ms_per_tick": round(cpu, 3),
+                       "rss_mib": round(sum(q["rss_peak_mib"] for q in ps), 1),
+                       "rss_max_process_mib": round(max(q["rss_peak_mib"] for q in ps), 1)}
+    return {"uavs": n, "rtf": round(run["rtf"], 4), "tick_ms_p50": round(b["tick_wall_ms_p50"], 3),
+            "tick_ms_p99": round(b["tick_wall_ms_p99"], 3), "ticks": b["ticks"], "end": run["end_reason"],
+            "rss_total_peak_mib": round(run["_rss_total_peak_mib"], 1), "kinds": kinds,
+            "state_digest": run.get("state_digest")}
+
+
+def scale_section(sizes: list[int], duration: float, network: str, json_path: Path | None) -> None:
+    """``--scale``: hover.yaml at each fleet size with the default layout (see :func:`scale_row`)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        for n in sizes:
+            sc = scenario(tmp, n, duration, 20000 + 100 * n)
+            if network != "passthrough":
+                data = yaml.safe_load(sc.read_text())
+                data["network"] = {"backend": network}
+                sc.write_text(yaml.safe_dump(data))
+            rows.append(scale_row(n, sampled_run(sc, tmp / f"scale{n}")))
+            r = rows[-1]
+            print(f"{n} UAVs: RTF {r['rtf']:.3f}, tick p50 {r['tick_ms_p50']:.2f} ms, "
+                  f"RSS {r['rss_total_peak_mib']:.0f} MiB, {r['end']}", flush=True)
+    cores = os.cpu_count() or 1
+    print(f"\nFleet size with the default layout ({cores} cores, network {network}, {duration:g} s of hover.yaml); "
+          "CPU per tick [ms] and peak RSS [MiB] of each kind of process (processes in brackets):")
+    head = f"{'UAVs':>4} {'RTF':>6} {'p50 ms':>7} {'p99 ms':>8} {'RSS all':>8} | " + " | ".join(
+        f"{k:>17}" for k in KINDS if any(k in r["kinds"] for r in rows))
+    print(head)
+    shown = [k for k in KINDS if any(k in r["kinds"] for r in rows)]
+    for r in rows:
+        cells = []
+        for k in shown:
+            c = r["kinds"].get(k)
+            cells.append(f"{c['cpu_ms_per_tick']:>6.2f} {c['rss_mib']:>6.0f} ({c['processes']:>2})" if c else f"{'':>17}")
+        print(f"{r['uavs']:>4} {r['rtf']:>6.3f} {r['tick_ms_p50']:>7.2f} {r['tick_ms_p99']:>8.2f} "
+              f"{r['rss_total_peak_mib']:>8.0f} | " + " | ".join(cells))
+    print("\nWhat one more UAV adds between consecutive sizes (CPU per tick [ms], RSS [MiB]):")
+    growth = []
+    for r0, r1 in zip(rows, rows[1:]):
+        dn = r1["uavs"] - r0["uavs"]
+        g = {"from": r0["uavs"], "to": r1["uavs"],
+             "rss_total_mib": round((r1["rss_total_peak_mib"] - r0["rss_total_peak_mib"]) / dn, 2)}
+        for k in shown:
+            c0, c1 = r0["kinds"].get(k), r1["kinds"].get(k)
+            if c0 and c1:
+                g[k] = {"cpu_ms_per_tick": round((c1["cpu_ms_per_tick"] - c0["cpu_ms_per_tick"]) / dn, 4),
+                        "rss_mib": round((c1["rss_mib"] - c0["rss_mib"]) / dn, 2)}
+        growth.append(g)
+        print(f"{r0['uavs']:>4} -> {r1['uavs']:<4} RSS {g['rss_total_mib']:>6.2f} | " + " | ".join(
+            f"{k} {g[k]['cpu_ms_per_tick']:.3f} ms {g[k]['rss_mib']:.1f} MiB" for k in shown if k in g))
+    if json_path:
+        json_path.write_text(json.dumps({"network": network, "duration_s": duration, "cores": cores,
+                                         "rows": rows, "growth": growth}, indent=2) + "\n")
 
 
 def ardupilot_section(sizes: list[int], duration: float, n_ap: int) -> None:
