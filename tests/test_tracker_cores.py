@@ -166,6 +166,38 @@ def test_gap_of_3s_is_bridged_and_reacquired_in_gate():
     assert np.hypot(*(np.array(out.position_enu[:2]) - p)) < 0.5
 
 
+@pytest.mark.parametrize("coast_s", [5.0, 6.0, 8.0])
+def test_a_track_coasts_for_its_whole_coast_time_not_less(coast_s):
+    """for_coasting (what the tracker service builds from tracking.lost_after_s): the target
+    vanishes after 4 s of tracking; the track coasts until max_coast_s, not until the covariance
+    its coast grows reaches the default position-std cap (8 m: about 5.7 s of a walker's coast)."""
+    from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus, for_coasting
+
+    rng = np.random.default_rng(3)
+    tr = TargetTracker(for_coasting(EstimatorConfig(), coast_s))
+    last = 4 * FPS
+    for k in range(last):
+        ctx = ctx_at(k)
+        out = tr.step(ctx, [noisy_det(straight(k), ctx, rng)])
+    assert out.status is TrackStatus.TRACKING
+    for k in range(last, last + 12 * FPS):
+        out = tr.step(ctx_at(k), [])
+        if out.status is TrackStatus.LOST:
+            break
+    assert out.status is TrackStatus.LOST
+    assert (k - last + 1) / FPS == pytest.approx(coast_s, abs=2.0 / FPS)
+    # The default cap alone would have ended the 6 and 8 s coasts early.
+    if coast_s > 5.0:
+        tr = TargetTracker(EstimatorConfig(max_coast_s=coast_s))
+        for k in range(last):
+            ctx = ctx_at(k)
+            tr.step(ctx, [noisy_det(straight(k), ctx, rng)])
+        for k in range(last, last + 12 * FPS):
+            if tr.step(ctx_at(k), []).status is TrackStatus.LOST:
+                break
+        assert (k - last + 1) / FPS < coast_s - 0.2
+
+
 def test_clutter_in_the_gate_of_a_coasting_track_neither_moves_it_nor_keeps_it():
     """The target vanishes; a static false detection 2 m off its prediction fires once a second.
     The wide gate of the coasting track holds it, but single hits do not update the track, so the

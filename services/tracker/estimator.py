@@ -58,7 +58,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Sequence
 
@@ -155,6 +155,22 @@ def process_noise(config: EstimatorConfig, dt_s: float) -> np.ndarray:
     return q * np.block([[t ** 5 / 20 * i2, t ** 4 / 8 * i2, t ** 3 / 6 * i2],
                          [t ** 4 / 8 * i2, t ** 3 / 3 * i2, t ** 2 / 2 * i2],
                          [t ** 3 / 6 * i2, t ** 2 / 2 * i2, t * i2]])
+
+
+def coasting_position_std_m(config: EstimatorConfig, coast_s: float) -> float:
+    """The larger position std [m] a track's prediction gains from the process noise alone over
+    ``coast_s`` [s] of coasting (from an exactly known state; frame-rate independent)."""
+    q = process_noise(config, coast_s)
+    return float(math.sqrt(np.linalg.eigvalsh(q[:2, :2]).max()))
+
+
+def for_coasting(config: EstimatorConfig, coast_s: float, margin: float = 1.2) -> EstimatorConfig:
+    """``config`` with ``max_coast_s`` = ``coast_s`` and ``max_position_std_m`` raised, where
+    needed, to ``margin`` times the std that coasting that long gives
+    (:func:`coasting_position_std_m`), so that a track is given up after ``coast_s`` without an
+    update, not earlier on the covariance the coast itself grew."""
+    std = margin * coasting_position_std_m(config, coast_s)
+    return replace(config, max_coast_s=coast_s, max_position_std_m=max(config.max_position_std_m, std))
 
 
 @functools.lru_cache(maxsize=64)

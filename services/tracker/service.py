@@ -55,7 +55,7 @@ from shared.scenario import Scenario, Target
 from shared.viz import Viz
 from services.tracker.detector import (CascadeDetector, Detector, FrameContext, SearchWindow, TargetExtent,
                                        ViewSwitchingDetector)
-from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus
+from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus, for_coasting
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
 from services.tracker.metrics import FrameRecord, evaluate_tracking, match_detections, write_frames_csv, write_plots
 from services.tracker.mot import MotFrame, evaluate_mot, write_timeline
@@ -232,7 +232,9 @@ class OnboardTracker:
         self.camera = sc.camera.model()
         t = sc.tracking
         self.multi = t.multi_target
-        est = EstimatorConfig(max_coast_s=max(5.0, t.lost_after_s), confirm_min_age_s=t.confirm_min_age_s)
+        # A track coasts for lost_after_s (at least 5 s) before it is given up, whatever the
+        # covariance the coast grows in that time.
+        est = for_coasting(EstimatorConfig(confirm_min_age_s=t.confirm_min_age_s), max(5.0, t.lost_after_s))
         if self.multi:
             self.detectors = detectors or {None: detector}
             extents = {tg.kind.value: TargetExtent(*tg.extent_m) for tg in reversed(sc.targets)}
