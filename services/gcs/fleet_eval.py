@@ -53,7 +53,7 @@ def evaluate_run(run_dir: Path, match_m: float | None = None) -> dict:
         sc_path = next(iter(sorted(run_dir.glob("scenario*.yaml"))), None)
         match_m = load_scenario(sc_path).tracking.mot_match_m if sc_path is not None else 3.0
     frames = fleet_frames(ft.get("log", []), traj["t_ns"], traj["target_pos"])
-    res = evaluate_mot(frames, match_m) if frames else {"samples": 0}
+    res = evaluate_mot(frames, match_m, t0_ns=0) if frames else {"samples": 0}  # times: of the run
     res["found"] = ft.get("found")
     res["expected"] = ft.get("expected")
     res["all_found_s"] = ft.get("all_found_s")

@@ -135,12 +135,12 @@ def _idf1(frames: Sequence[MotFrame], threshold_m: float) -> dict[str, float | N
 
 
 def evaluate_mot(frames: Sequence[MotFrame], threshold_m: float, gospa_c_m: float | None = None,
-                 gospa_p: float = 2.0) -> dict:
+                 gospa_p: float = 2.0, t0_ns: int | None = None) -> dict:
     """The module's metrics over ``frames`` (time-ordered) as a JSON-ready dict: ``mota``, ``motp_m``,
     counts (``gt``, ``matches``, ``misses``, ``false_positives``, ``id_switches``, ``fragmentations``,
     ``false_tracks``), ``idf1``, ``gospa_m`` (mean; cut-off ``gospa_c_m``, default twice the
     threshold) and ``targets``: per target id (as a string) its figures (module docstring; times
-    [s] of simulated time, None where undefined)."""
+    [s] of simulated time from ``t0_ns``, the first frame's time when None; None where undefined)."""
     frames = list(frames)
     c = 2.0 * threshold_m if gospa_c_m is None else gospa_c_m
     matches = match_frames(frames, threshold_m)
@@ -179,7 +179,7 @@ def evaluate_mot(frames: Sequence[MotFrame], threshold_m: float, gospa_c_m: floa
                 was_matched[g] = True
             elif g in was_matched:
                 was_matched[g] = False
-    t0 = frames[0].sim_time_ns if frames else 0
+    t0 = t0_ns if t0_ns is not None else (frames[0].sim_time_ns if frames else 0)
     targets = {}
     for g in sorted(per):
         r = per[g]
