@@ -25,6 +25,7 @@ the total RSS at its peak, and what one more UAV adds to each between sizes (``-
 puts the network emulator in the loop; ``--json PATH`` writes the rows):
 
     python benchmarks/bench_lockstep.py --scale --sizes 1,9,27,100,200 --duration 10
+    python benchmarks/bench_lockstep.py --scale --scenario scenarios/swarm100.yaml --duration 20
 
 ``--ardupilot N`` runs only a comparison of the fleet with its first N UAVs on ArduCopter SITL
 against the same fleet all builtin (RTF, CPU, digest of two runs):
@@ -265,10 +266,12 @@ def main() -> None:
     ap.add_argument("--network", default="passthrough", choices=("passthrough", "netem"),
                     help="--scale: the network phase")
     ap.add_argument("--json", type=Path, help="--scale: write the rows here")
+    ap.add_argument("--scenario", type=Path, help="--scale: this scenario once (its own fleet and network) "
+                                                  "instead of hover.yaml at --sizes")
     a = ap.parse_args()
     sizes = [int(x) for x in a.sizes.split(",")]
     if a.scale:
-        scale_section(sizes, a.duration, a.network, a.json)
+        scale_section([0] if a.scenario else sizes, a.duration, a.network, a.json, a.scenario)
         return
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
     if a.ardupilot:
@@ -432,15 +435,17 @@ def _sample(pid: int) -> tuple[float, float] | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK, rss_pages * PAGE_KB / 1024.0
 
 
-def sampled_run(sc: Path, out: Path, every_s: float = 0.5, tries: int = 3) -> dict:
+def sampled_run(sc: Path, out: Path, every_s: float = 0.5, tries: int = 3, router: tuple[int, str] | None = None
+                ) -> dict:
     """``mtst run`` with the default layout, its process tree sampled every ``every_s``: metrics.json
     plus ``_procs`` (per process: kind, CPU seconds at its last sample, peak RSS [MiB]) and
     ``_rss_total_peak_mib`` (the largest sum over the processes at one sample). A run that writes no
     metrics.json (on a loaded machine the router may miss the launcher's start-up wait) is tried
-    again, ``tries`` times in all."""
+    again, ``tries`` times in all. ``router``: (pid, endpoint) of a router already running (the
+    run connects to it, and its CPU over the run and peak RSS count as the router's)."""
     for attempt in range(tries):
         try:
-            return _sampled_run(sc, out, every_s)
+            return _sampled_run(sc, out, every_s, router)
         except SystemExit as exc:
             if attempt + 1 == tries:
                 raise
@@ -448,14 +453,19 @@ def sampled_run(sc: Path, out: Path, every_s: float = 0.5, tries: int = 3) -> di
     raise AssertionError("unreachable")
 
 
-def _sampled_run(sc: Path, out: Path, every_s: float) -> dict:
-    p = subprocess.Popen([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet"],
-                         cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
+def _sampled_run(sc: Path, out: Path, every_s: float, router: tuple[int, str] | None) -> dict:
+    connect = ["--connect", router[1]] if router else []
+    r0 = _sample(router[0]) if router else None
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "run", str(sc), "--out", str(out), "--quiet",
+                          *connect], cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
     procs: dict[int, dict] = {}
     peak_total = 0.0
     while p.poll() is None:
         total = 0.0
-        for pid, cmd in _tree(p.pid).items():
+        tree = _tree(p.pid)
+        if router:
+            tree[router[0]] = ["services.cli", "router"]
+        for pid, cmd in tree.items():
             kind = _kind(cmd)
             smp = _sample(pid) if kind else None
             if smp is None:
@@ -470,6 +480,8 @@ def _sampled_run(sc: Path, out: Path, every_s: float) -> dict:
         raise SystemExit(f"mtst run {sc.name} wrote no metrics.json (exit code {p.returncode})")
     met = json.loads((out / "metrics.json").read_text())
     met["_cpu_ms"] = cpu_per_tick_ms(out)
+    if router and router[0] in procs and r0:
+        procs[router[0]]["cpu_s"] -= r0[0]  # the shared router's CPU during this run only
     met["_procs"] = list(procs.values())
     met["_rss_total_peak_mib"] = peak_total
     return met
@@ -501,21 +513,47 @@ def scale_row(n: int, run: dict) -> dict:
             "state_digest": run.get("state_digest")}
 
 
-def scale_section(sizes: list[int], duration: float, network: str, json_path: Path | None) -> None:
-    """``--scale``: hover.yaml at each fleet size with the default layout (see :func:`scale_row`)."""
+def scale_section(sizes: list[int], duration: float, network: str, json_path: Path | None,
+                  scenario_path: Path | None = None) -> None:
+    """``--scale``: hover.yaml at each fleet size with the default layout (see :func:`scale_row`); with
+    ``scenario_path`` that scenario alone instead (its own fleet, ``duration`` simulated seconds)."""
     rows = []
-    with tempfile.TemporaryDirectory() as td:
-        tmp = Path(td)
-        for n in sizes:
-            sc = scenario(tmp, n, duration, 20000 + 100 * n)
-            if network != "passthrough":
-                data = yaml.safe_load(sc.read_text())
-                data["network"] = {"backend": network}
-                sc.write_text(yaml.safe_dump(data))
-            rows.append(scale_row(n, sampled_run(sc, tmp / f"scale{n}")))
-            r = rows[-1]
-            print(f"{n} UAVs: RTF {r['rtf']:.3f}, tick p50 {r['tick_ms_p50']:.2f} ms, "
-                  f"RSS {r['rss_total_peak_mib']:.0f} MiB, {r['end']}", flush=True)
+    # One router for all sizes, started here and waited for as long as it takes (a loaded machine
+    # can keep a niced router from listening within the launcher's start-up wait).
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.2)
+        with tempfile.TemporaryDirectory() as td:
+            tmp = Path(td)
+            for n in sizes:
+                if scenario_path is not None:
+                    data = yaml.safe_load(scenario_path.read_text())
+                    data["timing"]["duration_s"] = duration
+                    n = data["uavs"]["count"]
+                    sc = tmp / scenario_path.name
+                    sc.write_text(yaml.safe_dump(data))
+                else:
+                    sc = scenario(tmp, n, duration, 20000 + 100 * n)
+                if network != "passthrough" and scenario_path is None:
+                    data = yaml.safe_load(sc.read_text())
+                    data["network"] = {"backend": network}
+                    sc.write_text(yaml.safe_dump(data))
+                rows.append(scale_row(n, sampled_run(sc, tmp / f"scale{n}", router=(router.pid, ep))))
+                if scenario_path is not None:
+                    rows[-1]["scenario"] = scenario_path.name
+                r = rows[-1]
+                print(f"{n} UAVs: RTF {r['rtf']:.3f}, tick p50 {r['tick_ms_p50']:.2f} ms, "
+                      f"RSS {r['rss_total_peak_mib']:.0f} MiB, {r['end']}", flush=True)
+    finally:
+        router.terminate()
+        router.wait()
     cores = os.cpu_count() or 1
     print(f"\nFleet size with the default layout ({cores} cores, network {network}, {duration:g} s of hover.yaml); "
           "CPU per tick [ms] and peak RSS [MiB] of each kind of process (processes in brackets):")
