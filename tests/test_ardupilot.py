@@ -378,3 +378,54 @@ def test_gcs_sortie_keeps_the_furthest_item_when_arducopter_resets_its_mission_o
     v.armed, v.mission_seq = False, 0  # landed and disarmed: ArduCopter's mission reset
     s.advance(link, 6 * 10**9)
     assert s.phase == "abandoned" and s.abandoned_from_seq == 77
+
+
+@pytest.mark.slow
+@pytest.mark.long
+def test_mavproxy_flies_the_arducopter_uav_by_hand_in_a_run_paced_at_real_time(tmp_path, make_scenario, start_run,
+                                                                            monkeypatch):
+    """`mtst run` paced at real time (timing.realtime_factor_max 1), UAV 1 on ArduCopter SITL: real MAVProxy
+    on UAV 1's usual MAVLink port fetches ArduPilot's parameters, switches to GUIDED, arms (retrying
+    until ArduPilot's EKF uses GPS), takes off to 10 m and lands, as the world's state shows."""
+    import signal
+
+    from tests.helpers import MavProxy, StateWatch, wait_for
+
+    _binary_or_skip()
+    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 300))
+    import yaml
+
+    sc_path = make_scenario("by_hand", uavs__count=2, uavs__autopilot=["ardupilot"], mission__kind="idle",
+                            timing__duration_s=600.0, timing__realtime_factor_max=1.0)
+    base = yaml.safe_load(sc_path.read_text())["uavs"]["mavlink_base_port"]
+    r = start_run(sc_path, tmp_path / "out", "--agents-per-process", "1")
+    watch = mp = None
+    try:
+        wait_for(lambda: (tmp_path / "out" / "logs" / "world.log").exists(), 60, "the world to start")
+        time.sleep(1.0)
+        watch = StateWatch(r.endpoint(), r.run_id, [1])
+        wait_for(lambda: 1 in watch.latest, 90, "UAV 1 state on the bus")
+        home = tmp_path / "mavproxy"
+        home.mkdir()
+        mp = MavProxy(base + 1, home)
+        wait_for(lambda: mp.saw("parameters"), 120, "MAVProxy to fetch ArduPilot's parameters")
+        mp.send("mode GUIDED")
+        wait_for(lambda: mp.saw("GUIDED"), 30, "GUIDED in MAVProxy")
+        deadline = time.monotonic() + 150
+        while not mp.saw("COMPONENT_ARM_DISARM: ACCEPTED"):  # refused until the EKF uses GPS (~45 s)
+            assert time.monotonic() < deadline, "\n".join(mp.collect()[-30:])
+            mp.send("arm throttle")
+            time.sleep(3.0)
+        mp.send("takeoff 10")
+        wait_for(lambda: watch.latest[1].position_m[2] > 9.5, 60, "UAV 1 at 10 m in the world state")
+        mp.send("mode LAND")
+        wait_for(lambda: watch.latest[1].on_ground and watch.max_z[1] > 9.5, 90, "UAV 1 to land")
+        wait_for(lambda: mp.saw("DISARMED"), 30, "ArduPilot to disarm after landing")
+    finally:
+        if mp is not None:
+            mp.close()
+        if watch is not None:
+            watch.close()
+    r.proc.send_signal(signal.SIGINT)
+    r.wait(60)
+    assert r.metrics()["end_reason"] == "interrupted"

@@ -199,7 +199,7 @@ def test_connect_telemetry_arm_takeoff_goto_land(vehicle, drone):
 def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
     from mavsdk.plugins.mission.mission import MissionItem, MissionPlan
 
-    _system, action, mission, telemetry = drone
+    system, action, mission, telemetry = drone
     _wait_healthy(vehicle, telemetry)
     legs = [(0.0, 30.0), (30.0, 30.0), (30.0, 0.0)]  # ENU east, north [m]
     items = [MissionItem(HOME[0], HOME[1], 0.0, 5.0, False)]  # item 0: home's place (ArduPilot)
@@ -207,14 +207,30 @@ def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
         lat, lon = _geo(e, n)
         items.append(MissionItem(lat, lon, 10.0, 5.0, False, acceptance_radius_m=1.0))
     mission.upload_mission(MissionPlan(items))
-    # Download: the same plan back (item 0 is home), in frames MAVSDK accepts.
-    back = mission.download_mission().mission_items
-    assert len(back) == 4
-    for a, b in zip(back[1:], items[1:]):
-        assert a.latitude_deg == pytest.approx(b.latitude_deg, abs=1e-7)
-        assert a.longitude_deg == pytest.approx(b.longitude_deg, abs=1e-7)
-        assert a.relative_altitude_m == pytest.approx(10.0) and a.speed_m_s == pytest.approx(5.0)
-    assert back[0].latitude_deg == pytest.approx(HOME[0], abs=1e-7) and back[0].relative_altitude_m == 0.0
+    if vehicle.kind == "builtin":
+        # Download: the same plan back (item 0 is home), in frames MAVSDK accepts.
+        back = mission.download_mission().mission_items
+        assert len(back) == 4
+        for a, b in zip(back[1:], items[1:]):
+            assert a.latitude_deg == pytest.approx(b.latitude_deg, abs=1e-7)
+            assert a.longitude_deg == pytest.approx(b.longitude_deg, abs=1e-7)
+            assert a.relative_altitude_m == pytest.approx(10.0) and a.speed_m_s == pytest.approx(5.0)
+        assert back[0].latitude_deg == pytest.approx(HOME[0], abs=1e-7) and back[0].relative_altitude_m == 0.0
+    else:
+        # Real ArduCopter sends its home as item 0 in MAV_FRAME_GLOBAL, which MAVSDK's Mission plugin
+        # refuses ("Waypoint frame 0 not supported"): on ArduPilot a download is MissionRaw's.
+        from mavsdk.plugins.mission.mission import MissionError
+        from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
+
+        with pytest.raises(MissionError, match="UNSUPPORTED"):
+            mission.download_mission()
+        raw = MissionRaw(system).download_mission()
+        assert raw[0].frame == 0 and raw[0].x == pytest.approx(HOME[0] * 1e7, abs=100)  # home, AMSL
+        wps = [it for it in raw[1:] if it.command == 16]  # MAV_CMD_NAV_WAYPOINT (the speeds are DO_CHANGE_SPEEDs)
+        assert len(wps) == 3, [(it.seq, it.command) for it in raw]
+        for a, b in zip(wps, items[1:]):
+            assert (a.x, a.y) == (round(b.latitude_deg * 1e7), round(b.longitude_deg * 1e7))
+            assert a.z == pytest.approx(10.0)
 
     _take_off(vehicle, action, telemetry, 10.0)
     progress: list[tuple[int, int]] = []

@@ -61,6 +61,7 @@ import select
 import socket
 import struct
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -79,6 +80,7 @@ AUTOPILOT_COMPONENT = 1
 BRIDGE_COMPONENT = mav.MAV_COMP_ID_USER1  # the bridge's own requests (message intervals, the battery)
 REQUEST_RETRY_NS = 1_000_000_000  # a message-interval request without an ACK is sent again
 BATTERY_PERIOD_NS = 1_000_000_000
+BOOT_MAX_S = 120.0  # SITL's own time to come up before the world starts (_boot)
 TCP_CHUNK = 1 << 16
 LINKS = ("external", "mission", "radio")  # SITL's SERIAL0, SERIAL1, SERIAL2
 # On SERIAL0, on top of MAV1_*: what the builtin streams there and ArduPilot has in no stream group.
@@ -170,6 +172,14 @@ def _unpack(st: struct.Struct, payload: bytes) -> tuple:
     return st.unpack_from(payload.ljust(st.size, b"\0"))
 
 
+def _booted(frame: bytes) -> bool:
+    """A HEARTBEAT of an autopilot past its set-up (system_status neither UNINIT nor BOOT)."""
+    _, compid, msgid, payload = frame_fields(frame)
+    if msgid != mav.MAVLINK_MSG_ID_HEARTBEAT or compid != AUTOPILOT_COMPONENT:
+        return False
+    return _unpack(_HEARTBEAT, payload)[4] not in (mav.MAV_STATE_UNINIT, mav.MAV_STATE_BOOT)
+
+
 def mount_pitch_rad(frame: bytes) -> float | None:
     """The gimbal pitch from nadir [rad] a COMMAND_LONG DO_MOUNT_CONTROL asks for (param1: pitch in
     degrees, -90 = straight down), as the builtin autopilot reads it; None for any other frame."""
@@ -214,6 +224,17 @@ def sitl_params(sc: Scenario, uav_id: int, battery: bool, radio: bool) -> dict[s
         p.update({"SCR_ENABLE": 1.0, "BATT_MONITOR": 29.0,
                   "BATT_CAPACITY": round(af.battery_capacity_wh / (3.7 * af.battery_cells) * 1000.0)})
     return p
+
+
+@dataclass(frozen=True)
+class _Rest:
+    """A UAV at rest, level, nose east (the world's start), for SITL's boot."""
+
+    position_m: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    specific_force_m_s2: tuple[float, float, float] = (0.0, 0.0, 9.81)
 
 
 class _SerialLink:
@@ -357,6 +378,7 @@ class ArduPilotVehicle:
         self._peers: dict[tuple[str, int], int] = {}  # external peer -> datagrams heard (for eviction)
         self._radio_out: list[bytes] = []
         self.autopilot = ArduPilotView(self)
+        self.boot_s = 0.0  # SITL's time before the world's first tick (_boot)
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -365,6 +387,7 @@ class ArduPilotVehicle:
         try:
             self.sitl.start()
             self.sitl.begin_tick()
+            self._boot()
             pub = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._public = pub
             try:
@@ -388,6 +411,35 @@ class ArduPilotVehicle:
         log.info("UAV %d: ArduCopter SITL instance %d, MAVLink on udp %s:%d (SITL's SERIAL0), mission link to "
                  "127.0.0.1:%d (SERIAL1)%s", self.uav_id, self.sitl.instance, self.bind_host, self.public_port,
                  self.mission_port, ", radio (SERIAL2)" if self.radio else "")
+
+    def _boot(self) -> None:
+        """Run SITL on its own until it is up (a HEARTBEAT on SERIAL0 past MAV_STATE_BOOT: its set-up
+        has finished, "ArduPilot Ready"), at most
+        BOOT_MAX_S of its time, from the state the world starts the UAV in (at rest on the ground at its
+        start point, level, nose east). SITL's start-up partly waits on its own threads, which run on
+        the wall clock: booted in the world's time, a loaded machine made it take a minute of
+        simulated time and more (the GCS gave the UAV up), so it boots before the world's first tick.
+        Its clock then leads the world's by ``boot_s`` (the timestamps start again at 0 with the
+        world's, which SITL takes as a physics reset that does not move its clock)."""
+        x, y = self.sitl.home_enu[:2]
+        rest = _Rest(position_m=(x, y, 0.0))
+        link = self.links[0]
+        period = self.period_ns
+        t = 0
+        while t < BOOT_MAX_S * 1e9:
+            self.sitl.finish_tick(rest, t, period)
+            t += period
+            self.sitl.begin_tick()
+            if link.sock is None and not link.connect():
+                continue
+            if any(_booted(f) for f in link.drain()):
+                break
+        else:
+            raise ArduPilotError(f"UAV {self.uav_id}: ArduCopter SITL did not finish its set-up within {BOOT_MAX_S:g} s of "
+                                 f"its time (see {self.sitl.workdir / 'arducopter.log'})")
+        self.boot_s = t / 1e9
+        log.info("UAV %d: ArduCopter SITL up after %.2f s of its time, before the world's first tick",
+                 self.uav_id, self.boot_s)
 
     def close(self) -> None:
         for link in self.links:
