@@ -1,13 +1,17 @@
 """How far behind the run a live Rerun viewer's data is: ``mtst run SCENARIO --rerun connect=...``
 into a Rerun relay (``rerun --serve-web``, what a user opens in a browser), with a subscriber on the
 relay (``rerun URL --save live.rrd``) standing in for the viewer's ingest; ``--browser`` also opens
-the web viewer on the relay in headless Chromium, as a user would (its load on the machine counts).
+the web viewer on the relay in headless Chromium, as a user would, and reads what it holds.
 
 Latency of an entity group: the wall time at which the subscriber holds data of simulated time t,
 minus the wall time at which the run reached t (from the world's ``run/progress``, twice a second,
 interpolated). Sampled every ``--poll`` s of wall time (the figures include up to that much); the
 final lag is the run's last simulated time minus the newest the subscriber holds, as the run ends.
-Prints numbers only (median, p95 and max latency [s] per group, bytes streamed live and written).
+With ``--browser`` the same for the web viewer itself: the newest ``sim_time`` it has ingested
+(its viewer state, tests/webviewer.py), with its play state (``following``: the time cursor at
+the live end), the frames it drew per second and the CPU Chromium used. The run starts once the
+viewer is up. Prints numbers only (median, p95 and max latency [s] per group, bytes streamed live
+and written).
 
     .venv/bin/python benchmarks/rerun_live_latency.py scenarios/track_small.yaml [--duration 240] [--browser]
 """
@@ -112,6 +116,11 @@ def main() -> int:
 
         browser = Chromium(1600, 1000, log=logs / "chromium.log")
         browser.open(f"http://127.0.0.1:{web}/?url={quote(relay, safe='')}")
+        t_open = time.monotonic()
+        while not browser.viewer_ready() and time.monotonic() - t_open < 600:
+            time.sleep(1.0)
+        print(f"web viewer up after {time.monotonic() - t_open:.1f} s", flush=True)
+        browser.frames()
     time.sleep(2.0)
     run_id = f"latency-{os.getpid()}"
     progress: list[tuple[float, float]] = []  # (wall, sim [s])
@@ -130,6 +139,18 @@ def main() -> int:
                               "--rerun", f"connect={relay}", "--router-port", str(router), "--run-id", run_id,
                               "--quiet"], cwd=str(ROOT), env={**os.environ, "MUJOCO_GL": "egl"})
     polls: list[tuple[float, dict[str, float]]] = []
+    vpolls: list[tuple[float, float, str | None, int, float]] = []  # wall, newest sim_time, play state, frames, CPU
+    store = f"Recording:cf-uavs-mtst:{run_id}"
+
+    def poll_viewer():
+        try:
+            st = browser.viewer_state().get(store)
+            frames, cpu = browser.frames(), browser.cpu_s()
+        except (RuntimeError, TimeoutError):
+            return
+        rng = (st or {}).get("timelines", {}).get("sim_time")
+        vpolls.append((time.monotonic(), rng[1] / 1e9 if rng else -1.0, (st or {}).get("play_state"), frames, cpu))
+
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # the launcher's router (a busy machine: many seconds)
@@ -144,6 +165,8 @@ def main() -> int:
                 time.sleep(args.poll)
                 if live.exists():
                     polls.append((time.monotonic(), newest_times(live)))
+                if browser is not None:
+                    poll_viewer()
         finally:
             sub.undeclare()
             session.close()
@@ -164,6 +187,8 @@ def main() -> int:
     met = json.loads((work / "run" / "metrics.json").read_text())
     sim_end = float(met.get("sim_time_s") or 0.0)
     if browser is not None:
+        time.sleep(2.0)
+        poll_viewer()  # the viewer's state as the run ends (and a moment after)
         browser.screenshot(work / "viewer.png")
         browser.close()
     time.sleep(2.0)
@@ -194,6 +219,19 @@ def main() -> int:
                   f"max {a.max():.2f}  ({len(a)} samples); final lag {sim_end - final[g]:.2f} s simulated")
         else:
             print(f"{g:12s} no data received")
+    if vpolls:
+        lat = [w - float(np.interp(t, ps, pw)) for w, t, *_ in vpolls if 0 < t <= ps[-1] and w <= end_wall]
+        states = sorted({v[2] for v in vpolls if v[2]})
+        dur = vpolls[-1][0] - vpolls[0][0]
+        if lat:
+            a = np.array(lat)
+            print(f"{'web viewer':12s} latency [s]: median {np.median(a):.2f}  p95 {np.percentile(a, 95):.2f}  "
+                  f"max {a.max():.2f}  ({len(a)} samples); final lag {sim_end - vpolls[-1][1]:.2f} s simulated")
+        else:
+            print(f"{'web viewer':12s} no data received")
+        if dur > 0:
+            print(f"web viewer: {(vpolls[-1][3] - vpolls[0][3]) / dur:.2f} frames/s, Chromium CPU "
+                  f"{(vpolls[-1][4] - vpolls[0][4]) / dur:.2f} s/s; play states seen: {', '.join(states) or 'none'}")
     run_rrd = work / "run" / "run.rrd"
     print(f"live stream {live.stat().st_size / 1e6:.2f} MB; run.rrd {run_rrd.stat().st_size / 1e6:.2f} MB "
           f"(merged: {', '.join(sorted(p.name for p in (work / 'run').glob('*.rrd')))})")

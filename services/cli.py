@@ -143,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("scenario")
     g.add_argument("--out", default=None)
     g.add_argument("--seed", type=int, default=None)
+    g.add_argument("--rerun", default="none", help="none | connect[=URL]: also stream its re-plans live "
+                                                   "(DIR/gcs.rrd is written with --out at the first one)")
     add_bus_arguments(g)
 
     sub.add_parser("health", help="liveliness probe (see python -m services.launcher.health --help)",
@@ -248,8 +250,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"mtst gcs: {args.scenario} has mission.kind {sc.mission.kind.value}, not search; "
                       "no GCS needed, exiting", flush=True)
                 return 0
+            mode, url = _rerun_args(args.rerun)
+            if mode == "spawn":
+                raise ScenarioError("mtst gcs --rerun: spawn is the world's; use connect[=URL]")
             return serve_gcs(sc, run_id_from_args(args), settings_from_args(args),
-                             Path(args.out) if args.out else None)
+                             Path(args.out) if args.out else None, mode, url)
         if args.cmd == "agent":
             from services.uav_agent.agent import serve
 

@@ -14,9 +14,9 @@ Entities (world ENU, metres; see :func:`blueprint` for the views that show them)
 - ``world/ground``, ``world/uav/<i>`` (pose: Transform3D) with ``/body`` and ``/marker``,
   ``world/paths/uav<i>/<piece>`` (the flown path, one piece per ``PATH_PIECE_S``),
   ``world/truth/target/<j>``, ``world/search/subarea/<k>``, ``world/search/plan/<k>``,
-  ``world/network/links``, ``world/tracking/uav<i>/{estimated,measured}``;
+  ``world/network/links``, ``world/tracking/uav<i>`` (estimated and measured target positions);
 - ``world/camera/uav<i>``: the camera's pose (Transform3D, world frame) and Pinhole, its
-  ``image`` and the boxes ``image/{measured,predicted,estimated,truth}`` [px];
+  ``image`` and its boxes ``image/boxes`` [px] (class ids: measured, predicted, estimated, truth);
 - ``map/``: the coverage raster (``map/coverage``, north up, one pixel per
   ``map_m_per_px`` metres) with the sub-areas, lanes and UAVs drawn in its pixel coordinates;
 - time series ``fleet/rtf``, ``fleet/battery/uav<i>`` [%], ``coverage/fraction``,
@@ -50,6 +50,7 @@ UAV_COLORS = ((0, 114, 178), (230, 159, 0), (0, 158, 115), (204, 121, 167), (86,
               (240, 228, 66), (136, 34, 85), (127, 127, 127), (140, 86, 75), (188, 189, 34), (23, 190, 207))
 BOX_COLORS = {"measured": (40, 220, 40), "predicted": (60, 120, 255), "estimated": (230, 40, 40),
               "truth": (255, 255, 255)}
+BOX_CLASSES = ("measured", "predicted", "estimated", "truth")  # class ids 1..4 of image/boxes
 
 
 def uav_rgb(uav_id: int) -> tuple[int, int, int]:
@@ -80,7 +81,9 @@ class Viz:
         self.live = None
         self.live_camera_every = max(1, int(live_camera_every))
         self.live_camera_scale = float(live_camera_scale)
-        self._camera_frames: dict[int, int] = {}
+        self._camera_frames: dict[int, int] = {}  # per UAV: camera frames logged so far
+        self._frame_live: dict[int, bool] = {}  # per UAV: whether its current frame goes live
+        self._posed: set[int] = set()  # UAVs whose current frame's pose is logged, the image not yet
         self._pinholes: set[int] = set()
         if not self.enabled:
             return
@@ -100,8 +103,12 @@ class Viz:
         log.info("rerun: recording %s from %s (%s%s)", run_id, process, mode, f", saving {save}" if save else "")
 
     # ----- plumbing -----
-    def _log(self, path: str, *archetypes, static: bool = False) -> None:
-        for s in self.streams:
+    def _streams(self, live: bool = True) -> list:
+        """The streams to log to: all of them, or the file's only (``live`` False)."""
+        return self.streams if live else [s for s in self.streams if s is not self.live]
+
+    def _log(self, path: str, *archetypes, static: bool = False, live: bool = True) -> None:
+        for s in self._streams(live):
             s.log(path, *archetypes, static=static)
 
     def _columns(self, path: str, sim_time_ns, columns) -> None:
@@ -231,6 +238,50 @@ class Viz:
                                                colors=[uav_rgb(i + 1) for i in range(len(paths))], radii=[-0.75],
                                                draw_order=30.0), static=True)
 
+    def map_frame(self, origin_px, px_per_m) -> None:
+        """The map's world frame (static): ``map/world`` carries the transform from world x/y [m,
+        ENU] to the map's pixels (``origin_px``: the pixel of world (0, 0); ``px_per_m``: pixels
+        per metre along x and y, y negative for north up), so that a process without the map
+        raster (the GCS) draws on the map in metres under it."""
+        if self.rr:
+            self._log("map/world", self.rr.Transform3D(translation=[float(origin_px[0]), float(origin_px[1]), 0.0],
+                                                       scale=[float(px_per_m[0]), float(px_per_m[1]), 1.0]),
+                      static=True)
+
+    def open_sweep(self, uav_id: int, waypoints_xy: np.ndarray | None, altitude_m: float, text: str) -> None:
+        """The unflown rest of UAV ``uav_id``'s abandoned sweep (grey, on the map and in 3D) while
+        it waits for a UAV, at the current time; None clears it (taken over). ``text`` goes to
+        the event log (``timeline/gcs``)."""
+        if not self.rr:
+            return
+        rr = self.rr
+        if waypoints_xy is None:
+            self._log(f"world/search/open/{uav_id}", rr.Clear(recursive=False))
+            self._log(f"map/world/open/{uav_id}", rr.Clear(recursive=False))
+        else:
+            wp = np.asarray(waypoints_xy, dtype=float)[:, :2]
+            self._log(f"world/search/open/{uav_id}", rr.LineStrips3D(
+                [np.column_stack([wp, np.full(len(wp), altitude_m)])], colors=[[150, 150, 150]], radii=[-1.5]))
+            self._log(f"map/world/open/{uav_id}", rr.LineStrips2D([wp], colors=[[120, 120, 120]], radii=[-2.0],
+                                                                  draw_order=35.0))
+        if text:
+            self._log("timeline/gcs", rr.TextLog(text))
+
+    def replan(self, n: int, uav_id: int, waypoints_xy: np.ndarray, altitude_m: float, text: str) -> None:
+        """Re-plan ``n`` (1-based) at the current time: UAV ``uav_id`` flies ``waypoints_xy``
+        (k, 2) [m, world ENU], drawn in its colour on the map (``map/world/replan/<n>``, labelled)
+        and in 3D (``world/search/replan/<n>``); ``text`` goes to the event log."""
+        if not self.rr:
+            return
+        rr = self.rr
+        wp = np.asarray(waypoints_xy, dtype=float)[:, :2]
+        col = uav_rgb(uav_id)
+        self._log(f"world/search/replan/{n}", rr.LineStrips3D([np.column_stack([wp, np.full(len(wp), altitude_m)])],
+                                                               colors=[col], radii=[-2.0]))
+        self._log(f"map/world/replan/{n}", rr.LineStrips2D([wp], colors=[col], radii=[-2.0], draw_order=36.0,
+                                                           labels=[f"re-plan {n}: UAV {uav_id}"], show_labels=True))
+        self._log("timeline/gcs", rr.TextLog(text))
+
     def map_uavs(self, sim_time_ns: np.ndarray, px: np.ndarray) -> None:
         """The UAVs on the 2D map at several instants: ``px`` (T, n, 2) map pixels."""
         if not self.rr or len(sim_time_ns) == 0:
@@ -260,78 +311,107 @@ class Viz:
         self._log("coverage/fraction", rr.Scalars(fraction))
 
     # ----- tracking -----
+    def _next_frame(self, uav_id: int) -> bool:
+        """Count a camera frame of UAV ``uav_id``; whether it goes to the live stream too."""
+        n = self._camera_frames.get(uav_id, 0)
+        self._camera_frames[uav_id] = n + 1
+        self._frame_live[uav_id] = self.live is not None and n % self.live_camera_every == 0
+        return self._frame_live[uav_id]
+
+    def _camera_static(self, uav_id: int, camera=None) -> None:
+        """Once per camera: the box classes (colours and names, an annotation context) and, with
+        ``camera``, the pinhole (the live stream's for the scaled image)."""
+        if uav_id in self._pinholes:
+            return
+        rr = self.rr
+        base = f"world/camera/uav{uav_id}"
+        self._log(f"{base}/image/boxes", rr.AnnotationContext(
+            [rr.AnnotationInfo(id=i + 1, label=name, color=BOX_COLORS[name]) for i, name in enumerate(BOX_CLASSES)]),
+            static=True)
+        if camera is None:
+            return
+        self._pinholes.add(uav_id)
+        from shared.camera import intrinsics
+
+        w, h = camera.width_px, camera.height_px
+        for s in self.streams:
+            k = self.live_camera_scale if s is self.live else 1.0
+            kk = intrinsics(camera) * np.array([[k], [k], [1.0]])
+            s.log(base, rr.Pinhole(image_from_camera=kk, resolution=[round(w * k), round(h * k)],
+                                   camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=4.0,
+                                   color=uav_rgb(uav_id), line_width=0.05), static=True)
+
     def camera_pose(self, uav_id: int, position_enu, yaw_rad: float, gimbal_pitch_rad: float,
                     camera) -> None:
         """The camera of UAV ``uav_id`` at its pose (world ENU [m], look direction and pitch from
         nadir [rad]) with its pinhole (``camera``: shared.camera.Camera), so its image and boxes sit
-        in the 3D view as well as in its own 2D view. The live stream gets the pinhole of the
-        scaled image."""
+        in the 3D view as well as in its own 2D view. Starts a camera frame: the live stream gets
+        this pose, the image and the boxes of every ``live_camera_every``-th frame only (the
+        pinhole of the scaled image)."""
         if not self.rr:
             return
-        from shared.camera import camera_rotation, intrinsics
+        from shared.camera import camera_rotation
 
         rr = self.rr
-        base = f"world/camera/uav{uav_id}"
+        live = self._next_frame(uav_id)
+        self._posed.add(uav_id)
+        self._camera_static(uav_id, camera)
         # The camera frame of shared/camera.py is RDF (x right, y down the image, z forward).
-        tf = rr.Transform3D(translation=[float(c) for c in position_enu],
-                            mat3x3=camera_rotation(yaw_rad, gimbal_pitch_rad))
-        w, h = camera.width_px, camera.height_px
-        first = uav_id not in self._pinholes
-        self._pinholes.add(uav_id)
-        for s in self.streams:
-            s.log(base, tf)
-            if first:  # the intrinsics do not change: static
-                k = self.live_camera_scale if s is self.live else 1.0
-                kk = intrinsics(camera) * np.array([[k], [k], [1.0]])
-                s.log(base, rr.Pinhole(image_from_camera=kk, resolution=[round(w * k), round(h * k)],
-                                       camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=4.0,
-                                       color=uav_rgb(uav_id), line_width=0.05), static=True)
+        self._log(f"world/camera/uav{uav_id}", rr.Transform3D(translation=[float(c) for c in position_enu],
+                                                              mat3x3=camera_rotation(yaw_rad, gimbal_pitch_rad)),
+                  live=live)
 
     def camera_frame(self, uav_id: int, image_bgr: np.ndarray, detections, predicted, estimated, truth) -> None:
         """A UAV's camera image with the detector's (green), predicted (blue), estimated (red) and
-        true (white) boxes, (x, y, w, h) [px] (paper Fig. 8). Call :meth:`camera_pose` first."""
+        true (white) boxes, (x, y, w, h) [px] (paper Fig. 8), as one entity ``image/boxes`` whose
+        class ids name them (1 measured, 2 predicted, 3 estimated, 4 truth). Call
+        :meth:`camera_pose` first (else this frame counts as a frame of its own)."""
         if not self.rr:
             return
         rr = self.rr
+        if uav_id not in self._posed:
+            self._next_frame(uav_id)
+            self._camera_static(uav_id)
+        self._posed.discard(uav_id)
+        live = self._frame_live[uav_id]
         base = f"world/camera/uav{uav_id}/image"
-        n = self._camera_frames.get(uav_id, 0)
-        self._camera_frames[uav_id] = n + 1
-        boxes = {"measured": list(detections), "predicted": [predicted] if predicted else [],
-                 "estimated": [estimated] if estimated else [], "truth": [truth] if truth else []}
-        for s in self.streams:
+        boxes, cls = [], []
+        for i, bx in enumerate((list(detections), [predicted] if predicted else [], [estimated] if estimated else [],
+                                [truth] if truth else [])):
+            boxes += bx
+            cls += [i + 1] * len(bx)
+        arr = np.array(boxes, dtype=float).reshape(-1, 4)
+        for s in self._streams(live):
             k = 1.0
             img = image_bgr
-            if s is self.live:
-                if n % self.live_camera_every:
-                    continue
-                k = self.live_camera_scale
-                if k != 1.0:
-                    import cv2
+            if s is self.live and self.live_camera_scale != 1.0:
+                import cv2
 
-                    img = cv2.resize(image_bgr, (round(image_bgr.shape[1] * k), round(image_bgr.shape[0] * k)),
-                                     interpolation=cv2.INTER_AREA)
+                k = self.live_camera_scale
+                img = cv2.resize(image_bgr, (round(image_bgr.shape[1] * k), round(image_bgr.shape[0] * k)),
+                                 interpolation=cv2.INTER_AREA)
             # JPEG: a raw 640 x 480 frame is 0.9 MB; encoded it is about 30 KB (1 ms with OpenCV).
             jpg = _encode_jpeg(img, 85 if s is not self.live else 70)
             s.log(base, rr.EncodedImage(contents=jpg, media_type="image/jpeg") if jpg is not None
                   else rr.Image(np.ascontiguousarray(img[..., ::-1])))
-            for name, bx in boxes.items():
-                if bx:
-                    s.log(f"{base}/{name}", rr.Boxes2D(array=np.array(bx, dtype=float) * k,
-                                                       array_format=rr.Box2DFormat.XYWH,
-                                                       colors=[BOX_COLORS[name]]))
-                else:
-                    s.log(f"{base}/{name}", rr.Clear(recursive=False))
+            s.log(f"{base}/boxes", rr.Boxes2D(array=arr * k, array_format=rr.Box2DFormat.XYWH, class_ids=cls,
+                                              show_labels=False))
 
     def target_estimate(self, uav_id: int, estimated, measured) -> None:
-        """The estimated (red) and measured (green) target ground positions (paper Fig. 9)."""
+        """The estimated (red) and measured (green) target ground positions (paper Fig. 9), one
+        entity ``world/tracking/uav<i>``; live with the frame (after :meth:`camera_frame`)."""
         if not self.rr:
             return
-        rr = self.rr
-        self._log(f"world/tracking/uav{uav_id}/estimated", rr.Points3D([estimated], colors=[[230, 40, 40]],
-                                                                       radii=[0.3]))
-        if measured is not None:
-            self._log(f"world/tracking/uav{uav_id}/measured", rr.Points3D([measured], colors=[[40, 220, 40]],
-                                                                          radii=[0.2]))
+        pts = [estimated] + ([measured] if measured is not None else [])
+        self._log(f"world/tracking/uav{uav_id}", self.rr.Points3D(pts, colors=[[230, 40, 40], [40, 220, 40]][:len(pts)],
+                                                                  radii=[0.3, 0.2][:len(pts)]),
+                  live=self._frame_live.get(uav_id, True))
+
+    def continuity(self, uav_id: int, value: float) -> None:
+        """UAV ``uav_id``'s running tracking continuity; live with the frame."""
+        if self.rr:
+            self._log(f"tracking/continuity/uav{uav_id}", self.rr.Scalars(value),
+                      live=self._frame_live.get(uav_id, True))
 
     # ----- network -----
     def links(self, segments: list, colors: list, pdr: float | None) -> None:
@@ -369,7 +449,8 @@ class Viz:
 class ViewSpec:
     """What a run's recording holds, for :func:`blueprint`: the region's bounding box
     (x0, y0, x1, y1) [m, world ENU], whether there is a search map, the tracked UAVs, whether
-    the radio is emulated and whether cooperation is on."""
+    the radio is emulated, whether cooperation is on and whether the GCS re-plans (its events
+    go to the event log with the cooperation's)."""
 
     bounds: tuple[float, float, float, float]
     n_uavs: int
@@ -377,6 +458,7 @@ class ViewSpec:
     cameras: list[int] = field(default_factory=list)
     network: bool = False
     coop: bool = False
+    replans: bool = False
 
 
 def blueprint(spec: ViewSpec):
@@ -408,8 +490,9 @@ def blueprint(spec: ViewSpec):
         right.append(rrb.Grid(*[rrb.Spatial2DView(origin=f"world/camera/uav{i}", name=f"Camera UAV {i}")
                                 for i in spec.cameras],
                               grid_columns=max(1, math.ceil(math.sqrt(len(spec.cameras)))), name="Cameras"))
-    if spec.coop:
-        right.append(rrb.TextLogView(origin="timeline", name="Cooperation events"))
+    if spec.coop or spec.replans:
+        right.append(rrb.TextLogView(origin="timeline", name="Events: cooperation, re-plans" if spec.coop and
+                                     spec.replans else "Cooperation events" if spec.coop else "Re-plans"))
     top = rrb.Horizontal(world, rrb.Vertical(*right), column_shares=[3, 2]) if right else world
     bottom = rrb.Grid(*series, grid_columns=len(series) if len(series) <= 3 else math.ceil(len(series) / 2),
                       name="Time series")

@@ -80,7 +80,8 @@ def write_recording(save: Path | None, run_id: str = "view-test", mode: str = "n
         v.camera_pose(1, p, 0.5, 0.52, sc.camera.model())
         v.camera_frame(1, _camera_image(k), [(100 + 4 * k, 200, 80, 80)], (98 + 4 * k, 198, 84, 84),
                        (101 + 4 * k, 201, 80, 80), (100 + 4 * k, 200, 80, 80))
-        v.scalar("tracking/continuity/uav1", 0.5 + k / (2 * frames))
+        v.target_estimate(1, (40.0, 30.0, 0.0), (40.5, 30.2, 0.0))
+        v.continuity(1, 0.5 + k / (2 * frames))
     v.at(int(t[half - 1]))
     v.coop_event(1, "track", "request_opened assist")
     v.close()
@@ -98,7 +99,8 @@ def test_a_recording_carries_its_blueprint_and_the_views_entities(tmp_path):
     paths = {c.entity_path for c in r.stream(store=r.recordings()[0]).to_chunks()}
     for e in ("/world/uav/1/marker", "/world/paths/uav2/0", "/world/search/plan/1", "/map/coverage",
               "/map/subareas", "/map/lanes", "/map/uav/2", "/world/camera/uav1", "/world/camera/uav1/image",
-              "/world/camera/uav1/image/truth", "/fleet/battery/uav2", "/fleet/rtf", "/coverage/fraction",
+              "/world/camera/uav1/image/boxes", "/world/tracking/uav1", "/fleet/battery/uav2", "/fleet/rtf",
+              "/coverage/fraction",
               "/tracking/continuity/uav1", "/timeline/uav1"):
         assert e in paths, (e, sorted(paths))
     # The camera images and boxes lie under the pinhole (no "2D visualizers require a pinhole
@@ -171,6 +173,52 @@ def test_the_launcher_merges_the_parts_into_one_run_rrd(tmp_path):
     paths = {c.entity_path for c in r.stream(store=r.recordings()[0]).to_chunks()}
     assert {"/world/camera/uav1/image", "/world/network/links", "/network/pdr", "/map/coverage"} <= paths
     assert _merge_recordings_of(tmp_path) == []  # one part: left as it is
+
+
+def test_the_gcs_draws_an_open_sweep_and_its_replan_in_metres_on_the_map(tmp_path):
+    """The GCS's re-planning events in its part of the recording (gcs.rrd): the open rest of an
+    abandoned sweep (grey), then the re-plan in the new UAV's colour, at the waypoints the GCS
+    uploads, in metres under map/world, whose transform (logged by the world) puts metres on the
+    map's pixels as the coverage raster has them."""
+    from rerun.chunk import RrdReader
+
+    from services.gcs.search import remainder_mission
+    from services.gcs.service import GcsService
+    from services.world.search_eval import SearchEvaluation
+    from shared.bus import BusSettings
+    from shared.scenario import load_scenario
+    from shared.viz import Viz
+
+    sc = load_scenario(ROOT / "scenarios" / "search_small.yaml")
+    svc = GcsService(sc, "replan-test", BusSettings(), tmp_path, "none")
+    m1 = svc.missions[1]
+    planned = np.asarray(svc.plan.tasks[0].plan.waypoints, dtype=float)
+    # The mission's items (1e-7 deg) back in metres: the plan's waypoints.
+    assert np.abs(np.asarray(svc._sweep_xy(m1, m1.sweep_first_seq)) - planned).max() < 0.02
+    first = m1.sweep_first_seq + 3
+    orphan = {"from_uav": 1, "from_item": first, "mission": m1, "why": "tracking"}
+    svc._viz_open(10_000_000_000, 1, svc._sweep_xy(m1, first), "GCS: UAV 1's sweep is open")
+    svc.replans.append({})
+    svc._viz_replan(20_000_000_000, orphan, 2, remainder_mission(sc, m1, first, 2))
+    svc.viz.close()
+    r = RrdReader(tmp_path / "gcs.rrd")
+    assert [x.recording_id for x in r.recordings()] == ["replan-test"]
+    chunks = r.stream(store=r.recordings()[0]).to_chunks()
+    paths = {c.entity_path for c in chunks}
+    assert {"/map/world/open/1", "/map/world/replan/1", "/world/search/replan/1", "/timeline/gcs"} <= paths, paths
+    strip = next(c for c in chunks if c.entity_path == "/map/world/replan/1").to_record_batch()
+    pts = np.array(strip.column("LineStrips2D:strips").to_pylist()[0][0])
+    assert np.abs(pts - planned[3:]).max() < 0.02  # the rest of UAV 1's sweep from the lane it left
+    # The world's map frame: metres to the map's pixels, as SearchEvaluation.map_px.
+    ev = SearchEvaluation(svc.plan, sc.search.cell_m)
+    o, e = ev.map_px(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    assert np.allclose(o + (e - o) * planned, ev.map_px(planned))
+    v = Viz("replan-test", save=tmp_path / "run.rrd")
+    v.map_frame(o, e - o)
+    v.close()
+    tf = next(c for c in RrdReader(tmp_path / "run.rrd").stream(store=r.recordings()[0]).to_chunks()
+              if c.entity_path == "/map/world").to_record_batch()
+    assert np.allclose(np.ravel(tf.column("Transform3D:scale").to_pylist()), [*(e - o), 1.0])
 
 
 def _near(img: np.ndarray, rgb, tol: int = 30) -> np.ndarray:

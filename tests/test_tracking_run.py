@@ -34,7 +34,7 @@ def test_one_uav_finds_and_tracks_a_walking_target(tmp_path, make_scenario, run_
     # One recording: the camera's part merged into run.rrd (tests/test_rerun_view.py).
     assert sorted(p.name for p in (tmp_path / "out").glob("*.rrd")) == ["run.rrd"]
     printed = rerun_print(tmp_path / "out" / "run.rrd")
-    for entity in ("/world/camera/uav1/image", "/world/camera/uav1/image/truth", "/tracking/continuity/uav1",
+    for entity in ("/world/camera/uav1/image", "/world/camera/uav1/image/boxes", "/tracking/continuity/uav1",
                    "/map/coverage", "/fleet/rtf"):
         assert entity in printed, entity
 

@@ -6,6 +6,12 @@ with a software GL (SwiftShader) and takes screenshots over the DevTools protoco
 (``--remote-debugging-pipe``: JSON messages ending in a NUL byte on file descriptors 3 and 4), so
 nothing beyond the standard library is needed. The viewer is a WebAssembly application that
 keeps drawing: a screenshot is taken after a wait in wall time, not at a load event.
+
+:meth:`Chromium.viewer_state` reads what the viewer holds (each recording's timelines with
+their ranges, its time cursor and play state) from the page's viewer handle
+(``window._handle.viewer_state()``: an encoded ``GetViewerStateResponse`` of Rerun's viewer
+control API, decoded here from the protobuf wire format by field number); :meth:`Chromium.frames`
+counts the frames the page has drawn (``requestAnimationFrame``).
 """
 
 from __future__ import annotations
@@ -82,6 +88,68 @@ def stop_group(proc: subprocess.Popen) -> None:
             continue
 
 
+def _varint(b: bytes, i: int) -> tuple[int, int]:
+    r = shift = 0
+    while True:
+        c = b[i]
+        i += 1
+        r |= (c & 0x7F) << shift
+        shift += 7
+        if c < 0x80:
+            return r, i
+
+
+def protobuf_fields(b: bytes) -> dict[int, list]:
+    """The fields of a protobuf message by number, each a list of its values: ints for varint and
+    fixed-size fields, bytes for length-delimited ones (decode nested messages again)."""
+    out: dict[int, list] = {}
+    i = 0
+    while i < len(b):
+        key, i = _varint(b, i)
+        num, wire = key >> 3, key & 7
+        if wire == 0:
+            v, i = _varint(b, i)
+        elif wire == 1:
+            v, i = int.from_bytes(b[i:i + 8], "little"), i + 8
+        elif wire == 5:
+            v, i = int.from_bytes(b[i:i + 4], "little"), i + 4
+        elif wire == 2:
+            n, i = _varint(b, i)
+            v, i = b[i:i + n], i + n
+        else:
+            raise ValueError(f"protobuf wire type {wire} at byte {i}")
+        out.setdefault(num, []).append(v)
+    return out
+
+
+PLAY_STATES = {1: "paused", 2: "playing", 3: "following"}
+
+
+def parse_viewer_state(raw: bytes) -> dict[str, dict]:
+    """Per open recording (store id ``Recording:APP:ID``): ``timelines`` {name: (start, end)}
+    (ns for temporal timelines; None while empty), ``cursor`` (timeline, time or None) and
+    ``play_state`` (paused, playing, following or None), from an encoded GetViewerStateResponse
+    (recordings are field 3; ViewerRecording: 1 store id, 2 timelines, 3 time cursor, 5 play
+    state; ViewerTimeline: 1 timeline (1 name), 3 time range (1 start, 2 end), zeros omitted)."""
+    out = {}
+    for rec in protobuf_fields(raw).get(3, []):
+        f = protobuf_fields(rec)
+        timelines = {}
+        for tl in f.get(2, []):
+            t = protobuf_fields(tl)
+            name = protobuf_fields(t[1][0]).get(1, [b""])[0].decode() if 1 in t else ""
+            rng = protobuf_fields(t[3][0]) if 3 in t else None
+            timelines[name] = (rng.get(1, [0])[0], rng.get(2, [0])[0]) if rng is not None else None
+        cursor = None
+        if 3 in f:
+            c = protobuf_fields(f[3][0])
+            name = protobuf_fields(c[1][0]).get(1, [b""])[0].decode() if 1 in c else ""
+            cursor = (name, protobuf_fields(c[3][0]).get(1, [0])[0] if 3 in c else None)
+        out[f.get(1, [b""])[0].decode()] = {"timelines": timelines, "cursor": cursor,
+                                            "play_state": PLAY_STATES.get(f[5][0]) if 5 in f else None}
+    return out
+
+
 class Chromium:
     """Headless Chromium driven over ``--remote-debugging-pipe``: one page, screenshots as PNG."""
 
@@ -99,7 +167,8 @@ class Chromium:
         self.proc = subprocess.Popen(
             ["bash", "-c", f'exec "$@" 3<&{r_cmd} 4>&{w_out}' + "".join(f" {fd}<&-" for fd in (r_cmd, w_out)
                                                                      if fd > 4), "bash", *args],
-            pass_fds=(r_cmd, w_out), stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log)
+            pass_fds=(r_cmd, w_out), stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log,
+            start_new_session=True)  # a session of its own: cpu_s() counts its processes only
         os.close(r_cmd)
         os.close(w_out)
         self._w = os.fdopen(w_cmd, "wb", buffering=0)
@@ -148,6 +217,41 @@ class Chromium:
     def evaluate(self, expression: str):
         return self.call("Runtime.evaluate", session=True, expression=expression,
                          returnByValue=True).get("result", {}).get("value")
+
+    def viewer_ready(self) -> bool:
+        """The Rerun viewer on the page has started (its handle is there)."""
+        return bool(self.evaluate("typeof window._handle !== 'undefined'"))
+
+    def viewer_state(self) -> dict[str, dict]:
+        """What the viewer holds now (:func:`parse_viewer_state`); empty before it has started."""
+        js = ("(() => { if (typeof window._handle === 'undefined') return ''; const u = window._handle.viewer_state();"
+              " let s = ''; for (let i = 0; i < u.length; i += 8192)"
+              " s += String.fromCharCode.apply(null, u.subarray(i, i + 8192)); return btoa(s); })()")
+        b64 = self.evaluate(js)
+        return parse_viewer_state(base64.b64decode(b64)) if b64 else {}
+
+    def frames(self) -> int:
+        """Frames the page has drawn since the first call (a requestAnimationFrame counter)."""
+        return int(self.evaluate("(() => { if (window._mtst_frames === undefined) { window._mtst_frames = 0;"
+                                 " (function f() { window._mtst_frames++; requestAnimationFrame(f); })(); }"
+                                 " return window._mtst_frames; })()") or 0)
+
+    def cpu_s(self) -> float:
+        """CPU time [s] Chromium's processes (the browser, its renderer and GPU processes: all
+        of this session's) have used so far."""
+        import subprocess as sp
+
+        sid = os.getsid(self.proc.pid)
+        total = 0
+        for line in sp.run(["ps", "-eo", "sid=,pid="], capture_output=True, text=True).stdout.split("\n"):
+            parts = line.split()
+            if len(parts) == 2 and int(parts[0]) == sid:
+                try:
+                    stat = Path(f"/proc/{parts[1]}/stat").read_text().rsplit(")", 1)[1].split()
+                    total += int(stat[11]) + int(stat[12])
+                except (OSError, IndexError, ValueError):
+                    continue
+        return total / os.sysconf("SC_CLK_TCK")
 
     def screenshot(self, path: Path) -> Path:
         data = self.call("Page.captureScreenshot", session=True, format="png")["data"]

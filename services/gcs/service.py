@@ -311,8 +311,11 @@ class GcsLink(VehicleLink):
 
 
 class GcsService:
-    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None):
+    def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None,
+                 rerun_mode: str = "none", rerun_url: str | None = None):
         self.sc = sc
+        self.rerun = (rerun_mode, rerun_url)
+        self.viz = None  # the GCS's part of the Rerun recording, opened at its first re-planning event
         self.keys = Keys(run_id)
         self.bus = bus
         self.out_dir = out_dir
@@ -578,6 +581,8 @@ class GcsService:
                     self.orphans.append({"from_uav": uid, "from_item": first, "mission": s.mission,
                                          "abandoned_s": now_ns / 1e9, "why": why})
                     log.info("UAV %d's sweep is open from item %d (%s)", uid, first, why)
+                    self._viz_open(now_ns, uid, self._sweep_xy(s.mission, first),
+                                   f"GCS: UAV {uid}'s sweep is open from item {first} ({why})")
         for orphan in list(self.orphans):
             src = self.links[orphan["from_uav"]]
             if (orphan["why"] == "tracking" and src.plan.phase in ("transit", "sweep")
@@ -585,6 +590,8 @@ class GcsService:
                 self.orphans.remove(orphan)  # back on its sweep before anyone took it over
                 self.abandoned.discard(orphan["from_uav"])
                 log.info("UAV %d is back on its sweep; it keeps the rest", orphan["from_uav"])
+                self._viz_open(now_ns, orphan["from_uav"], None,
+                               f"GCS: UAV {orphan['from_uav']} is back on its sweep; it keeps the rest")
         for orphan in list(self.orphans):
             src = self.links[orphan["from_uav"]]
             sent = self.recovery.busy() if self.recovery is not None else set()
@@ -612,10 +619,47 @@ class GcsService:
                                  "waypoints": n_wp, "abandoned_s": orphan["abandoned_s"], "assigned_s": now_ns / 1e9})
             log.info("re-planning: UAV %d's unflown sweep (%d waypoints from item %d) goes to UAV %d",
                      orphan["from_uav"], n_wp, orphan["from_item"], u)
+            self._viz_replan(now_ns, orphan, u, new)
             if self.out_dir:
                 (self.out_dir / "missions").mkdir(parents=True, exist_ok=True)
                 write_qgc_wpl(self.out_dir / "missions" / f"uav{u}_replan{len(self.replans)}.waypoints",
                               list(new.items))
+
+    # ----- Rerun: re-plans on the map, live -----
+    def _sweep_xy(self, mission: UavMission, first_seq: int) -> list[tuple[float, float]]:
+        """World x/y [m, ENU] of ``mission``'s sweep waypoints from item ``first_seq``."""
+        h = self.sc.home
+        out = []
+        for it in mission.items[first_seq:mission.sweep_last_seq + 1]:
+            x, y, _ = geometry.geodetic_to_enu(it.x / 1e7, it.y / 1e7, h.alt_m, h.lat_deg, h.lon_deg, h.alt_m)
+            out.append((x, y))
+        return out
+
+    def _rerun(self):
+        """The GCS's part of the run's recording (``gcs.rrd``, streamed live with ``--rerun
+        connect``), opened at the first re-planning event: runs without one write none."""
+        if self.viz is None and (self.rerun[0] != "none" or self.out_dir is not None):
+            from shared.viz import Viz
+
+            self.viz = Viz(self.keys.run_id, self.rerun[0], self.rerun[1],
+                           (self.out_dir / "gcs.rrd") if self.out_dir else None, process="gcs")
+        return self.viz
+
+    def _viz_open(self, now_ns: int, uid: int, xy, text: str) -> None:
+        v = self._rerun()
+        if v is not None and v.enabled:
+            v.at(now_ns)
+            v.open_sweep(uid, xy, self.plan.altitude_m, text)
+
+    def _viz_replan(self, now_ns: int, orphan: dict, u: int, new: UavMission) -> None:
+        v = self._rerun()
+        if v is None or not v.enabled:
+            return
+        v.at(now_ns)
+        v.open_sweep(orphan["from_uav"], None, self.plan.altitude_m, "")
+        v.replan(len(self.replans), u, self._sweep_xy(new, new.sweep_first_seq), self.plan.altitude_m,
+                 f"GCS: re-plan {len(self.replans)}: UAV {orphan['from_uav']}'s unflown sweep from item "
+                 f"{orphan['from_item']} ({orphan['why']}) goes to UAV {u}")
 
     def _bad(self, what: str, exc) -> None:
         self.bad[what] = self.bad.get(what, 0) + 1
@@ -701,6 +745,8 @@ class GcsService:
                 for s in subs:
                     s.undeclare()
         self.write_results()
+        if self.viz is not None:
+            self.viz.close()
         return code
 
     # ----- results -----
@@ -783,8 +829,9 @@ class GcsService:
         (self.out_dir / "gcs.json").write_text(json.dumps(self.summary(), indent=2))
 
 
-def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None) -> int:
-    svc = GcsService(sc, run_id, bus, out_dir)
+def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str = "none",
+          rerun_url: str | None = None) -> int:
+    svc = GcsService(sc, run_id, bus, out_dir, rerun_mode, rerun_url)
     log.info("search planned with the %s planner: %d sub-areas, longest planned sweep %.1f s",
              svc.plan.planner, len(svc.plan.tasks), max(t.plan.time_s for t in svc.plan.tasks))
     on_stop_signals(lambda _name: svc.events.put(("stop",)))

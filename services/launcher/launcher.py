@@ -223,7 +223,9 @@ class Launcher:
             self._spawn("netem", ["netem", self.scenario_path, "--out", str(self.out), "--rerun", rr,
                                   *self._seed_args(), *self._bus_args()])
         if "gcs" in self.services and self.sc.mission.kind == MissionKind.SEARCH:
-            self._spawn("gcs", ["gcs", self.scenario_path, "--out", str(self.out), *self._seed_args(),
+            rr = "none" if self.rerun == "none" else "connect" + self.rerun.partition("=")[1] + \
+                self.rerun.partition("=")[2]
+            self._spawn("gcs", ["gcs", self.scenario_path, "--out", str(self.out), "--rerun", rr, *self._seed_args(),
                                 *self._bus_args()])
         tracked = [u for u in self.sc.tracking.tracked(self.sc.uavs.count) if u in self.uav_ids]
         if "trackers" in self.services and tracked:
@@ -488,12 +490,13 @@ class Launcher:
 
 def _merge_recordings_of(out: Path) -> list[str]:
     """The parts of a run's Rerun recording that its processes wrote here (the world's
-    ``run.rrd``, netem's ``network.rrd``, each tracker process's ``tracker_<ids>.rrd``; one
-    recording id), merged into ``run.rrd``; the names of the merged parts (none: left as they are)."""
+    ``run.rrd``, netem's ``network.rrd``, each tracker process's ``tracker_<ids>.rrd``, the GCS's
+    ``gcs.rrd`` of re-plans; one recording id), merged into ``run.rrd``; the names of the merged
+    parts (none: left as they are)."""
     from shared.viz import merge_recordings
 
     run = out / "run.rrd"
-    parts = [run, out / "network.rrd", *sorted(out.glob("tracker_*.rrd"))]
+    parts = [run, out / "network.rrd", out / "gcs.rrd", *sorted(out.glob("tracker_*.rrd"))]
     names = [p.name for p in parts if p.exists() and p.stat().st_size > 0]
     return names if run.exists() and merge_recordings(run, parts) else []
 

@@ -362,7 +362,7 @@ class OnboardTracker:
         if f.confirmed:
             viz.target_estimate(self.uav_id, out.position_enu, out.measured_position_enu)
         if self._viz_after[0]:
-            viz.scalar(f"tracking/continuity/uav{self.uav_id}", self._viz_after[1] / self._viz_after[0])
+            viz.continuity(self.uav_id, self._viz_after[1] / self._viz_after[0])
 
     def _search_window(self, now_ns: int, ctx: FrameContext) -> SearchWindow | None:
         return search_window(self.tracker, now_ns, ctx)

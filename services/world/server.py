@@ -668,7 +668,8 @@ class WorldServer:
         v.series_styles(sc.uavs.count, tracked)
         v.send_blueprint(blueprint(ViewSpec(bounds=self._view_bounds(), n_uavs=sc.uavs.count,
                                             search_map=self.coverage is not None, cameras=tracked,
-                                            network=sc.network.emulated, coop=sc.cooperation.enabled)))
+                                            network=sc.network.emulated, coop=sc.cooperation.enabled,
+                                            replans=self.search_plan is not None and sc.gcs.replan)))
         if self.search_plan is not None:
             plan = self.search_plan
             to_px = self.coverage.map_px if self.coverage is not None else None
@@ -676,6 +677,8 @@ class WorldServer:
                           [np.asarray(t.plan.waypoints) for t in plan.tasks], plan.altitude_m, to_px)
             if to_px is not None:
                 v.map_uav_styles(sc.uavs.count)
+                o, e = to_px(np.array([[0.0, 0.0], [1.0, 1.0]]))  # (the map is affine in x and y)
+                v.map_frame(o, e - o)  # for the GCS's re-plans, drawn in metres
 
     def _view_bounds(self) -> tuple[float, float, float, float]:
         """What the 3D view is framed on [m, world ENU]: the search region, or the UAVs' start
