@@ -80,7 +80,8 @@ AUTOPILOT_COMPONENT = 1
 BRIDGE_COMPONENT = mav.MAV_COMP_ID_USER1  # the bridge's own requests (message intervals, the battery)
 REQUEST_RETRY_NS = 1_000_000_000  # a message-interval request without an ACK is sent again
 BATTERY_PERIOD_NS = 1_000_000_000
-BOOT_MAX_S = 120.0  # SITL's own time to come up before the world starts (_boot)
+BOOT_MIN_S = 5.0  # SITL's own time before the world starts: at least this (the same in every run when it is up by then)
+BOOT_MAX_S = 120.0  # and at most this, to come up (_boot)
 TCP_CHUNK = 1 << 16
 LINKS = ("external", "mission", "radio")  # SITL's SERIAL0, SERIAL1, SERIAL2
 # On SERIAL0, on top of MAV1_*: what the builtin streams there and ArduPilot has in no stream group.
@@ -413,8 +414,8 @@ class ArduPilotVehicle:
                  self.mission_port, ", radio (SERIAL2)" if self.radio else "")
 
     def _boot(self) -> None:
-        """Run SITL on its own until it is up (a HEARTBEAT on SERIAL0 past MAV_STATE_BOOT: its set-up
-        has finished, "ArduPilot Ready"), at most
+        """Run SITL on its own for BOOT_MIN_S of its time, and on until it is up (a HEARTBEAT on SERIAL0
+        past MAV_STATE_BOOT: its set-up has finished, "ArduPilot Ready"), at most
         BOOT_MAX_S of its time, from the state the world starts the UAV in (at rest on the ground at its
         start point, level, nose east). SITL's start-up partly waits on its own threads, which run on
         the wall clock: booted in the world's time, a loaded machine made it take a minute of
@@ -426,13 +427,15 @@ class ArduPilotVehicle:
         link = self.links[0]
         period = self.period_ns
         t = 0
+        up = False
         while t < BOOT_MAX_S * 1e9:
             self.sitl.finish_tick(rest, t, period)
             t += period
             self.sitl.begin_tick()
             if link.sock is None and not link.connect():
                 continue
-            if any(_booted(f) for f in link.drain()):
+            up = up or any(_booted(f) for f in link.drain())
+            if up and t >= BOOT_MIN_S * 1e9:
                 break
         else:
             raise ArduPilotError(f"UAV {self.uav_id}: ArduCopter SITL did not finish its set-up within {BOOT_MAX_S:g} s of "
