@@ -15,6 +15,12 @@ bundle the previous network phase sent it:
      packets sent.
 The order is fixed, so a run is reproducible; only an external MAVLink tool
 can change its course.
+
+A UAV with ``uavs.autopilot`` 'ardupilot' has ArduCopter SITL in place of the
+builtin autopilot and its endpoint
+(:class:`services.uav_agent.ardupilot_bridge.ArduPilotVehicle`, the same
+methods): step 2 passes on what SITL sent since the last tick and step 3 runs
+the tick's SITL frames; the mission layer and the GCS talk to real ArduPilot.
 """
 
 from __future__ import annotations
