@@ -11,6 +11,7 @@ uavs:
   layout: {kind: line, spacing_m: 6.0, origin_m: [0.0, -10.0]}
   mavlink_base_port: 14960
 timing: {duration_s: 60}
+barrier: {startup_timeout_s: 600}  # two trackers load their models slowly on a loaded machine
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 network: {backend: netem}
 search:

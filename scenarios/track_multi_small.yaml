@@ -9,6 +9,7 @@ uavs:
   layout: {kind: line, spacing_m: 6.0, origin_m: [0.0, -10.0]}
   mavlink_base_port: 14950
 timing: {duration_s: 90}
+barrier: {startup_timeout_s: 600}  # the tracker loads its models slowly on a loaded machine
 mission: {kind: search, altitude_m: 10, speed_m_s: 6}
 search:
   region_m: [[0, 0], [60, 0], [60, 50], [0, 50]]

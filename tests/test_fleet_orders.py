@@ -45,6 +45,24 @@ def test_orders_name_each_uavs_target_its_own_track_and_the_tracks_to_release():
     assert o[1]["release_track_ids"] == (2,)
 
 
+def test_a_dispatched_uav_whose_tracker_took_up_another_uavs_target_keeps_its_dispatch():
+    from services.gcs.fleet import FleetTargets
+
+    f = FleetTargets()
+    a_id = f.update(rep(2, 1, 20.0, (95.0, 8.0), (1.0, 0.0)))
+    b_id = f.update(rep(2, 3, 24.0, (96.0, 4.0), (0.0, -1.0)))
+    a = f.assign(25 * NS, {1: (30.0, 10.0)})
+    assert a.tracker == {a_id: 2, b_id: 1} and a.dispatch == {1: b_id}
+    # UAV 1 arrives, and its tracker confirms walker A (UAV 2's) first: it is not searching any more
+    # (no free UAVs), yet it stays on its way to B, and is to let A go.
+    f.update(rep(2, 1, 33.0, (103.0, 8.0), (1.0, 0.0)))
+    f.update(rep(1, 1, 33.0, (103.2, 8.1), (1.0, 0.0)))
+    a = f.assign(33 * NS, {})
+    assert a.tracker == {a_id: 2, b_id: 1} and a.dispatch == {} and (1, a_id) in a.release
+    o = f.orders(a, 33 * NS, [1])[1]
+    assert o["target_id"] == b_id and o["track_id"] is None and o["release_track_ids"] == (1,)
+
+
 def brief(track_id, xy, t_ns, v=(0.0, 0.0)):
     from shared.messages import TrackBrief
 
@@ -217,7 +235,10 @@ def test_its_own_track_is_flown_to_only_instead_of_a_released_one_and_only_while
     run(c, 0.0, 1.0, pos, lambda t: tracker_report(t, None, [brief(5, (30.0, 0.0), t)]),
         make_order=lambda t: order(t, target_id=4, track_id=5, xy=(30.0, 0.0)))
     assert c.command is None and not c.holding
-    # Following released track 2 while its track 5 was last updated 4 s ago (> P = 3 s): back to the sweep.
+    # Following released track 2 while its track 5 was last updated 4 s ago (> P = 3 s): to the fleet's
+    # estimate of target 4 (20 m north), not holding it.
     run(c, 10.0, 1.0, pos, lambda t: tracker_report(t, 2, [brief(2, (0.0, 8.0), t), brief(5, (30.0, 0.0), t - 4 * NS)]),
-        make_order=lambda t: order(t, target_id=4, track_id=5, xy=(30.0, 0.0), release=(2,)))
-    assert c.command.kind == "search" and not c.holding
+        make_order=lambda t: order(t, target_id=4, track_id=5, xy=(0.0, 20.0), release=(2,)))
+    cmd = c.command
+    assert cmd.kind == "guided" and cmd.override and c.role == "relieve" and not c.holding
+    assert abs(cmd.yaw_rad - math.pi / 2) < 1e-6

@@ -24,7 +24,8 @@ feeds it what it hears (services/gcs/service.py). Frames and units: world ENU
   target while it holds it; otherwise the holder that has held it longest
   (then the lower UAV id); a target no UAV holds (found, then given up, or
   seen by a UAV busy with another) goes to the nearest free UAV (not assigned,
-  in the candidates the caller names: its searching UAVs). Every other holder
+  in the candidates the caller names: its searching UAVs); a UAV already sent
+  for it keeps it while it is free or holds only targets other UAVs keep. Every other holder
   is to release the target (:attr:`Assignment.release`) and go back to search.
 * Orders (:meth:`FleetTargets.orders`): what the GCS tells each UAV after an
   assignment (shared.messages.FleetOrder): its target and its own track of it,
@@ -207,12 +208,16 @@ class FleetTargets:
             if keep is not None:
                 tracker[tid] = keep
                 busy.add(keep)
+        # A UAV holding only targets others keep is free for its own dispatch (on its way to it, its
+        # tracker took up another UAV's target first).
+        holding = {u for tid in order for u in self.holders(tid, t_ns)}
         for tid in order:  # targets nobody holds: the nearest free UAV
             if tid in tracker:
                 continue
             cand = {u: xy for u, xy in free.items() if u not in busy}
             tg = self.targets[tid]
-            if tg.assigned_uav is not None and tg.assigned_uav in cand and \
+            if tg.assigned_uav is not None and tg.assigned_uav not in busy and \
+                    (tg.assigned_uav in cand or tg.assigned_uav in holding) and \
                     t_ns - tg.last_ns <= self.hold_ns * 12:
                 tracker[tid] = tg.assigned_uav  # already on its way
                 busy.add(tg.assigned_uav)

@@ -77,9 +77,9 @@ second (:class:`shared.messages.FleetOrder`, channel 'fleet', through the
 network emulator; services/gcs/fleet.py). The tracker follows its oldest
 confirmed track; when the order lists that track among those to release (its
 target is another UAV's), the UAV leaves it (``yielding_to`` 0, the fleet): to
-its own track of the target it was given (updated within ``lost_after_s``),
-flown as a 'guided' ``override`` (the tracker's setpoints are not flown), or
-else back to its sweep
+its own track of the target it was given (updated within ``lost_after_s``;
+else to the fleet's estimate of that target), flown as a 'guided'
+``override`` (the tracker's setpoints are not flown), or else back to its sweep
 (``search``). A UAV dispatched to a target (the order names no track of its
 own) that is not tracking flies to the fleet's estimate, predicted at
 constant velocity, facing it, role ``relieve``, until its tracker has a track
@@ -734,6 +734,11 @@ class Cooperation:
             # Its target, under a track of its own the tracker does not follow (seen within P s): fly to it.
             goal = predict(own.position_m, own.velocity_m_s, own.last_update_ns, now_ns, self.cfg.target_max_speed_m_s)
             cmd, role = replace(self._look_at(goal, position_m, self.cfg.altitude_m), override=True), "track"
+        elif leave and o.target_id is not None and o.track_id is not None and o.target_position_m is not None:
+            # Its own track of its target went unseen for P s: to the fleet's estimate of it meanwhile.
+            goal = predict(o.target_position_m, o.target_velocity_m_s or (0.0, 0.0, 0.0), o.sim_time_ns, now_ns,
+                           self.cfg.target_max_speed_m_s)
+            cmd, role = replace(self._look_at(goal, position_m, self.cfg.altitude_m), override=True), "relieve"
         elif o.target_id is not None and o.track_id is None and o.target_position_m is not None:
             cmd, role = self._dispatch_command(now_ns, o, position_m)
         if o.target_id is None or o.track_id is not None:
