@@ -555,7 +555,8 @@ def scale_section(sizes: list[int], duration: float, network: str, json_path: Pa
         router.terminate()
         router.wait()
     cores = os.cpu_count() or 1
-    print(f"\nFleet size with the default layout ({cores} cores, network {network}, {duration:g} s of hover.yaml); "
+    what = scenario_path.name if scenario_path is not None else f"hover.yaml, network {network}"
+    print(f"\nFleet size with the default layout ({cores} cores, {duration:g} s of {what}); "
           "CPU per tick [ms] and peak RSS [MiB] of each kind of process (processes in brackets):")
     head = f"{'UAVs':>4} {'RTF':>6} {'p50 ms':>7} {'p99 ms':>8} {'RSS all':>8} | " + " | ".join(
         f"{k:>17}" for k in KINDS if any(k in r["kinds"] for r in rows))
