@@ -53,5 +53,13 @@ def test_the_fleet_dispatches_a_searching_uav_to_a_target_another_uav_found(tmp_
     assert tracked, [e for e in coop if e["uav_id"] == u]
     target = next(t for t in gcs["targets"] if t["target_id"] == tid)
     assert any(k[0] == u for k in target["reported_by"]), target
-    assert any(r["targets"][str(tid)][3] == u and u in r["targets"][str(tid)][2] for r in gcs["log"]), gcs["log"]
-    assert gcs["found"] >= 2, gcs
+    held = [r["t_s"] for r in gcs["log"] if str(tid) in r["targets"] and r["targets"][str(tid)][3] == u
+            and u in r["targets"][str(tid)][2]]
+    assert held, gcs["log"]
+    # Each UAV keeps its own target from then on: the finder is let go of the dispatched UAV's target.
+    assert any(r["t_s"] > held[0] and r["targets"][str(tid)][2] == [u] for r in gcs["log"]), gcs["log"]
+    assert gcs["found"] == 2, gcs  # the two walkers, no false target
+    from services.gcs.fleet_eval import evaluate_run
+
+    fleet = evaluate_run(out)
+    assert fleet["false_tracks"] == [] and fleet["id_switches"] <= 2, fleet
