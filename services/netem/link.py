@@ -178,6 +178,8 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 # Up to this many nodes the geometry is computed for every pair; above, from a k-d tree.
 DENSE_MAX_NODES = 24
+# A collision domain of up to this many nodes is updated in plain Python, a larger one with numpy.
+SMALL_GROUP = 8
 _NEVER = np.iinfo(np.int64).max  # tx_at of a node with nothing to send
 
 
@@ -538,8 +540,20 @@ class DcfLinkModel(LinkModel):
             idle_from = max(idle_from, max(o[3] for o in outcomes) + mode.eifs_ns)
         t0 = min(o[2] for o in outcomes)
         # the senders' counters too: their backoff and count_from are set anew below
-        self._bring_counters_to(sel, t0)
-        self._idle_from[sel] = idle_from
+        small = len(comp) <= SMALL_GROUP
+        if small:  # a few nodes: plain Python over them costs less than numpy's calls
+            gl = comp_g.tolist()
+            slot = mode.slot_ns
+            for gg in gl:
+                bo = int(self._backoff[gg])
+                st = max(int(self._idle_from[gg]), int(self._count_from[gg]))
+                if bo > 0 and t0 > st:
+                    self._backoff[gg] = max(0, bo - (t0 - st) // slot)
+                    self._count_from[gg] = t0
+                self._idle_from[gg] = idle_from
+        else:
+            self._bring_counters_to(sel, t0)
+            self._idle_from[sel] = idle_from
         for s, f, start, data_end, busy_end, results in outcomes:
             g = s if self._identity else int(self._cur[s])
             done = True
@@ -579,6 +593,11 @@ class DcfLinkModel(LinkModel):
                 self._cw[g] = mode.cw_min
             self._backoff[g] = self._draw_backoff(int(self._cw[g]))
             self._count_from[g] = idle_from
+        if small:
+            for gg in gl:
+                self._tx_at[gg] = (max(idle_from, int(self._count_from[gg])) + int(self._backoff[gg]) * slot
+                                   if self._qlen[gg] > 0 else _NEVER)
+            return
         due = np.maximum(self._count_from[sel], idle_from) + self._backoff[sel] * mode.slot_ns
         due[self._qlen[sel] == 0] = _NEVER
         self._tx_at[sel] = due
