@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -803,10 +804,15 @@ class WorldServer:
             (out / "coop_log.json").write_text(json.dumps(log_sorted, indent=1))
         if self.traj_t:
             self._results_phase("trajectory")
-            np.savez_compressed(out / "trajectory.npz", t_ns=np.array(self.traj_t, dtype=np.int64),
-                                uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
-                                target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal),
-                                battery_soc=np.array(self.traj_soc))
+            # Written under a temporary name and renamed: a process killed mid-write leaves no
+            # half file (and the checkpoint in partial/, discarded only after this, keeps it all).
+            tmp = out / "trajectory.npz.part"
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, t_ns=np.array(self.traj_t, dtype=np.int64),
+                                    uav_pos=np.array(self.traj_pos), uav_quat=np.array(self.traj_quat),
+                                    target_pos=np.array(self.traj_target), gimbal_pitch=np.array(self.traj_gimbal),
+                                    battery_soc=np.array(self.traj_soc))
+            os.replace(tmp, out / "trajectory.npz")
         if self._ckpt is not None:
             self._ckpt.discard()  # the final status log and trajectory are written
         try:
