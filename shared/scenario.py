@@ -278,7 +278,8 @@ class Search(_Section):
         None, max_length=200, description="Probability of detection per pass against |cross-track offset| as "
         "benchmarks/bench_search_scan.py measures it at this scenario's search geometry: [[edge_m, pod], ...], "
         "bin upper edges [m] strictly increasing, POD 0 beyond the last (shared.pod.PodCurve); the coverage "
-        "evaluator maps it over the flown sweeps (metrics coverage.detectable.pod); null: not evaluated")
+        "evaluator maps it over the passes flown at the search geometry (metrics coverage.detectable.pod); "
+        "null: not evaluated")
     lane_pod: float | None = Field(
         None, gt=0, le=1, description="Coverage planner: space lanes at twice the offset out to which "
         "search.pod_curve holds at least this POD, so a target anywhere between two lanes is passed within "
