@@ -33,7 +33,10 @@ from services.launcher.progress import FleetView, ProgressDisplay
 
 log = logging.getLogger("mtst.launcher")
 
-ROUTER_READY_TIMEOUT_S = 20.0
+ROUTER_READY_TIMEOUT_S = 20.0  # a router on another host (--connect): how long to retry
+# The run's own router: waited for while its process lives (a loaded machine took over 20 s to
+# import and start it), up to this bound for one that hangs.
+LOCAL_ROUTER_READY_TIMEOUT_S = 300.0
 # After a stop request the world ends the run within a tick or two; it then writes its results
 # (flight, search and tracking evaluations, plots, trajectory), which can take minutes after a
 # long run on a loaded machine (docs/results.md has the times measured). The short grace runs
@@ -194,15 +197,21 @@ class Launcher:
         return ["--seed", str(self.seed_override)] if self.seed_override is not None else []
 
     def _wait_router(self, port: int, child: Child) -> None:
-        deadline = time.monotonic() + ROUTER_READY_TIMEOUT_S
+        t0 = time.monotonic()
+        deadline, next_note = t0 + LOCAL_ROUTER_READY_TIMEOUT_S, t0 + ROUTER_READY_TIMEOUT_S
         while time.monotonic() < deadline:
             if child.proc.poll() is not None:
                 raise RuntimeError(f"router exited with code {child.proc.returncode}; see {child.log_path}")
             with socket.socket() as s:
                 if s.connect_ex(("127.0.0.1", port)) == 0:
                     return
+            if time.monotonic() > next_note:  # slow is not dead: say so and go on waiting
+                log.info("router (pid %d) not listening on port %d after %.0f s; waiting while it runs",
+                         child.proc.pid, port, time.monotonic() - t0)
+                next_note += ROUTER_READY_TIMEOUT_S
             time.sleep(0.05)
-        raise RuntimeError(f"router did not listen on port {port} within {ROUTER_READY_TIMEOUT_S:g} s")
+        raise RuntimeError(f"router (pid {child.proc.pid}) runs but did not listen on port {port} within "
+                           f"{LOCAL_ROUTER_READY_TIMEOUT_S:g} s; see {child.log_path}")
 
     def start(self) -> None:
         if "router" in self.services:
