@@ -2,11 +2,12 @@
 # at 10 m and 8 m/s with the paper's camera (640 x 480, 2.0 rad, 30 frames/s) while a pedestrian
 # walks in a park where three sub-areas meet; every UAV carries a tracker, every message goes
 # through the network emulator (the paper's 250 m range), the cooperative layer runs. The UAV
-# that finds the target tracks it (measured: UAV 5, detected on its first lane); it starts with
-# 70 % charge, so after about two minutes of tracking its flight time left before the 20 %
-# low-battery failsafe, less the way home, falls under cooperation.handover_reserve_s: it asks
-# for a handover, a neighbour in radio range takes the track over, and it returns home and lands
-# with charge left. One battery does not last a sweep: the UAVs come home on the energy-aware
+# that finds the target tracks it; when its flight time left before the 20 % low-battery
+# failsafe, less the way home, falls under cooperation.handover_reserve_s, it asks for a
+# handover, a neighbour in radio range takes the track over, and it returns home and lands with
+# charge left. UAV 5 starts with 70 % charge for a handover about two minutes into its track: it
+# found the walker first with the cascade detector; with the learned one UAV 7 does, at 74 s,
+# and hands over at 577 s (docs/results.md; tests/test_paper_run.py still expects UAV 5). One battery does not last a sweep: the UAVs come home on the energy-aware
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
 # alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
 # timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends
