@@ -9,11 +9,13 @@ interpolated). Sampled every ``--poll`` s of wall time (the figures include up t
 final lag is the run's last simulated time minus the newest the subscriber holds, as the run ends.
 With ``--browser`` the same for the web viewer itself: the newest ``sim_time`` it has ingested
 (its viewer state, tests/webviewer.py), with its play state (``following``: the time cursor at
-the live end), the frames it drew per second and the CPU Chromium used. The run starts once the
+the live end), the page's animation frames per second (about 60 while the viewer keeps up with
+time to spare, fewer while it is busy) and the CPU Chromium used. The run starts once the
 viewer is up. Prints numbers only (median, p95 and max latency [s] per group, bytes streamed live
 and written).
 
     .venv/bin/python benchmarks/rerun_live_latency.py scenarios/track_small.yaml [--duration 240] [--browser]
+        [--tree DIR]
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +54,9 @@ def newest_times(path: Path) -> dict[str, float]:
 
     out = {g: -1.0 for g in GROUPS}
     try:
-        chunks = RrdReader(path).stream().to_chunks()
+        with warnings.catch_warnings():  # a file still being written has no footer: said once per read
+            warnings.simplefilter("ignore")
+            chunks = RrdReader(path).stream().to_chunks()
     except Exception:  # noqa: BLE001 - a file cut mid-message: try again next poll
         return out
     for c in chunks:
@@ -74,6 +79,8 @@ def main() -> int:
     ap.add_argument("--poll", type=float, default=1.0, help="how often the subscriber's file is read [s]")
     ap.add_argument("--browser", action="store_true", help="also open the web viewer in headless Chromium")
     ap.add_argument("--out", default=None, help="folder for the run and the live file (default: a temporary one)")
+    ap.add_argument("--tree", default=str(ROOT), help="the source tree whose services run the scenario (e.g. an "
+                    "older revision's `git archive`, for a before/after comparison; default: this one)")
     args = ap.parse_args()
 
     import yaml
@@ -137,7 +144,7 @@ def main() -> int:
     t_start = time.monotonic()
     launcher = spawn("mtst", [sys.executable, "-m", "services.cli", "run", str(scenario), "--out", str(work / "run"),
                               "--rerun", f"connect={relay}", "--router-port", str(router), "--run-id", run_id,
-                              "--quiet"], cwd=str(ROOT), env={**os.environ, "MUJOCO_GL": "egl"})
+                              "--quiet"], cwd=args.tree, env={**os.environ, "MUJOCO_GL": "egl"})
     polls: list[tuple[float, dict[str, float]]] = []
     vpolls: list[tuple[float, float, str | None, int, float]] = []  # wall, newest sim_time, play state, frames, CPU
     store = f"Recording:cf-uavs-mtst:{run_id}"
@@ -174,7 +181,10 @@ def main() -> int:
         from tests.webviewer import stop_group
 
         launcher.send_signal(2)  # SIGINT ends its run; then the viewers
-        launcher.wait(timeout=60)
+        try:
+            launcher.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            launcher.kill()
         for p in procs:
             if p is not launcher:
                 stop_group(p)
@@ -230,7 +240,8 @@ def main() -> int:
         else:
             print(f"{'web viewer':12s} no data received")
         if dur > 0:
-            print(f"web viewer: {(vpolls[-1][3] - vpolls[0][3]) / dur:.2f} frames/s, Chromium CPU "
+            print(f"web viewer: {(vpolls[-1][3] - vpolls[0][3]) / dur:.2f} animation frames/s (60: its main thread "
+                  f"idle), Chromium CPU "
                   f"{(vpolls[-1][4] - vpolls[0][4]) / dur:.2f} s/s; play states seen: {', '.join(states) or 'none'}")
     run_rrd = work / "run" / "run.rrd"
     print(f"live stream {live.stat().st_size / 1e6:.2f} MB; run.rrd {run_rrd.stat().st_size / 1e6:.2f} MB "

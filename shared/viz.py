@@ -44,6 +44,9 @@ TIMELINE = "sim_time"
 # The flown path is drawn in pieces of this much simulated time [s]: a piece is re-logged whole as
 # it grows, so the viewer holds a few entities per UAV, not one per logged sample.
 PATH_PIECE_S = 60.0
+# The live stream gets the growing piece this often [s, simulated] (the file every time it grows):
+# a re-logged path costs the web viewer far more than its bytes (benchmarks/rerun_viewer_replay.py).
+PATH_LIVE_EVERY_S = 10.0
 # Screen size of the UAV and target markers in the 3D view [UI points]: visible at any zoom.
 MARKER_UI_PT = 7.0
 UAV_COLORS = ((0, 114, 178), (230, 159, 0), (0, 158, 115), (204, 121, 167), (86, 180, 233), (213, 94, 0),
@@ -94,8 +97,8 @@ class Viz:
             f = rr.RecordingStream(APP_ID, recording_id=run_id)
             f.set_sinks(rr.FileSink(str(save)))
             self.streams.append(f)
-        if mode == "spawn":
-            rr.spawn(connect=False)
+        if mode == "spawn":  # this environment's viewer, found without the venv on PATH
+            rr.spawn(connect=False, executable_path=rerun_exe())
         if mode in ("spawn", "connect"):
             self.live = rr.RecordingStream(APP_ID, recording_id=run_id)
             self.live.set_sinks(rr.GrpcSink(url) if (url and mode == "connect") else rr.GrpcSink())
@@ -103,12 +106,12 @@ class Viz:
         log.info("rerun: recording %s from %s (%s%s)", run_id, process, mode, f", saving {save}" if save else "")
 
     # ----- plumbing -----
-    def _streams(self, live: bool = True) -> list:
-        """The streams to log to: all of them, or the file's only (``live`` False)."""
-        return self.streams if live else [s for s in self.streams if s is not self.live]
+    def _streams(self, live: bool = True, file: bool = True) -> list:
+        """The streams to log to: the live one with ``live``, the file's with ``file``."""
+        return [s for s in self.streams if (live if s is self.live else file)]
 
-    def _log(self, path: str, *archetypes, static: bool = False, live: bool = True) -> None:
-        for s in self._streams(live):
+    def _log(self, path: str, *archetypes, static: bool = False, live: bool = True, file: bool = True) -> None:
+        for s in self._streams(live, file):
             s.log(path, *archetypes, static=static)
 
     def _columns(self, path: str, sim_time_ns, columns) -> None:
@@ -169,13 +172,14 @@ class Viz:
         self._log(f"world/uav/{uav_id}/marker", rr.Points3D([[0, 0, 0]], radii=[-MARKER_UI_PT], colors=[col],
                                                             labels=[str(uav_id)], show_labels=True), static=True)
 
-    def uav_path(self, uav_id: int, piece: int, points: np.ndarray) -> None:
+    def uav_path(self, uav_id: int, piece: int, points: np.ndarray, live: bool = True, file: bool = True) -> None:
         """Piece ``piece`` of the flown path so far (it replaces the piece's earlier state);
-        earlier pieces stay as they were logged."""
+        earlier pieces stay as they were logged. To the live stream with ``live``, to the file
+        with ``file``."""
         if not self.rr or len(points) < 2:
             return
         self._log(f"world/paths/uav{uav_id}/{piece}",
-                  self.rr.LineStrips3D([points], colors=[uav_rgb(uav_id)], radii=[-1.5]))
+                  self.rr.LineStrips3D([points], colors=[uav_rgb(uav_id)], radii=[-1.5]), live=live, file=file)
 
     def target_body(self, target_id: int) -> None:
         if not self.rr:
@@ -465,7 +469,7 @@ def blueprint(spec: ViewSpec):
     """The viewer's layout for a run: the 3D world framed on the region (left, large), the 2D
     map of sub-areas, lanes and coverage, a grid of camera views (one per tracked UAV), the time
     series (RTF, battery per UAV, coverage, PDR, continuity) and the text log of cooperation
-    events. Panels are collapsed so the views get the window."""
+    events. Panels are collapsed so the views get the window; the time panel shows ``sim_time``."""
     import rerun.blueprint as rrb
 
     x0, y0, x1, y1 = spec.bounds
@@ -496,7 +500,9 @@ def blueprint(spec: ViewSpec):
     top = rrb.Horizontal(world, rrb.Vertical(*right), column_shares=[3, 2]) if right else world
     bottom = rrb.Grid(*series, grid_columns=len(series) if len(series) <= 3 else math.ceil(len(series) / 2),
                       name="Time series")
-    return rrb.Blueprint(rrb.Vertical(top, bottom, row_shares=[3, 1]), auto_views=False, collapse_panels=True)
+    # The time panel collapsed to its play controls, on the simulated timeline (not log_time).
+    return rrb.Blueprint(rrb.Vertical(top, bottom, row_shares=[3, 1]),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE), auto_views=False, collapse_panels=True)
 
 
 # --------------------------------------------------------------------------- merging

@@ -34,8 +34,9 @@ def _camera_image(k: int) -> np.ndarray:
 
 def write_recording(save: Path | None, run_id: str = "view-test", mode: str = "none", url: str | None = None,
                     frames: int = 12):
-    """A search-and-track recording as the world and one tracker write it: blueprint, plan,
-    coverage growing, UAV poses, paths, battery, RTF, a camera with its boxes, a coop event."""
+    """A search-and-track recording as the world, one tracker and the GCS write it: blueprint,
+    plan, coverage growing, UAV poses, paths, battery, RTF, a camera with its boxes, a coop event,
+    an open sweep on the map."""
     from services.gcs.search import plan_search
     from services.world.search_eval import SearchEvaluation
     from shared.scenario import load_scenario
@@ -57,10 +58,12 @@ def write_recording(save: Path | None, run_id: str = "view-test", mode: str = "n
     v.target_body(1)
     v.series_styles(2, [1])
     v.send_blueprint(blueprint(ViewSpec(bounds=plan.region.bounds, n_uavs=2, search_map=True, cameras=[1],
-                                        coop=True)))
+                                        coop=True, replans=True)))
     v.search_plan([np.asarray(x.subarea.exterior.coords) for x in plan.tasks],
                   [np.asarray(x.plan.waypoints) for x in plan.tasks], plan.altitude_m, ev.map_px)
     v.map_uav_styles(2)
+    o, e = ev.map_px(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    v.map_frame(o, e - o)
     half = len(t) // 2  # the recording stops halfway: coverage still growing
     step = 20
     ev.advance(t[:half], pos[:half], quat[:half], gim[:half])
@@ -84,6 +87,8 @@ def write_recording(save: Path | None, run_id: str = "view-test", mode: str = "n
         v.continuity(1, 0.5 + k / (2 * frames))
     v.at(int(t[half - 1]))
     v.coop_event(1, "track", "request_opened assist")
+    # As the GCS logs it (services/gcs/service.py): UAV 1's sweep open from its 3rd waypoint, in metres.
+    v.open_sweep(1, np.asarray(plan.tasks[0].plan.waypoints)[2:], plan.altitude_m, "GCS: UAV 1's sweep is open")
     v.close()
     return v
 
@@ -100,7 +105,7 @@ def test_a_recording_carries_its_blueprint_and_the_views_entities(tmp_path):
     for e in ("/world/uav/1/marker", "/world/paths/uav2/0", "/world/search/plan/1", "/map/coverage",
               "/map/subareas", "/map/lanes", "/map/uav/2", "/world/camera/uav1", "/world/camera/uav1/image",
               "/world/camera/uav1/image/boxes", "/world/tracking/uav1", "/fleet/battery/uav2", "/fleet/rtf",
-              "/coverage/fraction",
+              "/coverage/fraction", "/map/world", "/map/world/open/1", "/timeline/gcs",
               "/tracking/continuity/uav1", "/timeline/uav1"):
         assert e in paths, (e, sorted(paths))
     # The camera images and boxes lie under the pinhole (no "2D visualizers require a pinhole
@@ -256,6 +261,8 @@ def test_the_web_viewer_shows_every_view_of_a_recording(tmp_path):
     third = right.shape[0] // 3
     assert _near(right[:third], (159, 216, 154), 12).sum() > 2000
     assert _near(right[:third], (232, 120, 110), 12).sum() > 2000
+    # The open sweep, drawn in metres under map/world (the map frame's transform): grey.
+    assert _near(right[:third], (120, 120, 120), 12).sum() > 200
     # The camera view (right, middle): the image with its boxes.
     assert _near(right[third:2 * third], CAMERA_BGR[::-1]).sum() > 5000
     # The time series (bottom): UAV 1's and 2's battery lines.

@@ -11,7 +11,8 @@ keeps drawing: a screenshot is taken after a wait in wall time, not at a load ev
 their ranges, its time cursor and play state) from the page's viewer handle
 (``window._handle.viewer_state()``: an encoded ``GetViewerStateResponse`` of Rerun's viewer
 control API, decoded here from the protobuf wire format by field number); :meth:`Chromium.frames`
-counts the frames the page has drawn (``requestAnimationFrame``).
+counts the page's animation frames (``requestAnimationFrame`` callbacks: about 60 a second while
+its main thread has time between the viewer's work, fewer while the viewer is busy).
 """
 
 from __future__ import annotations
@@ -231,7 +232,8 @@ class Chromium:
         return parse_viewer_state(base64.b64decode(b64)) if b64 else {}
 
     def frames(self) -> int:
-        """Frames the page has drawn since the first call (a requestAnimationFrame counter)."""
+        """The page's animation frames since the first call (a requestAnimationFrame counter: about
+        60 a second while the main thread is free, fewer while the viewer ingests or draws)."""
         return int(self.evaluate("(() => { if (window._mtst_frames === undefined) { window._mtst_frames = 0;"
                                  " (function f() { window._mtst_frames++; requestAnimationFrame(f); })(); }"
                                  " return window._mtst_frames; })()") or 0)

@@ -44,7 +44,7 @@ from shared.checkpoint import ChunkWriter
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.scenario import LossPolicy, MissionKind, Scenario
-from shared.viz import PATH_PIECE_S, Viz
+from shared.viz import PATH_LIVE_EVERY_S, PATH_PIECE_S, Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
 
@@ -734,12 +734,19 @@ class WorldServer:
         if self.coverage is not None:
             v.map_uavs(t, self.coverage.map_px(p[:, :, :2].reshape(-1, 2)).reshape(len(t), -1, 2))
         v.at(now_ns)
-        # The path in pieces of PATH_PIECE_S, each re-logged whole as it grows.
+        # The path in pieces of PATH_PIECE_S, each re-logged whole as it grows (live every
+        # PATH_LIVE_EVERY_S, and each piece's last state once the next one begins).
         piece_ticks = max(chunk_ticks, int(round(PATH_PIECE_S * 1e9 / self.sc.period_ns)) // chunk_ticks * chunk_ticks)
         piece = (tick - 1) // piece_ticks
+        live_every = max(1, int(round(PATH_LIVE_EVERY_S * 1e9 / self.sc.period_ns)) // chunk_ticks)
+        live = (tick // chunk_ticks) % live_every == 0
+        if piece and tick - chunk_ticks <= piece * piece_ticks:  # the first chunk of a new piece
+            done = np.array(self.traj_pos[(piece - 1) * piece_ticks:piece * piece_ticks + 1:viz_every])
+            for i in range(self.physics.n):
+                v.uav_path(i + 1, piece - 1, done[:, i, :], file=False)  # (the file has it whole already)
         seg = np.array(self.traj_pos[piece * piece_ticks:tick + 1:viz_every])
         for i in range(self.physics.n):
-            v.uav_path(i + 1, piece, seg[:, i, :])
+            v.uav_path(i + 1, piece, seg[:, i, :], live=live)
 
     # ----- results -----
     def metrics(self) -> dict:
