@@ -461,16 +461,25 @@ class GcsService:
         pub_done.put(codec.encode(m.PhaseDone(participant=NODE, phase=m.Phase.UAV, tick=tick.tick, sim_time_ns=now,
                                               net_tx=sent, finished=finished)))
 
+    def _decode_report(self, uid: int, d: m.NetDelivery, model, what: str):
+        """A UAV's report of type ``model`` from the radio, or None when it is malformed or names
+        another UAV (counted in ``bad`` as ``"<what> from uav<uid>"``)."""
+        key = f"{what} from uav{uid}"
+        try:
+            r = codec.decode(model, d.payload)
+        except codec.DecodeError as exc:
+            self.bad[key] = self.bad.get(key, 0) + 1
+            log.error("malformed %s report from UAV %d: %s", "detection" if what == "detect" else what, uid, exc)
+            return None
+        if r.uav_id != uid:
+            self.bad[key] = self.bad.get(key, 0) + 1
+            return None
+        return r
+
     def _on_tracks(self, uid: int, d: m.NetDelivery) -> None:
         """A multi-target tracker's TracksReport: its tracks into the fleet targets."""
-        try:
-            r = codec.decode(m.TracksReport, d.payload)
-        except codec.DecodeError as exc:
-            self.bad[f"tracks from uav{uid}"] = self.bad.get(f"tracks from uav{uid}", 0) + 1
-            log.error("malformed tracks report from UAV %d: %s", uid, exc)
-            return
-        if r.uav_id != uid:
-            self.bad[f"tracks from uav{uid}"] = self.bad.get(f"tracks from uav{uid}", 0) + 1
+        r = self._decode_report(uid, d, m.TracksReport, "tracks")
+        if r is None:
             return
         before = self.fleet_targets.found
         for tr in reports_from_briefs(uid, r.sim_time_ns, r.tracks):
@@ -503,14 +512,8 @@ class GcsService:
         return self.sc.search.end == "targets_found" and self.fleet_targets.all_found(self.sc.search.expected_targets)
 
     def _on_detection(self, uid: int, d: m.NetDelivery) -> None:
-        try:
-            r = codec.decode(m.DetectionReport, d.payload)
-        except codec.DecodeError as exc:
-            self.bad[f"detect from uav{uid}"] = self.bad.get(f"detect from uav{uid}", 0) + 1
-            log.error("malformed detection report from UAV %d: %s", uid, exc)
-            return
-        if r.uav_id != uid:
-            self.bad[f"detect from uav{uid}"] = self.bad.get(f"detect from uav{uid}", 0) + 1
+        r = self._decode_report(uid, d, m.DetectionReport, "detect")
+        if r is None:
             return
         first = not any(e["uav_id"] == uid and e["status"] == r.status for e in self.detections[-1:])
         if r.status == "lost" or first:
