@@ -7,7 +7,7 @@
 # handover, a neighbour in radio range takes the track over, and it returns home and lands with
 # charge left. UAV 5 starts with 70 % charge for a handover about two minutes into its track: it
 # found the walker first with the cascade detector; with the learned one UAV 7 does, at 74 s,
-# and hands over at 577 s (docs/results.md; tests/test_paper_run.py still expects UAV 5). One battery does not last a sweep: the UAVs come home on the energy-aware
+# and hands over at 577 s (docs/results.md; tests/test_paper_run.py's 450 s gives UAV 7 the 70 %). One battery does not last a sweep: the UAVs come home on the energy-aware
 # return, get a fresh battery from the ground crew and resume (paper_search.yaml, the search
 # alone: every sweep flown at about 1485 s). The run ends once every sweep is flown, or at
 # timing.duration_s. The tracking UAVs leave their sweeps for minutes, so the search here ends

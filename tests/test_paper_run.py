@@ -19,7 +19,12 @@ from tests.helpers import false_tracks, frames
 
 pytestmark = [pytest.mark.slow]
 
-FINDER = 5  # the UAV that finds the target in this scenario (its first lane), with 70 % charge
+# The UAV that finds the walker first on the learned detector (at 74 s, in its first lane). The
+# cascade's finder was UAV 5, which paper.yaml starts on 70 % charge; the 450 s test gives UAV 7
+# that charge instead so that its low-battery handover comes within the 450 s (with a full battery
+# it comes at about 577 s, which the whole run checks).
+FINDER = 7
+LOW_CHARGE = tuple(0.70 if uid == FINDER else 1.0 for uid in range(1, FINDER + 1))
 
 
 def _box(r, which):
@@ -29,7 +34,8 @@ def _box(r, which):
 @pytest.mark.paper
 def test_paper_scenario_search_track_and_hand_over(tmp_path, make_scenario, run_to_end):
     out = tmp_path / "out"
-    met = run_to_end(make_scenario("paper", base="paper", timing__duration_s=450), out, timeout=3600)
+    met = run_to_end(make_scenario("paper", base="paper", timing__duration_s=450,
+                                   uavs__battery_initial=list(LOW_CHARGE)), out, timeout=3600)
     check_paper_run(met, out)
 
 
