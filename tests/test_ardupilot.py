@@ -70,6 +70,18 @@ def test_resolve_binary_names_the_missing_path(tmp_path):
         resolve_binary(None, str(tmp_path / "nope"))
 
 
+def test_an_instance_sitl_cannot_take_is_refused_by_name(tmp_path):
+    """SITL keeps -I in one byte (-I 257 runs on instance 1's ports): such an instance is an error."""
+    from services.uav_agent.ardupilot import ArduPilotError, ArduPilotSitl
+
+    for instance in (256, 300, -1):
+        with pytest.raises(ArduPilotError, match=f"instance {instance} is outside 0-255"):
+            ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=instance, home=(47.0, 8.0, 488.0, 90.0),
+                          home_enu=(0.0, 0.0, 0.0), sysid=1)
+    assert ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=255, home=(47.0, 8.0, 488.0, 90.0),
+                         home_enu=(0.0, 0.0, 0.0), sysid=1).json_port == 9002 + 2550
+
+
 def test_lockstep_tick_against_a_sitl_stand_in(tmp_path):
     """A stand-in for SITL's side: one servo packet per frame from its own UDP port, one JSON reply per
     packet back to that port. A 20 ms tick at 1200 Hz is 24 frames, stamped 1/1200 s apart from the
@@ -78,7 +90,7 @@ def test_lockstep_tick_against_a_sitl_stand_in(tmp_path):
     from shared import messages as m
     from services.uav_agent.ardupilot import ArduPilotSitl, servo_packet
 
-    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 300,
+    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 200,
                          home=(47.0, 8.0, 488.0, 90.0), home_enu=(0.0, 0.0, 0.0), sysid=1)
     link.bind()
     replies: list[dict] = []
@@ -130,7 +142,7 @@ def test_arducopter_flies_the_world_quadrotor(tmp_path):
         pytest.skip(f"needs the ArduCopter SITL binary: {exc}")
     sc = parse_scenario({"uavs": {"count": 1, "autopilot": "ardupilot"}, "mission": {"kind": "idle"},
                          "wind": {"gust_std_m_s": 0.1}})
-    sitl = Sitl(sc, workdir=tmp_path, ardupilot_instance_base=40 + os.getpid() % 300)
+    sitl = Sitl(sc, workdir=tmp_path, ardupilot_instance_base=40 + os.getpid() % 200)
     with sitl:
         sitl.step()
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.ardupilot[1].mavlink_port}", source_system=255)
@@ -227,7 +239,7 @@ def test_resent_servo_packets_are_dropped_and_an_untaken_reply_is_answered_again
     from shared import messages as m
     from services.uav_agent.ardupilot import ArduPilotSitl, servo_packet
 
-    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 300,
+    link = ArduPilotSitl(tmp_path / "arducopter", tmp_path, instance=40 + os.getpid() % 200,
                          home=(47.0, 8.0, 488.0, 90.0), home_enu=(0.0, 0.0, 0.0), sysid=1)
     link.bind()
     stamps: list[float] = []
@@ -296,7 +308,7 @@ def test_the_mission_layer_flies_arducopter_through_the_bridge(tmp_path):
                          "mission": {"kind": "square", "altitude_m": 8, "speed_m_s": 5, "square_side_m": 20,
                                      "hover_s": 1}, "wind": {"gust_std_m_s": 0.2}})
     sitl = Sitl(sc, ports={1: (free_udp_port(), free_udp_port())}, bind_host="127.0.0.1", workdir=tmp_path,
-                ardupilot_instance_base=40 + os.getpid() % 300, ardupilot_bridge=True)
+                ardupilot_instance_base=40 + os.getpid() % 200, ardupilot_bridge=True)
     seen: dict[str, object] = {}
     corners = {(20, 0): 99.0, (20, 20): 99.0, (0, 20): 99.0}
     top = 0.0
@@ -338,7 +350,7 @@ def test_mtst_run_hover_with_uav1_on_arducopter(tmp_path, make_scenario, run_to_
     """A mixed fleet through `mtst run`: UAV 1 on ArduCopter SITL, UAVs 2-9 builtin, fly hover.yaml's
     square and land; SITL's files are in the run folder."""
     _binary_or_skip()
-    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 300))
+    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 200))
     out = tmp_path / "out"
     met = run_to_end(make_scenario("hover_ap", uavs__autopilot=["ardupilot"]), out, timeout=1200)
     assert met["end_reason"] == "completed", met["_output"]
@@ -392,7 +404,7 @@ def test_mavproxy_flies_the_arducopter_uav_by_hand_in_a_run_paced_at_real_time(t
     from tests.helpers import MavProxy, StateWatch, wait_for
 
     _binary_or_skip()
-    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 300))
+    monkeypatch.setenv("ARDUPILOT_INSTANCE_BASE", str(40 + os.getpid() % 200))
     import yaml
 
     sc_path = make_scenario("by_hand", uavs__count=2, uavs__autopilot=["ardupilot"], mission__kind="idle",

@@ -57,7 +57,7 @@ class Vehicle:
         # ArduPilot as on the bus (ardupilot_bridge): SITL's SERIAL0 on the UAV's public UDP port.
         self.sitl = Sitl(_scenario(autopilot), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
                          bind_host="127.0.0.1", realtime_factor=RTF, workdir=tmp_path,
-                         ardupilot_instance_base=10 + os.getpid() % 300, ardupilot_bridge=True)
+                         ardupilot_instance_base=10 + os.getpid() % 200, ardupilot_bridge=True)
         self.url = f"udpout://127.0.0.1:{self.sitl.ports[1][0]}"
         self._stop = threading.Event()
         self._error: BaseException | None = None

@@ -42,6 +42,7 @@ SERVO_MAGIC_32 = 29569  # 32 channels (SERVO_32_ENABLE)
 _SERVO_HEADER = struct.Struct("<HHI")
 JSON_BASE_PORT = 9002  # UDP, plus 10 per instance
 MAVLINK_BASE_PORT = 5760  # TCP SERIAL0, plus 10 per instance
+MAX_INSTANCE = 255  # SITL -I is a uint8: larger values wrap
 PWM_MIN_US, PWM_MAX_US = 1000, 2000
 REPLY_TIMEOUT_S = 30.0  # wall clock: only to name a SITL that stopped (or never started) sending frames
 
@@ -181,6 +182,10 @@ class ArduPilotSitl:
         self.binary = Path(binary)
         self.workdir = Path(workdir)
         self.instance = int(instance)
+        if not 0 <= self.instance <= MAX_INSTANCE:
+            # SITL keeps -I in one byte: -I 257 runs as instance 1, on other ports than ours.
+            raise ArduPilotError(f"SITL instance {self.instance} is outside 0-{MAX_INSTANCE} (SITL's -I is one "
+                                 "byte; ARDUPILOT_INSTANCE_BASE plus the UAV id must stay within it)")
         self.home = home
         self.home_enu = tuple(float(v) for v in home_enu)
         self.sysid = int(sysid)
