@@ -314,3 +314,36 @@ def test_a_target_walking_into_a_keep_out_is_followed_only_to_the_margin(sitl, t
         closest = min(closest, box(*zone).distance(Point(ap.sensors.position_m[:2])))
     assert not ap.fence_breached() and ap.mode == 4
     assert margin - 1.0 < closest <= margin, closest
+
+
+def test_a_fence_far_away_changes_no_velocity_flight(sitl, tmp_path):
+    """GUIDED velocity targets faster than the vehicle flies, then a stop: with an exclusion zone
+    200 m away the flight is the same as without one (the target point keeps its 2 m leash on
+    the vehicle; it once ran 190 m ahead whenever a polygon fence was loaded, and the vehicle flew
+    on 88 m further after the stop)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from services.uav_agent.mission_layer import IdlePlan
+    from services.uav_agent.sitl import Sitl
+
+    def fly(s, fence: bool) -> tuple[float, float]:
+        gcs = Gcs(s)
+        ap = s.autopilots[1]
+        fly_to_altitude(gcs, 8.0)
+        h = ap.home_enu
+        if fence:
+            zone = (h[0] - 200.0, h[1] + 100.0, h[0] - 180.0, h[1] + 120.0)
+            assert upload_fence(gcs, load_fence(tmp_path, ap.home_geodetic, zones=(zone,))) == 0
+        for vx in [30.0] * 20 + [0.0] * 25:  # 30 m/s east for 20 s, then 0 (re-sent every second)
+            gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0,
+                                                       0.0, vx, 0, 0, 0, 0, 0, 0)
+            gcs.run(1.0)
+        assert ap.mode == 4 and not ap.fence_breached()
+        return ap.sensors.position_m[0] - h[0], ap.sensors.position_m[1] - h[1]
+
+    fenced = fly(sitl, True)
+    bare = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())}, bind_host="127.0.0.1")
+    with bare:
+        free = fly(bare, False)
+    assert fenced[0] > 100.0
+    assert math.dist(fenced, free) < 1.0, (fenced, free)

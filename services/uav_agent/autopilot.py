@@ -1302,8 +1302,8 @@ class Autopilot:
                 nxt = (pt[0] + v[0] * dt, pt[1] + v[1] * dt)
                 nf = self._fence_nofly()
                 if nf is not None and self._polygon_fence_on():
-                    g = nf.gap(nxt)
-                    if g < self._p("FENCE_MARGIN") and g < nf.gap((pt[0], pt[1])):
+                    gap = nf.gap(nxt)  # (not ``g``: that is the guided kind, tested below)
+                    if gap < self._p("FENCE_MARGIN") and gap < nf.gap((pt[0], pt[1])):
                         v = (0.0, 0.0, v[2])  # AC_Avoid: no closer than the margin (moving away is allowed)
                     if g == "vel":
                         self._guided_vcmd = v
