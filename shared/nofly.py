@@ -210,11 +210,32 @@ class NoFly:
         adj[j[ok], i[ok]] = d[ok]
         return adj
 
+    def keeps_clearance(self, p: XY) -> bool:
+        """``p`` is at least ``clearance_m`` from every exclusion zone and ``inclusion_clearance_m``
+        inside the inclusion zones (the full clearance; :meth:`is_clear_point` asks only
+        ``CHECK_FRACTION`` of it)."""
+        pt = Point(p)
+        if not self.blocked.is_empty and self.blocked.distance(pt) < self.clearance_m:
+            return False
+        return self.inside is None or (self.inside.covers(pt)
+                                       and self._inside_edge.distance(pt) >= self.inclusion_clearance_m)
+
+    def clear_goal(self, p: XY) -> XY:
+        """Where to aim for a goal ``p``: ``p`` itself when it :meth:`keeps_clearance`, else the
+        nearest point that does (a goal inside a keep-out, or nearer to one than the clearance, e.g.
+        a tracked target walking into a building)."""
+        return p if self.keeps_clearance(p) else self._nearest_clear(p, self.keeps_clearance)
+
     def escape(self, p: XY) -> XY:
         """The nearest point from which routing can start: ``p`` itself when it is clear, else the
         nearest point at the full clearance (inside the inclusion zones)."""
         if self.is_clear_point(p):
             return p
+        return self._nearest_clear(p, self.is_clear_point)
+
+    def _nearest_clear(self, p: XY, test) -> XY:
+        """The nearest point to ``p`` just beyond the full clearance that passes ``test`` (else the
+        nearest clear node)."""
         pt = Point(p)
         cands = []
         m, mi = self.clearance_m, self.inclusion_clearance_m
@@ -225,7 +246,7 @@ class NoFly:
             cands.append(nearest_points(self.inside.buffer(-(mi * (1 + 1e-3) + 1e-3)).boundary, pt)[0])
         best = None
         for q in sorted(cands, key=lambda q: q.distance(pt)):
-            if self.is_clear_point((q.x, q.y)):
+            if test((q.x, q.y)):
                 best = (float(q.x), float(q.y))
                 break
         if best is None:  # nearest clear node
@@ -373,17 +394,64 @@ class NoFly:
 REGION_CLEARANCE_M = 2.0  # search.stay_inside: distance plans keep from the region's border (ArduPilot's FENCE_MARGIN)
 
 
-def scenario_nofly(sc) -> NoFly:
+def scenario_nofly(sc, clearance_factor: float = 1.0) -> NoFly:
     """What flight in a search scenario (:class:`shared.scenario.Scenario`) avoids: every keep-out
     (``search.keep_out_m``), kept ``search.keep_out_clearance_m`` away from, and with
     ``search.stay_inside`` the outside of the region, kept ``REGION_CLEARANCE_M`` (at most the
-    keep-out clearance) inside its border. Empty for other missions."""
+    keep-out clearance) inside its border; both clearances times ``clearance_factor``. Empty for
+    other missions."""
     s = sc.search
     if getattr(sc.mission.kind, "value", sc.mission.kind) != "search":
         return NoFly()
     inside = [Polygon(s.region_m)] if s.stay_inside else []
-    return NoFly([Polygon(z) for z in s.keep_out_m], inside, s.keep_out_clearance_m,
-                 min(s.keep_out_clearance_m, REGION_CLEARANCE_M))
+    f = float(clearance_factor)
+    return NoFly([Polygon(z) for z in s.keep_out_m], inside, f * s.keep_out_clearance_m,
+                 f * min(s.keep_out_clearance_m, REGION_CLEARANCE_M))
+
+
+TRACK_CLEARANCE_FACTOR = 1.2  # tracking routes keep this many clearances (the autopilot refuses targets within one)
+
+
+def track_setpoint(nf: NoFly, here: XY, position_m: Sequence[float], velocity_m_s: Sequence[float] | None,
+                   speed_m_s: float, gain_per_s: float = 0.8) -> tuple[tuple, tuple | None, str]:
+    """A tracking setpoint (position and velocity feed-forward, world ENU [m], [m/s]) that the
+    vehicle at ``here`` can fly straight without entering a zone; returns (position, velocity,
+    what) with ``what`` 'direct', 'held' or 'routed':
+
+    * 'held': the position does not keep the clearance (:meth:`NoFly.keeps_clearance`; a target
+      walking into a keep-out): it becomes the nearest one that does, and the horizontal
+      feed-forward is dropped (the vehicle waits there);
+    * 'routed': the straight way from ``here`` to that position breaks the clearance (a target on
+      the far side of a keep-out): the setpoint is ``here`` with a velocity towards the next
+      corner of the shortest route round the zones, min(``speed_m_s``, ``gain_per_s`` x the
+      route's length), as the cooperative layer's flights to a point do;
+    * 'direct': otherwise, the setpoint unchanged.
+
+    Heights and vertical velocity pass through. No route (:class:`NoFlyError`): 'direct' (the
+    autopilot's fence refuses what it must). Build ``nf`` with a clearance above the autopilot's
+    FENCE_MARGIN (``TRACK_CLEARANCE_FACTOR``), or it may refuse a target on the route's edge."""
+    pos = tuple(float(c) for c in position_m)
+    vel = None if velocity_m_s is None else tuple(float(c) for c in velocity_m_s)
+    if nf.empty:
+        return pos, vel, "direct"
+    here = (float(here[0]), float(here[1]))
+    try:
+        goal = nf.clear_goal((pos[0], pos[1]))
+        held = goal != (pos[0], pos[1])
+        if held:
+            pos = (goal[0], goal[1], *pos[2:])
+            vel = None if vel is None else (0.0, 0.0, *vel[2:])
+        if nf.is_clear(here, goal):
+            return pos, vel, "held" if held else "direct"
+        path = nf.route(here, goal)
+    except NoFlyError:
+        return pos, vel, "direct"
+    aim = path[1]
+    dx, dy = aim[0] - here[0], aim[1] - here[1]
+    d = math.hypot(dx, dy)
+    scale = min(max(0.5, speed_m_s), gain_per_s * polyline_length(path)) / d if d > _EPS else 0.0
+    vz = vel[2] if vel is not None and len(vel) > 2 else 0.0
+    return (here[0], here[1], *pos[2:]), (dx * scale, dy * scale, vz), "routed"
 
 
 def point(p: XY) -> Point:
