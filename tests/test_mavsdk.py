@@ -61,14 +61,27 @@ class Vehicle:
         self.url = f"udpout://127.0.0.1:{self.sitl.ports[1][0]}"
         self._stop = threading.Event()
         self._error: BaseException | None = None
+        self._watched: list[tuple[float, float]] = []
+        self.closest: list[float] = []
         self._thread = threading.Thread(target=self._loop, name="sitl", daemon=True)
 
     def _loop(self) -> None:
         try:
             while not self._stop.is_set():
                 self.sitl.step()
+                if self._watched:
+                    p = self.truth_enu()
+                    for k, q in enumerate(self._watched):
+                        self.closest[k] = min(self.closest[k], math.hypot(p[0] - q[0], p[1] - q[1]))
         except BaseException as exc:  # reported by until(); a dead simulation must fail the test
             self._error = exc
+
+    def watch(self, points) -> None:
+        """Track the closest horizontal approach [m] to each of ``points`` (world ENU east, north) over
+        every tick from now on, in ``closest`` (a poll from the test thread can miss a corner flown
+        past between two polls)."""
+        self.closest = [math.inf] * len(points)
+        self._watched = [tuple(q) for q in points]
 
     def __enter__(self) -> "Vehicle":
         self.sitl.open()
@@ -231,18 +244,27 @@ def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
         for a, b in zip(wps, items[1:]):
             assert (a.x, a.y) == (round(b.latitude_deg * 1e7), round(b.longitude_deg * 1e7))
             assert a.z == pytest.approx(10.0)
+        # The refused download leaves MAVSDK's Mission plugin without a plan: its progress reads
+        # current -1 of total 0 from then on, while ArduPilot flies the mission. Upload it again.
+        mission.upload_mission(MissionPlan(items))
 
     _take_off(vehicle, action, telemetry, 10.0)
     progress: list[tuple[int, int]] = []
     mission.subscribe_mission_progress(lambda p, _u: progress.append((p.current, p.total)))
+    # How close a corner is flown: the builtin flies through each waypoint; ArduCopter turns for the
+    # next leg once within WPNAV_RADIUS (2 m, its default; it ignores the item's acceptance radius),
+    # so it rounds a corner up to 2 m inside it (1.8 and 1.4 m here, measured).
+    corner_m = 1.5 if vehicle.kind == "builtin" else 2.5
+    vehicle.watch(legs)
     mission.start_mission()
     # The first real waypoint (item 1 of the plan, seq 2) is flown, not skipped.
-    vehicle.until(lambda: math.dist(vehicle.truth_enu()[:2], legs[0]) < 1.5, 40, "the first waypoint")
-    # Pause on the second leg: the vehicle holds (LOITER) where it is.
-    vehicle.until(lambda: mission.mission_progress().current == 2, 20, "progress to item 2")
+    vehicle.until(lambda: vehicle.closest[0] < corner_m and mission.mission_progress().current >= 2, 40,
+                  "the first waypoint")
+    # Pause on the second leg: the vehicle holds (ArduCopter's BRAKE) where it is.
     vehicle.until(lambda: math.dist(vehicle.truth_enu()[:2], legs[0]) > 8.0, 20, "on the second leg")
     mission.pause_mission()
-    vehicle.until(lambda: math.hypot(*vehicle.truth_velocity()[:2]) < 0.3, 10, "stopped")
+    # Stopped (a copter braking from 5 m/s still creeps at 0.3 m/s: ArduCopter moved 0.46 m in 5 s from there).
+    vehicle.until(lambda: math.hypot(*vehicle.truth_velocity()[:2]) < 0.1, 15, "stopped")
     held = vehicle.truth_enu()
     vehicle.wait(5.0)
     assert math.dist(vehicle.truth_enu(), held) < 0.5
@@ -250,7 +272,8 @@ def test_mission_upload_download_progress_pause_resume_rtl(vehicle, drone):
     # Resume: on to the end; progress reaches total and the mission is finished.
     mission.start_mission()
     vehicle.until(mission.is_mission_finished, 60, "is_mission_finished")
-    assert math.dist(vehicle.truth_enu()[:2], legs[-1]) < 1.5
+    assert math.dist(vehicle.truth_enu()[:2], legs[-1]) < 1.5  # the last one is flown to a stop
+    assert vehicle.closest[1] < corner_m, vehicle.closest
     assert mission.mission_progress().current == mission.mission_progress().total == 4
     assert progress and progress[-1] == (4, 4)
     currents = [c for c, _ in progress]
