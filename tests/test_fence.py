@@ -347,3 +347,41 @@ def test_a_fence_far_away_changes_no_velocity_flight(sitl, tmp_path):
         free = fly(bare, False)
     assert fenced[0] > 100.0
     assert math.dist(fenced, free) < 1.0, (fenced, free)
+
+
+def test_an_auto_leg_across_a_fence_is_flown_round_it(sitl, tmp_path):
+    """A mission leg straight across an exclusion zone (as the transit of a re-planned remainder
+    mission, from home to the first waypoint not flown, can be) is flown round it with OA_TYPE 2,
+    OA_MARGIN_MAX away, and the mission goes on to its next item."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from services.uav_agent.autopilot import MissionItem
+    from shared import geometry
+
+    gcs = Gcs(sitl)
+    ap = sitl.autopilots[1]
+    fly_to_altitude(gcs, 10.0)
+    h = ap.home_enu
+    assert upload_fence(gcs, load_fence(tmp_path, ap.home_geodetic)) == mav.MAV_MISSION_ACCEPTED
+    ap.params["OA_TYPE"] = 2.0
+    margin = ap.params["OA_MARGIN_MAX"]
+
+    def wp(seq, x, y):
+        lat, lon, _ = geometry.enu_to_geodetic(x, y, 0.0, *ap.home_geodetic)
+        return MissionItem(seq=seq, frame=3, command=16, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=10.0)
+
+    assert ap.set_mission([MissionItem(seq=0, frame=0, command=16), wp(1, 60.0, 0.0), wp(2, 60.0, 20.0)])[0] == 0
+    assert gcs.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3).result == 0
+    track = []
+
+    def there():
+        track.append(tuple(ap.sensors.position_m[:2]))
+        return math.dist(ap.sensors.position_m[:2], (h[0] + 60.0, h[1] + 20.0)) < 1.0
+
+    gcs.until(there, 90)
+    zone = box(h[0] + ZONE[0], h[1] + ZONE[1], h[0] + ZONE[2], h[1] + ZONE[3])
+    flown = LineString(track)
+    assert ap.mode == 3 and not ap.fence_breached()
+    assert flown.intersection(zone).length == 0.0
+    assert flown.distance(zone) > margin - 1.0, flown.distance(zone)
+    assert flown.length < 1.3 * (math.hypot(60.0, 0.0) + 20.0)  # round the zone, not far out
