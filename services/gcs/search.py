@@ -21,12 +21,12 @@ from shapely.geometry import Polygon
 
 from shared import geometry
 from shared.camera import Camera, FootprintExtent, footprint_extent
+from shared.mission import MissionItem
 from shared.pod import PodCurve
 from shared.nofly import REGION_CLEARANCE_M, NoFly, scenario_nofly  # noqa: F401 (REGION_CLEARANCE_M: re-exported)
 from shared.scenario import MissionKind, PlannerKind, Scenario, ScenarioError
 from services.gcs.decomposition import UavTask, plan_mission
 from services.gcs.planning import CoveragePlanner, PaperPlanner, Planner, PlanningError
-from services.uav_agent.autopilot import MissionItem
 
 # MAVLink values (pymavlink's names; kept numeric so this module stays free of pymavlink).
 MAV_FRAME_GLOBAL = 0

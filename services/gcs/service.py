@@ -36,11 +36,12 @@ from shared.bus import BusSettings, open_session
 from shared.heartbeat import declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
+from shared.mission import MODE_AUTO, MODE_GUIDED, write_qgc_wpl
 from shared.scenario import Scenario
+from shared.vehicle_link import Plan, VehicleLink
 from services.gcs.fleet import FleetTargets, reports_from_briefs
 from services.gcs.recovery import Recovery
 from services.gcs.search import SearchPlan, UavMission, mission_items, plan_search, remainder_mission
-from services.uav_agent.mission_layer import MODE_AUTO, MODE_GUIDED, Plan, VehicleLink, write_qgc_wpl
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402

@@ -74,6 +74,7 @@ import math
 import numpy as np
 
 from shared.geometry import enu_to_geodetic, geodetic_to_enu
+from shared.mission import MissionItem  # noqa: F401 (the autopilot's mission items; re-exported)
 from shared.nofly import NoFly, NoFlyError, circle, point as shapely_point
 from services.uav_agent.control import JERK_M_S3, CascadedController, Track, shape_accel
 
@@ -118,32 +119,6 @@ class Sensors:
     battery_remaining: float  # 0..1
     gimbal_pitch_rad: float
     on_ground: bool
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One mission item in MAVLink MISSION_ITEM_INT terms.
-
-    ``frame`` is a MAV_FRAME value; for global frames x/y are latitude and
-    longitude in degrees * 1e7 (int) and z is altitude in metres (relative to
-    home for MAV_FRAME_GLOBAL_RELATIVE_ALT*, AMSL for MAV_FRAME_GLOBAL*); for
-    MAV_FRAME_LOCAL_ENU / LOCAL_NED x/y are metres as floats. Item 0 is home
-    (ArduPilot convention): uploads include it and it is never flown.
-    """
-
-    seq: int
-    frame: int
-    command: int
-    current: int = 0
-    autocontinue: int = 1
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int | float = 0
-    y: int | float = 0
-    z: float = 0.0
-    mission_type: int = 0
 
 
 @dataclass

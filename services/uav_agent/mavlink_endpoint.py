@@ -97,6 +97,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from shared import geometry
+from shared.mission import (  # noqa: F401 (re-exported to the agent's modules)
+    AMSL_FRAMES, GLOBAL_FRAMES, LOCAL_FRAMES, RELATIVE_FRAMES, has_location, item_from_mission_item,
+    item_from_mission_item_int, mission_item_float_fields, mission_item_int_fields,
+)
 from services.uav_agent.autopilot import (
     ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, Event, MissionItem, Mode,
 )
@@ -147,19 +151,8 @@ SENSORS_PRESENT = (
     | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK
 )
 
-GLOBAL_FRAMES = frozenset({
-    mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_INT,
-    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-})
-AMSL_FRAMES = frozenset({mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT})
-RELATIVE_FRAMES = frozenset({mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 # Mission types the autopilot stores (uploads, downloads, clears); rally points are refused.
 STORED_TYPES = frozenset({mav.MAV_MISSION_TYPE_MISSION, mav.MAV_MISSION_TYPE_FENCE})
-LOCAL_FRAMES = frozenset({
-    mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_ENU, mav.MAV_FRAME_LOCAL_OFFSET_NED,
-    mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD, mav.MAV_FRAME_LOCAL_FRD,
-    mav.MAV_FRAME_LOCAL_FLU,
-})
 
 
 def _hz(rate: float) -> int:
@@ -344,50 +337,6 @@ class _Peer:
 
 def _finite(v) -> bool:
     return isinstance(v, (int, float)) and math.isfinite(v)
-
-
-def has_location(command: int) -> bool:
-    """Whether a MAV_CMD's param5..7 are a location (pymavlink's command metadata)."""
-    entry = mav.enums["MAV_CMD"].get(command)
-    return bool(entry is not None and getattr(entry, "has_location", False))
-
-
-def item_from_mission_item_int(m) -> MissionItem:
-    """MISSION_ITEM_INT -> MissionItem (see module docstring for x/y)."""
-    if m.frame in LOCAL_FRAMES:
-        x, y = m.x / 1e4, m.y / 1e4
-    elif m.frame in GLOBAL_FRAMES and has_location(m.command):
-        x, y = int(m.x), int(m.y)
-    else:
-        x, y = float(m.x), float(m.y)
-    return MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
-                       autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
-                       param4=m.param4, x=x, y=y, z=m.z, mission_type=m.mission_type)
-
-
-def item_from_mission_item(m) -> MissionItem:
-    """MISSION_ITEM (float coordinates) -> MissionItem."""
-    if m.frame in GLOBAL_FRAMES and has_location(m.command):
-        x, y = int(round(m.x * 1e7)), int(round(m.y * 1e7))
-    else:
-        x, y = float(m.x), float(m.y)
-    return MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
-                       autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
-                       param4=m.param4, x=x, y=y, z=m.z, mission_type=m.mission_type)
-
-
-def mission_item_int_fields(it: MissionItem) -> tuple[int, int]:
-    """MissionItem x/y as MISSION_ITEM_INT integers."""
-    if it.frame in LOCAL_FRAMES:
-        return int(round(float(it.x) * 1e4)), int(round(float(it.y) * 1e4))
-    return int(round(it.x)), int(round(it.y))
-
-
-def mission_item_float_fields(it: MissionItem) -> tuple[float, float]:
-    """MissionItem x/y as MISSION_ITEM floats."""
-    if it.frame in GLOBAL_FRAMES and has_location(it.command):
-        return it.x / 1e7, it.y / 1e7
-    return float(it.x), float(it.y)
 
 
 def _msgid_of(frame: bytes) -> int:
