@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 from shared import messages as m
 from shared.keys import uav_node
-from services.uav_agent.coop import LAUNCH_S, predict
+from shared.prediction import LAUNCH_S, predict
 
 log = logging.getLogger("mtst.gcs")
 

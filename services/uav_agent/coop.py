@@ -101,12 +101,13 @@ from dataclasses import dataclass, field, replace
 
 from shared.messages import CoopMessage, DetectionReport, FleetOrder, TrackerReport, Vec3
 from shared.nofly import NoFly, NoFlyError, polyline_length
+from shared.prediction import LAUNCH_S, predict  # noqa: F401 (predict: re-exported)
+from shared.prediction import clip_speed as _clip_speed
 
 _NS = 1_000_000_000
 OUTRUN_RETRY_S = 10.0  # after a hand-along nobody could take, before the next request [s]
 FLY_TO_GAIN_PER_S = 0.8  # helpers' approach: velocity per metre to go [1/s] (capped at the cruise speed)
 HELPER_ACCEL_M_S2 = 2.5  # a hand-along helper's planned acceleration (the autopilot's WPNAV_ACCEL) [m/s^2]
-LAUNCH_S = 20.0  # a helper standing on the ground: mode, arming, take-off and climb before it can fly there [s]
 
 
 @dataclass(frozen=True)
@@ -202,13 +203,6 @@ def _dist2d(a, b) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
-def _clip_speed(v: Vec3, vmax: float) -> Vec3:
-    s = math.hypot(v[0], v[1])
-    if s <= vmax or s == 0.0:
-        return (float(v[0]), float(v[1]), 0.0)
-    return (v[0] * vmax / s, v[1] * vmax / s, 0.0)
-
-
 def path_coordinates(target_m: Vec3, velocity_m_s: Vec3, position_m: Vec3) -> tuple[float, float] | None:
     """(along, across) [m] of ``position_m`` relative to a target moving with ``velocity_m_s``: how far
     ahead of it on its path (negative: behind) and how far to the side (left positive); None when it
@@ -219,14 +213,6 @@ def path_coordinates(target_m: Vec3, velocity_m_s: Vec3, position_m: Vec3) -> tu
     ux, uy = velocity_m_s[0] / s, velocity_m_s[1] / s
     dx, dy = position_m[0] - target_m[0], position_m[1] - target_m[1]
     return dx * ux + dy * uy, dy * ux - dx * uy
-
-
-def predict(position_m: Vec3, velocity_m_s: Vec3, at_ns: int, now_ns: int, max_speed_m_s: float) -> Vec3:
-    """Constant-velocity prediction of a target estimate from ``at_ns`` to ``now_ns``, the speed
-    capped at ``max_speed_m_s`` (a pedestrian does not keep a filter's transient speed) [m]."""
-    v = _clip_speed(velocity_m_s, max_speed_m_s)
-    dt = max(0, now_ns - at_ns) / _NS
-    return (position_m[0] + v[0] * dt, position_m[1] + v[1] * dt, 0.0)
 
 
 class Cooperation:
