@@ -93,7 +93,7 @@ def test_fleet_frames_pair_the_log_with_the_truth_and_count_held_targets_only():
     import numpy as np
 
     from services.gcs.fleet_eval import fleet_frames
-    from services.tracker.mot import evaluate_mot
+    from shared.mot import evaluate_mot
 
     t_ns = np.arange(0, 10 * NS, NS // 2)  # ticks every 0.5 s
     pos = np.stack([np.column_stack([t_ns / NS, np.zeros(len(t_ns)), np.zeros(len(t_ns))]),

@@ -1,4 +1,4 @@
-"""Multi-target metrics (services/tracker/mot.py): CLEAR-MOT, IDF1, GOSPA and per-target figures on
+"""Multi-target metrics (shared/mot.py): CLEAR-MOT, IDF1, GOSPA and per-target figures on
 hand-made sequences whose values are worked out by hand."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ NS = 1_000_000_000
 
 def frames(rows):
     """rows: (t [s], truth {id: xy}, tracks {id: xy}[, detected ids])."""
-    from services.tracker.mot import MotFrame
+    from shared.mot import MotFrame
 
     return [MotFrame(int(r[0] * NS), r[1], r[2], frozenset(r[3]) if len(r) > 3 else frozenset()) for r in rows]
 
 
 def test_perfect_tracking():
-    from services.tracker.mot import evaluate_mot
+    from shared.mot import evaluate_mot
 
     fs = frames([(t, {1: (t, 0.0), 2: (0.0, t)}, {7: (t + 0.3, 0.0), 9: (0.0, t - 0.4)}) for t in range(1, 11)])
     r = evaluate_mot(fs, 1.0)
@@ -34,7 +34,7 @@ def test_perfect_tracking():
 def test_swap_miss_false_track_and_fragmentation_are_counted():
     """Target 1: held by track 5 at 0-1 s, missed at 2 s (a fragmentation when it resumes), then held by
     track 6 (an identity switch); a false track 8 far from both at 3 s; target 2 never held."""
-    from services.tracker.mot import evaluate_mot
+    from shared.mot import evaluate_mot
 
     fs = frames([
         (0, {1: (0, 0), 2: (50, 50)}, {5: (0, 0)}, {1}),
@@ -60,7 +60,7 @@ def test_swap_miss_false_track_and_fragmentation_are_counted():
 def test_clear_mot_keeps_a_match_through_a_crossing():
     """Two targets cross; tracks stay on their targets; at the crossing track 2 is nearer target 1 but
     the previous match is kept while within the threshold: no switch."""
-    from services.tracker.mot import evaluate_mot
+    from shared.mot import evaluate_mot
 
     fs = frames([(0, {1: (-1, 0), 2: (1, 0)}, {1: (-1, 0), 2: (1, 0)}),
                  (1, {1: (0, 0), 2: (0.1, 0)}, {1: (0.3, 0), 2: (0.0, 0)}),
@@ -70,7 +70,7 @@ def test_clear_mot_keeps_a_match_through_a_crossing():
 
 
 def test_gospa_parts():
-    from services.tracker.mot import gospa
+    from shared.mot import gospa
 
     g = gospa([(0, 0), (10, 0)], [(0, 1), (30, 30), (40, 40)], c=5.0, p=2)
     assert g["localisation"] == pytest.approx(1.0)
@@ -82,7 +82,7 @@ def test_gospa_parts():
 
 
 def test_timeline_plot(tmp_path):
-    from services.tracker.mot import write_timeline
+    from shared.mot import write_timeline
 
     fs = frames([(t, {1: (t, 0), 2: (0, t)}, ({3: (t, 0)} if t < 5 else {4: (t, 0)}) | ({5: (0, t)} if t > 2 else {}))
                  for t in range(10)])

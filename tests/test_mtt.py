@@ -65,8 +65,8 @@ def switches(seq):
 
 
 def mot(log, threshold_m=1.5, after=0):
-    """CLEAR-MOT figures (services/tracker/mot.py) of a run's log."""
-    from services.tracker.mot import MotFrame, evaluate_mot
+    """CLEAR-MOT figures (shared/mot.py) of a run's log."""
+    from shared.mot import MotFrame, evaluate_mot
 
     frames = [MotFrame(k * DT_NS, {j + 1: tuple(p) for j, p in enumerate(truth)},
                        {h: tuple(xy) for h, xy in tracks.items()}) for k, (truth, tracks) in enumerate(log)][after:]

@@ -4,7 +4,7 @@
 ``fleet_targets.log``: once a second each fleet target's estimate, holders and
 assigned UAV) and ``RUN_DIR/trajectory.npz`` (the world's true target
 positions per tick), and writes ``RUN_DIR/fleet_mot.json``
-(:func:`services.tracker.mot.evaluate_mot` of the fleet: every target counts in
+(:func:`shared.mot.evaluate_mot` of the fleet: every target counts in
 every sample; a fleet target is an estimate in a sample while some UAV holds
 it) and ``RUN_DIR/targets_timeline.png`` (one row per true target, coloured by
 the fleet target that held it). The match distance is the scenario's
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.tracker.mot import MotFrame, evaluate_mot, write_timeline
+from shared.mot import MotFrame, evaluate_mot, write_timeline
 
 _NS = 1_000_000_000
 

@@ -52,13 +52,13 @@ from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_count
 from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario, Target
+from shared.mot import MotFrame, evaluate_mot, write_timeline
 from shared.viz import Viz
 from services.tracker.detector import (CascadeDetector, Detector, FrameContext, SearchWindow, TargetExtent,
                                        ViewSwitchingDetector)
 from services.tracker.estimator import EstimatorConfig, TargetTracker, TrackStatus, for_coasting
 from services.tracker.guidance import GuidanceConfig, GuidanceMode, TargetEstimate, TrackingGuidance, UavState
 from services.tracker.metrics import FrameRecord, evaluate_tracking, match_detections, write_frames_csv, write_plots
-from services.tracker.mot import MotFrame, evaluate_mot, write_timeline
 from services.tracker.mtt import MultiTargetConfig, MultiTargetTracker, MultiTrackerOutput, as_single
 from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
@@ -222,7 +222,7 @@ class OnboardTracker:
     every kind (``detectors``: :func:`kind_detectors`), whole frames always (a UAV following one
     target still finds others); the guidance follows one confirmed track (``followed``: the oldest
     when it has none, kept until that track is deleted), and ``mot_frames`` records, per frame, the
-    targets in view, their detections and the confirmed tracks (:mod:`services.tracker.mot`)."""
+    targets in view, their detections and the confirmed tracks (:mod:`shared.mot`)."""
 
     def __init__(self, sc: Scenario, uav_id: int, detector: Detector,
                  detectors: dict[str | None, Detector] | None = None):
