@@ -183,7 +183,7 @@ def test_gait_phase_moves_the_limbs(rend):
 
 
 def test_gait_pose_keeps_a_foot_on_the_ground():
-    from services.world.model import gait_pose
+    from shared.scene import gait_pose
 
     q0, sink0 = gait_pose(0.0, 0.0)
     assert all(v == 0.0 for v in q0.values()) and sink0 == 0.0
@@ -242,7 +242,7 @@ def test_bad_arguments_and_close():
 # ----------------------------------------------------------------------------- scene and model
 def test_scene_is_seeded_and_keeps_clear():
     from shared.scenario import parse_scenario
-    from services.world.model import ground_texture, scene_objects
+    from shared.scene import ground_texture, scene_objects
 
     data = {**SCENE, "seed": 4, "scene": {"random_trees": 30, "random_buildings": 4, "clear_radius_m": 8.0,
                                           "area_m": [[-60, -60], [60, 60]]}}
@@ -262,7 +262,7 @@ def test_scene_is_seeded_and_keeps_clear():
 def test_world_model_is_unchanged_by_the_scene():
     """The physics model has no scenery or joints for targets: mocap bodies only."""
     from shared.scenario import parse_scenario
-    from services.world.model import build_mjcf
+    from shared.scene import build_mjcf
 
     import mujoco
 

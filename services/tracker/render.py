@@ -1,7 +1,7 @@
 """Onboard gimbal-camera images of the scenario's world, and their ground truth.
 
 :class:`SceneRenderer` builds its own MuJoCo model from the scenario
-(:func:`services.world.model.build_mjcf` with ``render=True``: articulated
+(:func:`shared.scene.build_mjcf` with ``render=True``: articulated
 targets, trees, buildings, ground marks, the seeded grass texture) and never
 steps it: :meth:`SceneRenderer.set_state` writes the poses the world published
 and runs kinematics only.
@@ -39,8 +39,8 @@ import numpy as np
 from shared.camera import Camera, camera_rotation, project
 from shared.messages import TargetTruth
 from shared.scenario import Scenario, TargetKind
-from services.world.model import (GROUND_TEXTURE, GROUP_TARGET, PEDESTRIAN_JOINTS, RENDER_CAMERA, build_mjcf,
-                                  gait_pose, ground_texture, target_body, uav_body)
+from shared.scene import (GROUND_TEXTURE, GROUP_TARGET, PEDESTRIAN_JOINTS, RENDER_CAMERA, build_mjcf,
+                          gait_pose, ground_texture, target_body, uav_body)
 
 Box = tuple[float, float, float, float]  # (x, y, w, h) [px], top-left corner, OpenCV image frame
 
@@ -241,7 +241,7 @@ class SceneRenderer:
         ``uav_pos`` (n, 3) body origins [m, world ENU]; ``uav_quat`` (n, 4) world_from_body
         (w, x, y, z); ``gimbal_pitch`` (n,) from nadir [rad]; ``targets``: truths to apply
         (others keep their last pose); a pedestrian's limbs follow its ``gait_phase`` and
-        ground speed (:func:`services.world.model.gait_pose`).
+        ground speed (:func:`shared.scene.gait_pose`).
         """
         n = self.n_uavs
         pos = np.asarray(uav_pos, dtype=float)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.scenario import MissionKind, Scenario
-from services.world.model import LEG_DROP_M
+from shared.scene import LEG_DROP_M
 
 HOLD_RADIUS_M = 1.0
 HOLD_SPEED_M_S = 0.2

@@ -24,7 +24,7 @@ import numpy as np
 
 from shared import messages as m
 from shared.scenario import Scenario, Target, TargetMotion
-from services.world.model import build_mjcf, target_body, uav_body
+from shared.scene import build_mjcf, target_body, uav_body
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 AIR_DENSITY = 1.225  # kg/m^3

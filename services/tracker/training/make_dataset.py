@@ -70,7 +70,7 @@ from shared.camera import pixel_to_ground  # noqa: E402
 from shared.messages import TargetTruth  # noqa: E402
 from shared.scenario import Scenario, parse_scenario  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
-from services.world.model import scene_objects  # noqa: E402
+from shared.scene import scene_objects  # noqa: E402
 
 CROP_SCALE = 1.15  # crop side / sqrt(box w * h)
 CROP_JITTER = 0.15  # window centre: uniform +- this fraction of the side (a scan step or so)

@@ -87,8 +87,8 @@ from shared.camera import pixel_to_ground  # noqa: E402
 from shared.messages import TargetTruth  # noqa: E402
 from shared.scenario import Scenario, TargetKind, parse_scenario  # noqa: E402
 from services.tracker.render import SceneRenderer  # noqa: E402
-from services.world.model import (GROUND_TEXTURE, GROUP_SCENERY, _ground_texture, _periodic_noise,  # noqa: E402
-                                  scene_objects, target_body)
+from shared.scene import (GROUND_TEXTURE, GROUP_SCENERY, _ground_texture, _periodic_noise,  # noqa: E402
+                          scene_objects, target_body)
 
 GROUND_FAMILIES = ("grass", "dry_grass", "soil", "asphalt", "gravel", "sand", "noise", "patchwork")
 CLUTTER_FAMILIES = ("open", "forest", "village", "depot", "yard")

@@ -1,4 +1,5 @@
-"""MJCF generation for a scenario: N Iris-class quadrotors, the ground, the targets.
+"""The scene description the world and the onboard cameras both build from: MJCF generation for a
+scenario (N Iris-class quadrotors, the ground, the targets, the scenery).
 
 Each rotor is a MuJoCo ``general`` actuator on a site with a first-order
 filter (``dyntype="filter"``): ``ctrl`` is the normalised thrust command in
@@ -14,8 +15,8 @@ Body drag and wind are applied once per tick as
 
 Two models come from one generator:
 
-* the world's physics model (``render=False``): targets are mocap bodies with
-  two or three collision-free geoms, no scenery, a plain checker ground;
+* the world's physics model (``render=False``, :mod:`services.world.physics`): targets are
+  mocap bodies with two or three collision-free geoms, no scenery, a plain checker ground;
 * the onboard cameras' render model (``render=True``,
   :mod:`services.tracker.render`): targets are articulated (pedestrian: hinge
   joints at hips, knees and shoulders under a free root; vehicle: a car body
