@@ -133,7 +133,7 @@ def test_arducopter_flies_the_world_quadrotor(tmp_path):
     from pymavlink import mavutil
 
     from services.uav_agent.ardupilot import ArduPilotError, resolve_binary
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.scenario import parse_scenario
 
     try:
@@ -299,7 +299,7 @@ def test_the_mission_layer_flies_arducopter_through_the_bridge(tmp_path):
     is what ArduPilot reports; a tool on the public UDP port hears ArduPilot (SERIAL0) with its streams."""
     from pymavlink import mavutil
 
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.scenario import parse_scenario
     from tests.helpers import free_udp_port
 

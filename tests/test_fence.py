@@ -1,7 +1,7 @@
 """Polygon fences in the autopilot over MAVLink (issue 28): uploaded with MAV_MISSION_TYPE_FENCE as
 MAVProxy's ``fence load`` does, downloaded back, enforced (targets and missions inside an exclusion
 zone refused, FENCE_ACTION on a breach) and flown round (OA_TYPE 2). The real Autopilot on the
-in-process MuJoCo physics (:class:`services.uav_agent.sitl.Sitl`), pymavlink and a real MAVProxy
+in-process MuJoCo physics (:class:`services.sitl.Sitl`), pymavlink and a real MAVProxy
 on 127.0.0.1."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def fence_wpl(home_geodetic, zones=(ZONE,), circle=None) -> str:
 @pytest.fixture
 def sitl():
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())}, bind_host="127.0.0.1")
     with s:
@@ -200,7 +200,7 @@ def test_real_mavproxy_fence_load_round_trips_and_stops_a_guided_target_inside(t
     fence list, GUIDED, arm, takeoff, then 'guided' to a point inside the zone: refused, it stays."""
     from services.uav_agent.autopilot import Mode
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     pub = free_udp_port()
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (pub, free_udp_port())}, realtime_factor=1.0,
@@ -324,7 +324,7 @@ def test_a_fence_far_away_changes_no_velocity_flight(sitl, tmp_path):
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     def fly(s, fence: bool) -> tuple[float, float]:
         gcs = Gcs(s)

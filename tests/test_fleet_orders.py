@@ -185,7 +185,7 @@ def test_the_mission_layer_flies_an_override_while_its_tracker_tracks():
     the cooperative layer's 'guided' override (a velocity of 3 m/s west) is what it flies."""
     from services.uav_agent.autopilot import Mode
     from services.uav_agent.coop import Command
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.messages import TrackerReport
     from shared.scenario import parse_scenario
     from tests.helpers import free_udp_port

@@ -1,7 +1,7 @@
 """The MAVLink endpoint against real peers: pymavlink over UDP on 127.0.0.1, and a real MAVProxy.
 
 Every test runs the real Autopilot on the in-process MuJoCo physics
-(:class:`services.uav_agent.sitl.Sitl`); ports are ephemeral. The conformance
+(:class:`services.sitl.Sitl`); ports are ephemeral. The conformance
 list these tests follow is what real MAVLink peers need from an autopilot, as measured for this
 project against MAVProxy 1.8.75, pymavlink 2.4.50 and MAVSDK-Python by removing one vehicle message
 at a time, and checked against a real ArduCopter SITL.
@@ -21,7 +21,7 @@ import pytest
 from tests.helpers import MavProxy, free_udp_port
 
 if TYPE_CHECKING:  # annotations only; imported where used, not at collection
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
 
 
@@ -49,7 +49,7 @@ def scenario(**mission):
 @pytest.fixture
 def sitl():
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())},
              bind_host="127.0.0.1")
@@ -185,7 +185,7 @@ def test_default_streams_without_any_request(sitl):
 def test_outputs_get_telemetry_without_sending_anything():
     from services.uav_agent.mission_layer import IdlePlan
     from pymavlink.dialects.v20 import ardupilotmega as mav
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     out.bind(("127.0.0.1", 0))
@@ -627,7 +627,7 @@ def test_real_mavproxy_guided_takeoff_and_mission_load(tmp_path):
     """Real MAVProxy against the SITL paced at real time: params, wp load, mode GUIDED, arm, takeoff 15, wp list."""
     from services.uav_agent.mission_layer import IdlePlan, load_qgc_wpl
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     wpl = wpl_file(tmp_path)
     pub = free_udp_port()

@@ -1,6 +1,6 @@
 """MAVLink 2 signing on the UAVs' public MAVLink port, against real pymavlink peers over UDP on 127.0.0.1.
 
-The vehicle is the in-process SITL (:class:`services.uav_agent.sitl.Sitl`) with a signing key set on its
+The vehicle is the in-process SITL (:class:`services.sitl.Sitl`) with a signing key set on its
 endpoint; peers are ``mavutil.mavlink_connection("udpout:...")`` with ``setup_signing`` (timestamps from the
 wall clock, as MAVProxy's), or raw sockets for frames a tool would not send.
 """
@@ -18,7 +18,7 @@ import pytest
 from tests.helpers import MavProxy, free_udp_port
 
 if TYPE_CHECKING:  # annotations only; imported where used, not at collection
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
 KEY = hashlib.sha256(b"correct horse battery staple").digest()  # MAVProxy's 'signing key <passphrase>'
 OTHER_KEY = hashlib.sha256(b"wrong").digest()
@@ -34,7 +34,7 @@ def scenario():
 
 def make_sitl(key: bytes | None, outputs=()) -> Sitl:
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     s = Sitl(scenario(), plans={1: IdlePlan()}, ports={1: (free_udp_port(), free_udp_port())}, outputs=outputs,
              bind_host="127.0.0.1")
@@ -294,7 +294,7 @@ def test_real_mavproxy_with_a_signing_keys_file(tmp_path):
     the key is sha256(passphrase)), accepts only signed frames with 'set allow_unsigned 0', and is obeyed."""
     from services.uav_agent.mission_layer import IdlePlan
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     pub = free_udp_port()
     (tmp_path / ".mavproxy").mkdir()

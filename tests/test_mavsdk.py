@@ -1,7 +1,7 @@
 """MAVSDK (the native MAVSDK-Python binding, package ``mavsdk`` >= 4) flies a UAV as a new user would.
 
 The vehicle is the real builtin autopilot on the in-process MuJoCo physics
-(:class:`services.uav_agent.sitl.Sitl`), stepped in a background thread and paced at
+(:class:`services.sitl.Sitl`), stepped in a background thread and paced at
 ``RTF`` simulated seconds per wall second: MAVSDK's own timeouts run on the wall clock,
 and paced this way its 3 s heartbeat timeout is never near. Deadlines in these tests are in
 simulated time. MAVSDK talks to the UAV's public UDP port exactly as to ArduCopter
@@ -51,7 +51,7 @@ class Vehicle:
 
     def __init__(self, autopilot: str, tmp_path):
         from services.uav_agent.mission_layer import IdlePlan
-        from services.uav_agent.sitl import Sitl
+        from services.sitl import Sitl
 
         self.kind = autopilot
         # ArduPilot as on the bus (ardupilot_bridge): SITL's SERIAL0 on the UAV's public UDP port.

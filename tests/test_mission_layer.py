@@ -92,7 +92,7 @@ def test_load_qgc_wpl_errors_name_the_file_and_line(tmp_path, text, match):
 def test_square_plan_flies_the_square_and_lands():
     from services.uav_agent.mission_layer import SquarePlan
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl, run_sitl
+    from services.sitl import Sitl, run_sitl
 
     sc = scenario()
     track = []
@@ -129,7 +129,7 @@ def test_square_plan_flies_the_square_and_lands():
 
 
 def test_square_plan_retries_arming_after_a_prearm_refusal():
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
 
     s = Sitl(scenario(), ports=ports(), bind_host="127.0.0.1")
     ap = s.autopilots[1]
@@ -147,7 +147,7 @@ def test_square_plan_retries_arming_after_a_prearm_refusal():
 
 def test_the_exchange_is_deterministic():
     """Two runs of the same scenario give bit-identical trajectories and phase timelines."""
-    from services.uav_agent.sitl import Sitl, run_sitl
+    from services.sitl import Sitl, run_sitl
 
     def run():
         rows = []
@@ -167,7 +167,7 @@ def test_the_exchange_is_deterministic():
 
 def test_idle_plan_only_does_the_exchange():
     from services.uav_agent.mission_layer import IdlePlan
-    from services.uav_agent.sitl import run_sitl
+    from services.sitl import run_sitl
 
     s = run_sitl(scenario(kind="idle"), until=lambda s: s.sim_time_ns >= 3_000_000_000, ports=ports(),
                  bind_host="127.0.0.1")
@@ -180,7 +180,7 @@ def test_idle_plan_only_does_the_exchange():
 def test_vehicle_view_comes_from_mavlink():
     from pymavlink.dialects.v20 import ardupilotmega as mav
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared import geometry
 
     s = Sitl(scenario(kind="idle"), ports=ports(), bind_host="127.0.0.1")
@@ -215,7 +215,7 @@ def test_tracking_plan_obeys_the_cooperative_layer():
     keeps searching in AUTO; a 'guided' velocity command (a hand-along helper's) is flown in GUIDED
     at that velocity, not faster."""
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.scenario import parse_scenario
 
     from services.uav_agent.coop import Command
@@ -266,7 +266,7 @@ def test_tracking_plan_relaunched_after_its_sortie_returns_home_instead_of_flyin
     on the ground it can be launched again."""
     from services.uav_agent.mission_layer import IdlePlan, SquarePlan
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.scenario import parse_scenario
 
     from services.uav_agent.coop import Command
@@ -327,7 +327,7 @@ def test_tracking_plan_after_its_handover_watches_the_next_sortie():
     CRITICAL LAND, far from home.)"""
     from services.uav_agent.mission_layer import SquarePlan
     from services.uav_agent.autopilot import Mode
-    from services.uav_agent.sitl import Sitl
+    from services.sitl import Sitl
     from shared.scenario import parse_scenario
 
     from services.uav_agent.coop import Command

@@ -1,5 +1,8 @@
 """Software in the loop without the bus: Physics + Autopilot + MavlinkEndpoint + MissionLayer in one process.
 
+It composes the world's physics (:mod:`services.world.physics`) with the agent's modules, so it
+lives above both services (as :mod:`services.cli` does), not inside either.
+
 The per-tick order is the agent's (:meth:`services.uav_agent.agent.Agent.step`):
 sensors from the physics, MAVLink telemetry, the deterministic mission-link
 exchange on mission ticks, external MAVLink tools, the autopilot step, then
