@@ -588,7 +588,7 @@ def launch(args) -> int:
               + f" ({cores} cores); results in {out}", flush=True)
     launcher.mavlink_out = list(args.mavlink_out)
     if args.mavlink_signing_key_file:
-        from services.uav_agent.mavlink_endpoint import load_signing_key
+        from shared.signing import load_signing_key
 
         try:
             load_signing_key(args.mavlink_signing_key_file)  # a bad key file fails here, before any process

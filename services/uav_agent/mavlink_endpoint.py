@@ -90,7 +90,6 @@ import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -101,6 +100,7 @@ from shared.mission import (  # noqa: F401 (re-exported to the agent's modules)
     AMSL_FRAMES, GLOBAL_FRAMES, LOCAL_FRAMES, RELATIVE_FRAMES, has_location, item_from_mission_item,
     item_from_mission_item_int, mission_item_float_fields, mission_item_int_fields,
 )
+from shared.signing import SIGNING_KEY_LEN, load_signing_key  # noqa: F401 (re-exported to the agent)
 from services.uav_agent.autopilot import (
     ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, Event, MissionItem, Mode,
 )
@@ -125,7 +125,6 @@ STATUSTEXT_LEN = 50
 UDP_MAX = 65535
 
 # MAVLink 2 signing (see the module docstring).
-SIGNING_KEY_LEN = 32
 SIGNING_LINK_ID = 1  # the link id of our signed frames: one external channel, one id (ArduPilot: the channel number)
 SIGNING_NS_PER_TICK = 10_000  # signing timestamps count 10 us; simulation time 0 = 2015-01-01 00:00:00 UTC
 SIGNING_NEW_STREAM_WINDOW = 60 * 100_000  # a new stream may start at most 1 min behind our timestamp (MAVLink)
@@ -356,32 +355,6 @@ def _bad_data_reason(msg) -> str:
     if "signature" in text:
         return "bad_signature"
     return "bad_data"
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """A MAVLink 2 signing key from a file: 64 hexadecimal characters (whitespace around them ignored) or
-    exactly 32 raw bytes. Raises ValueError naming the file when it cannot be read or holds anything else."""
-    p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ValueError(f"MAVLink signing key file {p}: {exc.strerror or exc}") from None
-    key = None
-    if len(data) == SIGNING_KEY_LEN:
-        key = data
-    else:
-        text = data.strip()
-        if len(text) == 2 * SIGNING_KEY_LEN:
-            try:
-                key = bytes.fromhex(text.decode("ascii"))
-            except (UnicodeDecodeError, ValueError):
-                key = None
-    if key is None:
-        raise ValueError(f"MAVLink signing key file {p}: expected 64 hexadecimal characters or 32 raw bytes, "
-                         f"found {len(data)} bytes that are neither")
-    if not any(key):
-        raise ValueError(f"MAVLink signing key file {p}: the key is all zeros (MAVLink's 'no signing')")
-    return key
 
 
 def _signature(key: bytes, signed_part: bytes) -> bytes:
