@@ -27,7 +27,7 @@ def _results_folder(out: Path) -> Path:
     from services.gcs.search import plan_search
     from services.launcher.launcher import split_tracking
     from services.tracker.metrics import PRECISION_THRESHOLDS_PX, SUCCESS_THRESHOLDS, write_plots
-    from services.world.coop_eval import write_timeline
+    from services.launcher.coop_eval import write_timeline
     from services.world.search_eval import SearchEvaluation, detectable_footprint
     from shared.scenario import load_scenario
 

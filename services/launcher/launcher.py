@@ -471,7 +471,7 @@ class Launcher:
             met["detection"], met["tracking"] = split_tracking(per_uav)
         if self.sc.cooperation.enabled:
             try:
-                from services.world.coop_eval import evaluate as coop_evaluate
+                from services.launcher.coop_eval import evaluate as coop_evaluate
                 met["coop"] = coop_evaluate(self.sc, self.out, float(met.get("sim_time_s") or 0.0))
             except Exception as exc:  # the evaluation must not lose the run's results
                 log.exception("cooperation evaluation failed")
