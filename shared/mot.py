@@ -41,6 +41,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from shared.assignment import solve
+
 _NS = 1_000_000_000
 XY = tuple[float, float]
 
@@ -59,9 +61,7 @@ class MotFrame:
 def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
     if cost.size == 0:
         return []
-    from services.tracker.mtt import _solve
-
-    rows, cols = _solve(cost)
+    rows, cols = solve(cost)
     return [(int(r), int(c)) for r, c in zip(rows, cols)]
 
 
