@@ -260,6 +260,8 @@ def main() -> None:
                     help="instead of the sections above: the fleet with its first N UAVs on ArduCopter SITL "
                          "(uavs.autopilot) against the same fleet all builtin, and two runs with ArduPilot "
                          "compared by digest (needs the SITL binary; use a --duration past its ~45 s to arm)")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="--ardupilot: keep the run folders (metrics, trajectory.npz, SITL's files) in DIR")
     ap.add_argument("--scale", action="store_true",
                     help="instead of the sections above: the fleet-size curve with the default layout "
                          "(RTF, tick, CPU and RSS per kind of process, growth per added UAV)")
@@ -275,7 +277,7 @@ def main() -> None:
         return
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
     if a.ardupilot:
-        ardupilot_section(sizes, a.duration, a.ardupilot)
+        ardupilot_section(sizes, a.duration, a.ardupilot, a.keep)
         return
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
@@ -588,15 +590,35 @@ def scale_section(sizes: list[int], duration: float, network: str, json_path: Pa
                                          "rows": rows, "growth": growth}, indent=2) + "\n")
 
 
-def ardupilot_section(sizes: list[int], duration: float, n_ap: int) -> None:
+def first_divergence(a: Path, b: Path) -> str:
+    """Where two runs' trajectories (trajectory.npz) first differ: the simulated time, the UAVs that
+    differ there and by how much (position [m]), or 'none' when every sample is equal."""
+    ta, tb = np.load(a / "trajectory.npz"), np.load(b / "trajectory.npz")
+    n = min(len(ta["t_ns"]), len(tb["t_ns"]))
+    pa, pb = ta["uav_pos"][:n], tb["uav_pos"][:n]
+    diff = np.any(pa != pb, axis=2)
+    rows = np.flatnonzero(diff.any(axis=1))
+    if not len(rows):
+        return "none" if len(ta["t_ns"]) == len(tb["t_ns"]) else f"none in the first {n} samples"
+    i = int(rows[0])
+    uavs = [int(u) + 1 for u in np.flatnonzero(diff[i])]
+    gap = float(np.max(np.linalg.norm(pa[i] - pb[i], axis=1)))
+    end = float(np.max(np.linalg.norm(pa[-1] - pb[-1], axis=1)))
+    return (f"at {ta['t_ns'][i] / 1e9:.2f} s, UAV {','.join(map(str, uavs))} ({gap:.2e} m); "
+            f"{end:.3f} m apart at the end")
+
+
+def ardupilot_section(sizes: list[int], duration: float, n_ap: int, keep: Path | None = None) -> None:
     """``--ardupilot N``: for each fleet size, hover.yaml all builtin and with its first N UAVs on
     ArduCopter SITL (one agent process per UAV), the latter twice: RTF, tick p50, the CPU per tick of
     an ArduPilot UAV's agent process (SITL's own process not counted) against a builtin one's, and
-    whether the two ArduPilot runs give the same state digest."""
+    whether the two ArduPilot runs give the same state digest (if not, where their trajectories part).
+    ``keep``: the run folders go there (else a temporary folder)."""
     os.environ.setdefault("ARDUPILOT_INSTANCE_BASE", "100")
     rows = []
     with tempfile.TemporaryDirectory() as td:
-        tmp = Path(td)
+        tmp = Path(td) if keep is None else keep
+        tmp.mkdir(parents=True, exist_ok=True)
         for n in sizes:
             k = min(n_ap, n)
             sc = scenario(tmp, n, duration, 20000 + 100 * n)
@@ -610,6 +632,7 @@ def ardupilot_section(sizes: list[int], duration: float, n_ap: int) -> None:
             ap2 = real_run(sc_ap, tmp / f"ap{n}_again")
             ap1["_sitl_us_per_tick"] = [float(v) for log in sorted((tmp / f"ap{n}" / "logs").glob("uav*.log"))
                                         for v in SITL_CPU_LINE.findall(log.read_text(errors="replace"))]
+            ap1["_divergence"] = first_divergence(tmp / f"ap{n}", tmp / f"ap{n}_again")
             rows.append((n, k, builtin, ap1, ap2))
     print(f"\n{'UAVs':>4} {'on AP':>5} {'RTF':>7} {'tick p50':>9} {'CPU AP agent':>12} {'CPU builtin agent':>17} "
           f"{'RTF again':>9}  same digest  end")
@@ -628,6 +651,9 @@ def ardupilot_section(sizes: list[int], duration: float, n_ap: int) -> None:
         if ap1.get("_sitl_us_per_tick"):
             print(f"{n} UAVs: SITL's own CPU per tick (its process, beside the agent's): "
                   + ", ".join(f"{v / 1e3:.2f}ms" for v in ap1["_sitl_us_per_tick"]))
+    for n, k, builtin, ap1, ap2 in rows:
+        print(f"{n} UAVs: state digests builtin {builtin['state_digest'][:16]}, ArduPilot {ap1['state_digest'][:16]} "
+              f"and {ap2['state_digest'][:16]}; the two ArduPilot runs' trajectories part: {ap1['_divergence']}")
     print("(CPU per tick of each agent process from its log; an ArduPilot UAV's SITL process runs beside it)")
 
 
