@@ -41,7 +41,7 @@ from shared.bus import BusSettings, open_session
 from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
-from shared.nofly import scenario_nofly
+from shared.nofly import TRACK_CLEARANCE_FACTOR, scenario_nofly
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.ardupilot_bridge import ArduPilotVehicle
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
@@ -118,7 +118,10 @@ def mission_plan(sc: Scenario, uav_id: int):
         plan = SquarePlan(altitude_m=mi.altitude_m, side_m=mi.square_side_m, speed_m_s=mi.speed_m_s,
                           hover_s=mi.hover_s)
     if uav_id in sc.tracking.tracked(sc.uavs.count):
-        return TrackingPlan(plan, sorties=flown_by_others)  # an onboard tracker may take the vehicle over
+        # An onboard tracker may take the vehicle over; its setpoints go round the keep-outs, kept
+        # TRACK_CLEARANCE_FACTOR clearances away (the autopilot refuses targets within one).
+        return TrackingPlan(plan, sorties=flown_by_others, nofly=scenario_nofly(sc, TRACK_CLEARANCE_FACTOR),
+                            origin=(sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m), speed_m_s=sc.mission.speed_m_s)
     return plan
 
 

@@ -31,6 +31,7 @@ import socket
 import time
 
 from shared import geometry
+from shared.nofly import track_setpoint
 # The mission vocabulary and the vehicle link are shared with the GCS (shared/); their names stay
 # importable here for the agent's modules.
 from shared.mission import (  # noqa: F401
@@ -250,14 +251,25 @@ class TrackingPlan(Plan):
     landing after 'home' is not the end: the plan hands the vehicle back to the wrapped one (its
     energy-aware return watches the next sortie, and a track takes it over again). Without it
     (the mission layer's own mission, e.g. the square) 'home' ends the plan.
+
+    ``nofly`` (a :class:`shared.nofly.NoFly` in the world frame, whose geodetic origin is
+    ``origin``): the tracker's setpoints are flown round the keep-outs
+    (:func:`shared.nofly.track_setpoint`, at up to ``speed_m_s`` [m/s]): a setpoint nearer to one
+    than its clearance is held at the clearance, and one on its far side is reached by the
+    shortest route round it. ``steered`` counts the setpoints held and routed.
     """
 
     SETPOINT_MASK = 0b0000_1001_1100_0000  # position + velocity + yaw: ignore acceleration and yaw rate
     GIMBAL_STEP_RAD = math.radians(0.5)
 
-    def __init__(self, inner: Plan, sorties: bool = False):
+    def __init__(self, inner: Plan, sorties: bool = False, nofly=None,
+                 origin: tuple[float, float, float] | None = None, speed_m_s: float = 8.0):
         self.inner = inner
         self.sorties = bool(sorties)
+        self.nofly = nofly if nofly is not None and not nofly.empty and origin is not None else None
+        self.origin = origin
+        self.speed_m_s = float(speed_m_s)
+        self.steered = {"held": 0, "routed": 0}
         self.phase = inner.phase
         self.finished = False
         self.error = None
@@ -330,8 +342,14 @@ class TrackingPlan(Plan):
             if not want or v.mode != MODE_GUIDED:
                 self._set("resume", now_ns)
             elif track:
-                self._send_setpoint(layer, rep.setpoint_position_m, rep.setpoint_velocity_m_s,
-                                    rep.setpoint_yaw_rad, rep.gimbal_pitch_rad)
+                pos, vel = rep.setpoint_position_m, rep.setpoint_velocity_m_s
+                if self.nofly is not None and v.has_position:
+                    o = self.origin
+                    x, y, _ = geometry.geodetic_to_enu(v.lat_deg, v.lon_deg, o[2], *o)
+                    pos, vel, how = track_setpoint(self.nofly, (x, y), pos, vel, self.speed_m_s)
+                    if how in self.steered:
+                        self.steered[how] += 1
+                self._send_setpoint(layer, pos, vel, rep.setpoint_yaw_rad, rep.gimbal_pitch_rad)
             else:
                 self._send_setpoint(layer, coop.position_m, coop.velocity_m_s, coop.yaw_rad, coop.gimbal_pitch_rad)
         elif self.mode == "resume":
