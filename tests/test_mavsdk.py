@@ -3,7 +3,9 @@
 The vehicle is the real builtin autopilot on the in-process MuJoCo physics
 (:class:`services.sitl.Sitl`), stepped in a background thread and paced at
 ``RTF`` simulated seconds per wall second: MAVSDK's own timeouts run on the wall clock,
-and paced this way its 3 s heartbeat timeout is never near. Deadlines in these tests are in
+and paced this way its 3 s heartbeat timeout is never near on the builtin. ArduCopter SITL on a
+loaded machine can run below RTF 1/3, where MAVSDK drops and finds the system again with each
+heartbeat; its calls still work (docs/ardupilot.md). Deadlines in these tests are in
 simulated time. MAVSDK talks to the UAV's public UDP port exactly as to ArduCopter
 (HEARTBEAT autopilot ARDUPILOTMEGA), so it takes ArduPilot's paths: flight modes by
 number, MAV_CMD_NAV_TAKEOFF in GUIDED, DO_REPOSITION for goto.
