@@ -262,6 +262,8 @@ def main() -> None:
                          "compared by digest (needs the SITL binary; use a --duration past its ~45 s to arm)")
     ap.add_argument("--keep", type=Path, metavar="DIR",
                     help="--ardupilot: keep the run folders (metrics, trajectory.npz, SITL's files) in DIR")
+    ap.add_argument("--port-base", type=int, default=20000, metavar="PORT",
+                    help="--ardupilot: the fleet of n UAVs has its MAVLink UDP ports from PORT + 100 n")
     ap.add_argument("--scale", action="store_true",
                     help="instead of the sections above: the fleet-size curve with the default layout "
                          "(RTF, tick, CPU and RSS per kind of process, growth per added UAV)")
@@ -277,7 +279,7 @@ def main() -> None:
         return
     periods = [int(x) for x in a.periods.split(",") if x.strip()]
     if a.ardupilot:
-        ardupilot_section(sizes, a.duration, a.ardupilot, a.keep)
+        ardupilot_section(sizes, a.duration, a.ardupilot, a.keep, a.port_base)
         return
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
@@ -608,12 +610,14 @@ def first_divergence(a: Path, b: Path) -> str:
             f"{end:.3f} m apart at the end")
 
 
-def ardupilot_section(sizes: list[int], duration: float, n_ap: int, keep: Path | None = None) -> None:
+def ardupilot_section(sizes: list[int], duration: float, n_ap: int, keep: Path | None = None,
+                      port_base: int = 20000) -> None:
     """``--ardupilot N``: for each fleet size, hover.yaml all builtin and with its first N UAVs on
     ArduCopter SITL (one agent process per UAV), the latter twice: RTF, tick p50, the CPU per tick of
     an ArduPilot UAV's agent process (SITL's own process not counted) against a builtin one's, and
     whether the two ArduPilot runs give the same state digest (if not, where their trajectories part).
-    ``keep``: the run folders go there (else a temporary folder)."""
+    ``keep``: the run folders go there (else a temporary folder); ``port_base``: the fleet of n UAVs has
+    its MAVLink ports from ``port_base + 100 n`` (uavs.mavlink_base_port)."""
     os.environ.setdefault("ARDUPILOT_INSTANCE_BASE", "100")
     rows = []
     with tempfile.TemporaryDirectory() as td:
@@ -621,7 +625,7 @@ def ardupilot_section(sizes: list[int], duration: float, n_ap: int, keep: Path |
         tmp.mkdir(parents=True, exist_ok=True)
         for n in sizes:
             k = min(n_ap, n)
-            sc = scenario(tmp, n, duration, 20000 + 100 * n)
+            sc = scenario(tmp, n, duration, port_base + 100 * n)
             data = yaml.safe_load(sc.read_text())
             data["uavs"]["autopilot"] = ["ardupilot"] * k
             data["name"] = f"bench{n}ap{k}"
