@@ -169,6 +169,23 @@ def _rerun_args(text: str) -> tuple[str, str | None]:
     return mode, url or None
 
 
+def preflight(sc) -> None:
+    """What `mtst run` checks before any process starts, with the services' own code (the launcher
+    imports no other service; it is handed this): an unplannable search fails here, naming the
+    cause, and so does a missing or unreadable cascade, verifier or model, or a bad search_stages."""
+    if sc.mission.kind == MissionKind.SEARCH:
+        from services.gcs.search import plan_search
+
+        plan_search(sc)
+    if sc.tracking.enabled:
+        from services.tracker.service import make_detector
+
+        try:
+            make_detector(sc)
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(str(exc)) from exc
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["health"]:
@@ -203,9 +220,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.deadline is not None:
                 sc = sc.model_copy(update={"barrier": sc.barrier.model_copy(update={"deadline_s": args.deadline})})
             mode, url = _rerun_args(args.rerun)
+            plan = None
+            if sc.mission.kind == MissionKind.SEARCH:
+                from services.gcs.search import plan_search
+
+                plan = plan_search(sc)  # the GCS's pure plan: the world scores each UAV on its sub-area
             return serve(sc, run_id_from_args(args), settings_from_args(args),
                          Path(args.out) if args.out else None, mode, url, args.scenario,
-                         Path(args.barrier_trace) if args.barrier_trace else None)
+                         Path(args.barrier_trace) if args.barrier_trace else None, plan)
         if args.cmd == "netem":
             from services.netem.service import serve as serve_netem
 
@@ -270,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
             from services.launcher.launcher import launch
 
             _rerun_args(args.rerun)
-            return launch(args)
+            return launch(args, preflight)
     except ScenarioError as exc:
         print(f"mtst: {exc}", file=sys.stderr)
         return 2

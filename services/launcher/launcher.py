@@ -527,21 +527,15 @@ def split_tracking(per_uav: dict) -> tuple[dict, dict]:
     return detection, tracking
 
 
-def launch(args) -> int:
+def launch(args, checks=None) -> int:
+    """`mtst run`. ``checks(sc)``: the checks with the services' own code that must pass before
+    any process starts (services.cli.preflight: the search plans, the detector loads); it raises
+    ScenarioError naming the cause."""
     sc = load_scenario(args.scenario)
     if args.seed is not None:
         sc = sc.model_copy(update={"seed": args.seed})
-    if sc.mission.kind == MissionKind.SEARCH:
-        from services.gcs.search import plan_search
-
-        plan_search(sc)  # an unplannable search fails here, naming the cause, before any process starts
-    if sc.tracking.enabled:
-        from services.tracker.service import make_detector
-
-        try:  # a missing or unreadable cascade or verifier, or a bad search_stages, fails here
-            make_detector(sc)
-        except (OSError, ValueError) as exc:
-            raise ScenarioError(str(exc)) from exc
+    if checks is not None:
+        checks(sc)
     if sc.network.backend == NetworkBackend.NS3 and importlib.util.find_spec("ns") is None:
         raise ScenarioError("network.backend: ns3 needs ns-3's Python bindings: pip install 'cf-uavs-mtst[ns3]' "
                             "(or pip install 'ns3>=3.44,<3.45')")

@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
@@ -37,8 +38,10 @@ from shared.camera import ground_footprint
 from shared.plotting import COLORS
 from shared.pod import PodCurve
 from shared.scenario import Target
-from services.gcs.search import SearchPlan
 from services.world.coverage import CoverageGrid, DetectableFootprint
+
+if TYPE_CHECKING:  # the plan's type only: the world is handed the GCS's plan (services/world/server.py)
+    from services.gcs.search import SearchPlan
 
 log = logging.getLogger(__name__)
 

@@ -34,6 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
@@ -47,6 +48,9 @@ from shared.scenario import LossPolicy, MissionKind, Scenario
 from shared.viz import PATH_LIVE_EVERY_S, PATH_PIECE_S, Viz
 from services.world.barrier import Barrier
 from services.world.physics import Physics
+
+if TYPE_CHECKING:  # the plan's type only: the plan itself is handed in (WorldServer)
+    from services.gcs.search import SearchPlan
 
 log = logging.getLogger("mtst.world")
 
@@ -129,7 +133,11 @@ class BarrierTrace:
 
 class WorldServer:
     def __init__(self, sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None,
-                 rerun_mode: str = "none", rerun_url: str | None = None, scenario_path: str = ""):
+                 rerun_mode: str = "none", rerun_url: str | None = None, scenario_path: str = "",
+                 search_plan: "SearchPlan | None" = None):
+        """``search_plan``: a search scenario's plan (services.gcs.search.plan_search, the same pure
+        plan the GCS flies), handed in by whoever composes the services (services/cli.py): the world
+        scores each UAV on its sub-area but does not import the GCS."""
         self.sc = sc
         self.keys = Keys(run_id)
         self.bus = bus
@@ -148,10 +156,10 @@ class WorldServer:
             self.expected.add("netem")
         self.search_plan = None
         if sc.mission.kind == MissionKind.SEARCH:
-            from services.gcs.search import plan_search
-
+            if search_plan is None:
+                raise ValueError("a search scenario's world needs its search plan (services.gcs.search.plan_search)")
             # The same pure plan the GCS computes: the evaluator scores each UAV on its sub-area.
-            self.search_plan = plan_search(sc)
+            self.search_plan = search_plan
             self.expected.add(GCS_NODE)
         self.coverage = None  # the search's SearchEvaluation, fed as the run goes (_advance_coverage)
         self._coverage_from = 0  # the first recorded tick it still needs
@@ -893,8 +901,9 @@ class WorldServer:
 
 
 def serve(sc: Scenario, run_id: str, bus: BusSettings, out_dir: Path | None, rerun_mode: str,
-          rerun_url: str | None, scenario_path: str, barrier_trace: Path | None = None) -> int:
-    server = WorldServer(sc, run_id, bus, out_dir, rerun_mode, rerun_url, scenario_path)
+          rerun_url: str | None, scenario_path: str, barrier_trace: Path | None = None,
+          search_plan: "SearchPlan | None" = None) -> int:
+    server = WorldServer(sc, run_id, bus, out_dir, rerun_mode, rerun_url, scenario_path, search_plan)
     if barrier_trace is not None:
         server.trace = BarrierTrace(barrier_trace)
 
