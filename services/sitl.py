@@ -36,7 +36,7 @@ from services.uav_agent.mavlink_endpoint import MavlinkEndpoint
 from services.uav_agent.mission_layer import MissionLayer, Plan
 from services.world.physics import Physics
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.sitl")
 
 
 class Sitl:

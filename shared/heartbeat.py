@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 
-log = logging.getLogger("mtst.heartbeat")
+log = logging.getLogger("mtst.shared.heartbeat")
 
 PERIOD_S = 1.0
 # Main-thread CPU below this over a period is not a sign of life (the thread's own wake-ups).

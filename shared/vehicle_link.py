@@ -18,7 +18,7 @@ from shared.mission import MissionItem, mission_item_int_fields
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.shared.vehicle_link")
 
 AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1
 COMMAND_RETRY_NS = 1_000_000_000  # resend a command that got no COMMAND_ACK

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.shared.viz")
 
 APP_ID = "cf-uavs-mtst"
 TIMELINE = "sim_time"

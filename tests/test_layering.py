@@ -36,3 +36,21 @@ def test_shared_mission_numbers_are_mavlinks():
     # Importing the vocabulary pulls in no pymavlink (the planners import it).
     code = "import sys, shared.mission, services.gcs.search; sys.exit('pymavlink' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+def test_every_logger_is_named_mtst_service_module():
+    """One naming scheme, so that filtering on ``mtst`` (or ``mtst.gcs``) sees every line:
+    ``mtst.<service>.<module>`` for services/, ``mtst.shared.<module>`` for shared/."""
+    import re
+
+    found = 0
+    for path in sorted([*ROOT.glob("services/**/*.py"), *ROOT.glob("shared/**/*.py")]):
+        rel = path.relative_to(ROOT)
+        if "training" in rel.parts:  # scripts, not services (python services/tracker/training/...)
+            continue
+        parts = rel.with_suffix("").parts
+        want = "mtst." + ".".join(parts[1:] if parts[0] == "services" else parts)
+        for name in re.findall(r"getLogger\(([^)]*)\)", path.read_text()):
+            assert name == f'"{want}"', (str(rel), name, want)
+            found += 1
+    assert found >= 20

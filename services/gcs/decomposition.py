@@ -37,7 +37,7 @@ from shapely.geometry.polygon import orient
 from shared.camera import Camera, footprint_extent
 from services.gcs.planning import CoveragePlanner, Plan, Planner, PlanningError, validate_area
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.gcs.decomposition")
 
 MAX_UAVS = 200  # as uavs.count allows (100 sub-areas plan in about 0.2 s, 200 in 0.5 s)
 CUT_METHODS = ("analytic", "bisect")

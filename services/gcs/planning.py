@@ -27,7 +27,7 @@ from shapely.validation import explain_validity
 from shared.camera import Camera, FootprintExtent, footprint_extent
 from shared.nofly import NoFly, NoFlyError
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.gcs.planning")
 
 XY = tuple[float, float]
 

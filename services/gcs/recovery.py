@@ -40,7 +40,7 @@ from shared import messages as m
 from shared.keys import uav_node
 from shared.prediction import LAUNCH_S, predict
 
-log = logging.getLogger("mtst.gcs")
+log = logging.getLogger("mtst.gcs.recovery")
 
 _NS = 1_000_000_000
 DISPATCH_ID_BASE = 1_000_000  # the GCS's request numbers, far above any UAV's own

@@ -46,7 +46,7 @@ from services.gcs.search import SearchPlan, UavMission, mission_items, plan_sear
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-log = logging.getLogger("mtst.gcs")
+log = logging.getLogger("mtst.gcs.service")
 
 NODE = "gcs"
 GCS_SYSID = 255

@@ -38,7 +38,7 @@ import numpy as np
 
 from shared.scenario import Scenario
 
-log = logging.getLogger("mtst.coop_eval")
+log = logging.getLogger("mtst.launcher.coop_eval")
 
 ROLES = ("search", "track", "assist", "relieve", "return")
 ROLE_COLORS = {"search": "#5aa0ff", "track": "#e63c3c", "assist": "#faaa28", "relieve": "#aa5ae6",

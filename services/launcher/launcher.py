@@ -31,7 +31,7 @@ from shared.keys import Keys
 from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
 from services.launcher.progress import FleetView, ProgressDisplay
 
-log = logging.getLogger("mtst.launcher")
+log = logging.getLogger("mtst.launcher.launcher")
 
 ROUTER_READY_TIMEOUT_S = 20.0  # a router on another host (--connect): how long to retry
 # The run's own router: waited for while its process lives (a loaded machine took over 20 s to

@@ -14,7 +14,7 @@ import threading
 
 from shared.bus import BusSettings, open_session
 
-log = logging.getLogger("mtst.router")
+log = logging.getLogger("mtst.launcher.router")
 
 
 def serve_router(listen: list[str], connect: list[str], settings: BusSettings | None = None) -> int:

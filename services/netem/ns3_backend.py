@@ -72,7 +72,7 @@ from .link import (
 from .phy import PhyMode, dsss
 from .radio import DEFAULT_SENSITIVITY_DBM, DEFAULT_TX_POWER_DBM, LogDistance
 
-log = logging.getLogger("mtst.netem.ns3")
+log = logging.getLogger("mtst.netem.ns3_backend")
 
 PARK_SPACING_M = 1e7          # parked nodes sit this far from the scene and from each other
 BROADCAST_SETTLE_NS = 100_000  # receptions of a broadcast end within this after its PhyTxEnd (30 km)

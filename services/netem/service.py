@@ -41,7 +41,7 @@ from shared.scenario import MissionKind, NetworkBackend, Scenario
 from shared.viz import Viz
 from services.netem.link import DcfLinkModel, DropReason
 
-log = logging.getLogger("mtst.netem")
+log = logging.getLogger("mtst.netem.service")
 
 PARTICIPANT = "netem"
 # network.json so far goes to DIR/partial/ this often [s of wall time] (shared/checkpoint.py).

@@ -62,7 +62,7 @@ from services.tracker.metrics import FrameRecord, evaluate_tracking, match_detec
 from services.tracker.mtt import MultiTargetConfig, MultiTargetTracker, MultiTrackerOutput, as_single
 from services.tracker.verifier import BoxVerifier, VerifiedDetector
 
-log = logging.getLogger("mtst.tracker")
+log = logging.getLogger("mtst.tracker.service")
 
 ROOT = Path(__file__).resolve().parents[2]
 # The frame logs so far are appended to DIR/camera_frames_uav<i>.csv this often [s of wall time].

@@ -49,7 +49,7 @@ from services.uav_agent.coop import CoopConfig, Cooperation
 from services.uav_agent.mavlink_endpoint import MavlinkEndpoint, load_signing_key
 from services.uav_agent.mission_layer import EnergyReturnPlan, IdlePlan, MissionLayer, SquarePlan, TrackingPlan
 
-log = logging.getLogger("mtst.agent")
+log = logging.getLogger("mtst.uav_agent.agent")
 
 BEACON_PERIOD_NS = 1_000_000_000
 BEACON_STAGGER_NS = 997_000

@@ -35,7 +35,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.uav_agent.ardupilot")
 
 SERVO_MAGIC_16 = 18458  # 16 channels
 SERVO_MAGIC_32 = 29569  # 32 channels (SERVO_32_ENABLE)

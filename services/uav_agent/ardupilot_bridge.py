@@ -74,7 +74,7 @@ from services.uav_agent.mavlink_endpoint import (
     DEFAULT_INTERVALS_NS, MAX_PEERS, MISSION_LINK_HOST, MISSION_LINK_INTERVALS_NS, RADIO_INTERVALS_NS, RCVBUF_BYTES, UDP_MAX,
 )
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.uav_agent.ardupilot_bridge")
 
 AUTOPILOT_COMPONENT = 1
 BRIDGE_COMPONENT = mav.MAV_COMP_ID_USER1  # the bridge's own requests (message intervals, the battery)

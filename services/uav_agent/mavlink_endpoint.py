@@ -105,7 +105,7 @@ from services.uav_agent.autopilot import (
     ACCEPTED, DENIED, FAILED, UNSUPPORTED, Autopilot, Event, MissionItem, Mode,
 )
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.uav_agent.mavlink_endpoint")
 
 COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
 MISSION_LINK_HOST = "127.0.0.1"

@@ -48,7 +48,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.uav_agent.mission_layer")
 
 COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 ALTITUDE_TOLERANCE_M = 0.3

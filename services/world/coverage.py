@@ -36,7 +36,7 @@ from shapely.geometry import Polygon
 from shared.camera import (Camera, CameraGeometryError, cylinder_boxes_px, footprint_corners,
                            footprint_corners_many)
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.world.coverage")
 
 MAX_CELL_M = 0.5
 

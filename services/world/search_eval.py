@@ -43,7 +43,7 @@ from services.world.coverage import CoverageGrid, DetectableFootprint
 if TYPE_CHECKING:  # the plan's type only: the world is handed the GCS's plan (services/world/server.py)
     from services.gcs.search import SearchPlan
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mtst.world.search_eval")
 
 SWEEP_RADIUS_M = 3.0  # WPNAV_RADIUS (2 m) plus margin for a waypoint passed at speed
 SNAPSHOT_EVERY_S = 30.0  # coverage map into Rerun this often (simulated time)

@@ -52,7 +52,7 @@ from services.world.physics import Physics
 if TYPE_CHECKING:  # the plan's type only: the plan itself is handed in (WorldServer)
     from services.gcs.search import SearchPlan
 
-log = logging.getLogger("mtst.world")
+log = logging.getLogger("mtst.world.server")
 
 GCS_NODE = "gcs"
 # The barrier checks the liveness of the participants it waits on this often [s of wall time].
