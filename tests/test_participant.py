@@ -1,0 +1,93 @@
+"""The participant runtime (shared/participant.py, issue 30) on a real Zenoh session: messages are
+decoded and handed to their handler on the participant's thread in arrival order, a malformed
+payload is counted under its key and the loop goes on, run/end and stop() end the loop with 0,
+the world's token going away ends it with 1, and the counts go out on run/counts/<host>."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+
+def _open():
+    from shared.bus import BusSettings, open_session
+
+    return open_session(BusSettings())  # a lone peer: its own puts reach its own subscribers
+
+
+def _wait(cond, what: str, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_messages_reach_their_handler_malformed_are_counted_and_run_end_ends_the_loop():
+    from shared import codec, messages as m
+    from shared.keys import Keys
+    from shared.participant import Participant
+
+    keys = Keys(f"t-participant-{time.monotonic_ns()}")
+    with _open() as session:
+        counts = []
+        sub = session.declare_subscriber(keys.run_counts("gcs"),
+                                         lambda s: counts.append(codec.decode(m.Counts, s.payload.to_bytes())))
+        world = session.liveliness().declare_token(keys.world_alive())
+        p = Participant(session, keys, "gcs")
+        got, after, threads = [], [], set()
+
+        def on_tick(t):
+            threads.add(threading.get_ident())
+            got.append(t.tick)
+
+        p.subscribe(keys.clock(m.Phase.UAV), m.Tick, on_tick)
+        p.start(m.Phase.UAV, ["gcs"])
+        tick = lambda k: codec.encode(m.Tick(tick=k, sim_time_ns=k * 20_000_000, period_ns=20_000_000))  # noqa: E731
+        result = {}
+        loop = threading.Thread(target=lambda: result.update(code=p.run(lambda: after.append(len(got)))))
+        loop.start()
+        session.put(keys.clock(m.Phase.UAV), tick(0))
+        session.put(keys.clock(m.Phase.UAV), b"\x93not a tick")
+        session.put(keys.clock(m.Phase.UAV), tick(1))
+        _wait(lambda: len(after) == 3, "the ticks")  # one key keeps its order; keys between them need not
+        session.put(keys.run_end(), codec.encode(m.RunEnd(tick=1, sim_time_ns=20_000_000,
+                                                          reason=m.EndReason.COMPLETED)))
+        loop.join(10)
+        assert not loop.is_alive() and result == {"code": 0}
+        assert got == [0, 1] and threads == {loop.ident}, (got, after, p.malformed)
+        assert after == [1, 1, 2]  # after each message and after the malformed one, not after run/end
+        assert p.malformed == {keys.clock(m.Phase.UAV): 1}
+        p.close({"mavlink:uav1:bad_crc": 3})
+        _wait(lambda: counts, "the counts")
+        assert dict(counts[0].counts) == {f"malformed:{keys.clock(m.Phase.UAV)}": 1, "mavlink:uav1:bad_crc": 3}
+        world.undeclare()
+        sub.undeclare()
+
+
+def test_stop_ends_the_loop_and_the_world_going_away_ends_it_with_1():
+    from shared import messages as m
+    from shared.keys import Keys
+    from shared.participant import Participant
+
+    keys = Keys(f"t-participant-{time.monotonic_ns()}")
+    with _open() as session:
+        p = Participant(session, keys, "tracker1")
+        p.start(m.Phase.UAV, ["tracker1"])
+        p.stop()
+        assert p.run() == 0
+        p.close()
+
+    with _open() as session:
+        world = session.liveliness().declare_token(keys.world_alive())
+        p = Participant(session, keys, "tracker1")
+        p.start(m.Phase.UAV, ["tracker1"])
+        result = {}
+        loop = threading.Thread(target=lambda: result.update(code=p.run()))
+        loop.start()
+        time.sleep(0.5)
+        world.undeclare()
+        loop.join(20)
+        assert not loop.is_alive() and result == {"code": 1}
+        p.close()
