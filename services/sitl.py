@@ -64,7 +64,7 @@ class Sitl:
         self.sc = sc
         self.physics = Physics(sc)
         self.period_ns = sc.period_ns
-        self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
+        self.mission_every = sc.mission_every
         self.realtime_factor = realtime_factor
         self.ids = list(range(1, sc.uavs.count + 1))
         plans = plans or {}

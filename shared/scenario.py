@@ -35,6 +35,9 @@ def _bool_for_number(cls: type[BaseModel], data: object) -> object:
     return data
 
 
+# UAV i's mission link (mission layer <-> autopilot) is on uavs.mavlink_base_port + this + i.
+MISSION_LINK_PORT_OFFSET = 1000
+
 class _Section(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, str_max_length=4096)
 
@@ -815,7 +818,7 @@ class Scenario(_Section):
             raise ValueError("tracking.cascade and tracking.cascade_oblique are both null: no detector")
         if self.cooperation.enabled and not self.tracking.enabled:
             raise ValueError("cooperation.enabled needs tracking.enabled (only tracked UAVs cooperate)")
-        last = self.uavs.mavlink_base_port + 1000 + self.uavs.count
+        last = self.mission_link_port(self.uavs.count)
         if last > 65535:
             raise ValueError(f"uavs.mavlink_base_port too high for {self.uavs.count} UAVs (needs up to {last})")
         return self
@@ -824,6 +827,16 @@ class Scenario(_Section):
     @property
     def period_ns(self) -> int:
         return self.timing.sync_period_ms * 1_000_000
+
+    @property
+    def period_s(self) -> float:
+        """The sync period [s]: period_ns / 1e9, computed here once for every service."""
+        return self.period_ns / 1e9
+
+    @property
+    def mission_every(self) -> int:
+        """Ticks per mission-link exchange (timing.mission_rate_hz; at least every tick)."""
+        return max(1, int(round(1000.0 / self.timing.sync_period_ms / self.timing.mission_rate_hz)))
 
     @property
     def physics_dt_ns(self) -> int:
@@ -849,7 +862,8 @@ class Scenario(_Section):
         return self.uavs.mavlink_base_port + uav_id
 
     def mission_link_port(self, uav_id: int) -> int:
-        return self.uavs.mavlink_base_port + 1000 + uav_id
+        """UAV ``uav_id``'s mission link (its mission layer's UDP port): base + MISSION_LINK_PORT_OFFSET + i."""
+        return self.uavs.mavlink_base_port + MISSION_LINK_PORT_OFFSET + uav_id
 
 
 def _polygon(points, what: str):

@@ -766,7 +766,7 @@ class GcsService:
             write_qgc_wpl(d / "fence.waypoints", list(fence))  # MAVProxy: fence load
 
     def summary(self) -> dict:
-        period_s = self.sc.period_ns / 1e9
+        period_s = self.sc.period_s
         uavs = {}
         for uid, link in self.links.items():
             s: Sortie = link.plan

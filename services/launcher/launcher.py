@@ -28,7 +28,7 @@ from shared import codec, messages as m
 from shared.bus import ENV_RUN_ID, bus_settings, open_session
 from shared.checkpoint import recover as recover_partial
 from shared.keys import Keys
-from shared.scenario import MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
+from shared.scenario import MISSION_LINK_PORT_OFFSET, MissionKind, NetworkBackend, Scenario, ScenarioError, load_scenario
 from services.launcher.progress import FleetView, ProgressDisplay
 
 log = logging.getLogger("mtst.launcher.launcher")
@@ -122,7 +122,7 @@ def preflight(sc: Scenario, uav_ids: list[int], router_port: int | None) -> None
     """Every port the run binds, before any process starts."""
     for i in uav_ids:
         _check_udp(sc.mavlink_port(i), f"UAV {i} MAVLink, uavs.mavlink_base_port + {i}")
-        _check_udp(sc.mission_link_port(i), f"UAV {i} mission link, uavs.mavlink_base_port + 1000 + {i}")
+        _check_udp(sc.mission_link_port(i), f"UAV {i} mission link, uavs.mavlink_base_port + {MISSION_LINK_PORT_OFFSET} + {i}")
     if router_port:
         _check_tcp(router_port, "Zenoh router, --router-port")
 

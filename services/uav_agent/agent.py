@@ -64,7 +64,7 @@ def autopilot_config(sc: Scenario, uav_id: int) -> AutopilotConfig:
     af = sc.uavs.airframe
     return AutopilotConfig(
         uav_id=uav_id, home_lat_deg=sc.home.lat_deg, home_lon_deg=sc.home.lon_deg, home_alt_m=sc.home.alt_m,
-        period_s=sc.period_ns / 1e9, mass_kg=af.mass_kg, max_thrust_per_rotor_n=af.max_thrust_per_rotor_n,
+        period_s=sc.period_s, mass_kg=af.mass_kg, max_thrust_per_rotor_n=af.max_thrust_per_rotor_n,
         arm_length_m=af.arm_length_m, torque_per_thrust_m=af.torque_per_thrust_m,
         inertia_kg_m2=af.inertia_kg_m2, motor_time_constant_s=af.motor_time_constant_s,
     )
@@ -217,7 +217,7 @@ class Agent:
         self.coop: Cooperation | None = None  # made at the first state (it needs the home position)
         # (tracking.multi_target: the layer acts on the GCS's fleet orders, with or without cooperation.)
         self.cooperative = self.tracked and (sc.cooperation.enabled or sc.tracking.multi_target)
-        self.mission_every = max(1, int(round(1000.0 / sc.timing.sync_period_ms / sc.timing.mission_rate_hz)))
+        self.mission_every = sc.mission_every
         self.seq = 0
         self.steps = 0
         # Beacons of different UAVs are spread over the whole period (golden-ratio phases), as

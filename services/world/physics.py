@@ -184,7 +184,7 @@ class Physics:
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(sc))
         self.data = mujoco.MjData(self.model)
         self.n = sc.uavs.count
-        self.period_s = sc.period_ns / 1e9
+        self.period_s = sc.period_s
         self.rng = np.random.Generator(np.random.PCG64(sc.seed))
         mdl = self.model
         self.body_ids = np.array([mdl.body(uav_body(i)).id for i in range(1, self.n + 1)])
