@@ -15,7 +15,10 @@ and image loading excluded). Scoring:
 Detectors: ``cascade``: ``make_detector(load_scenario('scenarios/paper.yaml'))``
 with ``tracking.detector: cascade`` (the paper's oblique cascade, verifier,
 3-12 m band; nothing below 15 deg of pitch); ``learned``: the shipped model
-for pedestrians (and, for the car target, for vehicles, scored on the cars).
+for pedestrians (and, for the car target, for vehicles, scored on the cars); ``learned_proposals``: the
+same scan's raw detections (the first stage's proposals, before the second stage), scored alike:
+their recall is the most the second stage can keep (where recall is lost: the first stage or the
+second); their false detections per frame are the second stage's work.
 
 Usage::
 
@@ -48,7 +51,7 @@ from services.tracker.service import make_detector  # noqa: E402
 from services.tracker.training.detection_eval import Tally, load_frames, score_frame, table  # noqa: E402
 
 HELDOUT_CMD = ("--split", "heldout", "--seed", "90", "--frames", "1200")
-SWEEP = (0.3, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999)  # other thresholds of the learned detector
+SWEEP = (0.3, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999, 0.9995)  # other thresholds of the learned detector
 
 
 def context(rec: dict) -> FrameContext:
@@ -92,6 +95,7 @@ def main(argv=None) -> int:
     if not a.no_cascade:
         dets["cascade"] = make_detector(sc)
     tallies = {k: Tally() for k in dets}
+    tallies["learned_proposals"] = Tally()
     sweep_det = LearnedDetector(cam0, threshold=min(SWEEP), model_path=a.model, max_detections=50)
     sweep = {t: Tally() for t in SWEEP}
     t0 = time.time()
@@ -102,6 +106,8 @@ def main(argv=None) -> int:
         for name, det in dets.items():
             boxes = [d.box_px for d in det.detect(img, ctx)]
             tallies[name].add(r, *score_frame(r, boxes, 1 if name == "learned_vehicle" else 0))
+            if name == "learned":
+                tallies["learned_proposals"].add(r, *score_frame(r, [d.box_px for d in det.last_scan.raw], 0))
         scored = [(d.box_px, d.score) for d in sweep_det.detect(img)]
         for t, tally in sweep.items():
             tally.add(r, *score_frame(r, [b for b, sc_ in scored if sc_ >= t], 0))
@@ -112,15 +118,17 @@ def main(argv=None) -> int:
     out = {"heldout": str(a.heldout), "frames": len(records), "families": sorted({(r["ground"], r["clutter"])
                                                                                   for r in records}),
            "detectors": {}}
-    for name, det in dets.items():
+    for name in (*dets, "learned_proposals"):
+        det = dets.get(name)
         s = tallies[name].summary()
-        if name != "learned_vehicle":
+        if name in ("learned", "cascade"):
             s["cpu_ms_per_frame"] = round(cpu_ms(det, cpu_set, a.repeats), 2)
             oblique = [(img, ctx) for img, ctx in cpu_set if ctx.gimbal_pitch_rad >= math.radians(15.0)]
             s["cpu_ms_per_oblique_frame"] = round(cpu_ms(det, oblique, a.repeats), 2) if oblique else None
         out["detectors"][name] = s
         title = {"learned": "learned (pedestrian)", "learned_vehicle": "learned (vehicle: the car target)",
-                 "cascade": "cascade (paper.yaml)"}[name]
+                 "cascade": "cascade (paper.yaml)",
+                 "learned_proposals": "learned (pedestrian), the first stage's proposals alone"}[name]
         cpu = (f", CPU {s['cpu_ms_per_frame']:.1f} ms/frame ({s['cpu_ms_per_oblique_frame']} on oblique ones; "
                f"one core, min of {a.repeats})") if "cpu_ms_per_frame" in s else ""
         print()

@@ -71,7 +71,7 @@ def test_shipped_model_finds_the_walker_on_unseen_frames(frames):
 
 
 def test_same_boxes_twice_and_raw_detections(frames):
-    from services.tracker.learned import LearnedDetector
+    from services.tracker.learned import LearnedDetector, patch_side
 
     a, b = LearnedDetector(threshold=0.2), LearnedDetector(threshold=0.2)
     alone = LearnedDetector(threshold=a.proposal_threshold, second_stage=None, max_detections=16)
@@ -80,8 +80,22 @@ def test_same_boxes_twice_and_raw_detections(frames):
         assert first.kept == b.detect(fr.image) == a.detect(fr.image)
         # raw: the first stage's proposals, before the second stage looks again
         assert first.raw == alone.detect(fr.image)
-        assert {d.box_px for d in first.kept} <= {d.box_px for d in first.raw}
+        # each kept one is a raw one looked at again (its box refined within the patch it was seen in)
+        assert len(first.kept) <= len(first.raw)
+        assert all(any(abs(k.center_px[0] - r.center_px[0]) <= patch_side(r.box_px)
+                       and abs(k.center_px[1] - r.center_px[1]) <= patch_side(r.box_px) for r in first.raw)
+                   for k in first.kept)
         assert all(0.0 < d.score <= 1.0 for d in first.raw + first.kept)
+
+
+def test_box_refinement_inverts_its_target():
+    """The second stage's box deltas for a proposal and a true box refine the proposal into that box."""
+    from services.tracker.learned import box_deltas, refine
+
+    for prop, true in (((100.0, 50.0, 12.0, 30.0), (97.0, 44.0, 10.0, 36.0)),
+                       ((10.0, 20.0, 40.0, 25.0), (22.0, 12.0, 14.0, 38.0))):
+        assert np.allclose(refine(prop, box_deltas(prop, true)), true, atol=1e-9)
+    assert refine((0.0, 0.0, 10.0, 10.0), (0.0, 0.0, 0.0, 0.0)) == (-5.0, -5.0, 20.0, 20.0)  # the patch's square
 
 
 def test_window_scan_keeps_what_the_window_allows(frames):

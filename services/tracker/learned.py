@@ -12,7 +12,9 @@ probability, 0..1). With one (``train_second_stage.py``), each proposal at or
 above ``proposal_threshold`` is looked at again at full resolution (a
 :func:`patch` around it, classified background / pedestrian / vehicle), and a
 detection is one whose probability of the target's class reaches
-``threshold``, its score that probability.
+``threshold``, its score that probability; a second stage that also
+regresses the box (7 outputs) moves and resizes it (:func:`refine`), and of
+two refined detections that overlap (:data:`NMS_IOU`) the weaker is dropped.
 
 Contracts:
 
@@ -42,6 +44,7 @@ import numpy as np
 
 from shared.camera import Camera
 from services.tracker.detector import Detection, Detector, FrameContext, SearchWindow, TargetExtent
+from services.tracker.metrics import iou
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = ROOT / "services" / "tracker" / "data" / "learned_detector.onnx"
@@ -52,6 +55,8 @@ WINDOW_CONTEXT_PX = 64  # context around a search window given to the network [p
 PATCH = 32  # side of the second stage's input patch [px]
 MAX_PROPOSALS = 16  # heatmap peaks per image the second stage looks at, strongest first
 PATCH_SIDE_PX = (16.0, 192.0)  # least and greatest side of the image square a patch is cut from [px]
+NMS_IOU = 0.4  # of two refined second-stage detections overlapping this much, the weaker is dropped
+DELTA_CLIP = (-1.0, 1.0, -3.0, 1.5)  # bounds of a refinement's centre shift [patch sides] and log size
 
 
 def patch_side(box_px) -> float:
@@ -69,6 +74,30 @@ def patch(image_bgr: np.ndarray, box_px) -> np.ndarray:
     cx, cy = x + w / 2.0, y + h / 2.0
     m = np.array([[k, 0.0, PATCH / 2.0 - k * cx], [0.0, k, PATCH / 2.0 - k * cy]])
     return cv2.warpAffine(image_bgr, m, (PATCH, PATCH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def box_deltas(box_px, true_px) -> tuple[float, float, float, float]:
+    """The second stage's regression target for a proposed box ``box_px`` and the true box ``true_px``
+    (both (x, y, w, h) [px]): the centre's shift in units of the patch's side (:func:`patch_side` of
+    ``box_px``), x then y, and the log of the true width and height over that side."""
+    side = patch_side(box_px)
+    x, y, w, h = box_px
+    tx, ty, tw, th = true_px
+    return ((tx + tw / 2 - x - w / 2) / side, (ty + th / 2 - y - h / 2) / side,
+            math.log(max(tw, 0.5) / side), math.log(max(th, 0.5) / side))
+
+
+def refine(box_px, deltas) -> tuple[float, float, float, float]:
+    """The box (x, y, w, h) [px] that :func:`box_deltas` ``deltas`` (clipped to :data:`DELTA_CLIP`)
+    make of the proposed ``box_px``."""
+    side = patch_side(box_px)
+    x, y, w, h = box_px
+    lo = DELTA_CLIP
+    dx, dy = (float(np.clip(v, lo[0], lo[1])) for v in deltas[:2])
+    dw, dh = (float(np.clip(v, lo[2], lo[3])) for v in deltas[2:4])
+    cx, cy = x + w / 2 + dx * side, y + h / 2 + dy * side
+    bw, bh = math.exp(dw) * side, math.exp(dh) * side
+    return cx - bw / 2, cy - bh / 2, bw, bh
 
 
 @dataclass(frozen=True)
@@ -99,7 +128,10 @@ class LearnedDetector(Detector):
 
     ``second_stage``: the patch classifier (ONNX, ``train_second_stage.py``) that looks again at
     each heatmap peak at or above ``proposal_threshold`` (a :func:`patch` of it); a detection's
-    score is then the classifier's probability of ``kind``, and ``threshold`` applies to it.
+    score is then the classifier's probability of ``kind``, and ``threshold`` applies to it. A
+    second stage whose output has 7 columns (probabilities, then :func:`box_deltas`) also refines
+    each box (:func:`refine`); of refined detections overlapping at IoU >= :data:`NMS_IOU` only the
+    stronger is kept.
     "auto" (the default): the one the model's JSON names (``second_stage``, beside the model), if
     any, with its ``proposal_threshold``; None: none (the heatmap value is the score).
     """
@@ -203,9 +235,19 @@ class LearnedDetector(Detector):
         t0 = time.thread_time()
         blob = np.stack([patch(image, d.box_px) for d in proposals]).transpose(0, 3, 1, 2).astype(np.float32)
         self._second.setInput(np.ascontiguousarray(blob))
-        prob = self._second.forward()[:, 1 + self.class_index]
-        out = [Detection(d.box_px, round(float(p), 6)) for d, p in zip(proposals, prob) if p >= self.threshold]
-        out.sort(key=lambda d: (-d.score, d.box_px))
+        res = self._second.forward()
+        prob = res[:, 1 + self.class_index]
+        if res.shape[1] < 7:
+            out = [Detection(d.box_px, round(float(p), 6)) for d, p in zip(proposals, prob) if p >= self.threshold]
+            out.sort(key=lambda d: (-d.score, d.box_px))
+        else:  # refined boxes, then the weaker of two that overlap dropped
+            cand = [Detection(tuple(round(v, 3) for v in refine(d.box_px, res[i, 3:7])), round(float(p), 6))
+                    for i, (d, p) in enumerate(zip(proposals, prob)) if p >= self.threshold]
+            cand.sort(key=lambda d: (-d.score, d.box_px))
+            out = []
+            for d in cand:
+                if all(iou(d.box_px, k.box_px) < NMS_IOU for k in out):
+                    out.append(d)
         self.verify_cpu_s += time.thread_time() - t0
         return out[:self.max_detections]
 

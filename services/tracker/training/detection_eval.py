@@ -36,7 +36,7 @@ HEIGHT_BINS = ((0.0, 10.0, "<10"), (10.0, 16.0, "10-16"), (16.0, 24.0, "16-24"),
                (32.0, math.inf, ">=32"))
 NADIR_DEG = 15.0
 THRESHOLDS = tuple(float(t) for t in np.round(np.arange(0.05, 0.96, 0.01), 2)) + (
-    0.96, 0.97, 0.98, 0.99, 0.993, 0.995, 0.997, 0.998, 0.999)
+    0.96, 0.97, 0.98, 0.99, 0.993, 0.995, 0.997, 0.998, 0.999, 0.9993, 0.9995, 0.9997, 0.9999)
 CLASS_NAMES = ("pedestrian", "vehicle")
 
 
@@ -149,7 +149,7 @@ def learned_scores(model: Path, records: list[dict], kind: str, floor: float = 0
 
 
 def choose_threshold(records: list[dict], scored: list[list], cls: int, max_fp: float) -> tuple[float, dict]:
-    """The lowest threshold (0.05-0.95 in steps of 0.01, then 0.96-0.999: :data:`THRESHOLDS`) whose
+    """The lowest threshold (0.05-0.95 in steps of 0.01, then 0.96-0.9999: :data:`THRESHOLDS`) whose
     false detections per frame are at most ``max_fp`` (the one with the fewest if none reaches it),
     and the figures at it."""
     best = None
