@@ -29,14 +29,13 @@ import os
 import queue
 from pathlib import Path
 
-import zenoh
 
 from shared import codec, geometry, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.mission import MODE_AUTO, MODE_GUIDED, write_qgc_wpl
+from shared.participant import Participant
 from shared.scenario import Scenario
 from shared.vehicle_link import Plan, VehicleLink
 from services.gcs.fleet import FleetTargets, reports_from_briefs
@@ -354,25 +353,12 @@ class GcsService:
     def _sortie(self, mission: UavMission) -> Sortie:
         return Sortie(mission, self.sc.search.end == "sweep", int(round(self.sc.gcs.link_timeout_s * 1e9)))
 
-    # ----- bus callbacks -----
-    def _on_tick(self, sample: zenoh.Sample) -> None:
-        try:
-            self.events.put(("tick", codec.decode(m.Tick, sample.payload.to_bytes())))
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
+    # ----- bus messages (shared.participant decodes them; these run on the GCS's thread) -----
+    def _on_tick(self, tick: m.Tick) -> None:
+        self.ticks[tick.tick] = tick
 
-    def _on_rx(self, sample: zenoh.Sample) -> None:
-        try:
-            self.events.put(("rx", codec.decode(m.NetBundle, sample.payload.to_bytes())))
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
-
-    def _on_end(self, sample: zenoh.Sample) -> None:
-        self.events.put(("end",))
-
-    def _on_world(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.events.put(("world_gone",))
+    def _on_rx(self, bundle: m.NetBundle) -> None:
+        self.bundles[bundle.tick] = bundle
 
     # ----- one tick -----
     def _ready(self, tick: m.Tick) -> bool:
@@ -706,48 +692,26 @@ class GcsService:
         k = self.keys
         with open_session(self.bus) as session:
             self.session = session
-            subs = [
-                session.declare_subscriber(k.clock(m.Phase.UAV), self._on_tick),
-                session.declare_subscriber(k.net_rx(NODE), self._on_rx),
-                session.declare_subscriber(k.run_end(), self._on_end),
-                session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
-            ]
+            p = Participant(session, k, NODE, events=self.events, malformed=self.bad)
+            p.subscribe(k.clock(m.Phase.UAV), m.Tick, self._on_tick)
+            p.subscribe(k.net_rx(NODE), m.NetBundle, self._on_rx)
             pub_tx = session.declare_publisher(k.net_tx(NODE))
             pub_done = session.declare_publisher(k.phase_done(NODE))
-            hb = declare_heartbeat(session, k, NODE, [NODE])
-            token = session.liveliness().declare_token(k.participant_token(m.Phase.UAV, NODE))
-            code = 0
+            p.start(m.Phase.UAV, [NODE])
+
+            def step_ready() -> None:
+                for t in sorted(self.ticks):
+                    if not self._ready(self.ticks[t]):
+                        break
+                    self.step(self.ticks.pop(t), pub_tx, pub_done)
+
             try:
-                while True:
-                    ev = hb.get(self.events)
-                    tag = ev[0]
-                    if tag == "tick":
-                        self.ticks[ev[1].tick] = ev[1]
-                    elif tag == "rx":
-                        self.bundles[ev[1].tick] = ev[1]
-                    elif tag == "bad":
-                        self.bad[ev[1]] = self.bad.get(ev[1], 0) + 1
-                        if self.bad[ev[1]] == 1:
-                            log.error("malformed message on %s (further ones are only counted): %s", ev[1], ev[2])
-                    elif tag == "world_gone":
-                        log.error("%s; exiting", world_gone_cause(session, k, hb))
-                        code = 1
-                        break
-                    elif tag in ("end", "stop"):
-                        break
-                    for t in sorted(self.ticks):
-                        if not self._ready(self.ticks[t]):
-                            break
-                        self.step(self.ticks.pop(t), pub_tx, pub_done)
+                code = p.run(step_ready)
             finally:
-                counts = {f"malformed:{key}": n for key, n in self.bad.items()}
+                counts = {}
                 for uid, link in self.links.items():
                     counts.update({f"mavlink:uav{uid}:{r}": n for r, n in link.errors.items()})
-                publish_counts(session, k, NODE, counts)
-                hb.close()
-                token.undeclare()
-                for s in subs:
-                    s.undeclare()
+                p.close(counts)
         self.write_results()
         if self.viz is not None:
             self.viz.close()
