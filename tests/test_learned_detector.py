@@ -95,7 +95,7 @@ def test_box_refinement_inverts_its_target():
     for prop, true in (((100.0, 50.0, 12.0, 30.0), (97.0, 44.0, 10.0, 36.0)),
                        ((10.0, 20.0, 40.0, 25.0), (22.0, 12.0, 14.0, 38.0))):
         assert np.allclose(refine(prop, box_deltas(prop, true)), true, atol=1e-9)
-    assert refine((0.0, 0.0, 10.0, 10.0), (0.0, 0.0, 0.0, 0.0)) == (-5.0, -5.0, 20.0, 20.0)  # the patch's square
+    assert refine((3.0, 4.0, 10.0, 20.0), (0.0, 0.0, 0.0, 0.0)) == (3.0, 4.0, 10.0, 20.0)  # zeros: as proposed
 
 
 def test_window_scan_keeps_what_the_window_allows(frames):

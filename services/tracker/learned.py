@@ -56,7 +56,7 @@ PATCH = 32  # side of the second stage's input patch [px]
 MAX_PROPOSALS = 16  # heatmap peaks per image the second stage looks at, strongest first
 PATCH_SIDE_PX = (16.0, 192.0)  # least and greatest side of the image square a patch is cut from [px]
 NMS_IOU = 0.4  # of two refined second-stage detections overlapping this much, the weaker is dropped
-DELTA_CLIP = (-1.0, 1.0, -3.0, 1.5)  # bounds of a refinement's centre shift [patch sides] and log size
+DELTA_CLIP = (-1.0, 1.0, -2.0, 2.0)  # bounds of a refinement's centre shift [patch sides] and log size change
 
 
 def patch_side(box_px) -> float:
@@ -79,12 +79,13 @@ def patch(image_bgr: np.ndarray, box_px) -> np.ndarray:
 def box_deltas(box_px, true_px) -> tuple[float, float, float, float]:
     """The second stage's regression target for a proposed box ``box_px`` and the true box ``true_px``
     (both (x, y, w, h) [px]): the centre's shift in units of the patch's side (:func:`patch_side` of
-    ``box_px``), x then y, and the log of the true width and height over that side."""
+    ``box_px``), x then y, and the log of the true width and height over the proposed ones (zeros:
+    the proposal as it is)."""
     side = patch_side(box_px)
     x, y, w, h = box_px
     tx, ty, tw, th = true_px
     return ((tx + tw / 2 - x - w / 2) / side, (ty + th / 2 - y - h / 2) / side,
-            math.log(max(tw, 0.5) / side), math.log(max(th, 0.5) / side))
+            math.log(max(tw, 0.5) / max(w, 0.5)), math.log(max(th, 0.5) / max(h, 0.5)))
 
 
 def refine(box_px, deltas) -> tuple[float, float, float, float]:
@@ -96,7 +97,7 @@ def refine(box_px, deltas) -> tuple[float, float, float, float]:
     dx, dy = (float(np.clip(v, lo[0], lo[1])) for v in deltas[:2])
     dw, dh = (float(np.clip(v, lo[2], lo[3])) for v in deltas[2:4])
     cx, cy = x + w / 2 + dx * side, y + h / 2 + dy * side
-    bw, bh = math.exp(dw) * side, math.exp(dh) * side
+    bw, bh = math.exp(dw) * max(w, 0.5), math.exp(dh) * max(h, 0.5)
     return cx - bw / 2, cy - bh / 2, bw, bh
 
 

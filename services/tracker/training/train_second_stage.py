@@ -171,7 +171,8 @@ def train(dirs, first: Path, out: Path, steps: int, seed: int, batch_size: int, 
           proposal_threshold: float, widths=(16, 32, 48), log=print, regress: bool = False,
           true_jitter: float = 0.12, init: Path | None = None, cache: Path | None = None) -> dict:
     """Train for ``steps`` batches (AdamW, linear warm-up then cosine decay), from the weights ``init``
-    (.pt of an earlier run with the same widths) when given; with ``regress`` the box refinement too
+    (.pt of an earlier run with the same widths; of a classifier alone, its weights and a refinement
+    starting at zero) when given; with ``regress`` the box refinement too
     (near proposals of a class, :func:`proposals`, and the true boxes jittered by ``true_jitter``).
     ``cache``: a JSON file of the proposals, read if it exists (it must come from the same first
     stage, crops and settings), written otherwise."""
@@ -192,7 +193,12 @@ def train(dirs, first: Path, out: Path, steps: int, seed: int, batch_size: int, 
     cls_idx = np.array([i for i, p in enumerate(props) if p[2] > 0], dtype=np.int64)  # proposals of a class
     model = PatchNet(tuple(widths), regress=regress)
     if init is not None:
-        model.load_state_dict(torch.load(init))
+        state = torch.load(init)
+        if regress and state["fc.weight"].shape[0] == N_OUT:  # a classifier alone: its weights, the refinement's start at 0
+            fw, fb = torch.zeros_like(model.fc.weight), torch.zeros_like(model.fc.bias)
+            fw[:N_OUT], fb[:N_OUT] = state["fc.weight"], state["fc.bias"]
+            state = {**state, "fc.weight": fw, "fc.bias": fb}
+        model.load_state_dict(state)
     n_params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     t0 = time.time()
