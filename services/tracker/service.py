@@ -44,15 +44,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
+from shared.heartbeat import ProgressHeartbeat
 from shared.keys import Keys
 from shared.lifecycle import on_stop_signals
 from shared.scenario import Scenario, Target
 from shared.mot import MotFrame, evaluate_mot, write_timeline
+from shared.participant import Participant
 from shared.viz import Viz
 from services.tracker.detector import (CascadeDetector, Detector, FrameContext, SearchWindow, TargetExtent,
                                        ViewSwitchingDetector)
@@ -433,24 +433,11 @@ class TrackerService:
         self.cpu_ticks0: float | None = None  # process CPU when the first tick began [s]
 
     # ----- bus callbacks -----
-    def _on_states(self, sample: zenoh.Sample) -> None:
-        try:
-            self.events.put(("states", codec.decode(m.UavStates, sample.payload.to_bytes())))
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
+    def _on_states(self, states: m.UavStates) -> None:
+        self.states[states.tick] = states
 
-    def _on_truth(self, sample: zenoh.Sample) -> None:
-        try:
-            self.events.put(("truth", codec.decode(m.TargetTruth, sample.payload.to_bytes())))
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
-
-    def _on_end(self, sample: zenoh.Sample) -> None:
-        self.events.put(("end",))
-
-    def _on_world(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.events.put(("world_gone",))
+    def _on_truth(self, truth: m.TargetTruth) -> None:
+        self.truth.setdefault(truth.tick, {})[truth.target_id] = truth
 
     # ----- one tick -----
     def _ready(self, tick: int) -> bool:
@@ -502,51 +489,28 @@ class TrackerService:
         code = 0
         try:
             with open_session(self.bus) as session:
-                subs = [
-                    session.declare_subscriber(k.uav_states(), self._on_states),
-                    session.declare_subscriber(k.target_truth("*"), self._on_truth),
-                    session.declare_subscriber(k.run_end(), self._on_end),
-                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
-                ]
+                p = Participant(session, k, self.host_name, events=self.events, malformed=self.bad)
+                p.subscribe(k.uav_states(), m.UavStates, self._on_states)
+                p.subscribe(k.target_truth("*"), m.TargetTruth, self._on_truth)
                 pubs = {u: session.declare_publisher(k.tracker_report(u)) for u in self.uav_ids}
                 if len(self.uav_ids) == 1:
                     pub_done = session.declare_publisher(k.phase_done(participant(self.uav_ids[0])))
                 else:  # one PhaseDoneBatch for all the UAVs this process serves
                     pub_done = session.declare_publisher(k.phase_done_batch(self.host_name))
-                self.hb = declare_heartbeat(session, k, self.host_name, [participant(u) for u in self.uav_ids])
-                tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, participant(u)))
-                          for u in self.uav_ids]
+                p.start(m.Phase.UAV, [participant(u) for u in self.uav_ids])
+                self.hb = p.hb  # step() reports progress through a long frame
+
+                def step_ready() -> None:
+                    for t in sorted(self.states):
+                        if not self._ready(t):
+                            break
+                        self.step(t, pubs, pub_done)
+                    self._checkpoint()
+
                 try:
-                    while True:
-                        ev = self.hb.get(self.events)
-                        tag = ev[0]
-                        if tag == "states":
-                            self.states[ev[1].tick] = ev[1]
-                        elif tag == "truth":
-                            self.truth.setdefault(ev[1].tick, {})[ev[1].target_id] = ev[1]
-                        elif tag == "bad":
-                            self.bad[ev[1]] = self.bad.get(ev[1], 0) + 1
-                            if self.bad[ev[1]] == 1:
-                                log.error("malformed message on %s (further ones are only counted): %s",
-                                          ev[1], ev[2])
-                        elif tag == "world_gone":
-                            log.error("%s; exiting", world_gone_cause(session, k, self.hb))
-                            code = 1
-                            break
-                        elif tag in ("end", "stop"):
-                            break
-                        for t in sorted(self.states):
-                            if not self._ready(t):
-                                break
-                            self.step(t, pubs, pub_done)
-                        self._checkpoint()
+                    code = p.run(step_ready)
                 finally:
-                    publish_counts(session, k, self.host_name, {f"malformed:{key}": n for key, n in self.bad.items()})
-                    self.hb.close()
-                    for tok in tokens:
-                        tok.undeclare()
-                    for s in subs:
-                        s.undeclare()
+                    p.close()
         finally:
             self._log_cpu()
             self.renderer.close()
