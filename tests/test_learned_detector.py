@@ -127,11 +127,15 @@ def test_window_scan_keeps_what_the_window_allows(frames):
 def test_constructor_checks_and_needs_no_scenario(tmp_path):
     from shared.camera import Camera
     from services.tracker.detector import TargetExtent
-    from services.tracker.learned import LearnedDetector
+    from services.tracker.learned import LearnedDetector, model_meta
 
     det = LearnedDetector(Camera(hfov_rad=2.0, width_px=640, height_px=480), TargetExtent(1.6, 0.5), 0.4,
                           kind="vehicle")
     assert det.threshold == 0.4 and det.kind == "vehicle"
+    # the JSON names a second stage per class (the car's refines its boxes), each with its threshold
+    ped, car = LearnedDetector(), LearnedDetector(kind="vehicle")
+    assert ped.second_stage.name == "learned_second.onnx" and car.second_stage.name == "learned_second_vehicle.onnx"
+    assert car.threshold == model_meta(car.model_path)["thresholds"]["vehicle"]
     assert det.detect(np.zeros((480, 640, 3), np.uint8)) == []
     with pytest.raises(ValueError, match="640x480"):
         det.detect(np.zeros((240, 320, 3), np.uint8))

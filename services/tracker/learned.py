@@ -133,8 +133,9 @@ class LearnedDetector(Detector):
     second stage whose output has 7 columns (probabilities, then :func:`box_deltas`) also refines
     each box (:func:`refine`); of refined detections overlapping at IoU >= :data:`NMS_IOU` only the
     stronger is kept.
-    "auto" (the default): the one the model's JSON names (``second_stage``, beside the model), if
-    any, with its ``proposal_threshold``; None: none (the heatmap value is the score).
+    "auto" (the default): the one the model's JSON names (``second_stage``, beside the model: a file,
+    or a file per class), if any, with its ``proposal_threshold``; None: none (the heatmap value is
+    the score).
     """
 
     def __init__(self, camera: Camera = Camera(), extent: TargetExtent = TargetExtent(),
@@ -149,7 +150,10 @@ class LearnedDetector(Detector):
         if kind not in CLASSES:
             raise ValueError(f"kind={kind!r} must be one of {CLASSES}")
         meta = model_meta(path)
-        shipped = path.parent / meta["second_stage"] if meta.get("second_stage") else None
+        named = meta.get("second_stage")  # one file for both classes, or {class: file}
+        if isinstance(named, dict):
+            named = named.get(kind)
+        shipped = path.parent / named if named else None
         if second_stage == "auto":
             second_stage = shipped
         if threshold is None:  # the JSON's thresholds hold for the pair it names
