@@ -8,7 +8,8 @@ A :class:`Participant` lives on an open Zenoh session (:func:`shared.bus.open_se
   only ever touched from one thread. A sample that fails to decode is counted per key
   (``malformed``, published at the end as ``malformed:<key>`` in the process's counts) and
   logged the first time only;
-* **the run's end**: ``run/end`` from the world, a stop request (:meth:`Participant.stop`, e.g.
+* **the run's end**: a valid ``run/end`` from the world (kept as :attr:`Participant.end`; a
+  malformed one is counted like any other and ends nothing), a stop request (:meth:`Participant.stop`, e.g.
   from a signal handler), or the world's liveliness token going away (the cause named by
   :func:`shared.heartbeat.world_gone_cause`: the world ended, or this process was cut off);
 * **liveliness and the progress heartbeat** (:meth:`Participant.start`): a token per
@@ -31,7 +32,7 @@ from typing import Callable, Iterable
 
 import zenoh
 
-from shared import codec
+from shared import codec, messages as m
 from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
 
 log = logging.getLogger("mtst.shared.participant")
@@ -56,31 +57,40 @@ class Participant:
         self.events: queue.SimpleQueue = events if events is not None else queue.SimpleQueue()
         self.malformed: dict[str, int] = malformed if malformed is not None else {}
         self.hb: ProgressHeartbeat | None = None
+        self.end = None  # the world's RunEnd, once the loop ended on it
         self._subs: list = []
         self._tokens: list = []
 
     # ----- what a service declares -----
-    def subscribe(self, key: str, model, handler: Callable) -> None:
+    def subscribe(self, key: str, model, handler: Callable,
+                  decode: Callable[[bytes], object] | None = None) -> None:
         """Decode every sample on ``key`` as ``model`` and call ``handler(message)`` on the
-        participant's thread; a sample that does not decode is counted under its key."""
+        participant's thread; a sample that does not decode is counted under its key.
+
+        ``decode(payload)``, when given, replaces ``codec.decode(model, payload)`` (e.g. to read
+        only this process's entries of a fleet-wide message); it raises
+        :class:`shared.codec.DecodeError` for input it rejects and runs in Zenoh's thread."""
+        dec = decode if decode is not None else (lambda payload: codec.decode(model, payload))
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
-                self.events.put((handler, codec.decode(model, sample.payload.to_bytes())))
+                self.events.put((handler, dec(sample.payload.to_bytes())))
             except codec.DecodeError as exc:
                 self.events.put(("bad", str(sample.key_expr), exc))
 
         self._subs.append(self.session.declare_subscriber(key, on_sample))
 
-    def start(self, phase, participants: Iterable[str]) -> None:
+    def start(self, phase, participants: Iterable[str], heartbeat_host: str | None = None) -> None:
         """Watch the run's end and the world's token, start the heartbeat and declare the
         liveliness token of each barrier participant (``phase``) this process carries. Call it
-        after every :meth:`subscribe`: the world counts a participant in from its token on."""
+        after every :meth:`subscribe`: the world counts a participant in from its token on.
+        ``heartbeat_host``: the heartbeat's key when it is not ``host`` (a one-UAV agent process
+        beats as its node, ``uav<i>``, as the bus's access rules expect)."""
         k = self.keys
         names = list(participants)
         self._subs.append(self.session.declare_subscriber(k.run_end(), self._on_end))
         self._subs.append(self.session.liveliness().declare_subscriber(k.world_alive(), self._on_world))
-        self.hb = declare_heartbeat(self.session, k, self.host, names)
+        self.hb = declare_heartbeat(self.session, k, heartbeat_host or self.host, names)
         self._tokens = [self.session.liveliness().declare_token(k.participant_token(phase, n)) for n in names]
 
     def stop(self) -> None:
@@ -101,7 +111,10 @@ class Participant:
             elif tag == "world_gone":
                 log.error("%s; exiting", world_gone_cause(self.session, self.keys, self.hb))
                 return 1
-            elif tag in ("end", "stop"):
+            elif tag == "end":
+                self.end = ev[1]
+                return 0
+            elif tag == "stop":
                 return 0
             if after_each is not None:
                 after_each()
@@ -125,8 +138,11 @@ class Participant:
             s.undeclare()
 
     # ----- the run's end -----
-    def _on_end(self, _sample: zenoh.Sample) -> None:
-        self.events.put(("end",))
+    def _on_end(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(("end", codec.decode(m.RunEnd, sample.payload.to_bytes())))
+        except codec.DecodeError as exc:  # a rogue's run/end: counted, the run goes on
+            self.events.put(("bad", str(sample.key_expr), exc))
 
     def _on_world(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:

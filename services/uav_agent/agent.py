@@ -34,14 +34,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import zenoh
-
 from shared import codec, messages as m
 from shared.bus import BusSettings, open_session
-from shared.heartbeat import ProgressHeartbeat, declare_heartbeat, publish_counts, world_gone_cause
 from shared.keys import Keys, uav_node
 from shared.lifecycle import on_stop_signals
 from shared.nofly import TRACK_CLEARANCE_FACTOR, scenario_nofly
+from shared.participant import Participant
 from shared.scenario import MissionKind, Scenario
 from services.uav_agent.ardupilot_bridge import ArduPilotVehicle
 from services.uav_agent.autopilot import Autopilot, AutopilotConfig, Mode, Sensors
@@ -486,64 +484,61 @@ class AgentHost:
         ap_dir = Path(out_dir) / "ardupilot" if out_dir is not None else None
         self.agents = {uid: Agent(sc, uid, mavlink_outputs, mavlink_port, signing_key, workdir=ap_dir)
                        for uid in sorted(set(uav_ids))}
-        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
-        self.end: m.RunEnd | None = None
+        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()  # the participant's (serve() stops it)
         self.cpu0: float | None = None
         self.malformed: dict[str, int] = {}
         self.ticks = 0
         # Several agents: their PhaseDone reports of a pass go out as one PhaseDoneBatch (one
         # delivery to the world per process, not per UAV); one agent keeps the plain PhaseDone.
         self.host_name = "agents-" + "_".join(str(u) for u in self.agents)
-        self.hb = ProgressHeartbeat(lambda _busy: None)  # replaced by a beating one in run()
         self.batch: list | None = [] if len(self.agents) > 1 else None
         for a in self.agents.values():
             a.done_out = self.batch
         self.pub_batch = None
 
-    def _on_states(self, sample: zenoh.Sample) -> None:
+    # ----- bus messages (shared.participant decodes them; the handlers run on its thread) -----
+    def _decode_states(self, payload: bytes) -> list[m.UavState]:
         """Validate the envelope and this process's own entries only (the others are not ours to read)."""
-        try:
-            tick, _sim_time_ns, states = codec.unpack(m.UavStates, sample.payload.to_bytes())
-            if not isinstance(states, list):
-                raise codec.DecodeError("UavStates.states: expected an array")
-            mine = []
-            for uid in self.agents:
-                if len(states) < uid:
-                    raise codec.DecodeError(f"UavStates: no entry for UAV {uid}")
-                st = codec.from_fields(m.UavState, states[uid - 1])
-                if st.uav_id != uid or st.tick != tick:
-                    raise codec.DecodeError(f"UavStates: entry {uid} is UAV {st.uav_id} at tick {st.tick}")
-                mine.append(st)
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
-            return
-        self.events.put(("states", mine))
+        tick, _sim_time_ns, states = codec.unpack(m.UavStates, payload)
+        if not isinstance(states, list):
+            raise codec.DecodeError("UavStates.states: expected an array")
+        mine = []
+        for uid in self.agents:
+            if len(states) < uid:
+                raise codec.DecodeError(f"UavStates: no entry for UAV {uid}")
+            st = codec.from_fields(m.UavState, states[uid - 1])
+            if st.uav_id != uid or st.tick != tick:
+                raise codec.DecodeError(f"UavStates: entry {uid} is UAV {st.uav_id} at tick {st.tick}")
+            mine.append(st)
+        return mine
+
+    def _on_states(self, states: list[m.UavState]) -> None:
+        if self.cpu0 is None:
+            self.cpu0 = time.process_time()
+        self.ticks += 1
+        for st in states:
+            self.agents[st.uav_id].states[st.tick] = st
 
     def _on_rx(self, uav_id: int):
-        def cb(sample: zenoh.Sample) -> None:
-            try:
-                self.events.put(("rx", uav_id, codec.decode(m.NetBundle, sample.payload.to_bytes())))
-            except codec.DecodeError as exc:
-                self.events.put(("bad", str(sample.key_expr), exc))
-        return cb
+        def handle(bundle: m.NetBundle) -> None:
+            self.agents[uav_id].bundles[bundle.tick] = bundle
+        return handle
 
-    def _on_tracker(self, uav_id: int):
-        def cb(sample: zenoh.Sample) -> None:
-            try:
-                self.events.put(("trk", uav_id, codec.decode(m.TrackerReport, sample.payload.to_bytes())))
-            except codec.DecodeError as exc:
-                self.events.put(("bad", str(sample.key_expr), exc))
-        return cb
+    def _on_tracker(self, uav_id: int, key: str):
+        def handle(rep: m.TrackerReport) -> None:
+            if rep.uav_id == uav_id:
+                self.agents[uav_id].reports[rep.tick] = rep
+            else:
+                self.participant.count_malformed(key, codec.DecodeError(
+                    f"TrackerReport for UAV {rep.uav_id} on UAV {uav_id}'s key"))
+        return handle
 
-    def _on_end(self, sample: zenoh.Sample) -> None:
-        try:
-            self.events.put(("end", codec.decode(m.RunEnd, sample.payload.to_bytes())))
-        except codec.DecodeError as exc:
-            self.events.put(("bad", str(sample.key_expr), exc))
-
-    def _on_world(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.events.put(("world_gone",))
+    def _step_ready(self) -> None:
+        for a in self.agents.values():  # in id order: the order is part of the run
+            a._try_steps()
+        if self.batch:
+            self.pub_batch.put(codec.encode_fields(m.PhaseDoneBatch, [self.host_name, self.batch]))
+            self.batch.clear()
 
     def run(self) -> int:
         k = self.keys
@@ -553,88 +548,42 @@ class AgentHost:
                 a.open()
                 opened.append(a)
             with open_session(self.bus) as session:
-                self.session = session
-                subs = [
-                    session.declare_subscriber(k.uav_states(), self._on_states),
-                    session.declare_subscriber(k.run_end(), self._on_end),
-                    session.liveliness().declare_subscriber(k.world_alive(), self._on_world),
-                ]
-                subs += [session.declare_subscriber(k.net_rx(a.node), self._on_rx(uid))
-                         for uid, a in self.agents.items()]
-                subs += [session.declare_subscriber(k.tracker_report(uid), self._on_tracker(uid))
-                         for uid, a in self.agents.items() if a.tracked]
+                p = self.participant = Participant(session, k, self.host_name, events=self.events,
+                                                   malformed=self.malformed)
+                p.subscribe(k.uav_states(), m.UavStates, self._on_states, decode=self._decode_states)
+                for uid, a in self.agents.items():
+                    p.subscribe(k.net_rx(a.node), m.NetBundle, self._on_rx(uid))
+                for uid, a in self.agents.items():
+                    if a.tracked:
+                        p.subscribe(k.tracker_report(uid), m.TrackerReport,
+                                    self._on_tracker(uid, k.tracker_report(uid)))
                 for a in self.agents.values():
                     a.attach(session, k)
                 if self.batch is not None:
                     self.pub_batch = session.declare_publisher(k.phase_done_batch(self.host_name))
-                self.hb = declare_heartbeat(session, k, self.host_name if self.batch is not None else
-                                            next(iter(self.agents.values())).node,
-                                            [a.node for a in self.agents.values()])
-                # Registered last: the world may start the moment it sees the tokens.
-                tokens = [session.liveliness().declare_token(k.participant_token(m.Phase.UAV, a.node))
-                          for a in self.agents.values()]
+                # One UAV's process beats as its node (uav<i>), a group's as its host name.
+                p.start(m.Phase.UAV, [a.node for a in self.agents.values()],
+                        heartbeat_host=None if self.batch is not None else next(iter(self.agents.values())).node)
                 try:
-                    return self._loop()
+                    code = p.run(self._step_ready)
                 finally:
-                    publish_counts(session, k, self.host_name, self.counts())
-                    self.hb.close()
-                    for t in tokens:
-                        t.undeclare()
-                    for s in subs:
-                        s.undeclare()
+                    p.close(self.counts())
+                if p.end is not None:
+                    cpu = (time.process_time() - self.cpu0) if self.cpu0 is not None else 0.0
+                    log.info("UAV %s: run ended (%s) after %d ticks; process CPU %.1f us per tick; "
+                             "malformed messages %s", ",".join(str(u) for u in self.agents), p.end.reason.value,
+                             self.ticks, cpu * 1e6 / max(1, self.ticks), self.malformed or "none")
+                return code
         finally:
             for a in opened:
                 a.close()
 
     def counts(self) -> dict[str, int]:
-        """Rejected input of this process: malformed bus payloads per key, refused MAVLink per UAV and reason."""
-        out = {f"malformed:{key}": n for key, n in self.malformed.items()}
+        """Refused MAVLink per UAV and reason (the participant adds the malformed bus payloads per key)."""
+        out = {}
         for uid, a in self.agents.items():
             out.update({f"mavlink:uav{uid}:{reason}": n for reason, n in a.endpoint.errors.items()})
         return out
-
-    def _loop(self) -> int:
-        names = ",".join(str(u) for u in self.agents)
-        while True:
-            ev = self.hb.get(self.events)
-            tag = ev[0]
-            if tag == "states":
-                if self.cpu0 is None:
-                    self.cpu0 = time.process_time()
-                self.ticks += 1
-                for st in ev[1]:
-                    self.agents[st.uav_id].states[st.tick] = st
-            elif tag == "rx":
-                self.agents[ev[1]].bundles[ev[2].tick] = ev[2]
-            elif tag == "trk":
-                if ev[2].uav_id == ev[1]:
-                    self.agents[ev[1]].reports[ev[2].tick] = ev[2]
-                else:
-                    self.events.put(("bad", f"uav/{ev[1]}/tracker", codec.DecodeError(
-                        f"TrackerReport for UAV {ev[2].uav_id} on UAV {ev[1]}'s key")))
-            elif tag == "end":
-                self.end = ev[1]
-                cpu = (time.process_time() - self.cpu0) if self.cpu0 is not None else 0.0
-                log.info("UAV %s: run ended (%s) after %d ticks; process CPU %.1f us per tick; "
-                         "malformed messages %s", names, self.end.reason.value, self.ticks,
-                         cpu * 1e6 / max(1, self.ticks), self.malformed or "none")
-                return 0
-            elif tag == "world_gone":
-                log.error("UAV %s: %s; exiting", names, world_gone_cause(self.session, self.keys, self.hb))
-                return 1
-            elif tag == "stop":
-                return 0
-            elif tag == "bad":
-                key = ev[1]
-                self.malformed[key] = self.malformed.get(key, 0) + 1
-                if self.malformed[key] == 1:
-                    log.error("UAV %s: malformed message on %s (further ones on this key are only counted): %s",
-                              names, key, ev[2])
-            for a in self.agents.values():  # in id order: the order is part of the run
-                a._try_steps()
-            if self.batch:
-                self.pub_batch.put(codec.encode_fields(m.PhaseDoneBatch, [self.host_name, self.batch]))
-                self.batch.clear()
 
 
 def serve(sc: Scenario, uav_ids: list[int], run_id: str, bus: BusSettings,
