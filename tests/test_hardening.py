@@ -182,3 +182,21 @@ def test_reports_far_ahead_of_the_clock_are_dropped_and_counted():
     assert b.future_reports == 2 and not b._early
     b.report(m.PhaseDone(participant="gcs", phase=m.Phase.UAV, tick=11, sim_time_ns=0))
     assert len(b._early) == 1  # the next tick's report is kept for it
+
+
+def test_an_agents_malformed_radio_payloads_reach_its_counts():
+    """A well-formed bundle whose payloads do not decode (or name no channel the agent knows) is
+    counted per UAV in the process's counts (metrics.json ``rejected``), not only logged."""
+    from services.uav_agent.agent import AgentHost
+    from shared import messages as m
+    from shared.bus import BusSettings
+    from shared.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios" / "hover.yaml")
+    host = AgentHost(sc, [1, 2], "t", BusSettings())
+    bad = [m.NetDelivery(src="uav2", seq=i, channel=ch, sent_ns=0, delivered_ns=1, payload=b"\x93garbage")
+           for i, ch in enumerate(("coop", "detect", "nonsense"))]
+    host.agents[1]._deliver(m.NetBundle(dst="uav1", tick=1, sim_time_ns=20_000_000, packets=tuple(bad)), None)
+    counts = host.counts()
+    assert counts.get("radio:uav1") == 3, counts
+    assert "radio:uav2" not in counts, counts

@@ -579,10 +579,14 @@ class AgentHost:
                 a.close()
 
     def counts(self) -> dict[str, int]:
-        """Refused MAVLink per UAV and reason (the participant adds the malformed bus payloads per key)."""
+        """Refused MAVLink per UAV and reason, and each UAV's malformed radio payloads (well-formed
+        bundles carrying a payload that does not decode, or an unknown channel) as ``radio:uav<i>``;
+        the participant adds the malformed bus payloads per key."""
         out = {}
         for uid, a in self.agents.items():
             out.update({f"mavlink:uav{uid}:{reason}": n for reason, n in a.endpoint.errors.items()})
+            if a.malformed:
+                out[f"radio:uav{uid}"] = a.malformed
         return out
 
 
