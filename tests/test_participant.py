@@ -8,20 +8,13 @@ from __future__ import annotations
 import threading
 import time
 
+from tests.helpers import wait_for
+
 
 def _open():
     from shared.bus import BusSettings, open_session
 
     return open_session(BusSettings())  # a lone peer: its own puts reach its own subscribers
-
-
-def _wait(cond, what: str, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_messages_reach_their_handler_malformed_are_counted_and_run_end_ends_the_loop():
@@ -51,9 +44,9 @@ def test_messages_reach_their_handler_malformed_are_counted_and_run_end_ends_the
         session.put(keys.clock(m.Phase.UAV), tick(0))
         session.put(keys.clock(m.Phase.UAV), b"\x93not a tick")
         session.put(keys.clock(m.Phase.UAV), tick(1))
-        _wait(lambda: len(after) == 3, "the ticks")  # one key keeps its order; keys between them need not
+        wait_for(lambda: len(after) == 3, 10.0, "the ticks")  # one key keeps its order; keys between them need not
         session.put(keys.run_end(), b"\x93not an end")  # a rogue's run/end is counted and ends nothing
-        _wait(lambda: len(after) == 4, "the malformed run/end")
+        wait_for(lambda: len(after) == 4, 10.0, "the malformed run/end")
         session.put(keys.run_end(), codec.encode(m.RunEnd(tick=1, sim_time_ns=20_000_000,
                                                           reason=m.EndReason.COMPLETED)))
         loop.join(10)
@@ -63,7 +56,7 @@ def test_messages_reach_their_handler_malformed_are_counted_and_run_end_ends_the
         assert p.malformed == {keys.clock(m.Phase.UAV): 1, keys.run_end(): 1}
         assert p.end is not None and p.end.reason == m.EndReason.COMPLETED
         p.close({"mavlink:uav1:bad_crc": 3})
-        _wait(lambda: counts, "the counts")
+        wait_for(lambda: counts, 10.0, "the counts")
         assert dict(counts[0].counts) == {f"malformed:{keys.clock(m.Phase.UAV)}": 1,
                                           f"malformed:{keys.run_end()}": 1, "mavlink:uav1:bad_crc": 3}
         world.undeclare()
@@ -118,7 +111,7 @@ def test_a_custom_decoder_replaces_the_models_and_its_rejections_are_counted():
         loop.start()
         session.put(keys.uav_states(), b"uav2:x")
         session.put(keys.uav_states(), b"uav1:y")
-        _wait(lambda: got and p.malformed, "the two samples")
+        wait_for(lambda: got and p.malformed, 10.0, "the two samples")
         p.stop()
         loop.join(10)
         assert result == {"code": 0} and got == [b"y"] and p.malformed == {keys.uav_states(): 1}
